@@ -1,0 +1,282 @@
+"""`site.toml`: the configuration of one heritage site.
+
+Every field is documented where it is declared; `docs/site-folder.md` shows a
+complete example. Configs are frozen dataclasses validated by pydantic, so a
+malformed file is rejected with a message that names the bad field
+(``cameras.0.width: Input should be greater than 0``).
+
+Frames and units: positions are metres in the *site frame*, a local East-North-Up
+frame whose origin is `Site.origin` (WGS84). Marker side lengths are metres,
+distances reported by the pipeline are millimetres (``*_mm``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic.dataclasses import dataclass
+
+from fortezza.errors import UserError
+
+_STRICT = ConfigDict(extra="forbid")
+
+SensorKind = Literal["temperature_humidity", "crackmeter", "tiltmeter", "other"]
+CameraModel = Literal["SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV"]
+CrackKind = Literal["through", "hairline"]
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class GeodeticOrigin:
+    """WGS84 position of the site frame's origin (East-North-Up axes)."""
+
+    lat_deg: float = Field(ge=-90, le=90)
+    """Latitude, degrees."""
+    lon_deg: float = Field(ge=-180, le=180)
+    """Longitude, degrees."""
+    alt_m: float = 0.0
+    """Ellipsoidal altitude, metres."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Site:
+    """Who and where the site is."""
+
+    name: str = Field(min_length=1)
+    """Display name, e.g. "Fortezza Vecchia, Bastione della Canaviglia"."""
+    description: str = ""
+    """Plain-language text shown to the public in the viewer."""
+    origin: GeodeticOrigin | None = None
+    """Geodetic origin of the site frame; None for a purely local frame."""
+    reference_epoch: str | None = None
+    """ISO date of the reference survey epoch (the photos the model is built from);
+    None means the earliest folder under `photos/`."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Camera:
+    """One camera body + lens. Intrinsics are optional: without `params` they are
+    estimated by structure-from-motion, starting from the EXIF focal length."""
+
+    id: str = Field(min_length=1)
+    """Name used by `photos` to refer to this camera, e.g. "canon_eos_m_24mm"."""
+    make_model: str = ""
+    """EXIF "Make Model" string the photos of this camera carry (for matching)."""
+    width: int = Field(gt=0)
+    """Image width, pixels (full resolution)."""
+    height: int = Field(gt=0)
+    """Image height, pixels."""
+    sensor_width_mm: float | None = Field(default=None, gt=0)
+    """Physical sensor width, mm."""
+    sensor_height_mm: float | None = Field(default=None, gt=0)
+    """Physical sensor height, mm."""
+    focal_length_mm: float | None = Field(default=None, gt=0)
+    """Nominal focal length, mm."""
+    model: CameraModel = "OPENCV"
+    """COLMAP camera model of `params`."""
+    params: tuple[float, ...] | None = None
+    """Calibrated COLMAP parameters at full resolution (OPENCV: fx, fy, cx, cy, k1,
+    k2, p1, p2). When given, intrinsics are held fixed in SfM."""
+    calibration: str | None = None
+    """Path (relative to the site folder) of a calibration JSON written by
+    `fortezza calibrate`; overrides `params`."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Marker:
+    """One square fiducial glued to the structure."""
+
+    id: int = Field(ge=0)
+    """ArUco id in `Markers.dictionary`."""
+    size_m: float = Field(gt=0)
+    """Side length of the black square (outer edge), metres."""
+    side: str | None = None
+    """Which block of the structure it sits on, e.g. "west" / "east" (informative)."""
+    stable: bool = False
+    """True for a marker on a part of the structure assumed not to move (the
+    reference side of a crack): epochs are registered on the stable markers."""
+    surveyed_corners: tuple[tuple[float, float, float], ...] | None = None
+    """Corners (top-left, top-right, bottom-right, bottom-left as seen facing the
+    marker), metres, site frame, measured by total station or GNSS. Markers with
+    surveyed corners fix the site frame of the model; others only its scale."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Markers:
+    """Marker dictionary and the list of markers of the site."""
+
+    dictionary: str = "DICT_4X4_50"
+    """OpenCV predefined dictionary name (cv2.aruco.DICT_*)."""
+    list: tuple[Marker, ...] = ()
+    """Every marker of the site; detections of other ids are reported and ignored."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Pair:
+    """Two markers glued on either side of a crack."""
+
+    id: str = Field(min_length=1)
+    """Name, e.g. "27-20"."""
+    markers: tuple[int, int]
+    """(reference marker id, moving marker id)."""
+    crack: str
+    """Id of the crack the pair spans (`Crack.id`)."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Crack:
+    """A crack under watch."""
+
+    id: str = Field(min_length=1)
+    """Name, e.g. "C1"."""
+    name: str = ""
+    """Plain-language label."""
+    kind: CrackKind = "through"
+    """"through": a crack splitting the wall (watched by marker pairs);
+    "hairline": a fine crack whose width is measured from close-ups."""
+    polyline: tuple[tuple[float, float, float], ...] = ()
+    """Points along the crack on the surface, metres, site frame (optional)."""
+    width_limit_mm: float | None = Field(default=None, gt=0)
+    """Width above which the crack is in alert (e.g. 0.3)."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Sensor:
+    """A sensor fixed on the structure, with readings in a CSV file."""
+
+    id: str = Field(min_length=1)
+    """Name, e.g. "TH1"."""
+    kind: SensorKind
+    """What it measures."""
+    position: tuple[float, float, float]
+    """Metres, site frame."""
+    csv: str
+    """Readings, path relative to the site folder; first column ISO timestamp,
+    then one column per quantity, header row with units in brackets, e.g.
+    `time,temperature [°C],humidity [%]`."""
+    crack: str | None = None
+    """Crack the sensor watches (crackmeters)."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Thresholds:
+    """Alert limits. Until a year of data gives seasonal baselines these fixed
+    limits colour statuses; afterwards alerts use the seasonal residual."""
+
+    opening_watch_mm: float = Field(default=0.5, gt=0)
+    """Change of opening against the reference epoch that puts a pair on watch."""
+    opening_alert_mm: float = Field(default=1.0, gt=0)
+    """Change of opening that raises an alert."""
+    rotation_alert_deg: float = Field(default=0.1, gt=0)
+    """Change of relative rotation that raises an alert."""
+    width_alert_mm: float = Field(default=0.3, gt=0)
+    """Fine-crack width that raises an alert (design limit)."""
+    seasonal_sigma: float = Field(default=3.0, gt=0)
+    """Residual, in standard deviations of the seasonal model, that raises an alert."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class TourStop:
+    """A saved viewpoint of the public guided tour."""
+
+    title: str
+    text: str = ""
+    position: tuple[float, float, float]
+    """Camera position, metres, site frame."""
+    look_at: tuple[float, float, float]
+    """Point looked at, metres, site frame."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class SiteConfig:
+    """Everything in `site.toml`."""
+
+    site: Site
+    cameras: tuple[Camera, ...] = ()
+    markers: Markers = dataclasses.field(default_factory=Markers)
+    pairs: tuple[Pair, ...] = ()
+    cracks: tuple[Crack, ...] = ()
+    sensors: tuple[Sensor, ...] = ()
+    thresholds: Thresholds = dataclasses.field(default_factory=Thresholds)
+    tour: tuple[TourStop, ...] = ()
+
+    def __post_init__(self) -> None:
+        ids = [m.id for m in self.markers.list]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ValueError(f"markers.list: duplicate marker id(s) {dup}")
+        for i, m in enumerate(self.markers.list):
+            if m.surveyed_corners is not None and len(m.surveyed_corners) != 4:
+                raise ValueError(f"markers.list.{i}.surveyed_corners: expected 4 corners")
+        known_cracks = {c.id for c in self.cracks}
+        for i, p in enumerate(self.pairs):
+            for m in p.markers:
+                if m not in ids:
+                    raise ValueError(f"pairs.{i}.markers: marker id {m} is not in markers.list")
+            if p.crack not in known_cracks:
+                raise ValueError(f"pairs.{i}.crack: no crack with id {p.crack!r}")
+        if self.site.reference_epoch is not None:
+            try:
+                dt.date.fromisoformat(self.site.reference_epoch)
+            except ValueError as e:
+                raise ValueError(
+                    f"site.reference_epoch: {self.site.reference_epoch!r} is not an ISO date"
+                ) from e
+
+    def marker(self, marker_id: int) -> Marker | None:
+        return next((m for m in self.markers.list if m.id == marker_id), None)
+
+
+_ADAPTER = TypeAdapter(SiteConfig)
+
+
+def _format_validation_error(path: Path, e: ValidationError) -> str:
+    lines = []
+    for err in e.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        lines.append(f"{loc}: {msg}" if loc else msg)
+    return f"{path}: invalid site configuration: " + "; ".join(lines)
+
+
+def parse_config(data: dict[str, Any], *, source: Path = Path("site.toml")) -> SiteConfig:
+    try:
+        return _ADAPTER.validate_python(data)
+    except ValidationError as e:
+        raise UserError(_format_validation_error(source, e)) from None
+
+
+def load_config(path: Path) -> SiteConfig:
+    """Read and validate a `site.toml`; raises `UserError` naming the bad field."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{path}: no site configuration here (is this a site folder?)") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{path}: not valid TOML: {e}") from None
+    return parse_config(data, source=path)
+
+
+def _drop_none(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
+    if isinstance(obj, list | tuple):
+        return [_drop_none(v) for v in obj]
+    return obj
+
+
+def config_to_toml(cfg: SiteConfig) -> str:
+    return tomli_w.dumps(_drop_none(dataclasses.asdict(cfg)))
+
+
+def save_config(cfg: SiteConfig, path: Path) -> None:
+    from fortezza.io import atomic_write_text
+
+    atomic_write_text(path, config_to_toml(cfg))

@@ -1,0 +1,162 @@
+"""Atomic writes, step reports and the skip-unchanged-work cache.
+
+Every step writes to a temporary name beside the target, then renames it, so an
+interrupted run never leaves a half-written file that a later step would trust.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    if isinstance(o, dt.date | dt.datetime):
+        return o.isoformat()
+    if is_dataclass(o) and not isinstance(o, type):
+        return asdict(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def dumps_json(obj: Any) -> str:
+    return json.dumps(obj, indent=2, default=_json_default, allow_nan=True) + "\n"
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside `path`; on success it replaces `path`.
+
+    Works for files and for folders (the temporary folder is renamed over the
+    old one, which is removed). On an exception nothing at `path` changes.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{time.monotonic_ns()}")
+    try:
+        yield tmp
+        if tmp.is_dir():
+            if path.exists():
+                old = path.with_name(f".{path.name}.old-{os.getpid()}")
+                path.rename(old)
+                tmp.rename(path)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                tmp.rename(path)
+        elif tmp.exists():
+            os.replace(tmp, path)
+        else:
+            raise FileNotFoundError(f"atomic_path: nothing was written to {tmp}")
+    finally:
+        if tmp.is_dir():
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif tmp.exists():
+            tmp.unlink()
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_text(path, dumps_json(obj))
+
+
+def read_json(path: Path) -> Any:
+    return json.loads(Path(path).read_text(encoding="utf-8"))
+
+
+# --- fingerprints: skip unchanged work -------------------------------------------
+
+
+def fingerprint(*, files: Iterable[Path] = (), options: Any = None) -> str:
+    """Hash of input files (path, size, mtime) and options (JSON).
+
+    Size+mtime rather than content keeps a re-run over thousands of photos in
+    seconds; touching a file re-runs its step, as make does.
+    """
+    h = hashlib.sha256()
+    for f in sorted(Path(p) for p in files):
+        st = f.stat()
+        h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+    h.update(dumps_json(options).encode())
+    return h.hexdigest()[:32]
+
+
+class StepCache:
+    """Remembers the fingerprint a step's output was made from.
+
+    `cache.is_fresh(key, fp, outputs)` is True when the outputs exist and were
+    made from the same fingerprint; `cache.store(key, fp)` records it after
+    the outputs are written. Stored in `<site>/.fortezza/cache.json`.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    def _load(self) -> dict[str, str]:
+        try:
+            return read_json(self.path)
+        except (FileNotFoundError, json.JSONDecodeError):
+            return {}
+
+    def is_fresh(self, key: str, fp: str, outputs: Iterable[Path] = ()) -> bool:
+        return self._load().get(key) == fp and all(Path(o).exists() for o in outputs)
+
+    def store(self, key: str, fp: str) -> None:
+        data = self._load()
+        data[key] = fp
+        atomic_write_json(self.path, data)
+
+    def forget(self, key: str) -> None:
+        data = self._load()
+        if data.pop(key, None) is not None:
+            atomic_write_json(self.path, data)
+
+
+class Timer:
+    """Collects named wall-clock timings for a step report."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0

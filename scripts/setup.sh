@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# Creates .venv and installs Fortezza with everything it needs, on a fresh Debian
+# machine with Python >= 3.11. Safe to run again: it only does what is missing.
+#   scripts/setup.sh          runtime
+#   scripts/setup.sh --test   plus test tools, Chromium and PostgreSQL (where root)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WANT_TEST=0; [[ "${1:-}" == "--test" ]] && WANT_TEST=1
+VENV=.venv
+say() { printf '\033[1m[setup]\033[0m %s\n' "$*" >&2; }
+SUDO=""; if [[ $(id -u) -ne 0 ]] && command -v sudo >/dev/null && sudo -n true 2>/dev/null; then SUDO="sudo -n"; fi
+can_apt() { command -v apt-get >/dev/null && { [[ $(id -u) -eq 0 ]] || [[ -n "$SUDO" ]]; }; }
+APT_UPDATED=0
+apt_install() {
+  can_apt || return 1
+  if [[ $APT_UPDATED -eq 0 ]]; then $SUDO apt-get update -qq >/dev/null 2>&1 || true; APT_UPDATED=1; fi
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "$@" >/dev/null
+}
+
+# 1. Python >= 3.11
+PY=""
+for c in python3.11 python3.12 python3.13 python3; do
+  if command -v "$c" >/dev/null && "$c" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then PY=$c; break; fi
+done
+[[ -n "$PY" ]] || { say "Python >= 3.11 not found; install python3.11"; exit 1; }
+
+# 2. virtual environment (Debian splits venv/ensurepip into python3.X-venv)
+if [[ ! -x $VENV/bin/python ]]; then
+  if ! "$PY" -m venv "$VENV" 2>/dev/null; then
+    rm -rf "$VENV"
+    v=$("$PY" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')
+    say "python -m venv failed: installing python$v-venv"
+    apt_install "python$v-venv" || apt_install python3-venv || { say "install python$v-venv and retry"; exit 1; }
+    "$PY" -m venv "$VENV"
+  fi
+fi
+
+# 3. packages, pinned by constraints.txt (the lock file)
+EXTRAS=""; [[ $WANT_TEST -eq 1 ]] && EXTRAS="[test]"
+STAMP="$VENV/.installed$EXTRAS"
+if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || constraints.txt -nt "$STAMP" ]]; then
+  say "installing Python packages into $VENV (a few minutes the first time)"
+  $VENV/bin/python -m pip install -q --upgrade pip
+  $VENV/bin/python -m pip install -q -c constraints.txt -e ".$EXTRAS"
+  touch "$STAMP"
+fi
+
+# 4. open3d's wheel links libusb-1.0.so.0, which a fresh Debian may lack
+SITE_PKGS=$($VENV/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' && [[ ! -f "$SITE_PKGS/fortezza_libusb.pth" ]]; then
+  if apt_install libusb-1.0-0; then
+    say "installed the system package libusb-1.0-0 (needed by open3d)"
+  else
+    say "no root: fetching libusb-1.0-0 as a .deb and preloading it from $VENV/vendor (needed by open3d)"
+    mkdir -p "$VENV/vendor/deb" && (cd "$VENV/vendor/deb" && apt-get download libusb-1.0-0 >/dev/null 2>&1)
+    dpkg-deb -x "$VENV"/vendor/deb/libusb-1.0-0_*.deb "$VENV/vendor/root"
+    LIB=$(find "$PWD/$VENV/vendor/root" -name 'libusb-1.0.so.0' | head -1)
+    [[ -n "$LIB" ]] || { say "could not provide libusb-1.0.so.0; ask an administrator for libusb-1.0-0"; exit 1; }
+    echo "import ctypes; ctypes.CDLL('$LIB', mode=ctypes.RTLD_GLOBAL)" > "$SITE_PKGS/fortezza_libusb.pth"
+  fi
+fi
+$VENV/bin/python -c 'import open3d' 2>/dev/null || { say "open3d does not import: $($VENV/bin/python -c 'import open3d' 2>&1 | tail -1)"; exit 1; }
+
+if [[ $WANT_TEST -eq 1 ]]; then
+  # 5. a real browser (Debian's chromium) and a real PostgreSQL for the tests
+  if ! command -v chromium >/dev/null; then
+    if apt_install chromium; then say "installed Debian's chromium for the browser tests"
+    else say "chromium not installed and no root: browser tests will skip"; fi
+  fi
+  if ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1; then
+    if apt_install postgresql; then say "installed PostgreSQL for the store tests"
+    else say "PostgreSQL not installed and no root: PostgreSQL tests will skip"; fi
+  fi
+fi
+say "ready: $VENV"

@@ -1,0 +1,41 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fortezza.io import StepCache, atomic_path, atomic_write_json, fingerprint, read_json
+
+
+def test_atomic_write_json(tmp_path: Path) -> None:
+    atomic_write_json(tmp_path / "a" / "r.json", {"x": 1})
+    assert read_json(tmp_path / "a" / "r.json") == {"x": 1}
+    assert [p.name for p in (tmp_path / "a").iterdir()] == ["r.json"]
+
+
+def test_atomic_folder_keeps_old_on_failure(tmp_path: Path) -> None:
+    target = tmp_path / "model"
+    with atomic_path(target) as tmp:
+        tmp.mkdir()
+        (tmp / "mesh.ply").write_text("v1")
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.mkdir()
+        (tmp / "mesh.ply").write_text("half")
+        raise RuntimeError("interrupted")
+    assert (target / "mesh.ply").read_text() == "v1"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
+
+
+def test_step_cache(tmp_path: Path) -> None:
+    f = tmp_path / "in.txt"
+    f.write_text("a")
+    out = tmp_path / "out.txt"
+    cache = StepCache(tmp_path / "cache.json")
+    fp = fingerprint(files=[f], options={"k": 1})
+    assert not cache.is_fresh("s", fp, [out])
+    out.write_text("done")
+    cache.store("s", fp)
+    assert cache.is_fresh("s", fp, [out])
+    assert not cache.is_fresh("s", fingerprint(files=[f], options={"k": 2}), [out])
+    out.unlink()
+    assert not cache.is_fresh("s", fp, [out])
