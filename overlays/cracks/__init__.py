@@ -1,0 +1,1 @@
+"""Fine crack widths from close-ups beside a marker of known size."""

@@ -1,0 +1,1 @@
+"""Marker maps per epoch, registration, pair distances, crack opening and rotation."""

@@ -1,0 +1,1 @@
+"""Reinspection viewpoints over anomalous areas and flight plans (QGroundControl .plan)."""

@@ -1,0 +1,1 @@
+"""The monitoring store (SQLite by default, PostgreSQL), sensors, seasonal baselines, alerts."""
