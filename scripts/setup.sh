@@ -46,20 +46,26 @@ if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || constraints.txt -nt "$STAM
 fi
 
 # 4. open3d's wheel links libusb-1.0.so.0, which a fresh Debian may lack
-SITE_PKGS=$($VENV/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' && [[ ! -f "$SITE_PKGS/fortezza_libusb.pth" ]]; then
-  if apt_install libusb-1.0-0; then
-    say "installed the system package libusb-1.0-0 (needed by open3d)"
-  else
-    say "no root: fetching libusb-1.0-0 as a .deb and preloading it from $VENV/vendor (needed by open3d)"
-    mkdir -p "$VENV/vendor/deb" && (cd "$VENV/vendor/deb" && apt-get download libusb-1.0-0 >/dev/null 2>&1)
-    dpkg-deb -x "$VENV"/vendor/deb/libusb-1.0-0_*.deb "$VENV/vendor/root"
-    LIB=$(find "$PWD/$VENV/vendor/root" -name 'libusb-1.0.so.0' | head -1)
-    [[ -n "$LIB" ]] || { say "could not provide libusb-1.0.so.0; ask an administrator for libusb-1.0-0"; exit 1; }
-    echo "import ctypes; ctypes.CDLL('$LIB', mode=ctypes.RTLD_GLOBAL)" > "$SITE_PKGS/fortezza_libusb.pth"
+o3d_ok() { $VENV/bin/python -c 'import open3d' >/dev/null 2>&1; }
+if ! o3d_ok; then
+  if $VENV/bin/python -c 'import open3d' 2>&1 | grep -q 'libusb-1.0'; then
+    if apt_install libusb-1.0-0 && o3d_ok; then
+      say "installed the system package libusb-1.0-0 (needed by open3d)"
+    else
+      say "fetching libusb-1.0-0 as a .deb into $VENV/vendor and preloading it (needed by open3d; no root needed)"
+      rm -rf "$VENV/vendor" && mkdir -p "$VENV/vendor/deb"
+      (cd "$VENV/vendor/deb" && apt-get download libusb-1.0-0 >/dev/null 2>&1) \
+        || { say "could not fetch libusb-1.0-0; ask an administrator to install it"; exit 1; }
+      dpkg-deb -x "$VENV"/vendor/deb/libusb-1.0-0_*.deb "$VENV/vendor/root"
+      LIB=$(find "$PWD/$VENV/vendor/root" -name 'libusb-1.0.so.0*' -type f | head -1)
+      [[ -n "$LIB" ]] || { say "libusb-1.0.so.0 not found in the .deb"; exit 1; }
+      SITE_PKGS=$($VENV/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+      # a .pth line runs at interpreter start: the library is loaded before open3d asks for it
+      echo "import ctypes; ctypes.CDLL('$LIB', mode=ctypes.RTLD_GLOBAL)" > "$SITE_PKGS/fortezza_libusb.pth"
+    fi
   fi
+  o3d_ok || { say "open3d does not import: $($VENV/bin/python -c 'import open3d' 2>&1 | tail -1)"; exit 1; }
 fi
-$VENV/bin/python -c 'import open3d' 2>/dev/null || { say "open3d does not import: $($VENV/bin/python -c 'import open3d' 2>&1 | tail -1)"; exit 1; }
 
 if [[ $WANT_TEST -eq 1 ]]; then
   # 5. a real browser (Debian's chromium) and a real PostgreSQL for the tests
