@@ -1,0 +1,358 @@
+"""ArUco detection with bias-free sub-pixel corners (shared by scale and monitoring).
+
+OpenCV finds the markers and decodes their ids; its corner refinements are biased
+(SUBPIX / CONTOUR / none return the square 0.4–2.4 % too small, APRILTAG shifts
+every corner by +0.5 px). `refine="edges"` (the default) replaces them: each of the
+four sides is fitted, directly on the pixels of a band around it, with the model of
+a blurred straight step edge
+
+    I(p) = A + B · Φ((n·p − d) / σ)
+
+(Φ the normal CDF, n the outward unit normal, d the line offset, σ the blur), the
+corner neighbourhoods excluded, and the corners are the intersections of adjacent
+lines. A symmetric point-spread function (pixel area + lens blur) leaves the fitted
+line exactly on the edge, whatever the marker's size in pixels, so the size bias is
+gone. Intensities are linearised from sRGB first (`linearize=True`), because a tone
+curve applied after the blur makes the edge profile asymmetric.
+
+Pixel convention (hard, whole project): OpenCV's — the centre of the top-left pixel
+is (0, 0). Corners are in ArUco order TL, TR, BR, BL of the black square's outer
+boundary as seen facing the marker.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.special import ndtr
+
+from fortezza.errors import UserError
+
+logger = logging.getLogger(__name__)
+
+Refine = Literal["edges", "subpix", "none"]
+
+_SQRT2PI = np.sqrt(2.0 * np.pi)
+_PIXEL_VAR = 1.0 / 12.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class MarkerDetection:
+    """One detected square marker in one image."""
+
+    id: int
+    """Marker id in the dictionary."""
+    corners_px: np.ndarray
+    """(4, 2) float64, pixels, OpenCV convention (centre of top-left pixel = (0, 0)),
+    ArUco order TL, TR, BR, BL."""
+    corners_cov_px2: np.ndarray | None = None
+    """(4, 2, 2) covariance of each corner, px², from the edge-line fits (None when
+    the corners were not edge-refined)."""
+    refined: bool = False
+    """True when all four sides were edge-fitted; False means OpenCV's corners."""
+    blur_px: float | None = None
+    """Median fitted edge blur σ, pixels (large values flag a blurred photo)."""
+    edge_rms: float | None = None
+    """RMS residual of the edge fits relative to the edge contrast (0–1; a high
+    value flags occlusion or a damaged marker)."""
+    notes: tuple[str, ...] = field(default=())
+    """Why a side could not be refined, if any."""
+
+
+def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
+    """`cv2.aruco.Dictionary` from its predefined name, e.g. "DICT_4X4_50"."""
+    code = getattr(cv2.aruco, name, None)
+    if not name.startswith("DICT_") or not isinstance(code, int):
+        known = ", ".join(sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_")))
+        raise UserError(f"unknown ArUco dictionary {name!r}; use one of: {known}")
+    return cv2.aruco.getPredefinedDictionary(code)
+
+
+def _marker_bits(dictionary: cv2.aruco.Dictionary) -> int:
+    return int(dictionary.markerSize)
+
+
+def _to_gray(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3:
+        if image.shape[2] == 4:
+            return cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if image.ndim != 2:
+        raise ValueError(f"detect_markers: expected (H, W) or (H, W, 3), got {image.shape}")
+    return image
+
+
+_SRGB_LUT = None
+
+
+def _linear(gray: np.ndarray) -> np.ndarray:
+    """sRGB-encoded uint8 → linear light in [0, 1] (float32)."""
+    global _SRGB_LUT
+    if _SRGB_LUT is None:
+        c = np.arange(256, dtype=np.float64) / 255.0
+        _SRGB_LUT = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(
+            np.float32
+        )
+    if gray.dtype == np.uint8:
+        return _SRGB_LUT[gray]
+    return gray.astype(np.float32)
+
+
+def _detector(dictionary: cv2.aruco.Dictionary, refine: Refine) -> cv2.aruco.ArucoDetector:
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = (
+        cv2.aruco.CORNER_REFINE_SUBPIX if refine == "subpix" else cv2.aruco.CORNER_REFINE_NONE
+    )
+    return cv2.aruco.ArucoDetector(dictionary, params)
+
+
+def detect_markers(
+    image: np.ndarray,
+    dictionary: str,
+    *,
+    refine: Refine = "edges",
+    camera_matrix: np.ndarray | None = None,
+    dist_coeffs: np.ndarray | None = None,
+    linearize: bool = True,
+) -> list[MarkerDetection]:
+    """Detect ArUco markers; corners of the black square's outer boundary.
+
+    image: (H, W) uint8 grey or (H, W, 3) BGR. dictionary: OpenCV predefined name.
+    refine: "edges" (fitted edge lines, unbiased — default), "subpix" (OpenCV
+    CORNER_REFINE_SUBPIX, biased small, kept as the study baseline) or "none".
+    camera_matrix / dist_coeffs (OpenCV convention): when given, the edges are fitted
+    as straight lines in undistorted pixel coordinates, so lens distortion does not
+    bend them; the corners are returned in the original (distorted) image.
+    linearize: treat uint8 intensities as sRGB and fit in linear light.
+
+    Several detections may share an id (a duplicated marker); callers decide.
+    """
+    d = aruco_dictionary(dictionary)
+    gray = _to_gray(image)
+    if gray.dtype != np.uint8:
+        gray8 = cv2.normalize(gray, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    else:
+        gray8 = gray
+    corners, ids, _ = _detector(d, refine).detectMarkers(gray8)
+    if ids is None:
+        return []
+    out: list[MarkerDetection] = []
+    lin = _linear(gray) if (refine == "edges" and linearize) else None
+    if refine == "edges" and lin is None:
+        lin = gray.astype(np.float32) / (255.0 if gray.dtype == np.uint8 else 1.0)
+    bits = _marker_bits(d)
+    for c, i in zip(corners, ids.ravel(), strict=True):
+        c0 = np.asarray(c, dtype=np.float64).reshape(4, 2)
+        if refine != "edges":
+            out.append(MarkerDetection(id=int(i), corners_px=c0))
+            continue
+        out.append(_refine_edges(lin, int(i), c0, bits, camera_matrix, dist_coeffs))
+    return out
+
+
+# --- edge-line refinement ----------------------------------------------------------
+
+
+def _undistort(pts: np.ndarray, K: np.ndarray | None, dist: np.ndarray | None) -> np.ndarray:
+    if K is None or dist is None or not np.any(np.asarray(dist)):
+        return pts
+    u = cv2.undistortPoints(pts.reshape(-1, 1, 2).astype(np.float64), K, dist, P=K)
+    return u.reshape(-1, 2)
+
+
+def _distort(pts: np.ndarray, K: np.ndarray | None, dist: np.ndarray | None) -> np.ndarray:
+    if K is None or dist is None or not np.any(np.asarray(dist)):
+        return pts
+    Kinv = np.linalg.inv(K)
+    h = np.c_[pts, np.ones(len(pts))] @ Kinv.T
+    obj = np.c_[h[:, :2] / h[:, 2:], np.ones(len(pts))]
+    p, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), K, dist)
+    return p.reshape(-1, 2)
+
+
+def _fit_side(
+    img: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    inside: np.ndarray,
+    half_width_px: float,
+    K: np.ndarray | None,
+    dist: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, float, float] | str:
+    """Fit one side's edge line. a, b: side end points (undistorted px); inside: a
+    point inside the square. Returns (line [nx, ny, d], cov(θ, d) 2×2, σ, rel. rms)
+    with n·p = d in undistorted pixel coordinates, or a reason string on failure."""
+    h, w = img.shape
+    L = float(np.linalg.norm(b - a))
+    if L < 8:
+        return "side shorter than 8 px"
+    t = (b - a) / L
+    n = np.array([t[1], -t[0]])
+    if n @ (inside - a) > 0:
+        n = -n
+    margin = max(0.12 * L, half_width_px + 2.0)
+    theta = float(np.arctan2(n[1], n[0]))
+    dd = float(n @ a)
+    params = None
+    for it in range(2):
+        # pixels of the band |n·p - d| < hw, margin away from the corners (distorted
+        # image coordinates are sampled; their undistorted positions are fitted)
+        hw = half_width_px + (1.0 if it == 0 else 0.0)
+        nn = np.array([np.cos(theta), np.sin(theta)])
+        ends = np.array([a + t * margin, b - t * margin])
+        box_pts = np.r_[ends + nn * (hw + 1), ends - nn * (hw + 1)]
+        box_pts = _distort(box_pts, K, dist)
+        x0, y0 = np.floor(box_pts.min(0)).astype(int) - 1
+        x1, y1 = np.ceil(box_pts.max(0)).astype(int) + 1
+        if x0 < 0 or y0 < 0 or x1 >= w or y1 >= h:
+            return "side touches the image border"
+        ys, xs = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+        raw = np.c_[xs.ravel(), ys.ravel()].astype(np.float64)
+        und = _undistort(raw, K, dist)
+        s_along = (und - a) @ t
+        s_norm = und @ nn - dd
+        sel = (np.abs(s_norm) < hw) & (s_along > margin) & (s_along < L - margin)
+        if sel.sum() < 12:
+            return "too few edge pixels"
+        xy = und[sel]
+        val = img[ys.ravel()[sel], xs.ravel()[sel]].astype(np.float64)
+        if params is None:
+            lo, hi = np.percentile(val, 5), np.percentile(val, 95)
+            params = np.array([theta, dd, lo, hi - lo, 0.6])
+        else:
+            params[0], params[1] = theta, dd
+        p0 = xy.mean(0)  # centre the line offset for conditioning
+        x0_ = params.copy()
+        x0_[1] = params[1] - np.array([np.cos(theta), np.sin(theta)]) @ p0
+        xc = xy - p0
+
+        # q[4] is the lens blur; the pixel's own area adds 1/12 px² (box ⊗ Gaussian ≈
+        # Gaussian), which also keeps a perfectly sharp synthetic edge well-posed.
+        def resid(q, xc=xc, val=val):
+            nq = np.array([np.cos(q[0]), np.sin(q[0])])
+            sig = np.sqrt(q[4] ** 2 + _PIXEL_VAR)
+            return q[2] + q[3] * ndtr((xc @ nq - q[1]) / sig) - val
+
+        def jac(q, xc=xc):
+            c, s_ = np.cos(q[0]), np.sin(q[0])
+            sig = np.sqrt(q[4] ** 2 + _PIXEL_VAR)
+            z = (xc[:, 0] * c + xc[:, 1] * s_ - q[1]) / sig
+            g = q[3] * np.exp(-0.5 * z * z) / _SQRT2PI / sig
+            J = np.empty((len(xc), 5))
+            J[:, 0] = g * (-xc[:, 0] * s_ + xc[:, 1] * c)
+            J[:, 1] = -g
+            J[:, 2] = 1.0
+            J[:, 3] = ndtr(z)
+            J[:, 4] = -g * z * q[4] / sig
+            return J
+
+        try:
+            r = least_squares(
+                resid,
+                x0_,
+                jac=jac,
+                method="lm",
+                x_scale=np.array([1.0 / L, 1.0, 0.1, 0.1, 0.3]),
+            )
+        except (ValueError, np.linalg.LinAlgError) as e:
+            return f"edge fit failed ({e})"
+        q = r.x
+        q[4] = abs(q[4])
+        if not q[4] < 6.0 or q[3] <= 0:
+            return f"implausible edge (blur {q[4]:.2f} px, contrast {q[3]:.3f})"
+        theta = float(q[0])
+        nq = np.array([np.cos(theta), np.sin(theta)])
+        dd = float(q[1] + nq @ p0)
+        params = np.array([theta, dd, q[2], q[3], q[4]])
+    # covariance of (θ, d_centred), then of (θ, d) at p0
+    J = r.jac
+    dof = max(len(val) - 5, 1)
+    s2 = float(r.fun @ r.fun) / dof
+    try:
+        cov = np.linalg.inv(J.T @ J)[:2, :2] * s2
+    except np.linalg.LinAlgError:
+        return "singular edge fit"
+    # d = d_c + n(θ)·p0 → ∂d/∂θ = n'(θ)·p0
+    Jd = np.array([[1.0, 0.0], [np.array([-np.sin(theta), np.cos(theta)]) @ p0, 1.0]])
+    cov = Jd @ cov @ Jd.T
+    rel_rms = float(np.sqrt(s2) / max(q[3], 1e-9))
+    line = np.array([np.cos(theta), np.sin(theta), dd])
+    return line, cov, float(q[4]), rel_rms
+
+
+def _intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray:
+    A = np.array([l1[:2], l2[:2]])
+    return np.linalg.solve(A, np.array([l1[2], l2[2]]))
+
+
+def _corner_cov(lines, covs, i: int, j: int) -> np.ndarray:
+    """Covariance of the intersection of lines i and j (params θ, d each)."""
+
+    def f(th_i, d_i, th_j, d_j):
+        return _intersect(
+            np.array([np.cos(th_i), np.sin(th_i), d_i]), np.array([np.cos(th_j), np.sin(th_j), d_j])
+        )
+
+    th_i, th_j = np.arctan2(lines[i][1], lines[i][0]), np.arctan2(lines[j][1], lines[j][0])
+    x = np.array([th_i, lines[i][2], th_j, lines[j][2]])
+    base = f(*x)
+    J = np.empty((2, 4))
+    for k in range(4):
+        dx = np.zeros(4)
+        dx[k] = 1e-6 if k in (0, 2) else 1e-4
+        J[:, k] = (f(*(x + dx)) - base) / dx[k]
+    C = np.zeros((4, 4))
+    C[:2, :2] = covs[i]
+    C[2:, 2:] = covs[j]
+    return J @ C @ J.T
+
+
+def _refine_edges(
+    img: np.ndarray,
+    marker_id: int,
+    corners0: np.ndarray,
+    bits: int,
+    K: np.ndarray | None,
+    dist: np.ndarray | None,
+) -> MarkerDetection:
+    und0 = _undistort(corners0, K, dist)
+    centre = und0.mean(0)
+    side_px = float(np.mean(np.linalg.norm(und0 - np.roll(und0, -1, 0), axis=1)))
+    cell_px = side_px / (bits + 2)
+    # The band must stay clear of the next edge inside the marker (one cell in) and of
+    # whatever lies outside the white margin; 0.4 cell, at most 4 px.
+    hw = float(np.clip(0.4 * cell_px, 1.2, 4.0))
+    lines, covs, blurs, rmss, notes = [], [], [], [], []
+    for k in range(4):
+        res = _fit_side(img, und0[k], und0[(k + 1) % 4], centre, hw, K, dist)
+        if isinstance(res, str):
+            notes.append(f"side {k}: {res}")
+            continue
+        line, cov, blur, rms = res
+        lines.append(line)
+        covs.append(cov)
+        blurs.append(blur)
+        rmss.append(rms)
+    if len(lines) < 4:
+        logger.debug("marker %d: edge refinement skipped (%s)", marker_id, "; ".join(notes))
+        return MarkerDetection(id=marker_id, corners_px=corners0, refined=False, notes=tuple(notes))
+    # corner k is the intersection of side k-1 (from corner k-1 to k) and side k
+    und = np.array([_intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
+    if np.max(np.linalg.norm(und - und0, axis=1)) > max(3.0, 0.15 * side_px):
+        notes.append("fitted corners far from the detected ones")
+        return MarkerDetection(id=marker_id, corners_px=corners0, refined=False, notes=tuple(notes))
+    ccov = np.array([_corner_cov(lines, covs, (k - 1) % 4, k) for k in range(4)])
+    corners = _distort(und, K, dist)
+    return MarkerDetection(
+        id=marker_id,
+        corners_px=corners,
+        corners_cov_px2=ccov,
+        refined=True,
+        blur_px=float(np.median(blurs)),
+        edge_rms=float(max(rmss)),
+    )
