@@ -187,11 +187,18 @@ def test_nothing_to_detect() -> None:
 def test_real_photo_markers() -> None:
     from tests.conftest import shared_data
 
-    p = shared_data("aruco_tutorial", "tutorials", "aruco_board_detection", "images")
-    img = cv2.imread(str(p / "gboriginal.png"))
-    det = detect_markers(img, "DICT_6X6_250")
-    assert len(det) >= 20
-    assert sum(m.refined for m in det) >= 0.8 * len(det)
-    sub = {m.id: m.corners_px for m in detect_markers(img, "DICT_6X6_250", refine="subpix")}
-    diffs = [np.abs(m.corners_px - sub[m.id]).max() for m in det if m.id in sub]
+    root = shared_data("aruco_tutorial", "tutorials")
+    n, n_refined, diffs = 0, 0, []
+    for rel in (
+        "aruco_detection/images/singlemarkersoriginal.jpg",
+        "charuco_detection/images/choriginal.jpg",
+    ):
+        img = cv2.imread(str(root / rel))
+        det = detect_markers(img, "DICT_6X6_250")
+        sub = {m.id: m.corners_px for m in detect_markers(img, "DICT_6X6_250", refine="subpix")}
+        n += len(det)
+        n_refined += sum(m.refined for m in det)
+        diffs += [np.abs(m.corners_px - sub[m.id]).max() for m in det if m.id in sub]
+    assert n == 23 and n_refined == n
+    # real JPEGs of printed markers: the refined corners stay near OpenCV's
     assert np.median(diffs) < 1.0
