@@ -48,7 +48,8 @@ fi
 # 4. open3d's wheel links libusb-1.0.so.0, which a fresh Debian may lack
 o3d_ok() { $VENV/bin/python -c 'import open3d' >/dev/null 2>&1; }
 if ! o3d_ok; then
-  if $VENV/bin/python -c 'import open3d' 2>&1 | grep -q 'libusb-1.0'; then
+  O3D_ERR=$($VENV/bin/python -c 'import open3d' 2>&1 || true)
+  if [[ "$O3D_ERR" == *libusb-1.0* ]]; then
     if apt_install libusb-1.0-0 && o3d_ok; then
       say "installed the system package libusb-1.0-0 (needed by open3d)"
     else
