@@ -1,0 +1,1 @@
+"""Alembic migrations of the monitoring store, run by `store.open_store` on open."""

@@ -1,0 +1,656 @@
+"""The monitoring store: every measure of a site as time series, with their verdicts.
+
+```python
+from overlays.monitoring.store import open_store
+
+with open_store(site) as store:            # SiteFolder, site folder Path, or SQLAlchemy URL
+    store.series("pair", "27-20", "opening_mm")    # [(time, value, sigma), ...] oldest first
+    store.latest("crack", "C2", "max_width_mm")    # Point(time, value, sigma) or None
+    store.status("pair", "27-20")                  # "normal" | "watch" | "alert"
+    store.alerts()                                 # every alert, oldest first
+```
+
+Where the store lives: an explicit URL (``open_store("postgresql+psycopg://...")``),
+else the environment variable ``FORTEZZA_STORE_URL``, else ``SITE/monitoring.sqlite``.
+Any SQLAlchemy URL works; SQLite and PostgreSQL are tested. The schema is created or
+upgraded on open by the Alembic migrations shipped with the package.
+
+Subjects are addressed by ``(kind, id)`` — kind one of ``pair``, ``crack``, ``sensor``,
+``marker``; id as in site.toml — and quantities by name (``opening_mm``,
+``max_width_mm``, ``temperature``...; see docs/monitoring.md for the list). Times
+are timezone-aware UTC datetimes. Reads of an unknown subject or quantity return an
+empty series (and status "normal"), so a viewer can ask before anything is stored.
+
+Writes go through `Store.transaction()`: all of it lands, or nothing does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import json
+import logging
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
+
+from sqlalchemy import Connection, Engine, create_engine, delete, event, func, select
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
+
+from fortezza.errors import UserError
+from fortezza.site import SiteFolder
+from overlays.monitoring.alerts import STATUS_RANK, Alert, Status, worst
+from overlays.monitoring.models import (
+    SUBJECT_KINDS,
+    AssessmentRow,
+    EpochRow,
+    MeasurementRow,
+    SiteRow,
+    SubjectRow,
+)
+
+logger = logging.getLogger(__name__)
+
+SubjectKind = Literal["pair", "crack", "sensor", "marker"]
+STORE_URL_ENV = "FORTEZZA_STORE_URL"
+MIGRATIONS = Path(__file__).with_name("migrations")
+
+
+class Point(NamedTuple):
+    """One value of a series; unpacks as ``(time, value, sigma)``."""
+
+    time: dt.datetime
+    """UTC, timezone-aware."""
+    value: float
+    sigma: float | None
+    """Standard uncertainty (1 σ), same unit; None when unknown."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Subject:
+    """Something watched (a row of `subjects`)."""
+
+    kind: SubjectKind
+    id: str
+    name: str = ""
+    crack: str | None = None
+    """Crack it belongs to (pairs, crackmeters)."""
+    detail: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class NewMeasurement:
+    """A value to write with `Transaction.add_measurements`."""
+
+    time: dt.datetime
+    """Naive datetimes are taken as UTC."""
+    value: float
+    sigma: float | None = None
+    epoch: str | None = None
+    """ISO date of the acquisition epoch it belongs to (None for sensor streams)."""
+
+
+def _redact(url: str) -> str:
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except ArgumentError:
+        return url
+
+
+def _resolve_url(site_or_url: SiteFolder | Path | str) -> tuple[str, SiteFolder | None]:
+    if isinstance(site_or_url, SiteFolder):
+        site = site_or_url
+    elif isinstance(site_or_url, Path):
+        site = SiteFolder(site_or_url)
+    elif "://" in site_or_url:
+        return site_or_url, None
+    else:
+        site = SiteFolder(Path(site_or_url))
+    env = os.environ.get(STORE_URL_ENV)
+    if env:
+        return env, site
+    return f"sqlite:///{site.monitoring_db.resolve()}", site
+
+
+def _sqlite_pragmas(dbapi_conn, _record) -> None:
+    cur = dbapi_conn.cursor()
+    cur.execute("PRAGMA foreign_keys=ON")
+    cur.execute("PRAGMA busy_timeout=10000")
+    cur.close()
+
+
+def migrate(engine: Engine) -> str | None:
+    """Create or upgrade the schema to the newest migration; returns the revision.
+
+    A no-op (no Alembic import cost beyond the script scan) when already at head.
+    """
+    from alembic import command
+    from alembic.config import Config
+    from alembic.runtime.migration import MigrationContext
+    from alembic.script import ScriptDirectory
+
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS))
+    head = ScriptDirectory.from_config(cfg).get_current_head()
+    with engine.begin() as conn:
+        current = MigrationContext.configure(conn).get_current_revision()
+        if current == head:
+            return current
+        logger.info("monitoring store: upgrading schema %s → %s", current, head)
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "head")
+    return head
+
+
+def open_store(
+    site_or_url: SiteFolder | Path | str,
+    *,
+    site_key: str | None = None,
+    create: bool = True,
+) -> Store:
+    """Open (and create or upgrade) the monitoring store of a site.
+
+    Args:
+        site_or_url: a `SiteFolder` or site folder path (store: ``$FORTEZZA_STORE_URL``
+            if set, else ``SITE/monitoring.sqlite``), or any SQLAlchemy URL.
+        site_key: which site of a shared database; defaults to the site's name in
+            site.toml, or, for a bare URL, the only site the database holds.
+        create: when False, a missing SQLite file is an error instead of being created
+            (viewers use this to avoid leaving empty stores behind).
+
+    Raises:
+        UserError: the URL is malformed, the server unreachable, or (create=False)
+            there is no store yet.
+    """
+    url, site = _resolve_url(site_or_url)
+    try:
+        parsed = make_url(url)
+    except ArgumentError:
+        raise UserError(f"monitoring store: {url!r} is not a SQLAlchemy URL") from None
+    if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
+        db = Path(parsed.database)
+        if not db.exists() and not create:
+            raise UserError(f"{db}: no monitoring store yet (run `fortezza monitor SITE`)")
+        db.parent.mkdir(parents=True, exist_ok=True)
+    if site_key is None and site is not None:
+        try:
+            site_key = site.load_config().site.name
+        except UserError:
+            site_key = site.root.resolve().name
+    try:
+        engine = create_engine(url)
+    except (ArgumentError, ModuleNotFoundError, ImportError) as e:
+        raise UserError(f"monitoring store {_redact(url)}: cannot use this URL: {e}") from None
+    if engine.dialect.name == "sqlite":
+        event.listen(engine, "connect", _sqlite_pragmas)
+    try:
+        migrate(engine)
+    except OperationalError as e:
+        engine.dispose()
+        reason = str(e.orig).strip().splitlines()[0] if e.orig else str(e)
+        raise UserError(f"monitoring store {_redact(url)}: cannot open it: {reason}") from None
+    store = Store(engine, site_key=site_key)
+    if store.site_key is None:
+        with engine.connect() as conn:
+            keys = conn.execute(select(SiteRow.key)).scalars().all()
+        if len(keys) > 1:
+            engine.dispose()
+            raise UserError(
+                f"monitoring store {_redact(url)} holds several sites {sorted(keys)}: "
+                "say which with site_key"
+            )
+        store.site_key = keys[0] if keys else None
+    return store
+
+
+class Store:
+    """Read access to a site's monitoring store, and `transaction()` for writes.
+
+    Build it with `open_store`. Usable as a context manager (closes on exit).
+    """
+
+    def __init__(self, engine: Engine, *, site_key: str | None) -> None:
+        self.engine = engine
+        self.site_key = site_key
+        self.url = _redact(engine.url.render_as_string(hide_password=False))
+
+    # --- lifetime --------------------------------------------------------------------
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Store({self.url!r}, site_key={self.site_key!r})"
+
+    # --- reads -----------------------------------------------------------------------
+    def _site_id(self, conn: Connection) -> int | None:
+        if self.site_key is None:
+            return None
+        return conn.execute(select(SiteRow.id).where(SiteRow.key == self.site_key)).scalar()
+
+    def _subject_id(self, conn: Connection, kind: str, subject_id: str) -> int | None:
+        sid = self._site_id(conn)
+        if sid is None:
+            return None
+        return conn.execute(
+            select(SubjectRow.id).where(
+                SubjectRow.site_id == sid,
+                SubjectRow.kind == kind,
+                SubjectRow.key == str(subject_id),
+            )
+        ).scalar()
+
+    def subjects(self, kind: SubjectKind | None = None) -> list[Subject]:
+        """Every subject of the site (of one kind), sorted by kind then id."""
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return []
+            q = select(SubjectRow).where(SubjectRow.site_id == sid)
+            if kind is not None:
+                q = q.where(SubjectRow.kind == kind)
+            rows = conn.execute(q.order_by(SubjectRow.kind, SubjectRow.key)).all()
+        return [
+            Subject(
+                kind=r.kind,
+                id=r.key,
+                name=r.name,
+                crack=r.crack,
+                detail=json.loads(r.detail) if r.detail else {},
+            )
+            for r in rows
+        ]
+
+    def quantities(self, kind: SubjectKind, subject_id: str) -> dict[str, str]:
+        """{quantity: unit} measured for a subject."""
+        with self.engine.connect() as conn:
+            sub = self._subject_id(conn, kind, subject_id)
+            if sub is None:
+                return {}
+            rows = conn.execute(
+                select(MeasurementRow.quantity, func.max(MeasurementRow.unit))
+                .where(MeasurementRow.subject_id == sub)
+                .group_by(MeasurementRow.quantity)
+                .order_by(MeasurementRow.quantity)
+            ).all()
+        return {q: u for q, u in rows}
+
+    def epochs(self) -> list[str]:
+        """ISO dates of the epochs stored, oldest first."""
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return []
+            return list(
+                conn.execute(
+                    select(EpochRow.name).where(EpochRow.site_id == sid).order_by(EpochRow.name)
+                ).scalars()
+            )
+
+    def series(
+        self,
+        kind: SubjectKind,
+        subject_id: str,
+        quantity: str,
+        *,
+        source: str | None = None,
+        since: dt.datetime | None = None,
+        until: dt.datetime | None = None,
+    ) -> list[Point]:
+        """Values of one quantity of one subject, oldest first: ``[(time, value, sigma)]``.
+
+        Args:
+            source: only values from this source ("markers", "cracks", "sensor:...").
+            since, until: inclusive time bounds (naive = UTC).
+        """
+        with self.engine.connect() as conn:
+            sub = self._subject_id(conn, kind, subject_id)
+            if sub is None:
+                return []
+            q = select(MeasurementRow.time, MeasurementRow.value, MeasurementRow.sigma).where(
+                MeasurementRow.subject_id == sub, MeasurementRow.quantity == quantity
+            )
+            if source is not None:
+                q = q.where(MeasurementRow.source == source)
+            if since is not None:
+                q = q.where(MeasurementRow.time >= since)
+            if until is not None:
+                q = q.where(MeasurementRow.time <= until)
+            rows = conn.execute(q.order_by(MeasurementRow.time, MeasurementRow.source)).all()
+        return [Point(t, v, s) for t, v, s in rows]
+
+    def latest(self, kind: SubjectKind, subject_id: str, quantity: str) -> Point | None:
+        """The newest value of a quantity, or None when nothing is stored."""
+        with self.engine.connect() as conn:
+            sub = self._subject_id(conn, kind, subject_id)
+            if sub is None:
+                return None
+            row = conn.execute(
+                select(MeasurementRow.time, MeasurementRow.value, MeasurementRow.sigma)
+                .where(MeasurementRow.subject_id == sub, MeasurementRow.quantity == quantity)
+                .order_by(MeasurementRow.time.desc())
+                .limit(1)
+            ).first()
+        return Point(*row) if row else None
+
+    def assessments(
+        self,
+        kind: SubjectKind | None = None,
+        subject_id: str | None = None,
+        quantity: str | None = None,
+    ) -> list[Alert]:
+        """Every verdict of the baseline model (any status), oldest first."""
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return []
+            q = (
+                select(AssessmentRow, SubjectRow.kind, SubjectRow.key)
+                .join(SubjectRow, SubjectRow.id == AssessmentRow.subject_id)
+                .where(SubjectRow.site_id == sid)
+            )
+            if kind is not None:
+                q = q.where(SubjectRow.kind == kind)
+            if subject_id is not None:
+                q = q.where(SubjectRow.key == str(subject_id))
+            if quantity is not None:
+                q = q.where(AssessmentRow.quantity == quantity)
+            rows = conn.execute(
+                q.order_by(AssessmentRow.time, SubjectRow.kind, SubjectRow.key)
+            ).all()
+        return [
+            Alert(
+                kind=r.kind,
+                subject_id=r.key,
+                quantity=r.quantity,
+                time=r.time,
+                value=r.value,
+                expected=r.expected,
+                residual=r.residual,
+                sigma=r.sigma,
+                limit=r.limit,
+                status=r.status,
+                method=r.method,
+                message=r.message,
+            )
+            for r in rows
+        ]
+
+    def current(self, kind: SubjectKind | None = None) -> list[Alert]:
+        """The latest verdict of every (subject, quantity) assessed."""
+        last: dict[tuple[str, str, str], Alert] = {}
+        for a in self.assessments(kind):
+            last[(a.kind, a.subject_id, a.quantity)] = a
+        return sorted(last.values(), key=lambda a: (a.kind, a.subject_id, a.quantity))
+
+    def status(self, kind: SubjectKind, subject_id: str, quantity: str | None = None) -> Status:
+        """Current status: the worst latest verdict over the subject's quantities
+        (or of one quantity). "normal" when nothing is assessed yet."""
+        latest = [
+            a
+            for a in self.current(kind)
+            if a.subject_id == str(subject_id) and (quantity is None or a.quantity == quantity)
+        ]
+        return worst(a.status for a in latest)
+
+    def alerts(self, *, current_only: bool = False, include_watch: bool = False) -> list[Alert]:
+        """Alerts, oldest first.
+
+        Args:
+            current_only: only subjects whose *latest* verdict is an alert (what needs
+                action now); by default every alert in the history (e.g. an anomalous
+                epoch that has since returned to normal).
+            include_watch: include "watch" verdicts too.
+        """
+        floor = STATUS_RANK["watch" if include_watch else "alert"]
+        pool = self.current() if current_only else self.assessments()
+        return [a for a in pool if STATUS_RANK[a.status] >= floor]
+
+    def counts(self) -> dict[str, int]:
+        """Numbers of subjects, epochs, measurements and assessments of the site."""
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return {"subjects": 0, "epochs": 0, "measurements": 0, "assessments": 0}
+            subs = select(SubjectRow.id).where(SubjectRow.site_id == sid)
+            return {
+                "subjects": conn.execute(
+                    select(func.count()).select_from(SubjectRow).where(SubjectRow.site_id == sid)
+                ).scalar_one(),
+                "epochs": conn.execute(
+                    select(func.count()).select_from(EpochRow).where(EpochRow.site_id == sid)
+                ).scalar_one(),
+                "measurements": conn.execute(
+                    select(func.count())
+                    .select_from(MeasurementRow)
+                    .where(MeasurementRow.subject_id.in_(subs))
+                ).scalar_one(),
+                "assessments": conn.execute(
+                    select(func.count())
+                    .select_from(AssessmentRow)
+                    .where(AssessmentRow.subject_id.in_(subs))
+                ).scalar_one(),
+            }
+
+    # --- writes ----------------------------------------------------------------------
+    @contextlib.contextmanager
+    def transaction(self, *, site_name: str = "") -> Iterator[Transaction]:
+        """All writes inside land together on exit, or none on an exception."""
+        if self.site_key is None:
+            raise UserError("monitoring store: no site to write to (open it with site_key=...)")
+        try:
+            with self.engine.begin() as conn:
+                yield Transaction(conn, self.site_key, site_name=site_name)
+        except OperationalError as e:
+            reason = str(e.orig).strip().splitlines()[0] if e.orig else str(e)
+            raise UserError(
+                f"monitoring store {self.url}: write failed, nothing changed: {reason}"
+            ) from None
+
+
+def _insert_for(conn: Connection):
+    if conn.dialect.name == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert
+    elif conn.dialect.name == "sqlite":
+        from sqlalchemy.dialects.sqlite import insert
+    else:
+        return None
+    return insert
+
+
+class Transaction:
+    """Writes of one `Store.transaction()`; idempotent (re-writing a value updates it)."""
+
+    def __init__(self, conn: Connection, site_key: str, *, site_name: str = "") -> None:
+        self.conn = conn
+        self._insert = _insert_for(conn)
+        sid = conn.execute(select(SiteRow.id).where(SiteRow.key == site_key)).scalar()
+        if sid is None:
+            sid = conn.execute(
+                SiteRow.__table__.insert().values(
+                    key=site_key, name=site_name or site_key, created_at=dt.datetime.now(dt.UTC)
+                )
+            ).inserted_primary_key[0]
+        self.site_id: int = sid
+        self._subjects: dict[tuple[str, str], int] = {}
+        self._epochs: dict[str, int] = {}
+
+    def _upsert(
+        self, table, rows: Sequence[dict[str, Any]], keys: Sequence[str], update: Sequence[str]
+    ) -> None:
+        if not rows:
+            return
+        if self._insert is not None:
+            stmt = self._insert(table)
+            stmt = stmt.on_conflict_do_update(
+                index_elements=list(keys), set_={c: stmt.excluded[c] for c in update}
+            )
+            self.conn.execute(stmt, list(rows))
+            return
+        for row in rows:  # portable fallback for other databases
+            cond = [table.c[k] == row[k] for k in keys]
+            if self.conn.execute(select(table.c.id).where(*cond)).first():
+                self.conn.execute(table.update().where(*cond).values({c: row[c] for c in update}))
+            else:
+                self.conn.execute(table.insert().values(row))
+
+    def subject(
+        self,
+        kind: SubjectKind,
+        subject_id: str,
+        *,
+        name: str = "",
+        crack: str | None = None,
+        detail: dict[str, Any] | None = None,
+    ) -> int:
+        """Create or update a subject; returns its row id."""
+        if kind not in SUBJECT_KINDS:
+            raise ValueError(f"subject kind must be one of {SUBJECT_KINDS}, not {kind!r}")
+        table = SubjectRow.__table__
+        row = {
+            "site_id": self.site_id,
+            "kind": kind,
+            "key": str(subject_id),
+            "name": name,
+            "crack": crack,
+            "detail": json.dumps(detail, sort_keys=True) if detail else None,
+        }
+        self._upsert(table, [row], ("site_id", "kind", "key"), ("name", "crack", "detail"))
+        sub = self.conn.execute(
+            select(table.c.id).where(
+                table.c.site_id == self.site_id,
+                table.c.kind == kind,
+                table.c.key == str(subject_id),
+            )
+        ).scalar_one()
+        self._subjects[(kind, str(subject_id))] = sub
+        return sub
+
+    def _subject_row(self, kind: str, subject_id: str) -> int:
+        key = (kind, str(subject_id))
+        if key not in self._subjects:
+            table = SubjectRow.__table__
+            sub = self.conn.execute(
+                select(table.c.id).where(
+                    table.c.site_id == self.site_id, table.c.kind == kind, table.c.key == key[1]
+                )
+            ).scalar()
+            if sub is None:
+                sub = self.subject(kind, subject_id)  # type: ignore[arg-type]
+            self._subjects[key] = sub
+        return self._subjects[key]
+
+    def epoch(self, name: str, *, status: str = "ok") -> int:
+        """Create or update an epoch (ISO date); its time is noon UTC of that date."""
+        day = dt.date.fromisoformat(name)
+        row = {
+            "site_id": self.site_id,
+            "name": name,
+            "time": epoch_time(day),
+            "status": status,
+        }
+        table = EpochRow.__table__
+        self._upsert(table, [row], ("site_id", "name"), ("status",))
+        eid = self.conn.execute(
+            select(table.c.id).where(table.c.site_id == self.site_id, table.c.name == name)
+        ).scalar_one()
+        self._epochs[name] = eid
+        return eid
+
+    def add_measurements(
+        self,
+        kind: SubjectKind,
+        subject_id: str,
+        quantity: str,
+        values: Iterable[NewMeasurement],
+        *,
+        unit: str,
+        source: str,
+    ) -> int:
+        """Insert or update values of one series; returns how many were given.
+
+        Identity of a value: (subject, quantity, time, source) — writing it again
+        updates value and sigma, so re-running a step never duplicates.
+        """
+        sub = self._subject_row(kind, subject_id)
+        rows = []
+        for m in values:
+            if m.value is None or m.value != m.value:  # None or NaN: nothing measured
+                continue
+            eid = None
+            if m.epoch is not None:
+                eid = self._epochs.get(m.epoch) or self.epoch(m.epoch)
+            rows.append(
+                {
+                    "subject_id": sub,
+                    "epoch_id": eid,
+                    "time": m.time,
+                    "quantity": quantity,
+                    "value": float(m.value),
+                    "sigma": None if m.sigma is None else float(m.sigma),
+                    "unit": unit,
+                    "source": source,
+                }
+            )
+        self._upsert(
+            MeasurementRow.__table__,
+            rows,
+            ("subject_id", "quantity", "time", "source"),
+            ("value", "sigma", "unit", "epoch_id"),
+        )
+        return len(rows)
+
+    def replace_assessments(
+        self, kind: SubjectKind, subject_id: str, quantity: str, verdicts: Iterable[Alert]
+    ) -> None:
+        """Replace every verdict of one series by `verdicts`."""
+        sub = self._subject_row(kind, subject_id)
+        table = AssessmentRow.__table__
+        self.conn.execute(
+            delete(table).where(table.c.subject_id == sub, table.c.quantity == quantity)
+        )
+        rows = [
+            {
+                "subject_id": sub,
+                "quantity": quantity,
+                "time": a.time,
+                "value": a.value,
+                "expected": a.expected,
+                "residual": a.residual,
+                "sigma": a.sigma,
+                "limit": a.limit,
+                "status": a.status,
+                "method": a.method,
+                "message": a.message,
+            }
+            for a in verdicts
+        ]
+        if rows:
+            self.conn.execute(table.insert(), rows)
+
+
+def epoch_time(day: dt.date) -> dt.datetime:
+    """The time stamp given to an epoch's measures: noon UTC of its date."""
+    return dt.datetime(day.year, day.month, day.day, 12, tzinfo=dt.UTC)
+
+
+__all__ = [
+    "STORE_URL_ENV",
+    "NewMeasurement",
+    "Point",
+    "SQLAlchemyError",
+    "Store",
+    "Subject",
+    "Transaction",
+    "epoch_time",
+    "migrate",
+    "open_store",
+]
