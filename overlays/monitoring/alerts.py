@@ -54,6 +54,9 @@ class Alert:
     status: Status = "normal"
     method: Method = "limits"
     message: str = ""
+    onset: bool = False
+    """True when this value starts an episode (status worse than the previous value's,
+    a level change, an outlier); what `Store.alerts()` lists."""
 
     @property
     def z(self) -> float | None:
@@ -76,6 +79,7 @@ class Alert:
             "status": self.status,
             "method": self.method,
             "message": self.message,
+            "onset": self.onset,
         }
 
 

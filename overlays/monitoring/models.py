@@ -17,6 +17,7 @@ from __future__ import annotations
 import datetime as dt
 
 from sqlalchemy import (
+    Boolean,
     DateTime,
     Float,
     ForeignKey,
@@ -164,3 +165,6 @@ class AssessmentRow(Base):
     method: Mapped[str] = mapped_column(String(20))
     """"seasonal" (residual of the seasonal model) or "limits" (site.toml thresholds)."""
     message: Mapped[str] = mapped_column(Text, default="")
+    onset: Mapped[bool] = mapped_column(Boolean, default=False)
+    """True when this value starts an episode (a status worse than the previous
+    value's, a level change, an outlier); False while a status merely persists."""

@@ -380,6 +380,7 @@ class Store:
                 status=r.status,
                 method=r.method,
                 message=r.message,
+                onset=bool(r.onset),
             )
             for r in rows
         ]
@@ -404,15 +405,19 @@ class Store:
     def alerts(self, *, current_only: bool = False, include_watch: bool = False) -> list[Alert]:
         """Alerts, oldest first.
 
+        By default the alert *events* of the whole history: each value that starts an
+        episode (a level change, an outlier, a first crossing of a limit) — an
+        anomalous epoch is listed once, even when later values stay above a limit.
+
         Args:
-            current_only: only subjects whose *latest* verdict is an alert (what needs
-                action now); by default every alert in the history (e.g. an anomalous
-                epoch that has since returned to normal).
+            current_only: instead, the latest verdict of every series that is in
+                alert now (what needs action today), onset or not.
             include_watch: include "watch" verdicts too.
         """
         floor = STATUS_RANK["watch" if include_watch else "alert"]
-        pool = self.current() if current_only else self.assessments()
-        return [a for a in pool if STATUS_RANK[a.status] >= floor]
+        if current_only:
+            return [a for a in self.current() if STATUS_RANK[a.status] >= floor]
+        return [a for a in self.assessments() if a.onset and STATUS_RANK[a.status] >= floor]
 
     def counts(self) -> dict[str, int]:
         """Numbers of subjects, epochs, measurements and assessments of the site."""
@@ -630,6 +635,7 @@ class Transaction:
                 "status": a.status,
                 "method": a.method,
                 "message": a.message,
+                "onset": bool(a.onset),
             }
             for a in verdicts
         ]

@@ -92,7 +92,15 @@ def test_status_and_alerts_follow_latest_verdicts(store_url):
     with open_store(store_url, site_key="S") as store:
         times = [dt.datetime(2026, m, 1, 12, tzinfo=UTC) for m in (1, 2, 3)]
         verdicts = [
-            Alert(kind="pair", subject_id="P", quantity="opening_mm", time=t, value=v, status=s)
+            Alert(
+                kind="pair",
+                subject_id="P",
+                quantity="opening_mm",
+                time=t,
+                value=v,
+                status=s,
+                onset=s != "normal",
+            )
             for t, v, s in zip(times, (0.1, 2.0, 0.2), ("normal", "alert", "normal"), strict=True)
         ]
         rot = [
@@ -128,7 +136,7 @@ def test_schema_is_made_by_alembic_migrations(store_url):
         rev = conn.execute(sa.text("SELECT version_num FROM alembic_version")).scalar()
         tables = set(sa.inspect(conn).get_table_names())
     engine.dispose()
-    assert rev == "0001"
+    assert rev == "0002"
     assert {"sites", "epochs", "subjects", "measurements", "assessments"} <= tables
 
 
@@ -139,3 +147,44 @@ def test_bad_urls_are_one_line_user_errors(tmp_path):
         open_store(f"sqlite:///{tmp_path / 'absent.sqlite'}", create=False)
     with pytest.raises(UserError, match="cannot open it"):
         open_store("postgresql+psycopg://nobody@/x?host=/nonexistent-socket-dir")
+
+
+def test_upgrade_from_first_schema_keeps_data(tmp_path):
+    """A store made by revision 0001 is upgraded on open, its measurements kept."""
+    from alembic import command
+    from alembic.config import Config
+
+    from overlays.monitoring.store import MIGRATIONS
+
+    url = f"sqlite:///{tmp_path / 'old.sqlite'}"
+    engine = sa.create_engine(url)
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS))
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "0001")
+        conn.execute(
+            sa.text(
+                "INSERT INTO sites (id, key, name, created_at) VALUES (1, 'S', 'S', '2026-01-01')"
+            )
+        )
+        conn.execute(
+            sa.text(
+                "INSERT INTO subjects (id, site_id, kind, key, name) VALUES (1, 1, 'pair', 'P', '')"
+            )
+        )
+        conn.execute(
+            sa.text(
+                "INSERT INTO measurements (subject_id, time, quantity, value, sigma, unit, source) "
+                "VALUES (1, '2026-01-01 12:00:00', 'opening_mm', 0.25, 0.05, 'mm', 'markers')"
+            )
+        )
+    engine.dispose()
+    with open_store(url) as store:
+        assert [p.value for p in store.series("pair", "P", "opening_mm")] == [0.25]
+        with store.transaction() as tx:
+            tx.replace_assessments(
+                "pair", "P", "opening_mm",
+                [Alert(kind="pair", subject_id="P", quantity="opening_mm", time=dt.datetime(2026, 1, 1, 12, tzinfo=UTC), value=0.25, status="alert", onset=True)],
+            )  # fmt: skip
+        assert len(store.alerts()) == 1

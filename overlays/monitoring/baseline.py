@@ -1,0 +1,533 @@
+"""Seasonal baselines: what a measure should be now, given the weather and its history.
+
+A masonry crack breathes with the seasons (cold contracts the blocks and opens it),
+creeps slowly, and sometimes jumps. The model of one series y(t) (a pair's opening,
+a crackmeter's daily mean, a fine crack's width) is
+
+    y(t) = a + b·(t - t0) + c·T_eff(t) [+ d·sin 2πt/yr + e·cos 2πt/yr] + Σ δ_k·H(t - τ_k) + ε
+
+* ``T_eff`` is the air temperature of the site's temperature sensors seen through the
+  wall's thermal inertia: an exponential filter with time constant ``thermal_lag_days``
+  (fitted on dense sensor series by a grid search, else the configured default);
+* the annual harmonic replaces the temperature term when there is no temperature
+  sensor, and joins it once 1.5 years of data separate the two;
+* level changes ``δ_k`` at unknown times ``τ_k`` (a block that slipped) are found by a
+  likelihood-ratio search over every split of the series, accepted when the step is
+  significant (t > ``step_t_min``) and larger than ``alert_sigma`` × the scatter;
+* the fit is a robust (Tukey biweight) weighted least squares with weights
+  1/(σ_i² + s²), where σ_i is each value's own uncertainty and s the model scatter
+  solved from the residuals' MAD, so one anomaly does not drag the baseline.
+
+Each value is judged by its studentised residual z = r / sqrt((σ_i² + s²)(1 - h_ii)):
+``|z| > alert_sigma`` (site.toml's ``thresholds.seasonal_sigma``) is an alert, above
+``alert_sigma - 1`` a watch; the first value after a level change is an alert, later
+ones stay on watch. A series too short for this (fewer than ``min_points`` values, or
+spanning less than ``min_span_days``) is judged by the fixed limits of site.toml
+(`alerts.classify_limits`).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fortezza.config import Thresholds
+from overlays.monitoring.alerts import (
+    ROTATION_WATCH_FRACTION,
+    STATUS_RANK,
+    WIDTH_WATCH_FRACTION,
+    Alert,
+    Status,
+    classify_limits,
+    classify_residual,
+    worst,
+)
+
+logger = logging.getLogger(__name__)
+
+YEAR_DAYS = 365.25
+_EPOCH0 = dt.datetime(2000, 1, 1, tzinfo=dt.UTC)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BaselineConfig:
+    """When and how the seasonal model is fitted."""
+
+    min_points: int = 8
+    """Fewest values for a seasonal model; fewer → fixed limits."""
+    min_span_days: float = 300.0
+    """Shortest time span for a seasonal model ("a year of data")."""
+    harmonic_with_temperature_days: float = 540.0
+    """Span from which the annual harmonic joins the temperature term."""
+    max_steps: int = 2
+    """Most level changes searched for in one series."""
+    step_t_min: float = 5.0
+    """Significance (t statistic) a level change needs."""
+    robust_c: float = 4.685
+    """Tukey biweight constant, in standard deviations."""
+    thermal_lag_days: float = 1.0
+    """Default time constant of the wall's thermal inertia, days."""
+    lag_grid_days: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0)
+    """Time constants tried on dense sensor series."""
+    resolution_by_unit: tuple[tuple[str, float], ...] = (("mm", 0.01), ("deg", 0.001))
+    """Smallest standard uncertainty credited to a value, per unit: a crackmeter's
+    0.01 mm, a tiltmeter's 0.001°. Keeps a near-perfect fit from alerting on
+    micrometres; values with a larger own σ are unaffected."""
+
+    def resolution(self, unit: str) -> float:
+        return dict(self.resolution_by_unit).get(unit, 0.0)
+
+
+def years_since(times: Sequence[dt.datetime]) -> np.ndarray:
+    """Times as decimal years since 2000-01-01 UTC (the model's time axis)."""
+    return np.array([(t - _EPOCH0).total_seconds() / 86400.0 / YEAR_DAYS for t in times])
+
+
+class Temperature:
+    """The site's air temperature, from every temperature sensor, filtered by inertia.
+
+    `times` (UTC) and `values` (°C) of each sensor; queries outside a sensor's
+    coverage (± 1 day) are NaN for that sensor; sensors are averaged.
+    """
+
+    def __init__(self, records: Sequence[tuple[Sequence[dt.datetime], np.ndarray]]) -> None:
+        self._series = []
+        for times, values in records:
+            if len(times) < 2:
+                continue
+            t = years_since(times) * YEAR_DAYS  # days
+            v = np.asarray(values, dtype=float)
+            ok = ~np.isnan(v)
+            if ok.sum() >= 2:
+                self._series.append((t[ok], v[ok]))
+        self._cache: dict[float, list[np.ndarray]] = {}
+
+    def __bool__(self) -> bool:
+        return bool(self._series)
+
+    def _filtered(self, tau_days: float) -> list[np.ndarray]:
+        if tau_days not in self._cache:
+            out = []
+            for t, v in self._series:
+                if tau_days <= 0:
+                    out.append(v)
+                    continue
+                f = np.empty_like(v)
+                f[0] = v[: max(1, int(np.searchsorted(t, t[0] + tau_days)))].mean()
+                a = 1.0 - np.exp(-np.diff(t) / tau_days)
+                for i in range(1, len(v)):  # exponential smoothing, irregular steps
+                    f[i] = f[i - 1] + a[i - 1] * (v[i] - f[i - 1])
+                out.append(f)
+            self._cache[tau_days] = out
+        return self._cache[tau_days]
+
+    def effective(self, times: Sequence[dt.datetime], tau_days: float) -> np.ndarray:
+        """T_eff at `times`, °C (NaN where no sensor covers the time)."""
+        q = years_since(times) * YEAR_DAYS
+        cols = []
+        for (t, _), f in zip(self._series, self._filtered(tau_days), strict=True):
+            x = np.interp(q, t, f)
+            x[(q < t[0] - 1.0) | (q > t[-1] + 1.0)] = np.nan
+            cols.append(x)
+        if not cols:
+            return np.full(len(q), np.nan)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: NaN is right
+            return np.nanmean(np.vstack(cols), axis=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Step:
+    """A level change found in a series."""
+
+    index: int
+    """First value after the change."""
+    after: dt.datetime
+    """Time of the last value before it."""
+    before: dt.datetime
+    """Time of the first value after it (the change happened in between)."""
+    size: float
+    sigma: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class SeasonalFit:
+    """A fitted seasonal model of one series."""
+
+    terms: tuple[str, ...]
+    """Columns of the design: const, trend_per_year, per_degc, sin, cos, step_k."""
+    coef: dict[str, float]
+    coef_sigma: dict[str, float]
+    scatter: float
+    """Model scatter s (beyond each value's own σ), unit of the series."""
+    thermal_lag_days: float | None
+    steps: tuple[Step, ...] = ()
+    z: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    """Studentised residual of every value."""
+    expected: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    residual_sigma: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+
+    def summary(self) -> dict:
+        return {
+            "terms": list(self.terms),
+            "coef": self.coef,
+            "coef_sigma": self.coef_sigma,
+            "scatter": self.scatter,
+            "thermal_lag_days": self.thermal_lag_days,
+            "steps": [
+                {
+                    "between": [s.after.isoformat(), s.before.isoformat()],
+                    "size": s.size,
+                    "sigma": s.sigma,
+                }
+                for s in self.steps
+            ],
+        }
+
+
+# --- robust weighted least squares ----------------------------------------------------------
+
+
+def _scatter(r: np.ndarray, s_meas: np.ndarray, w_ok: np.ndarray, dof_factor: float) -> float:
+    """s such that the MAD of r / sqrt(σ² + s²) is that of a unit normal."""
+    rr, ss = np.abs(r[w_ok]), s_meas[w_ok]
+    if len(rr) == 0:
+        return 0.0
+
+    def f(s: float) -> float:
+        return float(np.median(rr / np.sqrt(ss**2 + s**2 + 1e-300))) / 0.6745 * dof_factor
+
+    if f(0.0) <= 1.0 and np.all(ss > 0):
+        return 0.0
+    lo, hi = 0.0, float(rr.max() * 10 + 1e-12)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) > 1.0 else (lo, mid)
+    return hi
+
+
+def _wls(X: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    sw = np.sqrt(w)
+    A = X * sw[:, None]
+    beta, *_ = np.linalg.lstsq(A, y * sw, rcond=None)
+    cov = np.linalg.pinv(A.T @ A)
+    return beta, cov
+
+
+def robust_fit(
+    X: np.ndarray, y: np.ndarray, s_meas: np.ndarray, *, c: float = 4.685, iters: int = 50
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """Tukey-biweight IRLS; returns (beta, cov of beta, scatter s, robust weights)."""
+    n, p = X.shape
+    dof = math.sqrt(n / max(n - p, 1))
+    rw = np.ones(n)
+    s = 0.0
+    beta = np.zeros(p)
+    for _ in range(iters):
+        var = s_meas**2 + s**2
+        var = np.where(var > 0, var, 1e-12)
+        beta_new, _ = _wls(X, y, rw / var)
+        r = y - X @ beta_new
+        s = _scatter(r, s_meas, rw > 0, dof)
+        u = r / np.sqrt(np.where(s_meas**2 + s**2 > 0, s_meas**2 + s**2, 1e-12)) / c
+        rw_new = np.where(np.abs(u) < 1, (1 - u**2) ** 2, 0.0)
+        done = np.allclose(beta_new, beta, rtol=1e-9, atol=1e-12) and np.allclose(rw_new, rw)
+        beta, rw = beta_new, rw_new
+        if done:
+            break
+    var = s_meas**2 + s**2
+    var = np.where(var > 0, var, 1e-12)
+    _, cov = _wls(X, y, np.maximum(rw, 1e-6) / var)
+    return beta, cov, s, rw
+
+
+def _design(
+    t_years: np.ndarray, temp: np.ndarray | None, harmonic: bool
+) -> tuple[np.ndarray, list[str]]:
+    cols = [np.ones_like(t_years), t_years - t_years.mean()]
+    names = ["const", "trend_per_year"]
+    if temp is not None:
+        cols.append(temp - temp.mean())
+        names.append("per_degc")
+    if harmonic:
+        cols += [np.sin(2 * np.pi * t_years), np.cos(2 * np.pi * t_years)]
+        names += ["sin", "cos"]
+    return np.column_stack(cols), names
+
+
+def _find_step(
+    X: np.ndarray, y: np.ndarray, w: np.ndarray, taken: set[int]
+) -> tuple[int, float, float, float] | None:
+    """Best single level change: (index, size, sigma, t statistic)."""
+    n, p = X.shape
+    if n - p - 1 < 2:
+        return None
+    beta0, _ = _wls(X, y, w)
+    rss0 = float(np.sum(w * (y - X @ beta0) ** 2))
+    best = None
+    for k in range(2, n - 1):
+        if k in taken:
+            continue
+        H = (np.arange(n) >= k).astype(float)
+        Xk = np.column_stack([X, H])
+        beta, cov = _wls(Xk, y, w)
+        rss = float(np.sum(w * (y - Xk @ beta) ** 2))
+        scale2 = rss / (n - p - 1)
+        if rss0 <= rss:
+            continue
+        t = math.sqrt((rss0 - rss) / max(scale2, 1e-300))
+        if best is None or t > best[3]:
+            best = (k, float(beta[-1]), float(math.sqrt(max(cov[-1, -1] * scale2, 0.0))), t)
+    return best
+
+
+def fit_seasonal(
+    times: Sequence[dt.datetime],
+    y: np.ndarray,
+    sigma: np.ndarray,
+    *,
+    temperature: np.ndarray | None,
+    thermal_lag_days: float | None,
+    alert_sigma: float,
+    config: BaselineConfig = BaselineConfig(),
+) -> SeasonalFit:
+    """Fit the seasonal model (with level changes) to one series.
+
+    `y` and `sigma` (n,) in the series' unit (sigma 0 = unknown); `temperature` (n,)
+    T_eff in °C at each time, or None.
+    """
+    t = years_since(times)
+    span_days = (t.max() - t.min()) * YEAR_DAYS
+    harmonic = temperature is None or span_days >= config.harmonic_with_temperature_days
+    X0, names = _design(t, temperature, harmonic)
+    steps: list[int] = []
+    X = X0
+    for _ in range(config.max_steps):
+        beta, _, s, rw = robust_fit(X, y, sigma, c=config.robust_c)
+        w = 1.0 / np.maximum(sigma**2 + s**2, 1e-12)
+        found = _find_step(X, y, w, set(steps))
+        if found is None:
+            break
+        k, size, size_sigma, tstat = found
+        trial = np.column_stack([X, (np.arange(len(y)) >= k).astype(float)])
+        _, _, s_after, _ = robust_fit(trial, y, sigma, c=config.robust_c)
+        typical = float(np.median(np.sqrt(sigma**2 + s_after**2)))
+        if tstat < config.step_t_min or abs(size) <= alert_sigma * typical:
+            break
+        steps.append(k)
+        X = trial
+    beta, cov, s, rw = robust_fit(X, y, sigma, c=config.robust_c)
+    var = sigma**2 + s**2
+    var = np.where(var > 0, var, 1e-12)
+    W = np.maximum(rw, 1e-6) / var
+    A = X * np.sqrt(W)[:, None]
+    h = np.einsum("ij,jk,ik->i", A, np.linalg.pinv(A.T @ A), A)
+    r = y - X @ beta
+    rs = np.sqrt(var * np.clip(1.0 - np.where(rw > 1e-6, h, 0.0), 0.05, 1.0))
+    all_names = names + [f"step_{i}" for i in range(len(steps))]
+    csig = np.sqrt(np.clip(np.diag(cov), 0, None))
+    step_objs = tuple(
+        Step(
+            index=k,
+            after=times[k - 1],
+            before=times[k],
+            size=float(beta[len(names) + i]),
+            sigma=float(csig[len(names) + i]),
+        )
+        for i, k in enumerate(steps)
+    )
+    return SeasonalFit(
+        terms=tuple(all_names),
+        coef={n: float(b) for n, b in zip(all_names, beta, strict=True)},
+        coef_sigma={n: float(b) for n, b in zip(all_names, csig, strict=True)},
+        scatter=float(s),
+        thermal_lag_days=thermal_lag_days if temperature is not None else None,
+        steps=tuple(sorted(step_objs, key=lambda st: st.index)),
+        z=r / rs,
+        expected=X @ beta,
+        residual_sigma=rs,
+    )
+
+
+def best_thermal_lag(
+    times: Sequence[dt.datetime],
+    y: np.ndarray,
+    sigma: np.ndarray,
+    temperature: Temperature,
+    *,
+    alert_sigma: float,
+    config: BaselineConfig = BaselineConfig(),
+) -> float:
+    """The time constant in `config.lag_grid_days` giving the smallest model scatter."""
+    best, best_s = config.thermal_lag_days, math.inf
+    for tau in config.lag_grid_days:
+        temp = temperature.effective(times, tau)
+        if np.isnan(temp).any():
+            continue
+        fit = fit_seasonal(
+            times, y, sigma, temperature=temp, thermal_lag_days=tau,
+            alert_sigma=alert_sigma, config=config,
+        )  # fmt: skip
+        if fit.scatter < best_s:
+            best, best_s = tau, fit.scatter
+    return best
+
+
+# --- verdicts ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class Limits:
+    """Fixed limits for one quantity (magnitudes, same unit as the series)."""
+
+    watch: float | None
+    alert: float | None
+    relative: bool
+    """Judge the change since the first value (crackmeters) rather than the value."""
+    always: bool = False
+    """Apply even when a seasonal model exists (design limits: crack widths)."""
+
+
+def limits_for(
+    kind: str, quantity: str, th: Thresholds, *, width_limit_mm: float | None = None
+) -> Limits | None:
+    """The site.toml limits that apply to a quantity, or None (not judged by limits)."""
+    if quantity in ("opening_mm", "delta_distance_mm") and kind == "pair":
+        return Limits(watch=th.opening_watch_mm, alert=th.opening_alert_mm, relative=False)
+    if quantity == "opening" and kind == "sensor":
+        return Limits(watch=th.opening_watch_mm, alert=th.opening_alert_mm, relative=True)
+    if quantity == "rotation_deg" and kind == "pair":
+        a = th.rotation_alert_deg
+        return Limits(watch=ROTATION_WATCH_FRACTION * a, alert=a, relative=False)
+    if quantity in ("tilt_x", "tilt_y") and kind == "sensor":
+        a = th.rotation_alert_deg
+        return Limits(watch=ROTATION_WATCH_FRACTION * a, alert=a, relative=True)
+    if quantity == "max_width_mm" and kind == "crack":
+        a = width_limit_mm or th.width_alert_mm
+        return Limits(watch=WIDTH_WATCH_FRACTION * a, alert=a, relative=False, always=True)
+    return None
+
+
+def _fmt(v: float) -> str:
+    return f"{v:+.3g}"
+
+
+def assess(
+    kind: str,
+    subject_id: str,
+    quantity: str,
+    times: Sequence[dt.datetime],
+    values: np.ndarray,
+    sigmas: np.ndarray,
+    *,
+    unit: str,
+    thresholds: Thresholds,
+    limits: Limits | None,
+    temperature: np.ndarray | None,
+    thermal_lag_days: float | None,
+    config: BaselineConfig = BaselineConfig(),
+) -> tuple[list[Alert], SeasonalFit | None]:
+    """Verdicts on every value of one series (oldest first), and the model used.
+
+    `values`, `sigmas` (n,) in `unit`; sigma NaN/0 = unknown. `temperature` (n,)
+    T_eff, °C (or None). Seasonal model when the series is long enough, otherwise
+    `limits`; design limits (``limits.always``) apply in both cases.
+    """
+    n = len(values)
+    y = np.asarray(values, dtype=float)
+    s = np.maximum(np.nan_to_num(np.asarray(sigmas, dtype=float), nan=0.0), config.resolution(unit))
+    alert_sigma = thresholds.seasonal_sigma
+    span = (times[-1] - times[0]).total_seconds() / 86400.0 if n else 0.0
+    seasonal = n >= config.min_points and span >= config.min_span_days
+    if seasonal and temperature is not None and np.isnan(temperature).any():
+        temperature = None
+    fit = None
+    statuses: list[Status] = ["normal"] * n
+    messages = [""] * n
+    expected: list[float | None] = [None] * n
+    resid: list[float | None] = [None] * n
+    rsig: list[float | None] = [None] * n
+    lim_val: list[float | None] = [None] * n
+    forced_onset = [False] * n
+    method = "seasonal" if seasonal else "limits"
+    if seasonal:
+        fit = fit_seasonal(
+            times, y, s, temperature=temperature, thermal_lag_days=thermal_lag_days,
+            alert_sigma=alert_sigma, config=config,
+        )  # fmt: skip
+        step_at = {st.index: st for st in fit.steps}
+        since: Step | None = None
+        for i in range(n):
+            z = float(fit.z[i])
+            st: Status = classify_residual(z, alert_sigma=alert_sigma)
+            msg = f"{_fmt(y[i] - fit.expected[i])} {unit} from the seasonal baseline ({z:+.1f} σ)"
+            expected[i], resid[i], rsig[i] = (
+                float(fit.expected[i]),
+                float(y[i] - fit.expected[i]),
+                float(fit.residual_sigma[i]),
+            )
+            lim_val[i] = alert_sigma
+            if i in step_at:
+                since = step_at[i]
+                st = "alert"
+                forced_onset[i] = True
+                expected[i] = float(fit.expected[i] - since.size)
+                resid[i] = float(y[i] - expected[i])
+                rsig[i] = since.sigma
+                msg = (
+                    f"level change of {_fmt(since.size)} ± {since.sigma:.2g} {unit} between "
+                    f"{since.after.date()} and {since.before.date()}"
+                )
+            elif since is not None and STATUS_RANK[st] < STATUS_RANK["watch"]:
+                st = "watch"
+                msg = (
+                    f"after the level change of {_fmt(since.size)} {unit} on {since.before.date()}; "
+                    + msg
+                )
+            statuses[i], messages[i] = st, msg
+    if limits is not None and (not seasonal or limits.always):
+        ref = y[0] if limits.relative and n else 0.0
+        for i in range(n):
+            mag = abs(y[i] - ref)
+            st, lim = classify_limits(mag, watch=limits.watch, alert=limits.alert)
+            what = "change" if limits.relative else quantity
+            lmsg = f"{what} {y[i] - ref:+.3g} {unit}" + (
+                f" beyond the {st} limit {lim:g} {unit}"
+                if st != "normal"
+                else f" within limits (alert at {lim:g})"
+            )
+            if not seasonal or STATUS_RANK[st] > STATUS_RANK[statuses[i]]:
+                if not seasonal:
+                    lim_val[i] = lim
+                    method = "limits"
+                statuses[i] = worst([statuses[i], st])
+                messages[i] = lmsg if not seasonal or st != "normal" else messages[i]
+    out = []
+    prev: Status = "normal"
+    for i in range(n):
+        onset = forced_onset[i] or STATUS_RANK[statuses[i]] > STATUS_RANK[prev]
+        out.append(
+            Alert(
+                kind=kind,
+                subject_id=subject_id,
+                quantity=quantity,
+                time=times[i],
+                value=float(y[i]),
+                expected=expected[i],
+                residual=resid[i],
+                sigma=rsig[i],
+                limit=lim_val[i],
+                status=statuses[i],
+                method=method,  # type: ignore[arg-type]
+                message=messages[i],
+                onset=onset and statuses[i] != "normal",
+            )
+        )
+        prev = statuses[i]
+    return out, fit

@@ -1,0 +1,465 @@
+"""`fortezza monitor`: load every measure into the store, fit baselines, raise alerts.
+
+Reads ``markers/<epoch>.json`` (pair distances, openings, rotations; marker
+positions), ``cracks/<epoch>/*.json`` (fine-crack widths) and the sensor CSV files
+named in site.toml; writes them into the monitoring store (idempotent: a re-run
+adds nothing twice, a new epoch is appended), judges every monitored series
+(`baseline.assess`) and writes ``reports/monitor.json``.
+
+Everything is parsed before the store is touched, and all writes of a run are one
+transaction: a malformed file stops the step with a message naming it (and the
+line), and the store keeps what it had.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fortezza.config import SiteConfig
+from fortezza.io import Timer, fingerprint
+from fortezza.progress import track
+from fortezza.site import SiteFolder
+from overlays.monitoring.alerts import STATUS_RANK, Alert, worst
+from overlays.monitoring.baseline import (
+    BaselineConfig,
+    Temperature,
+    assess,
+    best_thermal_lag,
+    limits_for,
+)
+from overlays.monitoring.inputs import EpochMarkers, load_crack_measurements, load_marker_epochs
+from overlays.monitoring.sensors import SensorData, check_kind, read_sensor_csv
+from overlays.monitoring.store import STORE_URL_ENV, NewMeasurement, Store, epoch_time, open_store
+
+logger = logging.getLogger(__name__)
+
+STEP = "monitor"
+
+#: Pair fields of markers/<epoch>.json stored as series: field -> (sigma field, index).
+PAIR_FIELDS: dict[str, tuple[str, int | None]] = {
+    "distance_mm": ("distance_sigma_mm", None),
+    "delta_distance_mm": ("distance_sigma_mm", None),
+    "opening_mm": ("displacement_sigma_mm", 0),
+    "sliding_mm": ("displacement_sigma_mm", 1),
+    "out_of_plane_mm": ("displacement_sigma_mm", 2),
+}
+ROTATION_AXES = ("x", "y", "z")
+#: Sensor quantities judged (daily means): kind -> quantities.
+SENSOR_ASSESSED = {"crackmeter": ("opening",), "tiltmeter": ("tilt_x", "tilt_y")}
+
+
+@dataclass(frozen=True, kw_only=True)
+class MonitorResult:
+    """What `run` did."""
+
+    skipped: bool
+    """True when nothing changed since the last run (and not forced)."""
+    store_url: str
+    counts: dict[str, int] = field(default_factory=dict)
+    n_alerts: int = 0
+    statuses: dict[str, dict[str, str]] = field(default_factory=dict)
+    """{"pair": {"27-20": "alert"}, "crack": {...}, "sensor": {...}}."""
+    report: Path | None = None
+
+
+def _num(x: Any) -> float | None:
+    if x is None:
+        return None
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _component(rec: dict[str, Any], key: str, index: int | None) -> float | None:
+    v = rec.get(key)
+    if index is None:
+        return _num(v)
+    if isinstance(v, list | tuple) and len(v) > index:
+        return _num(v[index])
+    return None
+
+
+def _pair_rows(epochs: list[EpochMarkers]) -> dict[tuple[str, str], list[NewMeasurement]]:
+    """{(pair id, quantity): values} from the marker maps."""
+    out: dict[tuple[str, str], list[NewMeasurement]] = defaultdict(list)
+    for em in epochs:
+        if em.status != "ok":
+            continue
+        t = epoch_time(dt.date.fromisoformat(em.epoch))
+        for rec in em.pairs:
+            pid = str(rec["id"])
+            for q, (sig_key, idx) in PAIR_FIELDS.items():
+                v = _num(rec.get(q))
+                if v is not None:
+                    out[(pid, q)].append(
+                        NewMeasurement(
+                            time=t, value=v, sigma=_component(rec, sig_key, idx), epoch=em.epoch
+                        )
+                    )
+            rot = rec.get("rotation_deg")
+            if (
+                isinstance(rot, list | tuple)
+                and len(rot) == 3
+                and all(_num(r) is not None for r in rot)
+            ):
+                r = np.array([float(x) for x in rot])
+                rs = rec.get("rotation_sigma_deg")
+                s = (
+                    np.array([_num(x) or 0.0 for x in rs])
+                    if isinstance(rs, list | tuple) and len(rs) == 3
+                    else None
+                )
+                for k, ax in enumerate(ROTATION_AXES):
+                    out[(pid, f"rotation_{ax}_deg")].append(
+                        NewMeasurement(
+                            time=t,
+                            value=float(r[k]),
+                            sigma=None if s is None else float(s[k]),
+                            epoch=em.epoch,
+                        )
+                    )
+                norm = float(np.linalg.norm(r))
+                sn = None
+                if s is not None:
+                    sn = (
+                        float(np.sqrt(np.sum((r / norm) ** 2 * s**2)))
+                        if norm > 0
+                        else float(np.linalg.norm(s))
+                    )
+                out[(pid, "rotation_deg")].append(
+                    NewMeasurement(time=t, value=norm, sigma=sn, epoch=em.epoch)
+                )
+    return out
+
+
+def _marker_rows(epochs: list[EpochMarkers]) -> dict[tuple[str, str], list[NewMeasurement]]:
+    out: dict[tuple[str, str], list[NewMeasurement]] = defaultdict(list)
+    for em in epochs:
+        if em.status != "ok":
+            continue
+        t = epoch_time(dt.date.fromisoformat(em.epoch))
+        for mid, pose in em.markers.items():
+            cov = pose.center_cov_mm2
+            for k, ax in enumerate(("x", "y", "z")):
+                sig = None if cov is None else float(math.sqrt(max(cov[k, k], 0.0))) / 1000.0
+                out[(str(mid), f"{ax}_m")].append(
+                    NewMeasurement(
+                        time=t, value=float(pose.center_site_m[k]), sigma=sig, epoch=em.epoch
+                    )
+                )
+    return out
+
+
+def _crack_rows(
+    records: list[dict[str, Any]],
+) -> tuple[dict[tuple[str, str], list[NewMeasurement]], int]:
+    """Widths per crack and epoch: the max (and its σ) and the mean over close-ups."""
+    grouped: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    failed = 0
+    for rec in records:
+        if rec.get("status", "ok") != "ok" or _num(rec.get("max_width_mm")) is None:
+            failed += 1
+            continue
+        grouped[(str(rec["crack"]), str(rec["epoch"]))].append(rec)
+    out: dict[tuple[str, str], list[NewMeasurement]] = defaultdict(list)
+    for (crack, epoch), recs in sorted(grouped.items(), key=lambda kv: kv[0][1]):
+        t = epoch_time(dt.date.fromisoformat(epoch))
+        best = max(recs, key=lambda r: float(r["max_width_mm"]))
+        wmax = float(best["max_width_mm"])
+        sigma = None
+        prof = [p for p in best.get("width_profile") or [] if _num(p.get("width_mm")) is not None]
+        if prof:
+            at = min(prof, key=lambda p: abs(float(p["width_mm"]) - wmax))
+            sigma = _num(at.get("sigma_mm"))
+        out[(crack, "max_width_mm")].append(
+            NewMeasurement(time=t, value=wmax, sigma=sigma, epoch=epoch)
+        )
+        means = [_num(r.get("mean_width_mm")) for r in recs]
+        means = [m for m in means if m is not None]
+        if means:
+            out[(crack, "mean_width_mm")].append(
+                NewMeasurement(time=t, value=float(np.mean(means)), sigma=None, epoch=epoch)
+            )
+    return out, failed
+
+
+def _daily(times, values) -> tuple[list[dt.datetime], np.ndarray]:
+    acc: dict[dt.date, list[float]] = defaultdict(list)
+    for t, v in zip(times, values, strict=True):
+        acc[t.date()].append(v)
+    days = sorted(acc)
+    return [epoch_time(d) for d in days], np.array([np.mean(acc[d]) for d in days])
+
+
+def _read_sensors(
+    site: SiteFolder, cfg: SiteConfig, *, strict: bool, warnings: list[str]
+) -> dict[str, SensorData]:
+    data = {}
+    named = set()
+    for s in cfg.sensors:
+        path = (site.root / s.csv).resolve()
+        named.add(path)
+        if not path.exists():
+            msg = f"sensor {s.id}: {site.root / s.csv} not found; its readings are not updated"
+            logger.warning(msg)
+            warnings.append(msg)
+            continue
+        d = read_sensor_csv(path, sensor_id=s.id, strict=strict)
+        for w in check_kind(s, d) + list(d.skipped):
+            logger.warning(w)
+            warnings.append(w)
+        data[s.id] = d
+    if site.sensors_dir.is_dir():
+        for p in sorted(site.sensors_dir.glob("*.csv")):
+            if p.resolve() not in named:
+                msg = f"{p}: no sensor in site.toml reads this file (unknown sensor); ignored"
+                logger.warning(msg)
+                warnings.append(msg)
+    return data
+
+
+def _inputs(site: SiteFolder, cfg: SiteConfig) -> list[Path]:
+    files = [site.config_path]
+    if site.markers_dir.is_dir():
+        files += sorted(site.markers_dir.glob("*.json"))
+    if site.cracks_dir.is_dir():
+        files += sorted(site.cracks_dir.glob("*/*.json"))
+    files += [site.root / s.csv for s in cfg.sensors if (site.root / s.csv).exists()]
+    if site.sensors_dir.is_dir():
+        files += sorted(site.sensors_dir.glob("*.csv"))
+    return sorted(set(files))
+
+
+def run(
+    site: SiteFolder,
+    *,
+    force: bool = False,
+    show_progress: bool = True,
+    store_url: str | None = None,
+    strict: bool = True,
+    baseline: BaselineConfig = BaselineConfig(),
+) -> MonitorResult:
+    """Load measures into the store, assess them, write ``reports/monitor.json``.
+
+    Args:
+        site: the site folder.
+        force: redo even if no input changed.
+        store_url: SQLAlchemy URL of the store (default ``$FORTEZZA_STORE_URL`` or
+            ``SITE/monitoring.sqlite``).
+        strict: a malformed sensor row is an error (False: skipped and reported).
+        baseline: seasonal-model options.
+    """
+    import os
+
+    timer = Timer()
+    cfg = site.load_config()
+    target = store_url or site
+    fp = fingerprint(
+        files=_inputs(site, cfg),
+        options={
+            "strict": strict,
+            "baseline": baseline,
+            "store": store_url or os.environ.get(STORE_URL_ENV),
+        },
+    )
+    outputs = [site.report_path(STEP)]
+    if store_url is None and not os.environ.get(STORE_URL_ENV):
+        outputs.append(site.monitoring_db)
+    if not force and site.cache.is_fresh(STEP, fp, outputs):
+        logger.info("monitor: inputs unchanged, nothing to do (--force to redo)")
+        with open_store(target, site_key=cfg.site.name) as store:
+            return MonitorResult(
+                skipped=True, store_url=store.url, counts=store.counts(), report=outputs[0]
+            )
+
+    warnings: list[str] = []
+    with timer("read"):
+        epochs = load_marker_epochs(site)
+        cracks, n_failed = _crack_rows(load_crack_measurements(site))
+        sensors = _read_sensors(site, cfg, strict=strict, warnings=warnings)
+        pairs = _pair_rows(epochs)
+        markers = _marker_rows(epochs)
+    known_pairs = {p.id for p in cfg.pairs}
+    for pid in sorted({p for p, _ in pairs} - known_pairs):
+        warnings.append(f"markers/: pair {pid!r} is not in site.toml; stored anyway")
+
+    with open_store(target, site_key=cfg.site.name) as store:
+        before = store.counts()["measurements"]
+        with timer("load"), store.transaction(site_name=cfg.site.name) as tx:
+            for p in cfg.pairs:
+                tx.subject("pair", p.id, crack=p.crack, detail={"markers": list(p.markers)})
+            for c in cfg.cracks:
+                tx.subject(
+                    "crack",
+                    c.id,
+                    name=c.name,
+                    detail={"kind": c.kind, "width_limit_mm": c.width_limit_mm},
+                )
+            for s in cfg.sensors:
+                tx.subject(
+                    "sensor",
+                    s.id,
+                    crack=s.crack,
+                    detail={"kind": s.kind, "position": list(s.position), "csv": s.csv},
+                )
+            for m in cfg.markers.list:
+                tx.subject(
+                    "marker",
+                    str(m.id),
+                    detail={"size_m": m.size_m, "stable": m.stable, "side": m.side},
+                )
+            for em in epochs:
+                tx.epoch(em.epoch, status=em.status)
+            for (pid, q), rows in pairs.items():
+                unit = "deg" if q.endswith("_deg") else "mm"
+                tx.add_measurements("pair", pid, q, rows, unit=unit, source="markers")
+            for (mid, q), rows in markers.items():
+                tx.add_measurements("marker", mid, q, rows, unit="m", source="markers")
+            for (cid, q), rows in cracks.items():
+                tx.add_measurements("crack", cid, q, rows, unit="mm", source="cracks")
+            for sid, d in track(sensors.items(), "sensors → store", show=show_progress):
+                src = f"sensor:{Path(next(s.csv for s in cfg.sensors if s.id == sid)).as_posix()}"
+                for col in d.columns:
+                    times, vals = d.series(col.quantity)
+                    tx.add_measurements(
+                        "sensor", sid, col.quantity,
+                        [NewMeasurement(time=t, value=float(v)) for t, v in zip(times, vals, strict=True)],
+                        unit=col.unit, source=src,
+                    )  # fmt: skip
+        with timer("assess"):
+            models = _assess_all(store, cfg, baseline=baseline, show_progress=show_progress)
+        counts = store.counts()
+        counts["new_measurements"] = counts["measurements"] - before
+        counts["failed_closeups"] = n_failed
+        events = store.alerts()
+        watch_events = [a for a in store.alerts(include_watch=True) if a.status == "watch"]
+        statuses: dict[str, dict[str, str]] = {"pair": {}, "crack": {}, "sensor": {}}
+        current = store.current()
+        for kind in statuses:
+            ids = (
+                [p.id for p in cfg.pairs]
+                if kind == "pair"
+                else [c.id for c in cfg.cracks]
+                if kind == "crack"
+                else [s.id for s in cfg.sensors]
+            )
+            for i in ids:
+                statuses[kind][i] = worst(
+                    a.status for a in current if a.kind == kind and a.subject_id == i
+                )
+        url = store.url
+    body = {
+        "seconds": timer.seconds,
+        "store": url,
+        "counts": counts,
+        "epochs": [em.epoch for em in epochs],
+        "n_alerts": len(events),
+        "alerts": [a.to_json() for a in events],
+        "watch_events": len(watch_events),
+        "status": statuses,
+        "current": [a.to_json() for a in current if STATUS_RANK[a.status] > 0],
+        "models": models,
+        "warnings": warnings,
+    }
+    report = site.write_report(STEP, body)
+    site.cache.store(STEP, fp)
+    logger.info(
+        "monitor: %d measurements (%d new), %d alert(s); store %s",
+        counts["measurements"], counts["new_measurements"], len(events), url,
+    )  # fmt: skip
+    return MonitorResult(
+        skipped=False,
+        store_url=url,
+        counts=counts,
+        n_alerts=len(events),
+        statuses=statuses,
+        report=report,
+    )
+
+
+def _assess_all(
+    store: Store, cfg: SiteConfig, *, baseline: BaselineConfig, show_progress: bool
+) -> dict[str, Any]:
+    """Judge every monitored series; returns the model summaries for the report."""
+    th = cfg.thresholds
+    temps = [
+        ([p.time for p in pts], np.array([p.value for p in pts]))
+        for s in cfg.sensors
+        if s.kind == "temperature_humidity" and (pts := store.series("sensor", s.id, "temperature"))
+    ]
+    temperature = Temperature(temps)
+    jobs: list[
+        tuple[str, str, str, list[dt.datetime], np.ndarray, np.ndarray, str, float | None]
+    ] = []
+    for s in cfg.sensors:
+        for q in SENSOR_ASSESSED.get(s.kind, ()):
+            pts = store.series("sensor", s.id, q)
+            if pts:
+                t, v = _daily([p.time for p in pts], [p.value for p in pts])
+                unit = store.quantities("sensor", s.id).get(q, "")
+                jobs.append(("sensor", s.id, q, t, v, np.zeros(len(v)), unit, None))
+    for p in cfg.pairs:
+        q = "opening_mm" if store.series("pair", p.id, "opening_mm") else "delta_distance_mm"
+        for quantity in (q, "rotation_deg"):
+            pts = store.series("pair", p.id, quantity)
+            if pts:
+                unit = "deg" if quantity.endswith("_deg") else "mm"
+                jobs.append(("pair", p.id, quantity, *_points(pts), unit, None))
+    for c in cfg.cracks:
+        pts = store.series("crack", c.id, "max_width_mm")
+        if pts:
+            jobs.append(("crack", c.id, "max_width_mm", *_points(pts), "mm", c.width_limit_mm))
+    # Thermal inertia: fitted on the dense sensor series, used for every series.
+    lag = baseline.thermal_lag_days
+    if temperature:
+        lags = [
+            best_thermal_lag(t, v, s, temperature, alert_sigma=th.seasonal_sigma, config=baseline)
+            for kind, _, _, t, v, s, _, _ in jobs
+            if kind == "sensor"
+            and len(t) >= baseline.min_points
+            and (t[-1] - t[0]).days >= baseline.min_span_days
+            and not np.isnan(temperature.effective(t, 0.0)).any()
+        ]
+        if lags:
+            lag = float(np.median(lags))
+    models: dict[str, Any] = {
+        "thermal_lag_days": lag,
+        "temperature_sensors": len(temps),
+        "series": {},
+    }
+    results: list[tuple[str, str, str, list[Alert]]] = []
+    for kind, sid, q, t, v, s, unit, wlim in track(jobs, "baselines", show=show_progress):
+        temp = temperature.effective(t, lag) if temperature else None
+        verdicts, fit = assess(
+            kind, sid, q, t, v, s, unit=unit, thresholds=th,
+            limits=limits_for(kind, q, th, width_limit_mm=wlim),
+            temperature=temp, thermal_lag_days=lag, config=baseline,
+        )  # fmt: skip
+        results.append((kind, sid, q, verdicts))
+        models["series"][f"{kind}/{sid}/{q}"] = {
+            "method": verdicts[-1].method if verdicts else "none",
+            "n": len(v),
+            **({"model": fit.summary()} if fit is not None else {}),
+        }
+    with store.transaction() as tx:
+        for kind, sid, q, verdicts in results:
+            tx.replace_assessments(kind, sid, q, verdicts)  # type: ignore[arg-type]
+    return models
+
+
+def _points(pts) -> tuple[list[dt.datetime], np.ndarray, np.ndarray]:
+    return (
+        [p.time for p in pts],
+        np.array([p.value for p in pts], dtype=float),
+        np.array([np.nan if p.sigma is None else p.sigma for p in pts], dtype=float),
+    )
