@@ -2,26 +2,105 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import typer
 
-from fortezza.errors import NotImplementedYet
+logger = logging.getLogger(__name__)
 
 
 def calibrate(
-    photos: Path = typer.Argument(..., help="Folder of ChArUco board photos."),
+    photos: Path = typer.Argument(..., help="Folder (or one file) of ChArUco board photos."),
+    out: Path = typer.Option(
+        Path("calibration.json"), "--out", "-o", help="Calibration JSON to write."
+    ),
+    squares_x: int = typer.Option(5, help="Chessboard squares along x (columns)."),
+    squares_y: int = typer.Option(7, help="Chessboard squares along y (rows)."),
+    square: float = typer.Option(0.04, help="Square side, metres."),
+    marker: float = typer.Option(0.02, help="ArUco marker side, metres."),
+    dictionary: str = typer.Option("DICT_6X6_250", help="ArUco dictionary of the board."),
+    legacy: bool = typer.Option(False, help="Board made with OpenCV < 4.6 (legacy layout)."),
+    free_aspect: bool = typer.Option(
+        False, help="Estimate fx and fy separately (default: square pixels)."
+    ),
 ) -> None:
-    """Estimate camera intrinsics and distortion from ChArUco board photos."""
-    raise NotImplementedYet("`fortezza calibrate` is not built yet (issue #5).")
+    """Estimate camera intrinsics and distortion from photos of a ChArUco board.
+
+    Photograph the board flat, from 10–30 angles (tilted 30–45° in every direction,
+    filling the frame, corners of the image included), with the same camera, lens,
+    focal length and focus as the site photos. Writes a JSON with COLMAP-convention
+    `params` (OPENCV model) and OpenCV's camera matrix; name it in site.toml:
+
+        [[cameras]]  ...  calibration = "calibration/canon.json"
+
+    Example: fortezza calibrate board_photos/ --out SITE/calibration/canon.json
+    --squares-x 5 --squares-y 7 --square 0.04 --marker 0.02 --dictionary DICT_6X6_250
+    """
+    from fortezza.progress import _console
+    from overlays.markers.calibrate import BoardConfig, calibrate_charuco, save_calibration
+
+    board = BoardConfig(
+        squares_x=squares_x,
+        squares_y=squares_y,
+        square_m=square,
+        marker_m=marker,
+        dictionary=dictionary,
+        legacy=legacy,
+    )
+    cal, report = calibrate_charuco(photos, board, free_aspect=free_aspect)
+    save_calibration(out, cal, report)
+    K = cal.camera_matrix
+    std = list(report["std_params"])
+    if std[0] == 0:  # square pixels: fx is tied to fy
+        std[0] = std[1]
+    _console.print(
+        f"{report['n_images']} photos, {report['n_corners']} corners, RMS {cal.rms_px:.3f} px\n"
+        f"fx {K[0, 0]:.2f} ± {std[0]:.2f}  fy {K[1, 1]:.2f} ± {std[1]:.2f}  "
+        f"cx {K[0, 2]:.2f} ± {std[2]:.2f}  cy {K[1, 2]:.2f} ± {std[3]:.2f} (OpenCV px)\n"
+        f"k1 {cal.dist_coeffs[0]:.4f}  k2 {cal.dist_coeffs[1]:.4f}  "
+        f"p1 {cal.dist_coeffs[2]:.5f}  p2 {cal.dist_coeffs[3]:.5f}\nwritten {out}"
+    )
 
 
 def markers(
     site: Path = typer.Argument(..., help="Site folder."),
-    force: bool = typer.Option(False, "--force", help="Redo every epoch."),
+    force: bool = typer.Option(False, "--force", help="Redo every epoch, even unchanged ones."),
 ) -> None:
-    """Marker map of every epoch, pair distances, crack opening and rotation."""
-    raise NotImplementedYet("`fortezza markers` is not built yet (issue #5).")
+    """Marker map of every epoch, pair distances, crack opening and rotation.
+
+    For each photos/EPOCH/: detects the site.toml markers (edge-fitted sub-pixel
+    corners), builds a marker-only bundle-adjusted map with the cameras' calibration,
+    registers it into the site frame (surveyed markers or model/sparse for the
+    reference epoch, the stable markers for later ones), and measures every pair:
+    distance, its change, opening / sliding / out-of-plane, relative rotation, each
+    with its 1σ uncertainty, plus the distance from the near, middle and far photos
+    separately. Writes SITE/markers/EPOCH.json and SITE/reports/markers.json;
+    epochs whose inputs did not change are skipped.
+
+    Example: fortezza markers demo-site
+    """
+    from fortezza.progress import _console
+    from fortezza.site import SiteFolder
+    from overlays.markers.io import load_all
+    from overlays.markers.pipeline import run
+
+    folder = SiteFolder(site)
+    result = run(folder, force=force)
+    for e in load_all(folder):
+        if e.epoch not in result.epochs:
+            continue
+        if e.status != "ok":
+            _console.print(f"{e.epoch}: n.a. — {e.reason}")
+            continue
+        parts = []
+        for p in e.pairs:
+            if p.distance_mm is None:
+                parts.append(f"{p.id} n.a.")
+                continue
+            op = "" if p.opening_mm is None else f", opening {p.opening_mm:+.2f}"
+            parts.append(f"{p.id} {p.distance_mm:.2f} ± {p.distance_sigma_mm:.2f} mm{op}")
+        _console.print(f"{e.epoch}: {e.n_images_used}/{e.n_images} photos; " + "; ".join(parts))
 
 
 def register(app: typer.Typer) -> None:

@@ -1,0 +1,282 @@
+"""Camera calibration from ChArUco board photos (`fortezza calibrate`).
+
+OpenCV's CharucoDetector finds the board's chessboard corners (interpolated from the
+ArUco markers, refined to sub-pixel on the saddle points) and `calibrateCamera`
+estimates the intrinsics and distortion. The result is a JSON file a `site.toml`
+camera names with `calibration = "calibration/canon.json"`:
+
+```json
+{"model": "OPENCV", "width": 5184, "height": 3456,
+ "params": [fx, fy, cx, cy, k1, k2, p1, p2],      # COLMAP convention (cx + 0.5)
+ "camera_matrix": [[...]], "dist_coeffs": [k1, k2, p1, p2, k3],  # OpenCV convention
+ "rms_px": 0.31, "n_images": 4, "n_corners": 96, "std_params": [...],
+ "board": {"squares_x": 5, "squares_y": 7, "square_m": 0.04, "marker_m": 0.02,
+           "dictionary": "DICT_6X6_250"}, "images": [{"name", "n_corners", "rms_px"}]}
+```
+
+`params` is in COLMAP's convention (centre of the top-left pixel at (0.5, 0.5)), so
+it can be copied into `site.toml`'s `params` or given to pycolmap as is;
+`camera_matrix` / `dist_coeffs` are OpenCV's (centre of the top-left pixel at 0, 0).
+k3 is held at zero so that the result is exactly COLMAP's OPENCV model.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from fortezza.errors import UserError
+from fortezza.io import atomic_write_json, read_json
+from fortezza.progress import track
+from fortezza.site import IMAGE_SUFFIXES
+from reconstruct.detect import aruco_dictionary
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoardConfig:
+    """The ChArUco board that was photographed."""
+
+    squares_x: int = 5
+    """Number of chessboard squares along x (columns)."""
+    squares_y: int = 7
+    """Number of squares along y (rows)."""
+    square_m: float = 0.04
+    """Side of a chessboard square, metres."""
+    marker_m: float = 0.02
+    """Side of an ArUco marker inside a white square, metres."""
+    dictionary: str = "DICT_6X6_250"
+    """ArUco dictionary of the board's markers."""
+    legacy: bool = False
+    """Board generated with OpenCV < 4.6 (legacy layout, for an even number of rows)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraCalibration:
+    """Intrinsics and distortion at full resolution."""
+
+    width: int
+    height: int
+    camera_matrix: np.ndarray
+    """(3, 3) OpenCV convention (centre of the top-left pixel = (0, 0))."""
+    dist_coeffs: np.ndarray
+    """(5,) k1, k2, p1, p2, k3 (OpenCV)."""
+    rms_px: float | None = None
+    """RMS reprojection error of the board corners, pixels."""
+    source: str = ""
+    """Where it came from (file, site.toml params, EXIF...)."""
+
+    @property
+    def colmap_params(self) -> list[float]:
+        K, d = self.camera_matrix, self.dist_coeffs
+        return [K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, d[0], d[1], d[2], d[3]]
+
+    def scaled_to(self, width: int, height: int) -> CameraCalibration:
+        """The same camera for photos resampled to (width, height) (same aspect)."""
+        if (width, height) == (self.width, self.height):
+            return self
+        s = width / self.width
+        if abs(height / self.height - s) > 0.01:
+            raise UserError(
+                f"photo size {width}×{height} does not match the calibration "
+                f"{self.width}×{self.height} (different aspect ratio: rotated or cropped?)"
+            )
+        K = self.camera_matrix.copy()
+        # OpenCV pixel centres: x' + 0.5 = s (x + 0.5)
+        K[0, 0] *= s
+        K[1, 1] *= s
+        K[0, 2] = s * (K[0, 2] + 0.5) - 0.5
+        K[1, 2] = s * (K[1, 2] + 0.5) - 0.5
+        return CameraCalibration(
+            width=width,
+            height=height,
+            camera_matrix=K,
+            dist_coeffs=self.dist_coeffs,
+            rms_px=self.rms_px,
+            source=f"{self.source} (scaled ×{s:.4g})",
+        )
+
+
+def from_colmap(
+    model: str, params: tuple[float, ...] | list[float], width: int, height: int, source: str
+) -> CameraCalibration:
+    """OpenCV matrices from COLMAP camera parameters (principal point −0.5)."""
+    p = list(params)
+    d = np.zeros(5)
+    if model == "SIMPLE_PINHOLE":
+        fx = fy = p[0]
+        cx, cy = p[1], p[2]
+    elif model == "PINHOLE":
+        fx, fy, cx, cy = p[:4]
+    elif model == "SIMPLE_RADIAL":
+        fx = fy = p[0]
+        cx, cy = p[1], p[2]
+        d[0] = p[3]
+    elif model == "RADIAL":
+        fx = fy = p[0]
+        cx, cy = p[1], p[2]
+        d[0], d[1] = p[3], p[4]
+    elif model == "OPENCV":
+        fx, fy, cx, cy = p[:4]
+        d[:4] = p[4:8]
+    else:
+        raise UserError(f"camera model {model!r} is not supported for marker measurement")
+    K = np.array([[fx, 0, cx - 0.5], [0, fy, cy - 0.5], [0, 0, 1.0]])
+    return CameraCalibration(
+        width=width, height=height, camera_matrix=K, dist_coeffs=d, source=source
+    )
+
+
+def load_calibration(path: Path) -> CameraCalibration:
+    """Read a JSON written by `fortezza calibrate` (or `save_calibration`)."""
+    try:
+        data = read_json(path)
+        return CameraCalibration(
+            width=int(data["width"]),
+            height=int(data["height"]),
+            camera_matrix=np.asarray(data["camera_matrix"], float).reshape(3, 3),
+            dist_coeffs=np.asarray(data["dist_coeffs"], float).ravel()[:5],
+            rms_px=data.get("rms_px"),
+            source=str(path),
+        )
+    except FileNotFoundError:
+        raise UserError(f"{path}: calibration file not found (see `fortezza calibrate`)") from None
+    except (KeyError, ValueError, TypeError) as e:
+        raise UserError(f"{path}: not a Fortezza calibration file ({e})") from None
+
+
+def _board(cfg: BoardConfig) -> cv2.aruco.CharucoBoard:
+    if cfg.marker_m >= cfg.square_m:
+        raise UserError("--marker must be smaller than --square (the marker sits in a square)")
+    board = cv2.aruco.CharucoBoard(
+        (cfg.squares_x, cfg.squares_y), cfg.square_m, cfg.marker_m, aruco_dictionary(cfg.dictionary)
+    )
+    board.setLegacyPattern(cfg.legacy)
+    return board
+
+
+def _images(photos: Path | list[Path]) -> list[Path]:
+    if isinstance(photos, list):
+        return sorted(photos)
+    if photos.is_file():
+        return [photos]
+    if not photos.is_dir():
+        raise UserError(f"{photos}: no such file or folder of board photos")
+    return sorted(
+        p for p in photos.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+    )
+
+
+def calibrate_charuco(
+    photos: Path | list[Path],
+    board_cfg: BoardConfig = BoardConfig(),
+    *,
+    min_corners: int = 6,
+    free_aspect: bool = False,
+    show_progress: bool = True,
+) -> tuple[CameraCalibration, dict[str, Any]]:
+    """Calibrate from photos of a ChArUco board; returns the calibration and a report
+    (per-image corner counts and errors, parameter standard deviations)."""
+    paths = _images(photos)
+    if not paths:
+        raise UserError(f"{photos}: no images found")
+    board = _board(board_cfg)
+    det = cv2.aruco.CharucoDetector(board)
+    obj_pts, img_pts, used, skipped = [], [], [], []
+    size = None
+    for p in track(paths, "ChArUco corners", show=show_progress):
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            skipped.append((p.name, "not a readable image"))
+            continue
+        ch_corners, ch_ids, _, _ = det.detectBoard(img)
+        n = 0 if ch_ids is None else len(ch_ids)
+        if n < min_corners:
+            skipped.append((p.name, f"{n} board corners (< {min_corners})"))
+            continue
+        if size is None:
+            size = img.shape[::-1]
+        elif img.shape[::-1] != size:
+            skipped.append((p.name, f"size {img.shape[::-1]} differs from {size}"))
+            continue
+        o, i = board.matchImagePoints(ch_corners, ch_ids)
+        obj_pts.append(o.reshape(-1, 3).astype(np.float32))
+        img_pts.append(i.reshape(-1, 2).astype(np.float32))
+        used.append(p.name)
+    for name, why in skipped:
+        logger.warning("calibration: %s skipped: %s", name, why)
+    if len(used) < 3:
+        raise UserError(
+            f"only {len(used)} photo(s) show the board well enough (need ≥ 3, from "
+            "different angles); check --squares/--square/--marker/--dictionary"
+        )
+    # k3 fixed: COLMAP's OPENCV model has no k3. Square pixels (fx = fy): with the few
+    # photos a site calibration usually has, a free aspect ratio trades off against
+    # the principal point and distortion (4 tutorial photos: fx 326 ± 74 px free,
+    # 466 ± 7 px with square pixels; the shipped calibration says 453).
+    flags = cv2.CALIB_FIX_K3 | (0 if free_aspect else cv2.CALIB_FIX_ASPECT_RATIO)
+    K0 = np.eye(3)
+    rms, K, dist, rvecs, tvecs, std_int, _, per_view = cv2.calibrateCameraExtended(
+        obj_pts, img_pts, size, K0, None, flags=flags
+    )
+    std = np.asarray(std_int, float).ravel()
+    if std[1] > 0.02 * K[1, 1] or std[3] > 0.05 * size[1]:
+        logger.warning(
+            "calibration poorly constrained (fy %.0f ± %.0f px, cy %.0f ± %.0f px): add "
+            "photos with the board tilted 30–45° in several directions and filling the frame",
+            K[1, 1],
+            std[1],
+            K[1, 2],
+            std[3],
+        )
+    dist = np.asarray(dist, float).ravel()
+    dist = np.r_[dist, np.zeros(max(0, 5 - len(dist)))][:5]
+    cal = CameraCalibration(
+        width=int(size[0]),
+        height=int(size[1]),
+        camera_matrix=np.asarray(K, float),
+        dist_coeffs=dist,
+        rms_px=float(rms),
+        source="fortezza calibrate",
+    )
+    report = {
+        "n_images": len(used),
+        "n_corners": int(sum(len(p) for p in img_pts)),
+        "std_params": std[:8].tolist(),
+        "std_params_names": ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"],
+        "images": [
+            {"name": n, "n_corners": len(ip), "rms_px": float(e)}
+            for n, ip, e in zip(used, img_pts, np.asarray(per_view).ravel(), strict=True)
+        ],
+        "skipped": [{"name": n, "reason": r} for n, r in skipped],
+        "board": {
+            "squares_x": board_cfg.squares_x,
+            "squares_y": board_cfg.squares_y,
+            "square_m": board_cfg.square_m,
+            "marker_m": board_cfg.marker_m,
+            "dictionary": board_cfg.dictionary,
+        },
+    }
+    return cal, report
+
+
+def save_calibration(path: Path, cal: CameraCalibration, report: dict[str, Any]) -> None:
+    atomic_write_json(
+        path,
+        {
+            "model": "OPENCV",
+            "width": cal.width,
+            "height": cal.height,
+            "params": cal.colmap_params,
+            "camera_matrix": cal.camera_matrix,
+            "dist_coeffs": cal.dist_coeffs,
+            "rms_px": cal.rms_px,
+            **report,
+        },
+    )

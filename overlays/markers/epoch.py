@@ -1,0 +1,294 @@
+"""One epoch: observations → marker map → site frame → pair measures → JSON object.
+
+`measure_epoch` never raises for bad data: an epoch without usable photos or markers
+comes back as an "n.a." object whose `reason` says why.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from fortezza.config import SiteConfig
+from fortezza.site import SiteFolder
+from overlays.markers.io import FORMAT_VERSION
+from overlays.markers.maps import MarkerMap, build_map
+from overlays.markers.measures import crack_frame, pair_measure
+from overlays.markers.observe import EpochObservations, ImageObservations
+from overlays.markers.register import (
+    Registration,
+    marker_corners,
+    register_epoch,
+    register_reference,
+)
+
+logger = logging.getLogger(__name__)
+
+DISTANCE_GROUP_RATIO = 1.25
+"""Photos whose camera-to-pair distances differ by more than this ratio from the
+previous (sorted) one start a new distance group."""
+
+
+@dataclass(kw_only=True)
+class SiteMap:
+    """An epoch's map in the site frame (what later epochs need of the reference)."""
+
+    T_site_marker: dict[int, np.ndarray]
+    cov_site: dict[tuple[int, int], np.ndarray]
+    """(12, 12) joint pose covariance per pair (ref, mov), translations in site axes."""
+    source: str = "none"
+    """How the reference epoch was put into the site frame (register.py)."""
+
+
+def _rotate_cov(cov: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Pose covariance blocks [δrot (body), t (map)] → translations in site axes."""
+    k = cov.shape[0] // 6
+    G = np.zeros_like(cov)
+    for i in range(k):
+        G[6 * i : 6 * i + 3, 6 * i : 6 * i + 3] = np.eye(3)
+        G[6 * i + 3 : 6 * i + 6, 6 * i + 3 : 6 * i + 6] = R
+    return G @ cov @ G.T
+
+
+def _na(epoch: str, obs: EpochObservations | None, reason: str, n_images: int) -> dict:
+    return {
+        "format_version": FORMAT_VERSION,
+        "epoch": epoch,
+        "status": "n.a.",
+        "reason": reason,
+        "n_images": n_images,
+        "n_images_used": 0,
+        "markers": [],
+        "pairs": [],
+        "unknown_ids": sorted(obs.unknown_ids) if obs else [],
+        "single_view_ids": [],
+        "warnings": list(obs.warnings) if obs else [],
+        "registration": {},
+    }
+
+
+def _groups(values: list[tuple[float, str]]) -> list[list[tuple[float, str]]]:
+    values = sorted(values)
+    groups: list[list[tuple[float, str]]] = []
+    for v in values:
+        if groups and v[0] <= groups[-1][-1][0] * DISTANCE_GROUP_RATIO:
+            groups[-1].append(v)
+        else:
+            groups.append([v])
+    return groups
+
+
+def by_distance(
+    images: list[ImageObservations], mmap: MarkerMap, pair: tuple[int, int], sizes: dict
+) -> list[dict]:
+    """The pair distance from each distance group of photos separately."""
+    a, b = pair
+    per_image = [
+        (0.5 * (mmap.depth_m[(im.name, a)] + mmap.depth_m[(im.name, b)]), im.name)
+        for im in images
+        if (im.name, a) in mmap.depth_m and (im.name, b) in mmap.depth_m
+    ]
+    out = []
+    byname = {im.name: im for im in images}
+    for g in _groups(per_image):
+        sub = [
+            ImageObservations(
+                name=n,
+                calib=byname[n].calib,
+                detections={k: byname[n].detections[k] for k in (a, b)},
+            )
+            for _, n in g
+        ]
+        m = build_map(sub, sizes, gauge_preference=[a], min_images=1)
+        entry = {"distance_m": round(float(np.median([d for d, _ in g])), 2), "n_images": len(g)}
+        if m is None or a not in m.T_map_marker or b not in m.T_map_marker:
+            entry |= {"distance_mm": None, "distance_sigma_mm": None}
+        else:
+            ca, cb = m.T_map_marker[a][:3, 3], m.T_map_marker[b][:3, 3]
+            u = (cb - ca) / np.linalg.norm(cb - ca)
+            C = m.marker_cov([a, b])
+            Jd = np.r_[np.zeros(3), -u, np.zeros(3), u]
+            entry |= {
+                "distance_mm": float(np.linalg.norm(cb - ca) * 1e3),
+                "distance_sigma_mm": float(np.sqrt(max(Jd @ C @ Jd, 0)) * 1e3),
+            }
+        out.append(entry)
+    return out
+
+
+def measure_epoch(
+    site: SiteFolder,
+    cfg: SiteConfig,
+    obs: EpochObservations,
+    *,
+    reference: SiteMap | None,
+    is_reference: bool,
+    ref_source: str | None = None,
+) -> tuple[dict, SiteMap | None]:
+    """JSON object of markers/<epoch>.json, and the site-frame map (None if n.a.)."""
+    epoch = obs.epoch
+    if obs.n_images == 0:
+        return _na(epoch, obs, "no photos in this epoch", 0), None
+    if not obs.images:
+        return _na(epoch, obs, "no usable photo shows a declared marker", obs.n_images), None
+    sizes = {m.id: m.size_m for m in cfg.markers.list}
+    counts: dict[int, int] = {}
+    for im in obs.images:
+        for mid in im.detections:
+            counts[mid] = counts.get(mid, 0) + 1
+    single = sorted(m for m, c in counts.items() if c == 1)
+    images = [
+        ImageObservations(
+            name=im.name,
+            calib=im.calib,
+            detections={k: d for k, d in im.detections.items() if counts[k] >= 2},
+        )
+        for im in obs.images
+    ]
+    images = [im for im in images if im.detections]
+    warnings = list(obs.warnings)
+    if single:
+        warnings.append(f"markers {single} seen in one photo only: not mapped")
+    stable = [m.id for m in cfg.markers.list if m.stable]
+    mmap = build_map(images, sizes, gauge_preference=stable)
+    if mmap is None or len(mmap.T_map_marker) < 1:
+        out = _na(epoch, obs, "no marker seen in two or more photos", obs.n_images)
+        out["single_view_ids"] = single
+        out["warnings"] = warnings
+        return out, None
+    warnings += mmap.dropped
+    if is_reference or reference is None:
+        reg = register_reference(site, cfg, mmap, epoch)
+    else:
+        reg = register_epoch(mmap, reference.T_site_marker, sizes, set(stable))
+    warnings += reg.warnings
+    R = reg.T_site_map[:3, :3]
+    T_site = {m: reg.T_site_map @ T for m, T in mmap.T_map_marker.items()}
+    markers_json = []
+    for mid in sorted(T_site):
+        T = T_site[mid]
+        C = _rotate_cov(mmap.marker_cov([mid]), R)
+        markers_json.append(
+            {
+                "id": mid,
+                "size_m": sizes[mid],
+                "corners_site_m": marker_corners(T, sizes[mid]),
+                "center_site_m": T[:3, 3],
+                "T_site_marker": T,
+                "center_cov_mm2": C[3:, 3:] * 1e6,
+                "n_images": mmap.n_images.get(mid, 0),
+                "reproj_px": mmap.reproj_px.get(mid),
+            }
+        )
+    pairs_json, cov_site = [], {}
+    for p in cfg.pairs:
+        a, b = p.markers
+        entry: dict = {"id": p.id, "crack": p.crack, "markers": [a, b]}
+        if a not in T_site or b not in T_site:
+            missing = [m for m in (a, b) if m not in T_site]
+            pairs_json.append(_null_pair(entry, f"marker(s) {missing} not mapped in this epoch"))
+            continue
+        C = _rotate_cov(mmap.marker_cov([a, b]), R)
+        cov_site[(a, b)] = C
+        have_ref = (
+            reference is not None
+            and not is_reference
+            and a in reference.T_site_marker
+            and b in reference.T_site_marker
+            and (a, b) in reference.cov_site
+        )
+        T0a = reference.T_site_marker[a] if have_ref else T_site[a]
+        T0b = reference.T_site_marker[b] if have_ref else T_site[b]
+        crack = next((c for c in cfg.cracks if c.id == p.crack), None)
+        # the polyline is in the site frame: meaningless when the map is not in it
+        site_frame_known = (ref_source or reg.source) != "none"
+        frame = crack_frame(T0a, T0b, crack.polyline if crack and site_frame_known else ())
+        pm = pair_measure(
+            T_site[a],
+            T_site[b],
+            C,
+            T0a,
+            T0b,
+            reference.cov_site[(a, b)] if have_ref else None,
+            frame,
+            T0a,
+        )
+        null_delta = not (have_ref or is_reference)
+        entry |= {
+            "distance_mm": pm.distance_mm,
+            "distance_sigma_mm": pm.distance_sigma_mm,
+            "delta_distance_mm": None if null_delta else pm.delta_distance_mm,
+            "delta_distance_sigma_mm": None if null_delta else pm.delta_distance_sigma_mm,
+            "opening_mm": None if null_delta else float(pm.displacement_mm[0]),
+            "sliding_mm": None if null_delta else float(pm.displacement_mm[1]),
+            "out_of_plane_mm": None if null_delta else float(pm.displacement_mm[2]),
+            "displacement_sigma_mm": None if null_delta else pm.displacement_sigma_mm,
+            "rotation_deg": None if null_delta else pm.rotation_deg,
+            "rotation_sigma_deg": None if null_delta else pm.rotation_sigma_deg,
+            "crack_frame": {"opening": frame.o, "sliding": frame.s, "normal": frame.n},
+            "by_distance": by_distance(images, mmap, (a, b), sizes),
+            "pose_cov": C,
+            "reason": None if not null_delta else "reference epoch not available",
+        }
+        pairs_json.append(entry)
+    out = {
+        "format_version": FORMAT_VERSION,
+        "epoch": epoch,
+        "status": "ok",
+        "reason": None,
+        "n_images": obs.n_images,
+        "n_images_used": len(mmap.T_cam_map),
+        "markers": markers_json,
+        "pairs": pairs_json,
+        "unknown_ids": sorted(obs.unknown_ids),
+        "single_view_ids": single,
+        "warnings": warnings,
+        "registration": _reg_json(reg),
+        "sigma0": mmap.sigma0,
+        "gauge_marker": mmap.gauge_id,
+        "camera_sources": sorted({im.calib.source for im in images}),
+    }
+    return out, SiteMap(T_site_marker=T_site, cov_site=cov_site, source=reg.source)
+
+
+def _null_pair(entry: dict, reason: str) -> dict:
+    keys = [
+        "distance_mm",
+        "distance_sigma_mm",
+        "delta_distance_mm",
+        "delta_distance_sigma_mm",
+        "opening_mm",
+        "sliding_mm",
+        "out_of_plane_mm",
+        "displacement_sigma_mm",
+        "rotation_deg",
+        "rotation_sigma_deg",
+    ]
+    return entry | dict.fromkeys(keys) | {"by_distance": [], "reason": reason}
+
+
+def _reg_json(reg: Registration) -> dict:
+    return {
+        "source": reg.source,
+        "markers": reg.markers,
+        "residual_mm": reg.residual_mm,
+        "scale_ratio": reg.scale_ratio,
+        "T_site_map": reg.T_site_map,
+    }
+
+
+def site_map_from_json(data: dict) -> SiteMap | None:
+    """The reference epoch's SiteMap back from its JSON (when it was not recomputed)."""
+    if data.get("status") != "ok":
+        return None
+    T = {int(m["id"]): np.asarray(m["T_site_marker"], float) for m in data["markers"]}
+    cov = {
+        (int(p["markers"][0]), int(p["markers"][1])): np.asarray(p["pose_cov"], float)
+        for p in data["pairs"]
+        if p.get("pose_cov") is not None
+    }
+    return SiteMap(
+        T_site_marker=T, cov_site=cov, source=(data.get("registration") or {}).get("source", "none")
+    )

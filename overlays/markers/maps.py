@@ -1,0 +1,353 @@
+"""Marker-only map of one epoch, in the spirit of MarkerMapper (Muñoz-Salinas 2018).
+
+1. Each marker observation gives a camera-from-marker pose by IPPE (both solutions
+   of the planar ambiguity are kept).
+2. Pose graph: starting from a gauge marker (a stable one, the most observed), the
+   cameras and markers are chained breadth-first; each new pose is the candidate,
+   over all observations and both IPPE solutions, that reprojects best into what is
+   already known — which settles the ambiguity of small, far markers.
+3. Bundle adjustment of the corner reprojections of all observations, each marker a
+   rigid square of its declared size (the shape constraint is exact), weighted by the
+   corners' covariance from the edge fits; scipy `least_squares` with a sparse
+   Jacobian. Observations that do not fit (5 σ) are dropped and it is solved again.
+4. Covariance of every pose: σ0² (JᵀJ)⁻¹ with σ0² the a-posteriori variance factor.
+
+Frames: the map frame is the gauge marker's frame (its pose is held fixed, which
+removes the 6-DoF gauge freedom); `register.py` moves the map into the site frame.
+Pose perturbations: markers `R = R0·exp([δ]×)` (δ in the marker's own frame),
+translations in the map frame; cameras `R = exp([δ]×)·R0`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from overlays.markers.calibrate import CameraCalibration
+from overlays.markers.observe import ImageObservations
+
+logger = logging.getLogger(__name__)
+
+CORNER_SIGMA_FLOOR_PX = 0.02
+"""Added (in quadrature) to every corner's σ from the edge fit: unmodelled effects
+(JPEG, lens MTF asymmetry) make corners no better than this."""
+DEFAULT_CORNER_SIGMA_PX = 0.3
+"""σ of corners that carry no covariance (not edge-refined)."""
+
+
+def square_corners(size_m: float) -> np.ndarray:
+    """(4, 3) corners in the marker frame, ArUco order TL, TR, BR, BL."""
+    h = size_m / 2
+    return np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)
+
+
+def rodrigues(v: np.ndarray) -> np.ndarray:
+    """(N, 3) rotation vectors → (N, 3, 3) rotation matrices."""
+    v = np.atleast_2d(v)
+    th = np.linalg.norm(v, axis=1)
+    small = th < 1e-12
+    k = v / np.where(small, 1.0, th)[:, None]
+    K = np.zeros((len(v), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
+    R = np.eye(3)[None] + s * K + (1 - c) * (K @ K)
+    R[small] = np.eye(3)
+    return R
+
+
+def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def inv_T(T: np.ndarray) -> np.ndarray:
+    R, t = T[:3, :3], T[:3, 3]
+    return make_T(R.T, -R.T @ t)
+
+
+def project(X_cam: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """(..., 3) camera-frame points → (..., 2) pixels (OpenCV model k1 k2 p1 p2 k3)."""
+    x = X_cam[..., 0] / X_cam[..., 2]
+    y = X_cam[..., 1] / X_cam[..., 2]
+    k1, k2, p1, p2, k3 = (dist[..., i] for i in range(5))
+    r2 = x * x + y * y
+    rad = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    u = K[..., 0, 0] * xd + K[..., 0, 1] * yd + K[..., 0, 2]
+    v = K[..., 1, 1] * yd + K[..., 1, 2]
+    return np.stack([u, v], axis=-1)
+
+
+@dataclass(kw_only=True)
+class MarkerMap:
+    """Result of the bundle adjustment of one epoch (map frame = gauge marker)."""
+
+    gauge_id: int
+    T_map_marker: dict[int, np.ndarray]
+    """4×4 per marker id."""
+    T_cam_map: dict[str, np.ndarray]
+    """4×4 per image name."""
+    cov: np.ndarray
+    """Joint covariance of the marker perturbations, (6M, 6M), order `cov_ids`,
+    per marker [δrot (rad, marker frame), t (m, map frame)]; the gauge marker's
+    block is zero."""
+    cov_ids: list[int]
+    sigma0: float
+    """A-posteriori σ of unit weight (1 when the corner covariances are honest)."""
+    reproj_px: dict[int, float]
+    """RMS corner reprojection error per marker, pixels."""
+    n_images: dict[int, int]
+    """Images in which each marker was used."""
+    depth_m: dict[tuple[str, int], float]
+    """Camera-to-marker distance per (image, marker) used, metres."""
+    dropped: list[str] = field(default_factory=list)
+    """Observations dropped as outliers, as messages."""
+
+    def marker_cov(self, ids: list[int]) -> np.ndarray:
+        idx = np.concatenate([np.arange(6) + 6 * self.cov_ids.index(i) for i in ids])
+        return self.cov[np.ix_(idx, idx)]
+
+
+@dataclass
+class _Obs:
+    cam: int
+    marker: int
+    corners: np.ndarray  # (4, 2)
+    W: np.ndarray  # (4, 2, 2) whitening: r = W (proj - obs)
+    area_px: float
+
+
+def _whitening(d) -> np.ndarray:
+    cov = d.corners_cov_px2
+    if cov is None:
+        cov = np.tile(np.eye(2) * DEFAULT_CORNER_SIGMA_PX**2, (4, 1, 1))
+    cov = cov + np.eye(2)[None] * CORNER_SIGMA_FLOOR_PX**2
+    # W with WᵀW = cov⁻¹ (so Σ of W r is the identity)
+    L = np.linalg.cholesky(np.linalg.inv(cov))
+    return np.transpose(L, (0, 2, 1))
+
+
+def _ippe(corners: np.ndarray, size_m: float, calib: CameraCalibration) -> list[np.ndarray]:
+    ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+        square_corners(size_m),
+        corners.astype(np.float64),
+        calib.camera_matrix,
+        calib.dist_coeffs,
+        flags=cv2.SOLVEPNP_IPPE_SQUARE,
+    )
+    if not ok:
+        return []
+    return [make_T(cv2.Rodrigues(r)[0], t.ravel()) for r, t in zip(rvecs, tvecs, strict=True)]
+
+
+def _reproj(T_cam_marker: np.ndarray, ob: _Obs, size: float, calib: CameraCalibration) -> float:
+    P = square_corners(size) @ T_cam_marker[:3, :3].T + T_cam_marker[:3, 3]
+    if np.any(P[:, 2] <= 0):
+        return np.inf
+    return float(np.sum((project(P, calib.camera_matrix, calib.dist_coeffs) - ob.corners) ** 2))
+
+
+def build_map(
+    images: list[ImageObservations],
+    sizes_m: dict[int, float],
+    *,
+    gauge_preference: list[int] = (),
+    max_iter: int = 2,
+    min_images: int = 2,
+) -> MarkerMap | None:
+    """Marker map from the observations (markers seen in ≥ 2 images). None when
+    fewer than `min_images` images have markers."""
+    cams = [im.name for im in images]
+    calibs = [im.calib for im in images]
+    mids = sorted({m for im in images for m in im.detections})
+    obs: list[_Obs] = []
+    for ci, im in enumerate(images):
+        for mid, d in im.detections.items():
+            c = d.corners_px
+            d1, d2 = c[2] - c[0], c[3] - c[1]
+            area = 0.5 * abs(d1[0] * d2[1] - d1[1] * d2[0])
+            obs.append(_Obs(ci, mid, c, _whitening(d), area))
+    if len(mids) < 1 or len(cams) < min_images:
+        return None
+    counts = {m: sum(o.marker == m for o in obs) for m in mids}
+    pref = [m for m in gauge_preference if m in counts]
+    gauge = max(pref or mids, key=lambda m: (counts[m], -m))
+    ippe = {id(o): _ippe(o.corners, sizes_m[o.marker], calibs[o.cam]) for o in obs}
+    T_m = {gauge: np.eye(4)}
+    T_c: dict[int, np.ndarray] = {}
+    changed = True
+    while changed:
+        changed = False
+        for ci in range(len(cams)):
+            if ci in T_c:
+                continue
+            mine = [o for o in obs if o.cam == ci and o.marker in T_m]
+            cands = [T @ inv_T(T_m[o.marker]) for o in mine for T in ippe[id(o)]]
+            if cands:
+                T_c[ci] = min(
+                    cands,
+                    key=lambda T, mine=mine, ci=ci: sum(
+                        _reproj(T @ T_m[o.marker], o, sizes_m[o.marker], calibs[ci]) for o in mine
+                    ),
+                )
+                changed = True
+        for mid in mids:
+            if mid in T_m:
+                continue
+            mine = [o for o in obs if o.marker == mid and o.cam in T_c]
+            cands = [inv_T(T_c[o.cam]) @ T for o in mine for T in ippe[id(o)]]
+            if cands:
+                T_m[mid] = min(
+                    cands,
+                    key=lambda T, mine=mine, mid=mid: sum(
+                        _reproj(T_c[o.cam] @ T, o, sizes_m[mid], calibs[o.cam]) for o in mine
+                    ),
+                )
+                changed = True
+    dropped = []
+    lost_m = [m for m in mids if m not in T_m]
+    lost_c = [cams[c] for c in range(len(cams)) if c not in T_c]
+    if lost_m:
+        dropped.append(f"markers {lost_m} not connected to marker {gauge} by shared photos")
+    if lost_c:
+        dropped.append(f"photos {lost_c} share no marker with the map")
+    obs = [o for o in obs if o.marker in T_m and o.cam in T_c]
+    for _ in range(max_iter + 1):
+        res = _bundle_adjust(obs, T_c, T_m, gauge, sizes_m, calibs)
+        T_c, T_m, r_obs = res["T_c"], res["T_m"], res["chi_obs"]
+        bad = [o for o, chi in zip(obs, r_obs, strict=True) if chi > 5.0]
+        if not bad:
+            break
+        for o in bad:
+            dropped.append(f"{cams[o.cam]}: marker {o.marker} reprojects badly, dropped")
+        obs = [o for o, chi in zip(obs, r_obs, strict=True) if chi <= 5.0]
+        ok_m = {o.marker for o in obs}
+        T_m = {m: T for m, T in T_m.items() if m in ok_m or m == gauge}
+    marker_ids = sorted(T_m)
+    reproj, nimg, depth = {}, {}, {}
+    for mid in marker_ids:
+        e = []
+        for o in obs:
+            if o.marker != mid:
+                continue
+            T = T_c[o.cam] @ T_m[mid]
+            P = square_corners(sizes_m[mid]) @ T[:3, :3].T + T[:3, 3]
+            c = calibs[o.cam]
+            e.append(project(P, c.camera_matrix, c.dist_coeffs) - o.corners)
+            depth[(cams[o.cam], mid)] = float(np.linalg.norm(T[:3, 3]))
+        nimg[mid] = len(e)
+        reproj[mid] = float(np.sqrt(np.mean(np.square(e)))) if e else float("nan")
+    return MarkerMap(
+        gauge_id=gauge,
+        T_map_marker=T_m,
+        T_cam_map={cams[c]: T for c, T in T_c.items()},
+        cov=res["cov"],
+        cov_ids=res["cov_ids"],
+        sigma0=res["sigma0"],
+        reproj_px=reproj,
+        n_images=nimg,
+        depth_m=depth,
+        dropped=dropped,
+    )
+
+
+def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs) -> dict:
+    cam_ids = sorted({o.cam for o in obs})
+    mk_ids = sorted({o.marker for o in obs} | {gauge})
+    free_m = [m for m in mk_ids if m != gauge]
+    ci = {c: k for k, c in enumerate(cam_ids)}
+    mi = {m: k for k, m in enumerate(free_m)}
+    nc, nm = len(cam_ids), len(free_m)
+    n = 6 * (nc + nm)
+    Rc0 = np.array([T_c0[c][:3, :3] for c in cam_ids])
+    tc0 = np.array([T_c0[c][:3, 3] for c in cam_ids])
+    Rm0 = np.array([T_m0[m][:3, :3] for m in mk_ids])
+    tm0 = np.array([T_m0[m][:3, 3] for m in mk_ids])
+    mk_full = {m: k for k, m in enumerate(mk_ids)}
+    o_c = np.array([ci[o.cam] for o in obs])
+    o_mf = np.array([mk_full[o.marker] for o in obs])
+    o_free = np.array([mi.get(o.marker, -1) for o in obs])
+    P = np.array([square_corners(sizes_m[o.marker]) for o in obs])  # (N,4,3)
+    Z = np.array([o.corners for o in obs])
+    W = np.array([o.W for o in obs])  # (N,4,2,2)
+    Kc = np.array([calibs[c].camera_matrix for c in cam_ids])[o_c]
+    Dc = np.array([calibs[c].dist_coeffs for c in cam_ids])[o_c]
+
+    def unpack(x):
+        xc = x[: 6 * nc].reshape(nc, 6)
+        xm = x[6 * nc :].reshape(nm, 6)
+        Rc = rodrigues(xc[:, :3]) @ Rc0
+        tc = tc0 + xc[:, 3:]
+        Rm = Rm0.copy()
+        tm = tm0.copy()
+        if nm:
+            idx = np.array([mk_full[m] for m in free_m])
+            Rm[idx] = Rm0[idx] @ rodrigues(xm[:, :3])
+            tm[idx] = tm0[idx] + xm[:, 3:]
+        return Rc, tc, Rm, tm
+
+    def resid(x):
+        Rc, tc, Rm, tm = unpack(x)
+        Xm = np.einsum("nij,nkj->nki", Rm[o_mf], P) + tm[o_mf][:, None, :]
+        Xc = np.einsum("nij,nkj->nki", Rc[o_c], Xm) + tc[o_c][:, None, :]
+        uv = project(Xc, Kc[:, None], Dc[:, None])
+        return np.einsum("nkij,nkj->nki", W, uv - Z).ravel()
+
+    rows = np.arange(8 * len(obs)).reshape(-1, 8)
+
+    def jac(x):
+        # Each residual row depends on one camera and one marker: perturbing the same
+        # component of every camera (or every marker) at once gives 12 central
+        # differences for the whole Jacobian.
+        J = np.zeros((8 * len(obs), n))
+        for block, count, idx_of_obs in ((0, nc, o_c), (6 * nc, nm, o_free)):
+            if count == 0:
+                continue
+            valid = idx_of_obs >= 0
+            for comp in range(6):
+                h = 1e-7 if comp < 3 else 1e-7
+                dx = np.zeros(n)
+                dx[block + comp : block + 6 * count : 6] = h
+                d = (resid(x + dx) - resid(x - dx)).reshape(-1, 8) / (2 * h)
+                cols = block + 6 * idx_of_obs[valid] + comp
+                J[rows[valid], cols[:, None]] = d[valid]
+        return J
+
+    r = least_squares(
+        resid, np.zeros(n), jac=jac, method="trf", tr_solver="exact", xtol=1e-10, ftol=1e-10
+    )
+    Rc, tc, Rm, tm = unpack(r.x)
+    fun = r.fun.reshape(len(obs), 8)
+    chi_obs = np.sqrt(np.mean(fun**2, axis=1))
+    dof = max(fun.size - n, 1)
+    sigma0 = float(np.sqrt(np.sum(fun**2) / dof))
+    J = jac(r.x)
+    H = J.T @ J
+    try:
+        Hinv = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        Hinv = np.linalg.pinv(H)
+    cov_free = Hinv[6 * nc :, 6 * nc :] * sigma0**2
+    M = len(mk_ids)
+    cov = np.zeros((6 * M, 6 * M))
+    for a, ma in enumerate(free_m):
+        for b, mb in enumerate(free_m):
+            A, B = mk_full[ma], mk_full[mb]
+            cov[6 * A : 6 * A + 6, 6 * B : 6 * B + 6] = cov_free[
+                6 * a : 6 * a + 6, 6 * b : 6 * b + 6
+            ]
+    return {
+        "T_c": {c: make_T(Rc[k], tc[k]) for c, k in ci.items()},
+        "T_m": {m: make_T(Rm[k], tm[k]) for m, k in mk_full.items()},
+        "chi_obs": chi_obs,
+        "sigma0": sigma0,
+        "cov": cov,
+        "cov_ids": mk_ids,
+    }

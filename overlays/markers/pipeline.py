@@ -1,0 +1,163 @@
+"""`fortezza markers`: marker map and crack measures of every epoch.
+
+For each epoch under photos/ (the reference epoch first): detect the site's markers
+in every photo (`observe.py`), build the marker-only map (`maps.py`), bring it into
+the site frame (`register.py`) and measure every pair (`measures.py`), writing
+`markers/<epoch>.json` and `reports/markers.json`.
+
+Why a marker-only map at every epoch, the reference one included (rather than
+triangulating from the SfM poses): the markers themselves are the best-measured
+features in the photos (edge-fitted corners, a few hundredths of a pixel), the
+square-shape constraint fixes the scale, and using the same estimator at every
+epoch makes systematic effects cancel in the changes, which are what the monitoring
+needs. The SfM model is used to put the reference map into the site frame when no
+marker is surveyed. See docs/markers.md for the measurements behind this choice.
+
+Unchanged epochs are skipped (StepCache keyed on the photos, site.toml, the
+calibration files, model/sparse for the reference, and the reference epoch's result
+for the others); an epoch that fails is written as "n.a." and does not touch the
+others.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fortezza.errors import UserError
+from fortezza.io import Timer, atomic_write_json, fingerprint, read_json
+from fortezza.site import SiteFolder
+from overlays.markers.cameras import CameraResolver
+from overlays.markers.epoch import SiteMap, _na, measure_epoch, site_map_from_json
+from overlays.markers.io import epoch_path
+from overlays.markers.observe import observe_epoch
+
+logger = logging.getLogger(__name__)
+
+ALGORITHM_VERSION = "markers-1"
+"""Bumped when results would change for the same inputs (invalidates the cache)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MarkersResult:
+    epochs: dict[str, str] = field(default_factory=dict)
+    """Epoch → "ok" | "n.a." | "unchanged"."""
+    outputs: tuple[Path, ...] = ()
+    report: Path | None = None
+
+
+def _inputs(site: SiteFolder, epoch: str, is_reference: bool) -> list[Path]:
+    files = list(site.epoch_photos(epoch)) + [site.config_path]
+    cfg = site.load_config()
+    files += [site.root / c.calibration for c in cfg.cameras if c.calibration]
+    files = [f for f in files if f.exists()]
+    sparse = site.model_dir / "sparse"
+    if sparse.is_dir():
+        files += sorted(p for p in sparse.rglob("*") if p.is_file())
+    return files
+
+
+def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) -> MarkersResult:
+    """Marker maps and pair measures of every epoch of `site`."""
+    site = SiteFolder(site.root if isinstance(site, SiteFolder) else Path(site))
+    cfg = site.load_config()
+    epochs = site.epochs()
+    timer = Timer()
+    if not cfg.markers.list:
+        raise UserError(
+            f"{site.config_path}: no [[markers.list]] declared — nothing to measure "
+            "(declare each marker's id and size_m)"
+        )
+    if not epochs:
+        site.write_report("markers", {"seconds": {}, "epochs": {}, "note": "no epoch folders"})
+        return MarkersResult()
+    try:
+        ref = site.reference_epoch(cfg)
+    except UserError:
+        ref = epochs[0]
+    order = [ref] + [e for e in epochs if e != ref]
+    resolver = CameraResolver(site, cfg)
+    cache = site.cache
+    results: dict[str, str] = {}
+    summary: dict[str, dict] = {}
+    reference: SiteMap | None = None
+    ref_fp = ""
+    outputs = []
+    for epoch in order:
+        is_ref = epoch == ref
+        out_path = epoch_path(site, epoch)
+        fp = fingerprint(
+            files=_inputs(site, epoch, is_ref),
+            options={"v": ALGORITHM_VERSION, "epoch": epoch, "ref": ref, "ref_fp": ref_fp},
+        )
+        key = f"markers/{epoch}"
+        if not force and cache.is_fresh(key, fp, [out_path]):
+            data = read_json(out_path)
+            results[epoch] = "unchanged"
+        else:
+            t0 = time.perf_counter()
+            with timer(f"epoch {epoch}"):
+                try:
+                    obs = observe_epoch(
+                        site, cfg, epoch, resolver=resolver, show_progress=show_progress
+                    )
+                    data, _ = measure_epoch(
+                        site,
+                        cfg,
+                        obs,
+                        reference=reference,
+                        is_reference=is_ref,
+                        ref_source=None if reference is None else reference.source,
+                    )
+                except UserError:
+                    raise
+                except Exception as e:  # one epoch's failure must not stop the others
+                    logger.exception("epoch %s failed", epoch)
+                    data = _na(epoch, None, f"failed: {type(e).__name__}: {e}", 0)
+            data["seconds"] = round(time.perf_counter() - t0, 2)
+            atomic_write_json(out_path, data)
+            cache.store(key, fp)
+            results[epoch] = data["status"]
+        for w in data.get("warnings", []):
+            logger.warning("%s: %s", epoch, w)
+        if data["status"] != "ok":
+            logger.warning("epoch %s: n.a. (%s)", epoch, data.get("reason"))
+        if is_ref:
+            reference = site_map_from_json(data)
+            ref_fp = fp
+        outputs.append(out_path)
+        summary[epoch] = {
+            "status": data["status"],
+            "reason": data.get("reason"),
+            "n_images": data.get("n_images"),
+            "n_images_used": data.get("n_images_used"),
+            "n_markers": len(data.get("markers", [])),
+            "registration": (data.get("registration") or {}).get("source"),
+            "registration_residual_mm": (data.get("registration") or {}).get("residual_mm"),
+            "sigma0": data.get("sigma0"),
+            "seconds": data.get("seconds"),
+            "n_warnings": len(data.get("warnings", [])),
+        }
+    latest = next(
+        (read_json(epoch_path(site, e)) for e in reversed(epochs) if summary[e]["status"] == "ok"),
+        None,
+    )
+    headline = {}
+    if latest is not None:
+        ops = [p["opening_mm"] for p in latest["pairs"] if p.get("opening_mm") is not None]
+        headline = {
+            "latest_epoch": latest["epoch"],
+            "max_abs_opening_mm": max((abs(o) for o in ops), default=None),
+        }
+    report = site.write_report(
+        "markers",
+        {
+            "seconds": {k: round(v, 2) for k, v in timer.seconds.items()},
+            "reference_epoch": ref,
+            "epochs": {e: summary[e] for e in epochs},
+            **headline,
+        },
+    )
+    return MarkersResult(epochs=results, outputs=tuple(outputs), report=report)

@@ -1,0 +1,94 @@
+"""The markers step end to end on the synthetic wall (exact truth)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from overlays.markers.io import load_all, load_epoch
+from overlays.markers.measures import crack_frame, true_measure
+from overlays.markers.pipeline import run
+from tests.overlays.markers.conftest import EPOCHS
+
+
+@pytest.fixture(scope="module")
+def processed(synthetic_site):
+    result = run(synthetic_site.site, force=True, show_progress=False)
+    return synthetic_site, result
+
+
+def test_epochs_and_bad_input(processed) -> None:
+    syn, result = processed
+    assert result.epochs == {EPOCHS[0]: "ok", EPOCHS[1]: "ok", EPOCHS[2]: "n.a."}
+    e0 = load_epoch(syn.site, EPOCHS[0])
+    assert e0.status == "ok" and e0.n_images == 9 and e0.n_images_used == 8
+    assert e0.unknown_ids == (11,)
+    assert any("notes.jpg" in w for w in e0.warnings)
+    assert e0.registration["source"] == "surveyed markers"
+    na = load_epoch(syn.site, EPOCHS[2])
+    assert na.status == "n.a." and "marker" in na.reason and na.pairs == ()
+    report = json.loads(syn.site.report_path("markers").read_text())
+    assert report["epochs"][EPOCHS[2]]["status"] == "n.a."
+    assert "seconds" in report
+
+
+def test_marker_positions_in_site_frame(processed) -> None:
+    syn, _ = processed
+    for epoch in EPOCHS[:2]:
+        e = load_epoch(syn.site, epoch)
+        for m in e.markers:
+            err_mm = np.linalg.norm(m.center_site_m - syn.truth[epoch][m.id][:3, 3]) * 1e3
+            assert err_mm < 1.0, (epoch, m.id, err_mm)
+
+
+def test_pair_measures_against_truth(processed) -> None:
+    syn, _ = processed
+    e0, e1 = (load_epoch(syn.site, e) for e in EPOCHS[:2])
+    t0, t1 = syn.truth[EPOCHS[0]], syn.truth[EPOCHS[1]]
+    for p in e1.pairs:
+        a, b = p.markers
+        frame = crack_frame(t0[a], t0[b], ((0, 0, 1.0), (0, 0, 2.0)))  # vertical cracks
+        truth = true_measure(t1[a], t1[b], t0[a], t0[b], frame)
+        got = np.array(
+            [p.distance_mm, p.delta_distance_mm, p.opening_mm, p.sliding_mm, p.out_of_plane_mm]
+        )
+        sig = np.array([p.distance_sigma_mm, p.delta_distance_sigma_mm, *p.displacement_sigma_mm])
+        err = got - truth[:5]
+        assert abs(err[0]) < 0.1 and abs(err[1]) < 0.1 and abs(err[2]) < 0.1, err
+        # every error within 4 σ (honest uncertainties)
+        assert np.all(np.abs(err) < 4 * sig + 0.01), (err, sig)
+        rot_err = np.array(p.rotation_deg) - truth[5:]
+        assert np.all(np.abs(rot_err) < 4 * np.array(p.rotation_sigma_deg) + 0.005)
+        assert abs(rot_err[2]) < 0.05  # about the wall normal
+        # per-distance view: the 2 m and 4 m photos, the far ones less precise
+        assert [round(b.distance_m) for b in p.by_distance] == [2, 4]
+        assert p.by_distance[0].distance_sigma_mm < p.by_distance[1].distance_sigma_mm
+        for bd in p.by_distance:
+            assert abs(bd.distance_mm - truth[0]) < 4 * bd.distance_sigma_mm + 0.02
+    for p in e0.pairs:
+        assert p.delta_distance_mm == 0 and p.opening_mm == 0
+
+
+def test_unchanged_epochs_are_skipped_and_failures_isolated(processed, tmp_path) -> None:
+    syn, _ = processed
+    site_copy = tmp_path / "site"
+    shutil.copytree(syn.site.root, site_copy)
+    from fortezza.site import SiteFolder
+
+    site = SiteFolder(site_copy)
+    run(site, show_progress=False)  # paths changed: recomputed once
+    again = run(site, show_progress=False)
+    assert set(again.epochs.values()) == {"unchanged"}
+    before = (site.markers_dir / f"{EPOCHS[0]}.json").read_text()
+    # corrupt the later epoch's photos: it becomes n.a., the reference is untouched
+    for p in (site.photos_dir / EPOCHS[1]).rglob("*.png"):
+        p.write_bytes(b"garbage")
+    third = run(site, show_progress=False)
+    assert third.epochs[EPOCHS[0]] == "unchanged" and third.epochs[EPOCHS[1]] == "n.a."
+    assert (site.markers_dir / f"{EPOCHS[0]}.json").read_text() == before
+    (site.markers_dir / f"{EPOCHS[2]}.json").write_text("{broken")
+    loaded = {e.epoch: e for e in load_all(site)}
+    assert loaded[EPOCHS[2]].status == "n.a." and "unreadable" in loaded[EPOCHS[2]].reason
