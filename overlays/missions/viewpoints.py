@@ -21,6 +21,7 @@ pitch is the camera's elevation, degrees, negative looking down.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Mapping
@@ -89,6 +90,10 @@ class Viewpoint:
     """Camera elevation, degrees (negative: looking down)."""
     footprint_m: tuple[float, float]
     """Width × height of the wall area in the image, metres."""
+    hfov_deg: float
+    """Horizontal field of view of the camera, degrees (for a viewer's camera)."""
+    vfov_deg: float
+    """Vertical field of view, degrees."""
     reason: str
     """Plain-language why (status, measure) and any compromise made."""
     notes: tuple[str, ...] = field(default_factory=tuple)
@@ -110,6 +115,8 @@ class Viewpoint:
             "heading_deg": self.heading_deg,
             "pitch_deg": self.pitch_deg,
             "footprint_m": list(self.footprint_m),
+            "hfov_deg": self.hfov_deg,
+            "vfov_deg": self.vfov_deg,
             "reason": self.reason,
             "notes": list(self.notes),
         }
@@ -354,13 +361,19 @@ def plan_viewpoints(
     """
     cfg = site.load_config()
     camera = pick_camera(cfg, config.camera_id)
+    f = focal_px(camera) or 1.0
     locator = _Locator(cfg, load_marker_epochs(site))
     if statuses is None:
         known = _statuses_from_store(site)
     else:
         known = {k: v if isinstance(v, tuple) else (v, "") for k, v in statuses.items()}
     candidates: list[tuple[SubjectKind, str]] = [("pair", p.id) for p in cfg.pairs]
-    candidates += [("crack", c.id) for c in cfg.cracks]
+    # A crack watched by pairs is reinspected at its pairs; its own viewpoint is for
+    # fine cracks (widths) and cracks without pairs.
+    paired = {p.crack for p in cfg.pairs}
+    candidates += [
+        ("crack", c.id) for c in cfg.cracks if c.kind == "hairline" or c.id not in paired
+    ]
     candidates += [("sensor", s.id) for s in cfg.sensors if s.kind in ("crackmeter", "tiltmeter")]
     out = []
     for kind, sid in candidates:
@@ -378,6 +391,9 @@ def plan_viewpoints(
         if crack is not None and crack.kind == "hairline":
             needed = config.min_crack_width_mm / config.px_across_width
             what = f"see {config.min_crack_width_mm:g} mm across {config.px_across_width:g} px"
+        elif kind == "sensor":
+            needed = config.pair_gsd_mm_per_px
+            what = "inspect the sensor and the crack at it"
         else:
             needed = config.pair_gsd_mm_per_px
             what = "re-map its markers"
@@ -410,9 +426,39 @@ def plan_viewpoints(
                 heading_deg=heading,
                 pitch_deg=pitch,
                 footprint_m=fp,
+                hfov_deg=math.degrees(2 * math.atan(camera.width / 2 / f)),
+                vfov_deg=math.degrees(2 * math.atan(camera.height / 2 / f)),
                 reason=reason,
                 notes=tuple(notes),
             )
         )
     out.sort(key=lambda v: (-STATUS_RANK[v.status], v.kind, v.subject_id))
-    return out
+    return merge_viewpoints(out)
+
+
+def merge_viewpoints(
+    viewpoints: list[Viewpoint], *, frame_fraction: float = 0.25
+) -> list[Viewpoint]:
+    """Drop a viewpoint whose target another (more severe, earlier) one already frames.
+
+    A target within `frame_fraction` of the image footprint of a kept viewpoint with
+    the same or finer GSD is seen from there: its reason joins the kept one's.
+    """
+    kept: list[Viewpoint] = []
+    for v in viewpoints:
+        host = None
+        for i, k in enumerate(kept):
+            d = float(np.linalg.norm(np.asarray(v.target) - np.asarray(k.target)))
+            if k.gsd_mm_per_px <= v.needed_gsd_mm_per_px * 1.0001 and d <= frame_fraction * min(
+                k.footprint_m
+            ):
+                host = i
+                break
+        if host is None:
+            kept.append(v)
+        else:
+            k = kept[host]
+            kept[host] = dataclasses.replace(
+                k, reason=k.reason + f"; also frames {v.kind} {v.subject_id} ({v.status})"
+            )
+    return kept

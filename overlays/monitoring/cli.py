@@ -6,14 +6,91 @@ from pathlib import Path
 
 import typer
 
-from fortezza.errors import NotImplementedYet
-
 
 def monitor(
     site: Path = typer.Argument(..., help="Site folder."),
+    force: bool = typer.Option(False, "--force", help="Redo even if no input changed."),
+    store: str = typer.Option(
+        None,
+        "--store",
+        help="SQLAlchemy URL of the store, e.g. postgresql+psycopg://user@host/db "
+        "(default: $FORTEZZA_STORE_URL, else SITE/monitoring.sqlite).",
+    ),
+    skip_bad_rows: bool = typer.Option(
+        False,
+        "--skip-bad-rows",
+        help="Skip malformed sensor CSV rows (listed in the report) instead of stopping.",
+    ),
+    show_all: bool = typer.Option(
+        False, "--all", help="List every series, not only those on watch or in alert."
+    ),
 ) -> None:
-    """Load every measure into the monitoring store; seasonal baselines and alerts."""
-    raise NotImplementedYet("`fortezza monitor` is not built yet.")
+    """Load every measure into the monitoring store; seasonal baselines and alerts.
+
+    Reads `markers/<epoch>.json` (pair openings, rotations), `cracks/<epoch>/*.json`
+    (fine-crack widths) and the sensor CSVs of site.toml; writes them into the store
+    (re-running adds nothing twice; new epochs are appended), fits each series'
+    seasonal baseline (temperature with thermal lag + trend + annual harmonic + level
+    changes) or, with less than a year of data, applies site.toml's [thresholds];
+    writes `reports/monitor.json` and prints the statuses and alerts.
+
+    Example:
+
+        fortezza monitor demo-site
+        fortezza monitor mysite --store postgresql+psycopg://me@dbhost/fortezza
+    """
+    from rich.console import Console
+    from rich.table import Table
+
+    from fortezza.site import SiteFolder
+    from overlays.monitoring.pipeline import run
+    from overlays.monitoring.store import open_store
+
+    folder = SiteFolder(site)
+    result = run(folder, force=force, store_url=store, strict=not skip_bad_rows)
+    console = Console()
+    cfg = folder.load_config()
+    with open_store(store or folder, site_key=cfg.site.name) as st:
+        counts = st.counts()
+        current = st.current()
+        events = st.alerts()
+    console.print(
+        f"[bold]{cfg.site.name}[/]: {counts['epochs']} epochs, {counts['subjects']} subjects, "
+        f"{counts['measurements']} measurements in {result.store_url}"
+        + (" (unchanged)" if result.skipped else "")
+    )
+    if not counts["measurements"]:
+        console.print(
+            "No measures yet: run `fortezza markers`/`fortezza cracks`, or add sensor CSVs."
+        )
+        return
+    colour = {"normal": "green", "watch": "yellow", "alert": "bold red"}
+    table = Table(title="Current status")
+    for col in ("subject", "quantity", "latest", "status", "method", "why"):
+        table.add_column(col)
+    for a in current:
+        if show_all or a.status != "normal":
+            table.add_row(
+                f"{a.kind} {a.subject_id}", a.quantity, f"{a.value:.4g} ({a.time.date()})",
+                f"[{colour[a.status]}]{a.status}[/]", a.method, a.message,
+            )  # fmt: skip
+    if table.row_count:
+        console.print(table)
+    else:
+        console.print("[green]Every series is normal.[/]")
+    if events:
+        ev = Table(title=f"Alerts ({len(events)})")
+        for col in ("time", "subject", "quantity", "value", "why"):
+            ev.add_column(col)
+        for a in events:
+            ev.add_row(
+                a.time.date().isoformat(),
+                f"{a.kind} {a.subject_id}",
+                a.quantity,
+                f"{a.value:.4g}",
+                a.message,
+            )
+        console.print(ev)
 
 
 def register(app: typer.Typer) -> None:

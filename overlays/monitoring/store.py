@@ -127,6 +127,11 @@ def migrate(engine: Engine) -> str | None:
 
     A no-op (no Alembic import cost beyond the script scan) when already at head.
     """
+    # Alembic announces its plugins and context on every open at INFO; only
+    # upgrades (logged below) are news.
+    alembic_log = logging.getLogger("alembic")
+    if alembic_log.level == logging.NOTSET:
+        alembic_log.setLevel(logging.WARNING)
     from alembic import command
     from alembic.config import Config
     from alembic.runtime.migration import MigrationContext
@@ -394,11 +399,18 @@ class Store:
 
     def status(self, kind: SubjectKind, subject_id: str, quantity: str | None = None) -> Status:
         """Current status: the worst latest verdict over the subject's quantities
-        (or of one quantity). "normal" when nothing is assessed yet."""
+        (or of one quantity). "normal" when nothing is assessed yet.
+
+        A crack's status (without `quantity`) also rolls up the pairs and sensors that
+        watch it (their `crack`), so a viewer can colour the crack by one call.
+        """
+        members = {(kind, str(subject_id))}
+        if kind == "crack" and quantity is None:
+            members |= {(s.kind, s.id) for s in self.subjects() if s.crack == str(subject_id)}
         latest = [
             a
-            for a in self.current(kind)
-            if a.subject_id == str(subject_id) and (quantity is None or a.quantity == quantity)
+            for a in self.current()
+            if (a.kind, a.subject_id) in members and (quantity is None or a.quantity == quantity)
         ]
         return worst(a.status for a in latest)
 

@@ -134,7 +134,7 @@ def _lagged(t_days: np.ndarray, temp: np.ndarray, tau_days: float) -> np.ndarray
 
 def _T(x: float, z: float) -> list[list[float]]:
     # Marker frame: x east, y up, z = outward normal (-y of the site).
-    return [[1, 0, 0, x], [0, 0, 1, 0.0], [0, -1, 0, z], [0, 0, 0, 1]]
+    return [[1, 0, 0, x], [0, 0, -1, 0.0], [0, 1, 0, z], [0, 0, 0, 1]]
 
 
 def make_site(

@@ -16,9 +16,7 @@ depends_on = None
 
 def upgrade() -> None:
     with op.batch_alter_table("assessments") as batch:
-        batch.add_column(
-            sa.Column("onset", sa.Boolean, nullable=False, server_default=sa.false())
-        )
+        batch.add_column(sa.Column("onset", sa.Boolean, nullable=False, server_default=sa.false()))
 
 
 def downgrade() -> None:
