@@ -21,7 +21,9 @@ a crackmeter's daily mean, a fine crack's width) is
 Each value is judged by its studentised residual z = r / sqrt((σ_i² + s²)(1 - h_ii)):
 ``|z| > alert_sigma`` (site.toml's ``thresholds.seasonal_sigma``) is an alert, above
 ``alert_sigma - 1`` a watch; the first value after a level change is an alert, later
-ones stay on watch. A series too short for this (fewer than ``min_points`` values, or
+ones stay on watch. In daily (dense) series a level needs two consecutive days of
+the same sign, or one beyond ``2 × alert_sigma``: a one-day glitch of a logger is
+not an alert (it stays a watch). A series too short for this (fewer than ``min_points`` values, or
 spanning less than ``min_span_days``) is judged by the fixed limits of site.toml
 (`alerts.classify_limits`).
 """
@@ -120,9 +122,17 @@ class Temperature:
                     continue
                 f = np.empty_like(v)
                 f[0] = v[: max(1, int(np.searchsorted(t, t[0] + tau_days)))].mean()
-                a = 1.0 - np.exp(-np.diff(t) / tau_days)
-                for i in range(1, len(v)):  # exponential smoothing, irregular steps
-                    f[i] = f[i - 1] + a[i - 1] * (v[i] - f[i - 1])
+                # Exact response of dT_eff/dt = (T - T_eff)/tau to T linear between
+                # samples (irregular steps allowed).
+                dtd = np.maximum(np.diff(t), 1e-9)
+                e = np.exp(-dtd / tau_days)
+                slope_tau = np.diff(v) / dtd * tau_days
+                for i in range(1, len(v)):
+                    f[i] = (
+                        v[i]
+                        - slope_tau[i - 1]
+                        + (f[i - 1] - v[i - 1] + slope_tau[i - 1]) * e[i - 1]
+                    )
                 out.append(f)
             self._cache[tau_days] = out
         return self._cache[tau_days]
@@ -203,10 +213,13 @@ def _scatter(r: np.ndarray, s_meas: np.ndarray, w_ok: np.ndarray, dof_factor: fl
     def f(s: float) -> float:
         return float(np.median(rr / np.sqrt(ss**2 + s**2 + 1e-300))) / 0.6745 * dof_factor
 
-    if f(0.0) <= 1.0 and np.all(ss > 0):
+    if float(np.ptp(ss)) == 0.0:  # one σ for all (or none): closed form
+        total = float(np.median(rr)) / 0.6745 * dof_factor
+        return math.sqrt(max(total**2 - float(ss[0]) ** 2, 0.0))
+    if f(0.0) <= 1.0:
         return 0.0
     lo, hi = 0.0, float(rr.max() * 10 + 1e-12)
-    for _ in range(60):
+    for _ in range(40):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if f(mid) > 1.0 else (lo, mid)
     return hi
@@ -264,27 +277,40 @@ def _design(
 def _find_step(
     X: np.ndarray, y: np.ndarray, w: np.ndarray, taken: set[int]
 ) -> tuple[int, float, float, float] | None:
-    """Best single level change: (index, size, sigma, t statistic)."""
+    """Best single level change: (index, size, sigma, t statistic).
+
+    Every split k (>= 2 values on each side) at once: the step column H_k, weighted
+    and projected off the design, explains (e_k·r)² / (e_k·e_k) of the residual sum
+    of squares r·r.
+    """
     n, p = X.shape
-    if n - p - 1 < 2:
+    if n - p - 1 < 2 or n < 4:
         return None
-    beta0, _ = _wls(X, y, w)
-    rss0 = float(np.sum(w * (y - X @ beta0) ** 2))
-    best = None
-    for k in range(2, n - 1):
-        if k in taken:
-            continue
-        H = (np.arange(n) >= k).astype(float)
-        Xk = np.column_stack([X, H])
-        beta, cov = _wls(Xk, y, w)
-        rss = float(np.sum(w * (y - Xk @ beta) ** 2))
-        scale2 = rss / (n - p - 1)
-        if rss0 <= rss:
-            continue
-        t = math.sqrt((rss0 - rss) / max(scale2, 1e-300))
-        if best is None or t > best[3]:
-            best = (k, float(beta[-1]), float(math.sqrt(max(cov[-1, -1] * scale2, 0.0))), t)
-    return best
+    sw = np.sqrt(w)
+    Q, _ = np.linalg.qr(X * sw[:, None])
+    yw = y * sw
+    r = yw - Q @ (Q.T @ yw)
+    rss0 = float(r @ r)
+    ks = np.array([k for k in range(2, n - 1) if k not in taken])
+    if len(ks) == 0:
+        return None
+    H = (np.arange(n)[:, None] >= ks[None, :]).astype(float) * sw[:, None]
+    E = H - Q @ (Q.T @ H)
+    ee = np.einsum("ij,ij->j", E, E)
+    er = E.T @ r
+    ok = ee > 1e-12 * n
+    if not ok.any():
+        return None
+    red = np.where(ok, er**2 / np.where(ok, ee, 1.0), 0.0)
+    best = int(np.argmax(red))
+    scale2 = max(rss0 - red[best], 1e-300) / (n - p - 1)
+    size = float(er[best] / ee[best])
+    return (
+        int(ks[best]),
+        size,
+        float(math.sqrt(scale2 / ee[best])),
+        float(math.sqrt(red[best] / scale2)),
+    )
 
 
 def fit_seasonal(
@@ -364,7 +390,8 @@ def best_thermal_lag(
     alert_sigma: float,
     config: BaselineConfig = BaselineConfig(),
 ) -> float:
-    """The time constant in `config.lag_grid_days` giving the smallest model scatter."""
+    """The time constant in `config.lag_grid_days` giving the smallest RMS residual
+    (outliers beyond the biweight's reach left out)."""
     best, best_s = config.thermal_lag_days, math.inf
     for tau in config.lag_grid_days:
         temp = temperature.effective(times, tau)
@@ -374,8 +401,10 @@ def best_thermal_lag(
             times, y, sigma, temperature=temp, thermal_lag_days=tau,
             alert_sigma=alert_sigma, config=config,
         )  # fmt: skip
-        if fit.scatter < best_s:
-            best, best_s = tau, fit.scatter
+        r = y - fit.expected
+        rms = float(np.sqrt(np.mean(r[np.abs(fit.z) < config.robust_c] ** 2)))
+        if rms < best_s:
+            best, best_s = tau, rms
     return best
 
 
@@ -463,9 +492,24 @@ def assess(
         )  # fmt: skip
         step_at = {st.index: st for st in fit.steps}
         since: Step | None = None
+        zs = fit.z
+        dense = n >= 3 and float(np.median(np.diff(years_since(times)))) * YEAR_DAYS <= 1.5
         for i in range(n):
-            z = float(fit.z[i])
+            z = float(zs[i])
             st: Status = classify_residual(z, alert_sigma=alert_sigma)
+            if dense and st != "normal" and abs(z) <= 2 * alert_sigma:
+                # Daily series: one day beyond the limit is a glitch until its
+                # neighbour agrees (same sign, same level), else one level down.
+                nb = [
+                    float(zs[j])
+                    for j in (i - 1, i + 1)
+                    if 0 <= j < n and np.sign(zs[j]) == np.sign(z)
+                ]
+                if not any(
+                    STATUS_RANK[classify_residual(x, alert_sigma=alert_sigma)] >= STATUS_RANK[st]
+                    for x in nb
+                ):
+                    st = "watch" if st == "alert" else "normal"
             msg = f"{_fmt(y[i] - fit.expected[i])} {unit} from the seasonal baseline ({z:+.1f} σ)"
             expected[i], resid[i], rsig[i] = (
                 float(fit.expected[i]),

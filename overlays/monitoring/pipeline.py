@@ -27,7 +27,7 @@ from fortezza.config import SiteConfig
 from fortezza.io import Timer, fingerprint
 from fortezza.progress import track
 from fortezza.site import SiteFolder
-from overlays.monitoring.alerts import STATUS_RANK, Alert, worst
+from overlays.monitoring.alerts import STATUS_RANK, Alert
 from overlays.monitoring.baseline import (
     BaselineConfig,
     Temperature,
@@ -354,9 +354,7 @@ def run(
                 else [s.id for s in cfg.sensors]
             )
             for i in ids:
-                statuses[kind][i] = worst(
-                    a.status for a in current if a.kind == kind and a.subject_id == i
-                )
+                statuses[kind][i] = store.status(kind, i)  # type: ignore[arg-type]
         url = store.url
     body = {
         "seconds": timer.seconds,
