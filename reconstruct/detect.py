@@ -53,6 +53,9 @@ class MarkerDetection:
     corners_cov_px2: np.ndarray | None = None
     """(4, 2, 2) covariance of each corner, px², from the edge-line fits (None when
     the corners were not edge-refined)."""
+    corners_cov8_px2: np.ndarray | None = None
+    """(8, 8) joint covariance of the corners [x0, y0, x1, y1, ...], px²: corners that
+    share a fitted side are correlated (a side's offset moves both)."""
     refined: bool = False
     """True when all four sides were edge-fitted; False means OpenCV's corners."""
     blur_px: float | None = None
@@ -290,25 +293,25 @@ def _intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray:
     return np.linalg.solve(A, np.array([l1[2], l2[2]]))
 
 
-def _corner_cov(lines, covs, i: int, j: int) -> np.ndarray:
-    """Covariance of the intersection of lines i and j (params θ, d each)."""
+def _corners_from_lines(q: np.ndarray) -> np.ndarray:
+    """(8,) [θ0, d0, ..., θ3, d3] → (4, 2) corners; corner k = side k-1 ∩ side k."""
+    L = [np.array([np.cos(q[2 * k]), np.sin(q[2 * k]), q[2 * k + 1]]) for k in range(4)]
+    return np.array([_intersect(L[(k - 1) % 4], L[k]) for k in range(4)])
 
-    def f(th_i, d_i, th_j, d_j):
-        return _intersect(
-            np.array([np.cos(th_i), np.sin(th_i), d_i]), np.array([np.cos(th_j), np.sin(th_j), d_j])
-        )
 
-    th_i, th_j = np.arctan2(lines[i][1], lines[i][0]), np.arctan2(lines[j][1], lines[j][0])
-    x = np.array([th_i, lines[i][2], th_j, lines[j][2]])
-    base = f(*x)
-    J = np.empty((2, 4))
+def _corners_cov(lines: list[np.ndarray], covs: list[np.ndarray]) -> np.ndarray:
+    """(8, 8) covariance of the 4 corners from the 4 independent line fits."""
+    q = np.concatenate([[np.arctan2(l_[1], l_[0]), l_[2]] for l_ in lines])
+    base = _corners_from_lines(q).ravel()
+    J = np.empty((8, 8))
+    for k in range(8):
+        h = 1e-6 if k % 2 == 0 else 1e-4
+        dq = np.zeros(8)
+        dq[k] = h
+        J[:, k] = (_corners_from_lines(q + dq).ravel() - base) / h
+    C = np.zeros((8, 8))
     for k in range(4):
-        dx = np.zeros(4)
-        dx[k] = 1e-6 if k in (0, 2) else 1e-4
-        J[:, k] = (f(*(x + dx)) - base) / dx[k]
-    C = np.zeros((4, 4))
-    C[:2, :2] = covs[i]
-    C[2:, 2:] = covs[j]
+        C[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = covs[k]
     return J @ C @ J.T
 
 
@@ -346,12 +349,14 @@ def _refine_edges(
     if np.max(np.linalg.norm(und - und0, axis=1)) > max(3.0, 0.15 * side_px):
         notes.append("fitted corners far from the detected ones")
         return MarkerDetection(id=marker_id, corners_px=corners0, refined=False, notes=tuple(notes))
-    ccov = np.array([_corner_cov(lines, covs, (k - 1) % 4, k) for k in range(4)])
+    cov8 = _corners_cov(lines, covs)
+    ccov = np.array([cov8[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(4)])
     corners = _distort(und, K, dist)
     return MarkerDetection(
         id=marker_id,
         corners_px=corners,
         corners_cov_px2=ccov,
+        corners_cov8_px2=cov8,
         refined=True,
         blur_px=float(np.median(blurs)),
         edge_rms=float(max(rmss)),

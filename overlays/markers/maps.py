@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 
 from overlays.markers.calibrate import CameraCalibration
 from overlays.markers.observe import ImageObservations
@@ -120,18 +119,25 @@ class _Obs:
     cam: int
     marker: int
     corners: np.ndarray  # (4, 2)
-    W: np.ndarray  # (4, 2, 2) whitening: r = W (proj - obs)
+    W: np.ndarray  # (8, 8) whitening: r = W (proj - obs).ravel()
     area_px: float
 
 
 def _whitening(d) -> np.ndarray:
-    cov = d.corners_cov_px2
-    if cov is None:
-        cov = np.tile(np.eye(2) * DEFAULT_CORNER_SIGMA_PX**2, (4, 1, 1))
-    cov = cov + np.eye(2)[None] * CORNER_SIGMA_FLOOR_PX**2
-    # W with WᵀW = cov⁻¹ (so Σ of W r is the identity)
+    """(8, 8) W with WᵀW = Σ⁻¹ over the 8 corner coordinates, so W·r has unit
+    covariance. Uses the joint covariance of the edge fits (corners sharing a side
+    are correlated), plus the floor."""
+    if d.corners_cov8_px2 is not None:
+        cov = d.corners_cov8_px2.copy()
+    elif d.corners_cov_px2 is not None:
+        cov = np.zeros((8, 8))
+        for k in range(4):
+            cov[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = d.corners_cov_px2[k]
+    else:
+        cov = np.eye(8) * DEFAULT_CORNER_SIGMA_PX**2
+    cov = cov + np.eye(8) * CORNER_SIGMA_FLOOR_PX**2
     L = np.linalg.cholesky(np.linalg.inv(cov))
-    return np.transpose(L, (0, 2, 1))
+    return L.T
 
 
 def _ippe(corners: np.ndarray, size_m: float, calib: CameraCalibration) -> list[np.ndarray]:
@@ -161,6 +167,7 @@ def build_map(
     gauge_preference: list[int] = (),
     max_iter: int = 2,
     min_images: int = 2,
+    init: MarkerMap | None = None,
 ) -> MarkerMap | None:
     """Marker map from the observations (markers seen in ≥ 2 images). None when
     fewer than `min_images` images have markers."""
@@ -179,9 +186,16 @@ def build_map(
     counts = {m: sum(o.marker == m for o in obs) for m in mids}
     pref = [m for m in gauge_preference if m in counts]
     gauge = max(pref or mids, key=lambda m: (counts[m], -m))
-    ippe = {id(o): _ippe(o.corners, sizes_m[o.marker], calibs[o.cam]) for o in obs}
     T_m = {gauge: np.eye(4)}
     T_c: dict[int, np.ndarray] = {}
+    if init is not None and gauge in init.T_map_marker:
+        # a sub-map (e.g. the photos of one distance): start from the full solution
+        T_g = init.T_map_marker[gauge]
+        T_m = {m: inv_T(T_g) @ init.T_map_marker[m] for m in mids if m in init.T_map_marker}
+        T_c = {
+            ci: init.T_cam_map[name] @ T_g for ci, name in enumerate(cams) if name in init.T_cam_map
+        }
+    ippe = {id(o): _ippe(o.corners, sizes_m[o.marker], calibs[o.cam]) for o in obs}
     changed = True
     while changed:
         changed = False
@@ -276,7 +290,7 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs) -> dict:
     o_free = np.array([mi.get(o.marker, -1) for o in obs])
     P = np.array([square_corners(sizes_m[o.marker]) for o in obs])  # (N,4,3)
     Z = np.array([o.corners for o in obs])
-    W = np.array([o.W for o in obs])  # (N,4,2,2)
+    W = np.array([o.W for o in obs])  # (N,8,8)
     Kc = np.array([calibs[c].camera_matrix for c in cam_ids])[o_c]
     Dc = np.array([calibs[c].dist_coeffs for c in cam_ids])[o_c]
 
@@ -298,7 +312,7 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs) -> dict:
         Xm = np.einsum("nij,nkj->nki", Rm[o_mf], P) + tm[o_mf][:, None, :]
         Xc = np.einsum("nij,nkj->nki", Rc[o_c], Xm) + tc[o_c][:, None, :]
         uv = project(Xc, Kc[:, None], Dc[:, None])
-        return np.einsum("nkij,nkj->nki", W, uv - Z).ravel()
+        return np.einsum("nij,nj->ni", W, (uv - Z).reshape(-1, 8)).ravel()
 
     rows = np.arange(8 * len(obs)).reshape(-1, 8)
 
@@ -320,15 +334,12 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs) -> dict:
                 J[rows[valid], cols[:, None]] = d[valid]
         return J
 
-    r = least_squares(
-        resid, np.zeros(n), jac=jac, method="trf", tr_solver="exact", xtol=1e-10, ftol=1e-10
-    )
-    Rc, tc, Rm, tm = unpack(r.x)
-    fun = r.fun.reshape(len(obs), 8)
+    x, fun, J = _levenberg_marquardt(resid, jac, np.zeros(n))
+    Rc, tc, Rm, tm = unpack(x)
+    fun = fun.reshape(len(obs), 8)
     chi_obs = np.sqrt(np.mean(fun**2, axis=1))
     dof = max(fun.size - n, 1)
     sigma0 = float(np.sqrt(np.sum(fun**2) / dof))
-    J = jac(r.x)
     H = J.T @ J
     try:
         Hinv = np.linalg.inv(H)
@@ -351,3 +362,39 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs) -> dict:
         "cov": cov,
         "cov_ids": mk_ids,
     }
+
+
+def _levenberg_marquardt(resid, jac, x0: np.ndarray, *, max_iter: int = 50):
+    """Levenberg–Marquardt on the normal equations (the problems are small and dense:
+    a few hundred parameters), Marquardt's diagonal scaling. Returns (x, r, J)."""
+    x = x0.copy()
+    r = resid(x)
+    cost = float(r @ r)
+    lam = 1e-3
+    J = jac(x)
+    for _ in range(max_iter):
+        H = J.T @ J
+        g = J.T @ r
+        D = np.diag(H).copy()
+        D[D <= 0] = 1.0
+        while True:
+            try:
+                step = -np.linalg.solve(H + lam * np.diag(D), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            r_new = resid(x + step)
+            cost_new = float(r_new @ r_new)
+            if cost_new < cost:
+                x, r = x + step, r_new
+                improvement = (cost - cost_new) / max(cost, 1e-300)
+                cost = cost_new
+                lam = max(lam / 10, 1e-9)
+                break
+            lam *= 10
+            if lam > 1e12:
+                return x, r, J
+        J = jac(x)
+        if improvement < 1e-12 or np.max(np.abs(step)) < 1e-12:
+            break
+    return x, r, J

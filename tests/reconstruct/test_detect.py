@@ -62,24 +62,47 @@ def render_markers(
     for mid, _ in markers:
         cells = d.markerSize + 2
         pats[mid] = cv2.aruco.generateImageMarker(d, mid, cells).astype(np.float64) / 255.0
-    for oy in offs:
-        for ox in offs:
-            val = np.full(shape, background)
-            for mid, H in markers:
-                Hi = np.linalg.inv(H)
-                X = Hi[0, 0] * (xs + ox) + Hi[0, 1] * (ys + oy) + Hi[0, 2]
-                Y = Hi[1, 0] * (xs + ox) + Hi[1, 1] * (ys + oy) + Hi[1, 2]
-                Z = Hi[2, 0] * (xs + ox) + Hi[2, 1] * (ys + oy) + Hi[2, 2]
+    acc[:] = background * ss**2
+    for mid, H in markers:
+        # only the pixels of the marker's paper (with its white margin)
+        q = (
+            np.array(
+                [
+                    [-margin, -margin, 1],
+                    [1 + margin, -margin, 1],
+                    [1 + margin, 1 + margin, 1],
+                    [-margin, 1 + margin, 1],
+                ]
+            )
+            @ H.T
+        )
+        q = q[:, :2] / q[:, 2:]
+        x0, y0 = np.clip(np.floor(q.min(0)).astype(int) - 2, 0, None)
+        x1, y1 = np.minimum(np.ceil(q.max(0)).astype(int) + 2, [w - 1, h - 1])
+        if x1 <= x0 or y1 <= y0:
+            continue
+        sx, sy = xs[y0 : y1 + 1, x0 : x1 + 1], ys[y0 : y1 + 1, x0 : x1 + 1]
+        Hi = np.linalg.inv(H)
+        pat = pats[mid]
+        cells = pat.shape[0]
+        part = np.zeros(sx.shape)
+        for oy in offs:
+            for ox in offs:
+                X = Hi[0, 0] * (sx + ox) + Hi[0, 1] * (sy + oy) + Hi[0, 2]
+                Y = Hi[1, 0] * (sx + ox) + Hi[1, 1] * (sy + oy) + Hi[1, 2]
+                Z = Hi[2, 0] * (sx + ox) + Hi[2, 1] * (sy + oy) + Hi[2, 2]
                 u, v = X / Z, Y / Z
-                pat = pats[mid]
-                cells = pat.shape[0]
+                val = np.full(sx.shape, background)
                 paper = (u > -margin) & (u < 1 + margin) & (v > -margin) & (v < 1 + margin)
                 val[paper] = 0.85
                 inside = (u >= 0) & (u < 1) & (v >= 0) & (v < 1)
                 ci = np.clip((v[inside] * cells).astype(int), 0, cells - 1)
                 cj = np.clip((u[inside] * cells).astype(int), 0, cells - 1)
                 val[inside] = 0.03 + 0.82 * pat[ci, cj]
-            acc += val
+                part += val
+        region = acc[y0 : y1 + 1, x0 : x1 + 1]
+        covered = part != background * ss**2
+        region[covered] = part[covered]
     lin = acc / ss**2
     if blur_px > 0:
         lin = cv2.GaussianBlur(lin, (0, 0), blur_px)
