@@ -1,0 +1,267 @@
+"""The viewer in a real headless Chromium: the model is drawn, labels show, a click on
+a crack opens its chart, pilot buttons move the camera, the static export loads from
+a plain file server, ten browsers at once all get the scene."""
+
+from __future__ import annotations
+
+import functools
+import http.server
+import threading
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+
+from tests.viewer.conftest import (
+    VIEWPORT,
+    canvas_shot,
+    dismiss_notifications,
+    open_viewer,
+    project,
+    settle,
+    wait_for,
+)
+
+pytestmark = pytest.mark.browser
+
+
+def _centre(img: np.ndarray) -> np.ndarray:
+    """The middle of the view, clear of the panel (right) and notices (top left)."""
+    h, w = img.shape[:2]
+    return img[int(0.3 * h) : int(0.8 * h), int(0.15 * w) : int(0.6 * w)]
+
+
+def _drawn_fraction(img: np.ndarray) -> float:
+    """Share of the view's centre that is not the empty (near-white) background."""
+    return float((_centre(img).min(axis=2) < 200).mean())
+
+
+def _wait_drawn(page, *, timeout_s: float = 30) -> np.ndarray:
+    """Wait until the canvas shows more than background (the model arrived)."""
+
+    def drawn():
+        settle(page, frames=2)
+        img = canvas_shot(page)
+        return img if _drawn_fraction(img) > 0.5 else None
+
+    return wait_for(drawn, timeout_s=timeout_s, what="the model to be drawn")
+
+
+@pytest.fixture(scope="module")
+def engineer(viewer_site):
+    from viewer.app import start
+
+    app = start(viewer_site, port=0, mode="engineer")
+    yield app
+    app.stop()
+
+
+def test_engineer_view_draws_model_labels_and_opens_crack_chart(engineer, chromium, artifacts_dir):
+    import viser
+
+    # The empty scene with the same camera: what "nothing drawn" looks like.
+    empty = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    empty.gui.main_panel.dock_right()
+    empty.gui.add_markdown("empty scene")
+    empty.scene.set_up_direction("+z")
+    empty.initial_camera.fov = engineer.camera.fov_rad
+    empty.initial_camera.position = engineer.camera.position
+    empty.initial_camera.look_at = engineer.camera.look_at
+    try:
+        page0, _ = open_viewer(chromium, f"http://127.0.0.1:{empty.get_port()}/", empty)
+        time.sleep(1.0)
+        settle(page0)
+        empty_img = canvas_shot(page0, artifacts_dir / "viewer-empty.png")
+        page0.close()
+    finally:
+        empty.stop()
+
+    page, client = open_viewer(chromium, engineer.url, engineer.server)
+    img = _wait_drawn(page)
+    dismiss_notifications(page)
+    settle(page)
+    img = canvas_shot(page, artifacts_dir / "viewer-engineer.png")
+    assert img.std() > 20, "screenshot is blank"
+    differs = np.abs(img.astype(int) - empty_img.astype(int)).max(axis=2) > 30
+    assert differs.mean() > 0.1, f"only {differs.mean():.1%} of pixels differ from the empty scene"
+    # Textured, not flat: the wall area shows the bricks' contrast.
+    assert _centre(img).std() > 20
+
+    # Labels: hiding them server-side changes the pixels around where they are drawn.
+    box = page.locator("canvas").first.bounding_box()
+    with engineer.server.atomic():
+        for ov in engineer.cracks.values():
+            ov.handles["label"].visible = False
+    time.sleep(0.5)
+    settle(page)
+    no_labels = canvas_shot(page)
+    with engineer.server.atomic():
+        for ov in engineer.cracks.values():
+            ov.handles["label"].visible = True
+    time.sleep(0.5)
+    settle(page)
+    with_labels = canvas_shot(page)
+    for cid, ov in engineer.cracks.items():
+        x, y = project(client, ov.label_position, box)
+        x, y = int(x - box["x"]), int(y - box["y"])
+        win = (slice(max(0, y - 40), y + 10), slice(max(0, x - 120), x + 120))
+        d = np.abs(with_labels[win].astype(int) - no_labels[win].astype(int)).max(axis=2)
+        assert (d > 40).sum() > 50, f"label of crack {cid} not drawn near its projection"
+    # The scene tree lists the label nodes by name.
+    assert page.get_by_text("Crack C1").count() >= 1
+
+    # Click the crack C1 tube in 3D: its side panel opens with plotly charts.
+    ov = engineer.cracks["C1"]
+    x, y = project(client, ov.polyline_site_m[1] + ov.tube_radius_m * ov.normal_site, box)
+    page.mouse.click(x, y)
+    sel = wait_for(
+        lambda: engineer.panels.selections.get(client.client_id), what="the crack's panel"
+    )
+    assert (sel.kind, sel.id) == ("crack", "C1")
+    assert sel.n_charts >= 2  # opening of both pairs (the width chart is C2's)
+    page.wait_for_selector(".js-plotly-plot", timeout=30_000)
+    assert page.locator(".js-plotly-plot").count() == sel.n_charts
+    assert page.get_by_text("Main crack").count() >= 1
+    page.screenshot(path=str(artifacts_dir / "viewer-crack-panel.png"))
+
+    # Measure: close the panel, then click two points 2 m apart on the wall.
+    page.get_by_role("button", name="Close").click()
+    wait_for(lambda: client.client_id not in engineer.panels.selections, what="panel closed")
+    time.sleep(0.5)
+    box = page.locator("canvas").first.bounding_box()
+    engineer.measure.enabled = True
+    for target in ((-1.0, -0.4, 1.0), (1.0, -0.4, 1.0)):
+        px, py = project(client, target, box)
+        page.mouse.click(px, py)
+        time.sleep(0.3)
+    wait_for(lambda: engineer.measure.distance_mm is not None, what="the measure")
+    assert abs(engineer.measure.distance_mm - 2000.0) < 15.0  # pixel-picking error
+    engineer.measure.enabled = False
+    page.close()
+
+
+def test_pilot_buttons_move_the_camera(viewer_site, chromium, artifacts_dir):
+    from viewer.app import start
+
+    app = start(viewer_site, port=0, mode="pilot")
+    try:
+        page, client = open_viewer(chromium, app.url, app.server)
+        _wait_drawn(page)
+        dismiss_notifications(page)
+        assert app.pilot is not None and len(app.pilot.viewpoints) >= 2
+        settle(page)
+        before = canvas_shot(page, artifacts_dir / "viewer-pilot.png")
+        vp = app.pilot.viewpoints[0]
+        page.get_by_role("button", name="V1:").first.click()
+        wait_for(
+            lambda: np.allclose(client.camera.position, vp.position, atol=0.05),
+            what="the camera to move to V1",
+        )
+        assert np.allclose(client.camera.look_at, vp.look_at, atol=0.05)
+        time.sleep(0.5)
+        settle(page)
+        after = canvas_shot(page, artifacts_dir / "viewer-pilot-v1.png")
+        diff = np.abs(after.astype(int) - before.astype(int)).max(axis=2) > 30
+        assert diff.mean() > 0.2, "the view did not change"
+        page.close()
+    finally:
+        app.stop()
+
+
+def test_public_mode_tour_and_no_paths(viewer_site, chromium, artifacts_dir):
+    from viewer.app import start
+
+    app = start(viewer_site, port=0, mode="public")
+    try:
+        page, client = open_viewer(chromium, app.url, app.server)
+        _wait_drawn(page)
+        dismiss_notifications(page)
+        page.get_by_role("button", name="Next").click()
+        stop = app.cfg.tour[0]
+        wait_for(
+            lambda: np.allclose(client.camera.position, stop.position, atol=0.05),
+            what="the tour's first stop",
+        )
+        page.get_by_text(stop.title).first.wait_for(timeout=10_000)
+        html = page.content()
+        assert str(viewer_site.root) not in html and "site.toml" not in html
+        assert page.get_by_text("Measure").count() == 0  # engineer tools absent
+        time.sleep(0.5)
+        settle(page)
+        page.screenshot(path=str(artifacts_dir / "viewer-public.png"))
+        page.close()
+    finally:
+        app.stop()
+
+
+def test_ten_browsers_at_once(engineer, chromium):
+    """Ten pages on one server: every one connects, replays the scene and reports its
+    camera; the server answers HTTP promptly meanwhile; the last one draws the model.
+    (bench/viewer.py times all ten to their first frame.)"""
+    before = set(engineer.server.get_clients())
+    pages = []
+    try:
+        for _ in range(10):
+            p = chromium.new_page()
+            p.set_viewport_size({"width": 480, "height": 360})  # ten software renderers
+            p.goto(engineer.url, wait_until="commit")
+            pages.append(p)
+
+        def ready():
+            new = [c for cid, c in engineer.server.get_clients().items() if cid not in before]
+            ok = 0
+            for c in new:
+                try:
+                    c.camera.position  # noqa: B018 — set once the client renders its camera
+                    ok += 1
+                except AssertionError:
+                    pass
+            return ok if ok >= 10 else None
+
+        wait_for(ready, timeout_s=90, what="10 clients with the scene")
+        t = time.monotonic()
+        with urllib.request.urlopen(engineer.url, timeout=5) as r:
+            assert r.status == 200
+        assert time.monotonic() - t < 2.0
+        for p in pages[:-1]:
+            p.close()
+        pages = pages[-1:]
+        pages[0].set_viewport_size(VIEWPORT)
+        _wait_drawn(pages[0], timeout_s=60)
+    finally:
+        for p in pages:
+            p.close()
+
+
+def test_static_export_loads_from_a_file_server(viewer_site, tmp_path, chromium, artifacts_dir):
+    from viewer.export import export_static
+
+    out = tmp_path / "www"
+    export_static(viewer_site, out)
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(out))
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        page = chromium.new_page()
+        page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/index.html")
+        page.wait_for_selector(".js-plotly-plot", timeout=30_000)
+        assert page.locator(".js-plotly-plot").count() >= 3
+        assert page.get_by_text("Test bastion").count() >= 1
+        frame = page.frame_locator("iframe#scene")
+        frame.locator("canvas").first.wait_for(timeout=30_000)
+
+        def drawn():
+            png = frame.locator("canvas").first.screenshot()
+            from io import BytesIO
+
+            from PIL import Image
+
+            img = np.asarray(Image.open(BytesIO(png)).convert("RGB"))
+            return img if _drawn_fraction(img) > 0.5 else None
+
+        wait_for(drawn, timeout_s=40, what="the exported scene to be drawn")
+        page.screenshot(path=str(artifacts_dir / "viewer-static-export.png"), full_page=True)
+        page.close()
+    finally:
+        httpd.shutdown()

@@ -1,0 +1,357 @@
+"""What the viewer draws, read from the site folder: marker maps, crack widths, sensor
+readings and statuses, gathered into one `SiteData`.
+
+Each source is optional ("works with only what exists"): a missing folder gives an
+empty collection, never an error. Malformed JSON files are skipped with a warning so
+that one bad epoch does not take the viewer down.
+
+Statuses come from the fixed limits of `site.toml` ([thresholds], `width_limit_mm`)
+until the monitoring store gives seasonal baselines.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import json
+import logging
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from fortezza.config import SiteConfig, Thresholds
+from fortezza.errors import UserError
+from fortezza.site import SiteFolder
+
+logger = logging.getLogger(__name__)
+
+Status = Literal["normal", "watch", "alert", "unknown"]
+_STATUS_RANK = {"unknown": -1, "normal": 0, "watch": 1, "alert": 2}
+
+
+def worst(statuses: list[Status]) -> Status:
+    """The most severe of `statuses` ("unknown" when empty)."""
+    return max(statuses, key=lambda s: _STATUS_RANK[s], default="unknown")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Series:
+    """One quantity over time, with its 1-sigma uncertainty where known."""
+
+    name: str
+    """Quantity, e.g. "opening"."""
+    unit: str
+    """Unit, e.g. "mm"."""
+    times: tuple[dt.datetime, ...]
+    """UTC times (an epoch is its date at 00:00 UTC)."""
+    values: np.ndarray
+    """(N,) float; NaN where not computed."""
+    sigmas: np.ndarray | None = None
+    """(N,) float, same unit, or None."""
+
+    def at(self, when: dt.datetime) -> tuple[dt.datetime, float] | None:
+        """Latest (time, value) at or before `when` with a finite value."""
+        best = None
+        for t, v in zip(self.times, self.values, strict=True):
+            if t <= when and math.isfinite(v):
+                best = (t, float(v))
+        return best
+
+
+@dataclass(frozen=True, kw_only=True)
+class PairEpoch:
+    """State of a marker pair at one epoch (from markers/<epoch>.json)."""
+
+    epoch: str
+    distance_mm: float | None
+    distance_sigma_mm: float | None
+    opening_mm: float | None
+    sliding_mm: float | None
+    out_of_plane_mm: float | None
+    displacement_sigma_mm: tuple[float, float, float] | None
+    rotation_deg: tuple[float, float, float] | None
+    rotation_sigma_deg: tuple[float, float, float] | None
+    T_site_ref: np.ndarray | None
+    """(4, 4) pose of the reference marker, site frame."""
+    T_site_moving: np.ndarray | None
+    """(4, 4) pose of the moving marker, site frame."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class WidthEpoch:
+    """Fine-crack width measured on one close-up (from cracks/<epoch>/*.json)."""
+
+    epoch: str
+    photo: str
+    max_width_mm: float | None
+    mean_width_mm: float | None
+    sigma_mm: float | None
+    """Uncertainty of the width at its maximum, mm."""
+    status: str
+
+
+@dataclass(kw_only=True)
+class SiteData:
+    """Everything the viewer shows besides the model; built by `load_site_data`."""
+
+    cfg: SiteConfig
+    epochs: list[str]
+    """Epochs with any measurement (or photos), oldest first."""
+    pairs: dict[str, list[PairEpoch]] = field(default_factory=dict)
+    widths: dict[str, list[WidthEpoch]] = field(default_factory=dict)
+    sensors: dict[str, list[Series]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    """Plain-language notes on what is missing (shown in the panel)."""
+
+    @property
+    def thresholds(self) -> Thresholds:
+        return self.cfg.thresholds
+
+    @property
+    def has_monitoring(self) -> bool:
+        return bool(self.pairs or self.widths or self.sensors)
+
+    # --- statuses -------------------------------------------------------------------
+    def pair_state(self, pair_id: str, epoch: str | None) -> PairEpoch | None:
+        """The pair's state at `epoch` (latest epoch at or before it; None = latest)."""
+        rows = [r for r in self.pairs.get(pair_id, []) if epoch is None or r.epoch <= epoch]
+        return rows[-1] if rows else None
+
+    def width_state(self, crack_id: str, epoch: str | None) -> WidthEpoch | None:
+        rows = [
+            r
+            for r in self.widths.get(crack_id, [])
+            if (epoch is None or r.epoch <= epoch) and r.max_width_mm is not None
+        ]
+        return rows[-1] if rows else None
+
+    def pair_status(self, pair_id: str, epoch: str | None) -> Status:
+        s = self.pair_state(pair_id, epoch)
+        if s is None or s.opening_mm is None:
+            return "unknown"
+        th = self.thresholds
+        rot = max((abs(r) for r in s.rotation_deg or ()), default=0.0)
+        if abs(s.opening_mm) >= th.opening_alert_mm or rot >= th.rotation_alert_deg:
+            return "alert"
+        if abs(s.opening_mm) >= th.opening_watch_mm:
+            return "watch"
+        return "normal"
+
+    def width_limit_mm(self, crack_id: str) -> float:
+        crack = next((c for c in self.cfg.cracks if c.id == crack_id), None)
+        if crack is not None and crack.width_limit_mm is not None:
+            return crack.width_limit_mm
+        return self.thresholds.width_alert_mm
+
+    def width_status(self, crack_id: str, epoch: str | None) -> Status:
+        w = self.width_state(crack_id, epoch)
+        if w is None or w.max_width_mm is None:
+            return "unknown"
+        limit = self.width_limit_mm(crack_id)
+        if w.max_width_mm > limit:
+            return "alert"
+        # Within one sigma of the limit (or 80 % of it): worth a closer look.
+        if w.max_width_mm + (w.sigma_mm or 0.0) > limit or w.max_width_mm > 0.8 * limit:
+            return "watch"
+        return "normal"
+
+    def crack_pairs(self, crack_id: str) -> list[str]:
+        return [p.id for p in self.cfg.pairs if p.crack == crack_id]
+
+    def crack_status(self, crack_id: str, epoch: str | None) -> Status:
+        return worst(
+            [self.pair_status(p, epoch) for p in self.crack_pairs(crack_id)]
+            + [self.width_status(crack_id, epoch)]
+        )
+
+    def sensor_status(self, sensor_id: str, epoch: str | None) -> Status:
+        """Crackmeters: change of opening since the first reading against the opening
+        limits; other sensors have no limit in site.toml and read "normal"."""
+        series = self.sensors.get(sensor_id, [])
+        if not series:
+            return "unknown"
+        sensor = next(s for s in self.cfg.sensors if s.id == sensor_id)
+        if sensor.kind != "crackmeter":
+            return "normal"
+        s = series[0]
+        latest = s.at(epoch_end(epoch)) if epoch else s.at(dt.datetime.max.replace(tzinfo=dt.UTC))
+        finite = s.values[np.isfinite(s.values)]
+        if latest is None or finite.size == 0:
+            return "unknown"
+        change = abs(latest[1] - float(finite[0]))
+        th = self.thresholds
+        if change >= th.opening_alert_mm:
+            return "alert"
+        return "watch" if change >= th.opening_watch_mm else "normal"
+
+
+def epoch_time(epoch: str) -> dt.datetime:
+    return dt.datetime.fromisoformat(epoch).replace(tzinfo=dt.UTC)
+
+
+def epoch_end(epoch: str) -> dt.datetime:
+    return epoch_time(epoch) + dt.timedelta(days=1) - dt.timedelta(microseconds=1)
+
+
+# --- readers ----------------------------------------------------------------------------
+
+
+def _f(v: Any) -> float | None:
+    return None if v is None else float(v)
+
+
+def _vec3(v: Any) -> tuple[float, float, float] | None:
+    return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        logger.warning("%s: unreadable (%s), skipped", path.name, e)
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def read_marker_maps(site: SiteFolder) -> dict[str, dict[str, Any]]:
+    """{epoch: markers/<epoch>.json} for every epoch whose marker map was computed."""
+    out: dict[str, dict[str, Any]] = {}
+    if not site.markers_dir.is_dir():
+        return out
+    for path in sorted(site.markers_dir.glob("*.json")):
+        data = _read_json(path)
+        if data is None or data.get("status", "ok") != "ok":
+            continue
+        out[str(data.get("epoch", path.stem))] = data
+    return out
+
+
+def pairs_from_maps(maps: dict[str, dict[str, Any]]) -> dict[str, list[PairEpoch]]:
+    pairs: dict[str, list[PairEpoch]] = {}
+    for epoch in sorted(maps):
+        data = maps[epoch]
+        poses = {
+            int(m["id"]): np.asarray(m["T_site_marker"], dtype=float)
+            for m in data.get("markers", [])
+            if m.get("T_site_marker") is not None
+        }
+        for p in data.get("pairs", []):
+            ref, moving = (int(i) for i in p["markers"])
+            rot = p.get("rotation_deg")
+            pairs.setdefault(str(p["id"]), []).append(
+                PairEpoch(
+                    epoch=epoch,
+                    distance_mm=_f(p.get("distance_mm")),
+                    distance_sigma_mm=_f(p.get("distance_sigma_mm")),
+                    opening_mm=_f(p.get("opening_mm")),
+                    sliding_mm=_f(p.get("sliding_mm")),
+                    out_of_plane_mm=_f(p.get("out_of_plane_mm")),
+                    displacement_sigma_mm=_vec3(p.get("displacement_sigma_mm")),
+                    rotation_deg=_vec3(rot),
+                    rotation_sigma_deg=_vec3(p.get("rotation_sigma_deg")),
+                    T_site_ref=poses.get(ref),
+                    T_site_moving=poses.get(moving),
+                )
+            )
+    return pairs
+
+
+def read_widths(site: SiteFolder) -> dict[str, list[WidthEpoch]]:
+    """{crack id: widths per close-up, oldest epoch first} from cracks/<epoch>/*.json."""
+    out: dict[str, list[WidthEpoch]] = {}
+    if not site.cracks_dir.is_dir():
+        return out
+    for path in sorted(site.cracks_dir.glob("*/*.json")):
+        data = _read_json(path)
+        if data is None or "crack" not in data:
+            continue
+        profile = data.get("width_profile") or []
+        max_w = _f(data.get("max_width_mm"))
+        sigma = None
+        if profile and max_w is not None:
+            at_max = max(profile, key=lambda r: r.get("width_mm") or -1.0)
+            sigma = _f(at_max.get("sigma_mm"))
+        out.setdefault(str(data["crack"]), []).append(
+            WidthEpoch(
+                epoch=str(data.get("epoch", path.parent.name)),
+                photo=str(data.get("photo", path.stem)),
+                max_width_mm=max_w if data.get("status", "ok") == "ok" else None,
+                mean_width_mm=_f(data.get("mean_width_mm")),
+                sigma_mm=sigma,
+                status=str(data.get("status", "ok")),
+            )
+        )
+    for rows in out.values():
+        rows.sort(key=lambda r: (r.epoch, r.photo))
+    return out
+
+
+_HEADER = re.compile(r"^\s*(?P<name>[^\[]+?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
+
+
+def _parse_time(text: str) -> dt.datetime:
+    t = dt.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
+    return t.replace(tzinfo=dt.UTC) if t.tzinfo is None else t.astimezone(dt.UTC)
+
+
+def read_sensor_csv(path: Path) -> list[Series]:
+    """One `Series` per quantity column of a sensor CSV (`time,opening [mm],...`).
+
+    Raises `UserError` naming the line of a malformed row.
+    """
+    try:
+        with path.open(encoding="utf-8", newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError as e:
+        raise UserError(f"{path.name}: cannot read sensor file ({e.strerror})") from None
+    if not rows or rows[0][0].strip().lower() != "time":
+        raise UserError(f"{path.name}: first column must be `time` (header: time,<name> [unit])")
+    columns = []
+    for h in rows[0][1:]:
+        m = _HEADER.match(h)
+        columns.append(((m.group("name") if m else h).strip(), (m and m.group("unit")) or ""))
+    times: list[dt.datetime] = []
+    values: list[list[float]] = []
+    for line_no, row in enumerate(rows[1:], start=2):
+        if not row or not "".join(row).strip():
+            continue
+        try:
+            times.append(_parse_time(row[0]))
+            values.append([float(v) if v.strip() else math.nan for v in row[1 : 1 + len(columns)]])
+        except (ValueError, IndexError):
+            raise UserError(f"{path.name}: line {line_no}: malformed row {row!r}") from None
+    arr = np.asarray(values, dtype=float).reshape(len(times), len(columns))
+    order = np.argsort(np.asarray([t.timestamp() for t in times]), kind="stable")
+    ts = tuple(times[i] for i in order)
+    return [
+        Series(name=name, unit=unit, times=ts, values=arr[order, j])
+        for j, (name, unit) in enumerate(columns)
+    ]
+
+
+def load_site_data(site: SiteFolder, cfg: SiteConfig | None = None) -> SiteData:
+    """Gather every measurement the site folder holds (any of them may be absent)."""
+    cfg = cfg or site.load_config()
+    maps = read_marker_maps(site)
+    data = SiteData(cfg=cfg, epochs=[], pairs=pairs_from_maps(maps), widths=read_widths(site))
+    for sensor in cfg.sensors:
+        path = site.root / sensor.csv
+        if not path.is_file():
+            data.notes.append(f"Sensor {sensor.id}: no readings yet.")
+            continue
+        try:
+            data.sensors[sensor.id] = read_sensor_csv(path)
+        except UserError as e:
+            logger.warning("sensor %s: %s", sensor.id, e)
+            data.notes.append(f"Sensor {sensor.id}: readings could not be read.")
+    epochs = set(maps) | {w.epoch for rows in data.widths.values() for w in rows}
+    data.epochs = sorted(epochs) or site.epochs()
+    if not maps and cfg.pairs:
+        data.notes.append("No marker measurements yet: crack openings will appear here.")
+    if not data.has_monitoring:
+        data.notes.append("No monitoring data yet: no charts to show.")
+    return data

@@ -1,0 +1,105 @@
+"""The side panel that opens when a crack, a marker pair or a sensor is clicked:
+its details and the plotly charts of its history, one panel per browser.
+
+Engineers get the numbers with their uncertainty; the public gets plain-language
+text and the same charts. Without monitoring data the panel says so, no charts.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import viser
+
+from viewer import describe
+from viewer.data import SiteData
+
+logger = logging.getLogger(__name__)
+
+Kind = Literal["crack", "pair", "sensor"]
+Mode = Literal["public", "engineer", "pilot"]
+
+
+@dataclass(kw_only=True)
+class Selection:
+    kind: Kind
+    id: str
+    panel: Any
+    n_charts: int
+
+
+@dataclass(kw_only=True)
+class DetailsPanels:
+    """Per-client details panels (a browser's click opens only its own panel)."""
+
+    data: SiteData
+    mode: Mode
+    selections: dict[int, Selection] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def _text(self, kind: Kind, obj_id: str, epoch: str | None) -> str:
+        if self.mode == "public":
+            if kind == "sensor":
+                return describe.plain_sensor_text(self.data, obj_id)
+            if kind == "pair":
+                crack = next(p.crack for p in self.data.cfg.pairs if p.id == obj_id)
+                return describe.plain_crack_text(self.data, crack)
+            return describe.plain_crack_text(self.data, obj_id)
+        return {
+            "crack": describe.crack_details,
+            "pair": describe.pair_details,
+            "sensor": describe.sensor_details,
+        }[kind](self.data, obj_id, epoch)
+
+    def _charts(self, kind: Kind, obj_id: str, epoch: str | None) -> list[Any]:
+        return {
+            "crack": describe.crack_charts,
+            "pair": describe.pair_charts,
+            "sensor": describe.sensor_charts,
+        }[kind](self.data, obj_id, epoch)
+
+    def show(self, client: viser.ClientHandle, kind: Kind, obj_id: str, epoch: str | None) -> None:
+        """Open (or replace) `client`'s panel with the details of one object."""
+        with self._lock:
+            old = self.selections.pop(client.client_id, None)
+            if old is not None:
+                old.panel.remove()
+            figs = self._charts(kind, obj_id, epoch)
+            panel = client.gui.add_panel()
+            title = {"crack": "Crack", "pair": "Marker pair", "sensor": "Sensor"}[kind]
+            with panel.add_tab(f"{title} {obj_id}", viser.Icon.CHART_LINE):
+                client.gui.add_markdown(self._text(kind, obj_id, epoch))
+                if not figs:
+                    client.gui.add_markdown(
+                        "_No monitoring data for this yet: charts appear once it is measured._"
+                    )
+                for fig in figs:
+                    client.gui.add_plotly(fig, aspect=1.4, config={"displaylogo": False})
+                close = client.gui.add_button("Close", icon=viser.Icon.X)
+            close.on_click(lambda e: self.close(e.client))
+            panel.dock_left()
+            panel.set_width(420)
+            self.selections[client.client_id] = Selection(
+                kind=kind, id=obj_id, panel=panel, n_charts=len(figs)
+            )
+
+    def close(self, client: viser.ClientHandle | None) -> None:
+        if client is None:
+            return
+        with self._lock:
+            sel = self.selections.pop(client.client_id, None)
+        if sel is not None:
+            sel.panel.remove()
+
+    def refresh(self, clients: dict[int, viser.ClientHandle], epoch: str | None) -> None:
+        """Redraw every open panel for another epoch."""
+        for cid, sel in list(self.selections.items()):
+            client = clients.get(cid)
+            if client is not None:
+                self.show(client, sel.kind, sel.id, epoch)
+
+    def forget(self, client_id: int) -> None:
+        self.selections.pop(client_id, None)
