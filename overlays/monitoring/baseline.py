@@ -137,6 +137,15 @@ class Temperature:
             self._cache[tau_days] = out
         return self._cache[tau_days]
 
+    def daily_effective(self, raw_times: Sequence[dt.datetime], tau_days: float) -> np.ndarray:
+        """Mean T_eff over each UTC day of `raw_times` (days sorted), °C: the
+        temperature that matches a daily mean of readings taken at those times."""
+        temp = self.effective(raw_times, tau_days)
+        acc: dict[dt.date, list[float]] = {}
+        for t, v in zip(raw_times, temp, strict=True):
+            acc.setdefault(t.date(), []).append(float(v))
+        return np.array([np.mean(acc[d]) for d in sorted(acc)])
+
     def effective(self, times: Sequence[dt.datetime], tau_days: float) -> np.ndarray:
         """T_eff at `times`, °C (NaN where no sensor covers the time)."""
         q = years_since(times) * YEAR_DAYS
@@ -157,11 +166,11 @@ class Step:
     """A level change found in a series."""
 
     index: int
-    """First value after the change."""
+    """First value that departs from the old level (the onset)."""
     after: dt.datetime
-    """Time of the last value before it."""
+    """Time of the last value at the old level."""
     before: dt.datetime
-    """Time of the first value after it (the change happened in between)."""
+    """Time of the first value at the new level (the change happened in between)."""
     size: float
     sigma: float
 
@@ -332,22 +341,46 @@ def fit_seasonal(
     span_days = (t.max() - t.min()) * YEAR_DAYS
     harmonic = temperature is None or span_days >= config.harmonic_with_temperature_days
     X0, names = _design(t, temperature, harmonic)
-    steps: list[int] = []
+    n = len(y)
+    idx = np.arange(n)
+    # Level changes: {index where the new level holds: index of a transitional value
+    # or None}. A change inside one averaging period (a daily mean half before, half
+    # after) shows as two adjacent steps of one sign: they merge into one change,
+    # the value in between is given its own parameter (it belongs to neither level).
+    steps: dict[int, int | None] = {}
+
+    def build(st: dict[int, int | None]) -> np.ndarray:
+        cols = [X0]
+        for k in sorted(st):
+            cols.append((idx >= k).astype(float)[:, None])
+        for k in sorted(st):
+            if st[k] is not None:
+                cols.append((idx == st[k]).astype(float)[:, None])
+        return np.hstack(cols)
+
     X = X0
     for _ in range(config.max_steps):
         beta, _, s, rw = robust_fit(X, y, sigma, c=config.robust_c)
         w = 1.0 / np.maximum(sigma**2 + s**2, 1e-12)
-        found = _find_step(X, y, w, set(steps))
+        taken = set(steps) | {t for t in steps.values() if t is not None}
+        found = _find_step(X, y, w, taken)
         if found is None:
             break
-        k, size, size_sigma, tstat = found
-        trial = np.column_stack([X, (np.arange(len(y)) >= k).astype(float)])
+        k, size, _, tstat = found
+        trial_steps = dict(steps)
+        near = [k0 for k0, tr in steps.items() if tr is None and abs(k - k0) == 1]
+        if near:
+            k0 = near[0]
+            del trial_steps[k0]
+            trial_steps[max(k, k0)] = min(k, k0)
+        else:
+            trial_steps[k] = None
+        trial = build(trial_steps)
         _, _, s_after, _ = robust_fit(trial, y, sigma, c=config.robust_c)
         typical = float(np.median(np.sqrt(sigma**2 + s_after**2)))
         if tstat < config.step_t_min or abs(size) <= alert_sigma * typical:
             break
-        steps.append(k)
-        X = trial
+        steps, X = trial_steps, trial
     beta, cov, s, rw = robust_fit(X, y, sigma, c=config.robust_c)
     var = sigma**2 + s**2
     var = np.where(var > 0, var, 1e-12)
@@ -356,25 +389,29 @@ def fit_seasonal(
     h = np.einsum("ij,jk,ik->i", A, np.linalg.pinv(A.T @ A), A)
     r = y - X @ beta
     rs = np.sqrt(var * np.clip(1.0 - np.where(rw > 1e-6, h, 0.0), 0.05, 1.0))
-    all_names = names + [f"step_{i}" for i in range(len(steps))]
+    order = sorted(steps)
+    all_names = names + [f"step_{i}" for i in range(len(order))]
+    all_names += [f"transition_{i}" for i, k in enumerate(order) if steps[k] is not None]
     csig = np.sqrt(np.clip(np.diag(cov), 0, None))
-    step_objs = tuple(
-        Step(
-            index=k,
-            after=times[k - 1],
-            before=times[k],
-            size=float(beta[len(names) + i]),
-            sigma=float(csig[len(names) + i]),
+    step_objs = []
+    for i, k in enumerate(order):
+        onset = steps[k] if steps[k] is not None else k
+        step_objs.append(
+            Step(
+                index=onset,
+                after=times[onset - 1],
+                before=times[k],
+                size=float(beta[len(names) + i]),
+                sigma=float(csig[len(names) + i]),
+            )
         )
-        for i, k in enumerate(steps)
-    )
     return SeasonalFit(
         terms=tuple(all_names),
         coef={n: float(b) for n, b in zip(all_names, beta, strict=True)},
         coef_sigma={n: float(b) for n, b in zip(all_names, csig, strict=True)},
         scatter=float(s),
         thermal_lag_days=thermal_lag_days if temperature is not None else None,
-        steps=tuple(sorted(step_objs, key=lambda st: st.index)),
+        steps=tuple(step_objs),
         z=r / rs,
         expected=X @ beta,
         residual_sigma=rs,
@@ -388,13 +425,21 @@ def best_thermal_lag(
     temperature: Temperature,
     *,
     alert_sigma: float,
+    raw_times: Sequence[dt.datetime] | None = None,
     config: BaselineConfig = BaselineConfig(),
 ) -> float:
     """The time constant in `config.lag_grid_days` giving the smallest RMS residual
-    (outliers beyond the biweight's reach left out)."""
+    (outliers beyond the biweight's reach left out).
+
+    `raw_times`: when `y` are daily means of readings at these times, the
+    temperature is averaged the same way (`Temperature.daily_effective`).
+    """
     best, best_s = config.thermal_lag_days, math.inf
     for tau in config.lag_grid_days:
-        temp = temperature.effective(times, tau)
+        if raw_times is not None:
+            temp = temperature.daily_effective(raw_times, tau)
+        else:
+            temp = temperature.effective(times, tau)
         if np.isnan(temp).any():
             continue
         fit = fit_seasonal(

@@ -13,6 +13,7 @@ line), and the store keeps what it had.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import logging
 import math
@@ -385,6 +386,59 @@ def run(
     )
 
 
+@dataclass(kw_only=True)
+class _Job:
+    """One series to judge."""
+
+    kind: str
+    subject_id: str
+    quantity: str
+    times: list[dt.datetime]
+    values: np.ndarray
+    sigmas: np.ndarray
+    unit: str
+    raw_times: list[dt.datetime] | None = None
+    """For daily means of a sensor: the reading times (temperature is averaged alike)."""
+    width_limit_mm: float | None = None
+    crack: str | None = None
+
+
+def _jobs(store: Store, cfg: SiteConfig) -> list[_Job]:
+    jobs: list[_Job] = []
+    for s in cfg.sensors:
+        for q in SENSOR_ASSESSED.get(s.kind, ()):
+            pts = store.series("sensor", s.id, q)
+            if pts:
+                raw = [p.time for p in pts]
+                t, v = _daily(raw, [p.value for p in pts])
+                unit = store.quantities("sensor", s.id).get(q, "")
+                jobs.append(_Job(kind="sensor", subject_id=s.id, quantity=q, times=t, values=v,
+                                 sigmas=np.zeros(len(v)), unit=unit, raw_times=raw, crack=s.crack))  # fmt: skip
+    for p in cfg.pairs:
+        q = "opening_mm" if store.series("pair", p.id, "opening_mm") else "delta_distance_mm"
+        for quantity in (q, "rotation_deg"):
+            pts = store.series("pair", p.id, quantity)
+            if pts:
+                t, v, sg = _points(pts)
+                unit = "deg" if quantity.endswith("_deg") else "mm"
+                jobs.append(_Job(kind="pair", subject_id=p.id, quantity=quantity, times=t, values=v,
+                                 sigmas=sg, unit=unit, crack=p.crack))  # fmt: skip
+    for c in cfg.cracks:
+        pts = store.series("crack", c.id, "max_width_mm")
+        if pts:
+            t, v, sg = _points(pts)
+            jobs.append(_Job(kind="crack", subject_id=c.id, quantity="max_width_mm", times=t, values=v,
+                             sigmas=sg, unit="mm", width_limit_mm=c.width_limit_mm, crack=c.id))  # fmt: skip
+    return jobs
+
+
+def _long_enough(job: _Job, baseline: BaselineConfig) -> bool:
+    return (
+        len(job.times) >= baseline.min_points
+        and (job.times[-1] - job.times[0]).days >= baseline.min_span_days
+    )
+
+
 def _assess_all(
     store: Store, cfg: SiteConfig, *, baseline: BaselineConfig, show_progress: bool
 ) -> dict[str, Any]:
@@ -396,62 +450,77 @@ def _assess_all(
         if s.kind == "temperature_humidity" and (pts := store.series("sensor", s.id, "temperature"))
     ]
     temperature = Temperature(temps)
-    jobs: list[
-        tuple[str, str, str, list[dt.datetime], np.ndarray, np.ndarray, str, float | None]
-    ] = []
-    for s in cfg.sensors:
-        for q in SENSOR_ASSESSED.get(s.kind, ()):
-            pts = store.series("sensor", s.id, q)
-            if pts:
-                t, v = _daily([p.time for p in pts], [p.value for p in pts])
-                unit = store.quantities("sensor", s.id).get(q, "")
-                jobs.append(("sensor", s.id, q, t, v, np.zeros(len(v)), unit, None))
-    for p in cfg.pairs:
-        q = "opening_mm" if store.series("pair", p.id, "opening_mm") else "delta_distance_mm"
-        for quantity in (q, "rotation_deg"):
-            pts = store.series("pair", p.id, quantity)
-            if pts:
-                unit = "deg" if quantity.endswith("_deg") else "mm"
-                jobs.append(("pair", p.id, quantity, *_points(pts), unit, None))
-    for c in cfg.cracks:
-        pts = store.series("crack", c.id, "max_width_mm")
-        if pts:
-            jobs.append(("crack", c.id, "max_width_mm", *_points(pts), "mm", c.width_limit_mm))
-    # Thermal inertia: fitted on the dense sensor series, used for every series.
+    jobs = _jobs(store, cfg)
+
+    def temp_of(job: _Job, tau: float) -> np.ndarray | None:
+        if not temperature:
+            return None
+        if job.raw_times is not None:
+            return temperature.daily_effective(job.raw_times, tau)
+        return temperature.effective(job.times, tau)
+
+    # Thermal inertia: fitted on the long dense sensor series, used for every series.
     lag = baseline.thermal_lag_days
-    if temperature:
-        lags = [
-            best_thermal_lag(t, v, s, temperature, alert_sigma=th.seasonal_sigma, config=baseline)
-            for kind, _, _, t, v, s, _, _ in jobs
-            if kind == "sensor"
-            and len(t) >= baseline.min_points
-            and (t[-1] - t[0]).days >= baseline.min_span_days
-            and not np.isnan(temperature.effective(t, 0.0)).any()
-        ]
-        if lags:
-            lag = float(np.median(lags))
+    lags = [
+        best_thermal_lag(
+            j.times,
+            j.values,
+            j.sigmas,
+            temperature,
+            alert_sigma=th.seasonal_sigma,
+            raw_times=j.raw_times,
+            config=baseline,
+        )  # fmt: skip
+        for j in jobs
+        if temperature
+        and j.raw_times is not None
+        and _long_enough(j, baseline)
+        and not np.isnan(temp_of(j, 0.0)).any()
+    ]
+    if lags:
+        lag = float(np.median(lags))
     models: dict[str, Any] = {
         "thermal_lag_days": lag,
         "temperature_sensors": len(temps),
         "series": {},
     }
-    results: list[tuple[str, str, str, list[Alert]]] = []
-    for kind, sid, q, t, v, s, unit, wlim in track(jobs, "baselines", show=show_progress):
-        temp = temperature.effective(t, lag) if temperature else None
+    results: list[tuple[_Job, list[Alert]]] = []
+    sensor_steps: list[tuple[str, str | None, Any]] = []
+    for job in track(jobs, "baselines", show=show_progress):
         verdicts, fit = assess(
-            kind, sid, q, t, v, s, unit=unit, thresholds=th,
-            limits=limits_for(kind, q, th, width_limit_mm=wlim),
-            temperature=temp, thermal_lag_days=lag, config=baseline,
+            job.kind, job.subject_id, job.quantity, job.times, job.values, job.sigmas,
+            unit=job.unit, thresholds=th,
+            limits=limits_for(job.kind, job.quantity, th, width_limit_mm=job.width_limit_mm),
+            temperature=temp_of(job, lag), thermal_lag_days=lag, config=baseline,
         )  # fmt: skip
-        results.append((kind, sid, q, verdicts))
-        models["series"][f"{kind}/{sid}/{q}"] = {
+        results.append((job, verdicts))
+        if fit is not None and job.kind == "sensor":
+            sensor_steps += [
+                (f"{job.subject_id} {job.quantity}", job.crack, st) for st in fit.steps
+            ]
+        models["series"][f"{job.kind}/{job.subject_id}/{job.quantity}"] = {
             "method": verdicts[-1].method if verdicts else "none",
-            "n": len(v),
+            "n": len(job.values),
             **({"model": fit.summary()} if fit is not None else {}),
         }
+    # An epoch alert says which sensor of the same crack saw the change, and when.
+    for job, verdicts in results:
+        if job.kind == "sensor":
+            continue
+        for i, a in enumerate(verdicts):
+            if not (a.onset and a.status == "alert") or i == 0:
+                continue
+            lo, hi = job.times[i - 1], job.times[i]
+            seen = [
+                f"{name} changed by {st.size:+.3g} on {st.before.date()}"
+                for name, crack, st in sensor_steps
+                if (crack is None or crack == job.crack) and lo < st.before <= hi
+            ]
+            if seen:
+                verdicts[i] = dataclasses.replace(a, message=a.message + "; " + "; ".join(seen))
     with store.transaction() as tx:
-        for kind, sid, q, verdicts in results:
-            tx.replace_assessments(kind, sid, q, verdicts)  # type: ignore[arg-type]
+        for job, verdicts in results:
+            tx.replace_assessments(job.kind, job.subject_id, job.quantity, verdicts)  # type: ignore[arg-type]
     return models
 
 
