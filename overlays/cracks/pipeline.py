@@ -1,0 +1,246 @@
+"""`fortezza cracks SITE`: fine-crack widths of every close-up of a site.
+
+Reads `closeups/<epoch>/*` (photos beside a reference marker listed in site.toml),
+writes `cracks/<epoch>/<photo stem>.json` (width profile, max, mean, alert flag) and
+`.png` (overlay), and `reports/cracks.json`. Photos whose file and options did not
+change are skipped. A photo that cannot be measured (no marker, marker too small or
+oblique, saturated, no crack) gets a "failed" record with the reason and no width.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from fortezza.config import Crack, SiteConfig
+from fortezza.errors import UserError
+from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprint
+from fortezza.progress import track
+from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name
+from overlays.cracks.io import FORMAT_VERSION, record_path
+from overlays.cracks.measure import MeasureParams, PhotoMeasurement, draw_overlay, measure_photo
+
+logger = logging.getLogger(__name__)
+
+OVERLAY_MAX_PX = 2000
+
+
+@dataclass(frozen=True, kw_only=True)
+class CracksResult:
+    n_photos: int
+    n_ok: int
+    n_failed: int
+    n_skipped: int
+    records: tuple[Path, ...]
+
+
+def closeup_photos(site: SiteFolder) -> dict[str, list[Path]]:
+    """{epoch: [photos]} under closeups/<epoch>/."""
+    out: dict[str, list[Path]] = {}
+    if not site.closeups_dir.is_dir():
+        return out
+    for d in sorted(p for p in site.closeups_dir.iterdir() if p.is_dir() and is_epoch_name(p.name)):
+        photos = sorted(
+            p for p in d.rglob("*")
+            if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")
+        )  # fmt: skip
+        if photos:
+            out[d.name] = photos
+    return out
+
+
+def _crack_for(cfg: SiteConfig, photo: Path) -> Crack | None:
+    """The hairline crack a close-up shows: one whose id appears in the photo's name
+    or folders, else the site's only (or first) hairline crack."""
+    hair = [c for c in cfg.cracks if c.kind == "hairline"] or list(cfg.cracks)
+    tokens = {t.lower() for part in photo.parts for t in part.replace("-", "_").split("_")}
+    for c in hair:
+        if c.id.lower() in tokens or photo.stem.lower() == c.id.lower():
+            return c
+    return hair[0] if hair else None
+
+
+def measure_with_site_marker(
+    image: np.ndarray, cfg: SiteConfig, params: MeasureParams
+) -> PhotoMeasurement:
+    """Measure with whichever of the site's markers the photo shows (largest first)."""
+    from reconstruct.detect import detect_markers
+
+    dets = [d for d in detect_markers(image, cfg.markers.dictionary) if cfg.marker(d.id)]
+    if not dets:
+        raise UserError(
+            f"no marker of site.toml ({cfg.markers.dictionary}) in the close-up: put the "
+            "reference marker beside the crack, wholly in view"
+        )
+    det = max(dets, key=lambda d: cv2.contourArea(d.corners_px.astype(np.float32)))
+    marker = cfg.marker(det.id)
+    assert marker is not None
+    return measure_photo(
+        image,
+        marker_size_mm=marker.size_m * 1000.0,
+        dictionary=cfg.markers.dictionary,
+        marker_id=det.id,
+        params=params,
+    )
+
+
+def record(
+    m: PhotoMeasurement | None,
+    *,
+    photo: str,
+    epoch: str,
+    crack: str | None,
+    limit_mm: float | None,
+    overlay: str | None,
+    reason: str = "",
+) -> dict[str, Any]:
+    """The JSON record of one close-up (failed when `m` is None)."""
+    base: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "photo": photo,
+        "epoch": epoch,
+        "crack": crack,
+    }
+    if m is None:
+        return {
+            **base, "status": "failed", "reason": reason, "gsd_mm_per_px": None, "width_profile": [],
+            "max_width_mm": None, "max_at_px": None, "mean_width_mm": None, "exceeds_limit": None,
+            "limit_mm": limit_mm, "overlay": None,
+        }  # fmt: skip
+    mx = m.max_station()
+    ref = m.reference
+    return {
+        **base,
+        "status": "ok",
+        "reason": "",
+        "gsd_mm_per_px": m.gsd_mm_per_px,
+        "width_profile": [
+            {
+                "s_mm": s.s_mm,
+                "width_mm": s.width_mm,
+                "sigma_mm": s.sigma_mm,
+                "x_px": s.x_px,
+                "y_px": s.y_px,
+                "width_px": s.width_px,
+            }
+            for s in m.stations
+        ],  # fmt: skip
+        "max_width_mm": mx.width_mm,
+        "max_sigma_mm": mx.sigma_mm,
+        "max_at_px": [mx.x_px, mx.y_px],
+        "mean_width_mm": float(np.mean(m.widths_mm)),
+        "exceeds_limit": bool(limit_mm is not None and mx.width_mm > limit_mm),
+        "limit_mm": limit_mm,
+        "overlay": overlay,
+        "marker": {
+            "kind": ref.kind,
+            "id": ref.marker_id,
+            "corners_px": ref.corners_px,
+            "side_px": ref.side_px,
+            "obliquity_deg": ref.obliquity_deg,
+            "H_plane_px": ref.H_plane_px,
+        },  # fmt: skip
+        "floor": m.floor,
+        "floor_from": m.floor_from,
+        "blur_px": m.blur_px,
+        "crack_length_mm": float(m.stations[-1].s_mm),
+    }
+
+
+def _overlay_png(image: np.ndarray, m: PhotoMeasurement, limit_mm: float | None) -> bytes:
+    ov = draw_overlay(image, m, limit_mm=limit_mm)
+    s = OVERLAY_MAX_PX / max(ov.shape[:2])
+    if s < 1:
+        ov = cv2.resize(ov, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".png", ov)
+    return buf.tobytes()
+
+
+def run(
+    site: SiteFolder,
+    *,
+    force: bool = False,
+    show_progress: bool = True,
+    params: MeasureParams | None = None,
+) -> CracksResult:
+    """Measure every close-up of the site (see the module docstring)."""
+    params = params or MeasureParams()
+    cfg = site.load_config()
+    timer = Timer()
+    photos = closeup_photos(site)
+    if not photos:
+        logger.info("cracks: no close-ups under %s", site.closeups_dir)
+        site.write_report("cracks", {"status": "no close-ups", "seconds": {}, "n_photos": 0})
+        return CracksResult(n_photos=0, n_ok=0, n_failed=0, n_skipped=0, records=())
+    cache = site.cache
+    items = [(e, p) for e, ps in photos.items() for p in ps]
+    n_ok = n_failed = n_skipped = 0
+    written: list[Path] = []
+    summary: list[dict[str, Any]] = []
+    for epoch, photo in track(items, "crack widths", show=show_progress):
+        rel = photo.relative_to(site.root).as_posix()
+        crack = _crack_for(cfg, photo)
+        limit = (
+            crack.width_limit_mm if crack and crack.width_limit_mm else None
+        ) or cfg.thresholds.width_alert_mm
+        out_json = record_path(site, epoch, photo)
+        out_png = out_json.with_suffix(".png")
+        fp = fingerprint(
+            files=[photo],
+            options={
+                "params": params,
+                "markers": cfg.markers,
+                "crack": crack,
+                "limit": limit,
+                "v": FORMAT_VERSION,
+            },
+        )
+        key = f"cracks:{rel}"
+        if not force and cache.is_fresh(key, fp, [out_json]):
+            n_skipped += 1
+            written.append(out_json)
+            continue
+        with timer("measure"):
+            image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
+            try:
+                if image is None:
+                    raise UserError(f"{rel}: not a readable image")
+                m = measure_with_site_marker(image, cfg, params)
+                reason = ""
+            except UserError as e:
+                m, reason = None, str(e)
+        overlay_rel = out_png.relative_to(site.root).as_posix() if m is not None else None
+        rec = record(m, photo=rel, epoch=epoch, crack=crack.id if crack else None, limit_mm=limit,
+                     overlay=overlay_rel, reason=reason)  # fmt: skip
+        with timer("write"):
+            if m is not None:
+                atomic_write_bytes(out_png, _overlay_png(image, m, limit))
+            atomic_write_json(out_json, rec)
+        cache.store(key, fp)
+        written.append(out_json)
+        if m is None:
+            n_failed += 1
+            logger.warning("cracks: %s: %s", rel, reason)
+        else:
+            n_ok += 1
+        summary.append({"photo": rel, "status": rec["status"], "max_width_mm": rec["max_width_mm"],
+                        "reason": reason})  # fmt: skip
+    site.write_report(
+        "cracks",
+        {
+            "status": "ok",
+            "seconds": timer.seconds,
+            "n_photos": len(items),
+            "n_ok": n_ok,
+            "n_failed": n_failed,
+            "n_skipped": n_skipped,
+            "photos": summary,
+        },
+    )
+    return CracksResult(n_photos=len(items), n_ok=n_ok, n_failed=n_failed, n_skipped=n_skipped,
+                        records=tuple(written))  # fmt: skip
