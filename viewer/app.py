@@ -33,7 +33,7 @@ from fortezza.errors import UserError
 from fortezza.site import SiteFolder
 from overlays.scene.cracks import CrackOverlay
 from overlays.scene.markers import MarkerPairOverlay, pair_label
-from overlays.scene.pilot import Area, PilotOverlay
+from overlays.scene.pilot import PilotOverlay
 from overlays.scene.sensors import SensorOverlay
 from viewer import describe
 from viewer.data import SiteData, load_site_data
@@ -41,7 +41,7 @@ from viewer.panels import DetailsPanels, Kind
 from viewer.scene import SiteModel, SurfaceQuery, framing, load_model
 from viewer.tools import LightTool, MeasureTool, SectionTool
 from viewer.tour import Tour
-from viewer.viewpoints import drone_camera, plan
+from viewer.viewpoints import areas_of, fov_of, plan
 
 logger = logging.getLogger(__name__)
 
@@ -261,49 +261,15 @@ class ViewerApp:
             ov.install(server)
             self.sensors[sensor.id] = ov
         if self.mode == "pilot":
-            areas = self.anomalous_areas()
-            cam = drone_camera(cfg)
+            vps = plan(self.site, data)
+            fov, aspect = fov_of(vps)
+            crack_pts = {cid: ov.polyline_site_m for cid, ov in self.cracks.items()}
             self.pilot = PilotOverlay(
-                areas=areas,
-                viewpoints=plan(data, areas),
-                fov_vertical_rad=cam.fov_vertical_rad,
-                aspect=cam.aspect,
+                areas=areas_of(vps, crack_pts),
+                viewpoints=vps,
+                fov_vertical_rad=fov,
+                aspect=aspect,
             )
-
-    def anomalous_areas(self) -> list[Area]:
-        """Cracks (drawn) and sensors whose status is watch or alert."""
-        areas = []
-        for cid, ov in self.cracks.items():
-            status = self.data.crack_status(cid, self.epoch)
-            if status in ("watch", "alert"):
-                pts = ov.polyline_site_m
-                radius = max(0.25, float(np.linalg.norm(np.ptp(pts, axis=0))) / 2 + 0.1)
-                areas.append(
-                    Area(
-                        id=cid,
-                        centre_site_m=ov.centre_site_m,
-                        normal_site=ov.normal_site,
-                        radius_m=radius,
-                        status=status,
-                        reason=describe.crack_text_label(self.data, cid, self.epoch),
-                    )
-                )
-        for sid, ov in self.sensors.items():
-            status = self.data.sensor_status(sid, self.epoch)
-            if status in ("watch", "alert"):
-                p, n = self.surface.closest(ov.position_site_m[None])
-                n = _outward(n, p, self.model.centre_site_m)
-                areas.append(
-                    Area(
-                        id=sid,
-                        centre_site_m=p[0],
-                        normal_site=n[0],
-                        radius_m=0.3,
-                        status=status,
-                        reason=describe.sensor_text_label(self.data, sid, self.epoch),
-                    )
-                )
-        return areas
 
     # --- GUI ----------------------------------------------------------------------
     def _install_gui(self, server: viser.ViserServer) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 from fortezza.config import SiteConfig, Thresholds
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.markers.io import EpochMarkers
 
 logger = logging.getLogger(__name__)
 
@@ -106,6 +107,13 @@ class SiteData:
     sensors: dict[str, list[Series]] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     """Plain-language notes on what is missing (shown in the panel)."""
+    store_statuses: dict[tuple[str, str], Status] = field(default_factory=dict)
+    """Current verdicts of the monitoring store by (kind, id): they colour the latest
+    epoch; earlier epochs (and sites without a store) use the limits of site.toml."""
+
+    def _stored(self, kind: str, sid: str, epoch: str | None) -> Status | None:
+        latest = epoch is None or not self.epochs or epoch >= self.epochs[-1]
+        return self.store_statuses.get((kind, sid)) if latest else None
 
     @property
     def thresholds(self) -> Thresholds:
@@ -130,6 +138,8 @@ class SiteData:
         return rows[-1] if rows else None
 
     def pair_status(self, pair_id: str, epoch: str | None) -> Status:
+        if (stored := self._stored("pair", pair_id, epoch)) is not None:
+            return stored
         s = self.pair_state(pair_id, epoch)
         if s is None or s.opening_mm is None:
             return "unknown"
@@ -163,6 +173,8 @@ class SiteData:
         return [p.id for p in self.cfg.pairs if p.crack == crack_id]
 
     def crack_status(self, crack_id: str, epoch: str | None) -> Status:
+        if (stored := self._stored("crack", crack_id, epoch)) is not None:
+            return stored
         return worst(
             [self.pair_status(p, epoch) for p in self.crack_pairs(crack_id)]
             + [self.width_status(crack_id, epoch)]
@@ -171,6 +183,8 @@ class SiteData:
     def sensor_status(self, sensor_id: str, epoch: str | None) -> Status:
         """Crackmeters: change of opening since the first reading against the opening
         limits; other sensors have no limit in site.toml and read "normal"."""
+        if (stored := self._stored("sensor", sensor_id, epoch)) is not None:
+            return stored
         series = self.sensors.get(sensor_id, [])
         if not series:
             return "unknown"
@@ -204,10 +218,6 @@ def _f(v: Any) -> float | None:
     return None if v is None else float(v)
 
 
-def _vec3(v: Any) -> tuple[float, float, float] | None:
-    return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
-
-
 def _read_json(path: Path) -> dict[str, Any] | None:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -217,47 +227,57 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def read_marker_maps(site: SiteFolder) -> dict[str, dict[str, Any]]:
-    """{epoch: markers/<epoch>.json} for every epoch whose marker map was computed."""
-    out: dict[str, dict[str, Any]] = {}
-    if not site.markers_dir.is_dir():
-        return out
-    for path in sorted(site.markers_dir.glob("*.json")):
-        data = _read_json(path)
-        if data is None or data.get("status", "ok") != "ok":
-            continue
-        out[str(data.get("epoch", path.stem))] = data
-    return out
-
-
-def pairs_from_maps(maps: dict[str, dict[str, Any]]) -> dict[str, list[PairEpoch]]:
+def pairs_from_maps(maps: list[EpochMarkers]) -> dict[str, list[PairEpoch]]:
+    """{pair id: state per epoch, oldest first} from the marker maps (markers/*.json,
+    read by `overlays.markers.io`); epochs whose map could not be computed are left out."""
     pairs: dict[str, list[PairEpoch]] = {}
-    for epoch in sorted(maps):
-        data = maps[epoch]
-        poses = {
-            int(m["id"]): np.asarray(m["T_site_marker"], dtype=float)
-            for m in data.get("markers", [])
-            if m.get("T_site_marker") is not None
-        }
-        for p in data.get("pairs", []):
-            ref, moving = (int(i) for i in p["markers"])
-            rot = p.get("rotation_deg")
-            pairs.setdefault(str(p["id"]), []).append(
+    for em in sorted(maps, key=lambda m: m.epoch):
+        if em.status != "ok":
+            continue
+        poses = {m.id: np.asarray(m.T_site_marker, dtype=float) for m in em.markers}
+        for p in em.pairs:
+            ref, moving = p.markers
+            pairs.setdefault(p.id, []).append(
                 PairEpoch(
-                    epoch=epoch,
-                    distance_mm=_f(p.get("distance_mm")),
-                    distance_sigma_mm=_f(p.get("distance_sigma_mm")),
-                    opening_mm=_f(p.get("opening_mm")),
-                    sliding_mm=_f(p.get("sliding_mm")),
-                    out_of_plane_mm=_f(p.get("out_of_plane_mm")),
-                    displacement_sigma_mm=_vec3(p.get("displacement_sigma_mm")),
-                    rotation_deg=_vec3(rot),
-                    rotation_sigma_deg=_vec3(p.get("rotation_sigma_deg")),
+                    epoch=em.epoch,
+                    distance_mm=p.distance_mm,
+                    distance_sigma_mm=p.distance_sigma_mm,
+                    opening_mm=p.opening_mm,
+                    sliding_mm=p.sliding_mm,
+                    out_of_plane_mm=p.out_of_plane_mm,
+                    displacement_sigma_mm=p.displacement_sigma_mm,
+                    rotation_deg=p.rotation_deg,
+                    rotation_sigma_deg=p.rotation_sigma_deg,
                     T_site_ref=poses.get(ref),
                     T_site_moving=poses.get(moving),
                 )
             )
     return pairs
+
+
+def read_store_statuses(site: SiteFolder, cfg: SiteConfig) -> dict[tuple[str, str], Status]:
+    """Current verdicts of the monitoring store (seasonal baselines or limits), by
+    (kind, id); empty when the site has no store yet."""
+    from overlays.monitoring.store import open_store
+
+    try:
+        store = open_store(site, create=False)
+    except UserError as e:
+        logger.info("no monitoring store: %s", e)
+        return {}
+    out: dict[tuple[str, str], Status] = {}
+    try:
+        subjects = [("crack", c.id) for c in cfg.cracks] + [("pair", p.id) for p in cfg.pairs]
+        subjects += [("sensor", s.id) for s in cfg.sensors]
+        assessed = {(a.kind, a.subject_id) for a in store.current()}
+        watched_cracks = {p.crack for p in cfg.pairs if ("pair", p.id) in assessed}
+        watched_cracks |= {s.crack for s in cfg.sensors if ("sensor", s.id) in assessed}
+        for kind, sid in subjects:
+            if (kind, sid) in assessed or (kind == "crack" and sid in watched_cracks):
+                out[(kind, sid)] = store.status(kind, sid)  # type: ignore[arg-type]
+    finally:
+        store.close()
+    return out
 
 
 def read_widths(site: SiteFolder) -> dict[str, list[WidthEpoch]]:
@@ -336,8 +356,11 @@ def read_sensor_csv(path: Path) -> list[Series]:
 def load_site_data(site: SiteFolder, cfg: SiteConfig | None = None) -> SiteData:
     """Gather every measurement the site folder holds (any of them may be absent)."""
     cfg = cfg or site.load_config()
-    maps = read_marker_maps(site)
+    from overlays.markers.io import load_all
+
+    maps = load_all(site)
     data = SiteData(cfg=cfg, epochs=[], pairs=pairs_from_maps(maps), widths=read_widths(site))
+    data.store_statuses = read_store_statuses(site, cfg)
     for sensor in cfg.sensors:
         path = site.root / sensor.csv
         if not path.is_file():
@@ -348,9 +371,11 @@ def load_site_data(site: SiteFolder, cfg: SiteConfig | None = None) -> SiteData:
         except UserError as e:
             logger.warning("sensor %s: %s", sensor.id, e)
             data.notes.append(f"Sensor {sensor.id}: readings could not be read.")
-    epochs = set(maps) | {w.epoch for rows in data.widths.values() for w in rows}
+    epochs = {m.epoch for m in maps if m.status == "ok"} | {
+        w.epoch for rows in data.widths.values() for w in rows
+    }
     data.epochs = sorted(epochs) or site.epochs()
-    if not maps and cfg.pairs:
+    if not data.pairs and cfg.pairs:
         data.notes.append("No marker measurements yet: crack openings will appear here.")
     if not data.has_monitoring:
         data.notes.append("No monitoring data yet: no charts to show.")

@@ -80,7 +80,8 @@ class MeasureTool:
                     "/tools/measure/line",
                     np.stack([a, b])[None].astype(np.float32),
                     colors=(255, 200, 0),
-                    line_width=3.0,
+                    thickness=3.0,
+                    thickness_units="screen",
                 )
                 s.scene.add_label(
                     "/tools/measure/label",
@@ -192,7 +193,8 @@ class SectionTool:
                     "/tools/section/outline",
                     outline.astype(np.float32),
                     colors=(230, 20, 20),
-                    line_width=3.0,
+                    thickness=3.0,
+                    thickness_units="screen",
                 )
             else:
                 s.scene.remove_by_name("/tools/section/outline")

@@ -137,9 +137,11 @@ class PilotOverlay:
                 "Each button shows what the drone's camera would see from that viewpoint."
             )
             for i, vp in enumerate(self.viewpoints, start=1):
+                subject = getattr(vp, "subject_id", None)
+                title = f"{subject} ({getattr(vp, 'status', '')})" if subject else vp.reason
                 btn = server.gui.add_button(
-                    f"V{i}: {vp.reason}"[:60],
-                    hint=f"{vp.standoff_m:.1f} m stand-off, {vp.gsd_mm_per_px:.2f} mm/px",
+                    f"V{i}: {title}"[:60],
+                    hint=f"{vp.standoff_m:.1f} m stand-off, {vp.gsd_mm_per_px:.2f} mm/px. {vp.reason}",
                     icon=viser.Icon.DRONE,
                 )
                 btn.on_click(self._go_callback(vp))
