@@ -3,8 +3,10 @@
 The formats are the contracts of docs/site-folder.md (``markers/<epoch>.json``,
 ``cracks/<epoch>/<photo stem>.json``). They are read as plain JSON so that the
 monitor keeps working whatever the producing step's in-memory classes look like;
-a file that is not valid JSON, or lacks the fields the monitor needs, is a
-`UserError` naming the file.
+a file that is not valid JSON, or lacks the fields the monitor needs, is
+skipped with a warning naming the file (appended to `warnings` when given), as the
+markers step's own loader does: one damaged epoch does not stop the monitoring of
+the others.
 """
 
 from __future__ import annotations
@@ -82,38 +84,54 @@ def _marker_pose(path: Path, m: dict[str, Any]) -> MarkerPose | None:
         raise UserError(f"{path}: malformed marker record {m.get('id', '?')}: {e}") from None
 
 
-def load_marker_epochs(site: SiteFolder) -> list[EpochMarkers]:
-    """Every ``markers/<epoch>.json``, oldest first (files not named by a date are skipped)."""
+def _skip(e: UserError, warnings: list[str] | None) -> None:
+    logger.warning("%s; skipped", e)
+    if warnings is not None:
+        warnings.append(f"{e}; skipped")
+
+
+def load_marker_epochs(
+    site: SiteFolder, *, warnings: list[str] | None = None
+) -> list[EpochMarkers]:
+    """Every ``markers/<epoch>.json``, oldest first (files not named by a date are
+    skipped; unreadable ones too, with a warning)."""
     out = []
     if not site.markers_dir.is_dir():
         return out
     for path in sorted(site.markers_dir.glob("*.json")):
         if not is_epoch_name(path.stem):
             continue
-        data = _read(path)
-        if not isinstance(data, dict):
-            raise UserError(f"{path}: expected a JSON object (a marker map of one epoch)")
-        markers = {}
-        for m in data.get("markers") or []:
-            pose = _marker_pose(path, m)
-            if pose is not None:
-                markers[pose.id] = pose
-        pairs = data.get("pairs") or []
-        if not isinstance(pairs, list):
-            raise UserError(f"{path}: 'pairs' should be a list")
-        out.append(
-            EpochMarkers(
-                epoch=str(data.get("epoch") or path.stem),
-                status=str(data.get("status") or "ok"),
-                path=path,
-                markers=markers,
-                pairs=[p for p in pairs if isinstance(p, dict) and "id" in p],
-            )
-        )
+        try:
+            out.append(_epoch_markers(path))
+        except UserError as e:
+            _skip(e, warnings)
     return out
 
 
-def load_crack_measurements(site: SiteFolder) -> list[dict[str, Any]]:
+def _epoch_markers(path: Path) -> EpochMarkers:
+    data = _read(path)
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: expected a JSON object (a marker map of one epoch)")
+    markers = {}
+    for m in data.get("markers") or []:
+        pose = _marker_pose(path, m)
+        if pose is not None:
+            markers[pose.id] = pose
+    pairs = data.get("pairs") or []
+    if not isinstance(pairs, list):
+        raise UserError(f"{path}: 'pairs' should be a list")
+    return EpochMarkers(
+        epoch=str(data.get("epoch") or path.stem),
+        status=str(data.get("status") or "ok"),
+        path=path,
+        markers=markers,
+        pairs=[p for p in pairs if isinstance(p, dict) and "id" in p],
+    )
+
+
+def load_crack_measurements(
+    site: SiteFolder, *, warnings: list[str] | None = None
+) -> list[dict[str, Any]]:
     """Every ``cracks/<epoch>/*.json`` record (one close-up each), oldest epoch first.
 
     Each record gets ``"_path"`` (the file) added; records without ``crack`` are
@@ -124,9 +142,13 @@ def load_crack_measurements(site: SiteFolder) -> list[dict[str, Any]]:
         return out
     for d in sorted(p for p in site.cracks_dir.iterdir() if p.is_dir() and is_epoch_name(p.name)):
         for path in sorted(d.glob("*.json")):
-            data = _read(path)
-            if not isinstance(data, dict):
-                raise UserError(f"{path}: expected a JSON object (one close-up's widths)")
+            try:
+                data = _read(path)
+                if not isinstance(data, dict):
+                    raise UserError(f"{path}: expected a JSON object (one close-up's widths)")
+            except UserError as e:
+                _skip(e, warnings)
+                continue
             if not data.get("crack"):
                 logger.warning("%s: no 'crack' id, skipped", path)
                 continue

@@ -47,7 +47,7 @@ STEP = "monitor"
 #: Pair fields of markers/<epoch>.json stored as series: field -> (sigma field, index).
 PAIR_FIELDS: dict[str, tuple[str, int | None]] = {
     "distance_mm": ("distance_sigma_mm", None),
-    "delta_distance_mm": ("distance_sigma_mm", None),
+    "delta_distance_mm": ("delta_distance_sigma_mm", None),
     "opening_mm": ("displacement_sigma_mm", 0),
     "sliding_mm": ("displacement_sigma_mm", 1),
     "out_of_plane_mm": ("displacement_sigma_mm", 2),
@@ -102,11 +102,10 @@ def _pair_rows(epochs: list[EpochMarkers]) -> dict[tuple[str, str], list[NewMeas
             for q, (sig_key, idx) in PAIR_FIELDS.items():
                 v = _num(rec.get(q))
                 if v is not None:
-                    out[(pid, q)].append(
-                        NewMeasurement(
-                            time=t, value=v, sigma=_component(rec, sig_key, idx), epoch=em.epoch
-                        )
-                    )
+                    sig = _component(rec, sig_key, idx)
+                    if sig is None and q == "delta_distance_mm":
+                        sig = _num(rec.get("distance_sigma_mm"))
+                    out[(pid, q)].append(NewMeasurement(time=t, value=v, sigma=sig, epoch=em.epoch))
             rot = rec.get("rotation_deg")
             if (
                 isinstance(rot, list | tuple)
@@ -285,8 +284,8 @@ def run(
 
     warnings: list[str] = []
     with timer("read"):
-        epochs = load_marker_epochs(site)
-        cracks, n_failed = _crack_rows(load_crack_measurements(site))
+        epochs = load_marker_epochs(site, warnings=warnings)
+        cracks, n_failed = _crack_rows(load_crack_measurements(site, warnings=warnings))
         sensors = _read_sensors(site, cfg, strict=strict, warnings=warnings)
         pairs = _pair_rows(epochs)
         markers = _marker_rows(epochs)

@@ -133,3 +133,12 @@ def test_the_same_pipeline_on_each_backend(store_url, tmp_path):
         pairs = [a for a in store.alerts() if a.kind == "pair"]
         assert {a.time.date().isoformat() for a in pairs} == {truth.anomaly_epoch}
         assert not site.monitoring_db.exists()  # nothing written beside the site
+
+
+def test_a_damaged_marker_map_is_skipped_with_a_warning(tmp_path):
+    site, truth = make_site(tmp_path / "site", n_epochs=4, anomaly_index=None, with_sensors=False, with_cracks=False)
+    (site.markers_dir / f"{truth.epochs[1]}.json").write_text('{"epoch": "2025-02-14", "pairs": [')
+    result = run(site, show_progress=False)
+    assert result.counts["epochs"] == 3
+    warnings = read_json(site.report_path("monitor"))["warnings"]
+    assert any(truth.epochs[1] in w and "not valid JSON" in w for w in warnings)
