@@ -1,0 +1,108 @@
+"""Writing and reading the model files: PLY meshes, GLB, OBJ + MTL + texture.png.
+
+Frames: site frame, metres, z up, for every file. glTF's convention is y up;
+the GLB is written in the site frame all the same (z up) so that it overlays
+the marker maps and sparse model without a conversion; viewers rotate it.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from fortezza.io import atomic_path, atomic_write_bytes, atomic_write_text
+
+
+def write_ply(
+    path: Path, V: np.ndarray, F: np.ndarray, C: np.ndarray | None = None, *, comment: str = ""
+) -> None:
+    """Binary little-endian PLY with optional uint8 vertex colours, atomically."""
+    V = np.asarray(V, np.float32)
+    F = np.asarray(F, np.int32)
+    head = ["ply", "format binary_little_endian 1.0", "comment Fortezza, site frame, metres"]
+    if comment:
+        head.append(f"comment {comment}")
+    head += [f"element vertex {len(V)}", "property float x", "property float y", "property float z"]
+    vdt = [("p", "<f4", 3)]
+    if C is not None:
+        head += ["property uchar red", "property uchar green", "property uchar blue"]
+        vdt.append(("c", "u1", 3))
+    head += [f"element face {len(F)}", "property list uchar int vertex_indices", "end_header"]
+    vert = np.empty(len(V), dtype=vdt)
+    vert["p"] = V
+    if C is not None:
+        vert["c"] = np.asarray(C, np.uint8)[:, :3]
+    face = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", 3)])
+    face["n"] = 3
+    face["i"] = F
+    data = ("\n".join(head) + "\n").encode() + vert.tobytes() + face.tobytes()
+    atomic_write_bytes(path, data)
+
+
+def ply_counts(path: Path) -> tuple[int, int]:
+    """(vertices, faces) from a PLY header."""
+    nv = nf = 0
+    with open(path, "rb") as f:
+        for raw in f:
+            line = raw.decode("ascii", "replace").strip()
+            if line.startswith("element vertex"):
+                nv = int(line.split()[-1])
+            elif line.startswith("element face"):
+                nf = int(line.split()[-1])
+            elif line == "end_header":
+                break
+    return nv, nf
+
+
+def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(V, F, C) of a triangle PLY (any layout trimesh reads); C grey when absent."""
+    import trimesh
+
+    m = trimesh.load(path, process=False, force="mesh")
+    V = np.asarray(m.vertices, np.float64)
+    F = np.asarray(m.faces, np.int64)
+    vc = getattr(m.visual, "vertex_colors", None)
+    C = (
+        np.asarray(vc)[:, :3].astype(np.uint8)
+        if vc is not None and len(vc) == len(V)
+        else np.full((len(V), 3), 180, np.uint8)
+    )
+    return V, F, C
+
+
+def write_textured(model_dir: Path, tm) -> None:
+    """mesh.glb, mesh.obj + mesh.mtl + texture.png from a `TexturedMesh`."""
+    import trimesh
+
+    png = io.BytesIO()
+    Image.fromarray(tm.atlas).save(png, format="PNG", compress_level=3)
+    atomic_write_bytes(model_dir / "texture.png", png.getvalue())
+    mat = trimesh.visual.material.PBRMaterial(
+        name="fortezza_texture",
+        baseColorTexture=Image.fromarray(tm.atlas),
+        metallicFactor=0.0,
+        roughnessFactor=1.0,
+        doubleSided=True,
+    )
+    mesh = trimesh.Trimesh(
+        vertices=tm.vertices,
+        faces=tm.faces,
+        visual=trimesh.visual.TextureVisuals(uv=tm.uv, material=mat),
+        process=False,
+    )
+    with atomic_path(model_dir / "mesh.glb") as tmp:
+        tmp.write_bytes(mesh.export(file_type="glb"))
+    V, UV, F = tm.vertices, tm.uv, tm.faces + 1
+    buf = io.StringIO()
+    buf.write("# Fortezza textured mesh, site frame, metres\nmtllib mesh.mtl\nusemtl texture\n")
+    np.savetxt(buf, V, fmt="v %.5f %.5f %.5f")
+    np.savetxt(buf, UV, fmt="vt %.6f %.6f")
+    np.savetxt(buf, np.repeat(F, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+    atomic_write_text(
+        model_dir / "mesh.mtl",
+        "newmtl texture\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd texture.png\n",
+    )
+    atomic_write_text(model_dir / "mesh.obj", buf.getvalue())
