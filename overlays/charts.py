@@ -76,6 +76,7 @@ def history_chart(
                 go.Scatter(
                     x=x + x[::-1],
                     y=np.concatenate([y + s, (y - s)[::-1]]).tolist(),
+                    mode="lines",
                     fill="toself",
                     fillcolor=_rgba(colour, 0.18),
                     line={"width": 0},
@@ -92,7 +93,6 @@ def history_chart(
                 name=tr.name,
                 line={"color": colour, "width": 2},
                 marker={"size": 6},
-                error_y=None,
             )
         )
     for lim in limits:

@@ -77,7 +77,9 @@ class DetailsPanels:
                         "_No monitoring data for this yet: charts appear once it is measured._"
                     )
                 for fig in figs:
-                    client.gui.add_plotly(fig, aspect=1.4, config={"displaylogo": False})
+                    client.gui.add_plotly(
+                        fig, aspect=1.4, config={"displaylogo": False, "displayModeBar": False}
+                    )
                 close = client.gui.add_button("Close", icon=viser.Icon.X)
             close.on_click(lambda e: self.close(e.client))
             panel.dock_left()

@@ -204,7 +204,7 @@ def test_ten_browsers_at_once(engineer, chromium):
     try:
         for _ in range(10):
             p = chromium.new_page()
-            p.set_viewport_size({"width": 480, "height": 360})  # ten software renderers
+            p.set_viewport_size({"width": 320, "height": 240})  # ten software renderers
             p.goto(engineer.url, wait_until="commit")
             pages.append(p)
 

@@ -1,0 +1,161 @@
+"""Viewer benchmark: URL opened → first textured frame in headless Chromium, and the
+GLB size, for the web-budget mesh against the full-resolution mesh; ten browsers on
+one server.
+
+    python -m bench.viewer [--site SITE]
+
+SITE defaults to the processed sample site in demo-site/ (`make demo`); without one,
+the viewer tests' wall (tests/viewer/site_builder.py) is used, its "full-resolution"
+baseline being the same wall subdivided 64 times finer. A frame counts as drawn
+when the middle of the view is covered by the model (screenshots polled, so times
+carry ~0.1 s of polling granularity).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import statistics
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from bench.harness import Table, main_guard, write_tables
+from fortezza.site import SiteFolder
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _site() -> tuple[SiteFolder, bytes, str]:
+    """(site, full-resolution GLB, what the baseline is)."""
+    args = sys.argv[1:]
+    root = Path(args[args.index("--site") + 1]) if "--site" in args else REPO / "demo-site"
+    if (root / "model" / "mesh.glb").is_file():
+        full = root / "model" / "mesh_full.ply"
+        if full.is_file():
+            glb = trimesh.load(full, force="mesh").export(file_type="glb")
+            return SiteFolder(root), glb, f"{full.relative_to(root)} (vertex colours) as GLB"
+        return SiteFolder(root), (root / "model" / "mesh.glb").read_bytes(), "mesh.glb itself"
+    from tests.viewer import site_builder
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-viewer-"))
+    site = site_builder.build_site(tmp / "site", subdivisions=3)
+    glb = site_builder.wall_mesh(subdivisions=6).export(file_type="glb")
+    return site, glb, "test wall subdivided 64x finer (textured)"
+
+
+def _drawn(img: np.ndarray) -> bool:
+    h, w = img.shape[:2]
+    centre = img[int(0.3 * h) : int(0.8 * h), int(0.15 * w) : int(0.6 * w)]
+    return float((centre.min(axis=2) < 200).mean()) > 0.5
+
+
+def _shot(page) -> np.ndarray:
+    from PIL import Image
+
+    box = page.locator("canvas").first.bounding_box()
+    return np.asarray(Image.open(io.BytesIO(page.screenshot(clip=box))).convert("RGB"))
+
+
+def time_to_first_frame(ctx, url: str, *, timeout_s: float = 60) -> float:
+    page = ctx.new_page()
+    t0 = time.perf_counter()
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=timeout_s * 1000)
+    while time.perf_counter() - t0 < timeout_s:
+        if _drawn(_shot(page)):
+            dt = time.perf_counter() - t0
+            page.close()
+            return dt
+    page.close()
+    return float("nan")
+
+
+def main() -> None:
+    main_guard("viewer")
+    from playwright.sync_api import sync_playwright
+
+    from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
+    from viewer.app import ViewerApp
+
+    site, full_glb, baseline = _site()
+    app = ViewerApp(site, mode="engineer").start(port=0)
+    web_glb = app.model.glb
+    full_app = ViewerApp(site, mode="engineer").start(port=0)
+    full_app.server.scene.add_glb("/site/mesh", full_glb)
+    n_faces = len(app.model.mesh.faces)
+    n_faces_full = len(trimesh.load(io.BytesIO(full_glb), file_type="glb", force="mesh").faces)
+    rows = {}
+    profile = tempfile.mkdtemp(prefix="bench-chromium-")
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            profile,
+            executable_path="/usr/bin/chromium",
+            headless=True,
+            args=CHROMIUM_ARGS,
+            viewport=VIEWPORT,
+        )
+        time_to_first_frame(ctx, app.url)  # warm Chromium's caches once
+        for name, a in (("full-resolution (baseline)", full_app), ("web-budget mesh.glb", app)):
+            rows[name] = [time_to_first_frame(ctx, a.url) for _ in range(3)]
+        # Ten browsers at once on the web-budget server.
+        pages = []
+        t0 = time.perf_counter()
+        for _ in range(10):
+            pg = ctx.new_page()
+            pg.set_viewport_size({"width": 480, "height": 360})
+            pg.goto(app.url, wait_until="commit")
+            pages.append(pg)
+        drawn_at = []
+        for pg in pages:
+            pg.wait_for_selector("canvas", timeout=120_000)
+            while not _drawn(_shot(pg)) and time.perf_counter() - t0 < 180:
+                pass
+            drawn_at.append(time.perf_counter() - t0)
+        t = time.perf_counter()
+        with urllib.request.urlopen(app.url, timeout=10) as r:
+            r.read()
+        http_s = time.perf_counter() - t
+        n_clients = len(app.server.get_clients())
+        for pg in pages:
+            pg.close()
+        ctx.close()
+    app.stop()
+    full_app.stop()
+
+    t1 = Table(
+        "URL opened → first textured frame, headless Chromium (SwiftShader)",
+        ["mesh", "faces", "GLB MB", "median s", "runs s", "ratio vs baseline"],
+        note=f"Baseline: {baseline}. Target ≤ 5 s for the sample site.",
+    )
+    base = statistics.median(rows["full-resolution (baseline)"])
+    for name, glb, nf in (
+        ("full-resolution (baseline)", full_glb, n_faces_full),
+        ("web-budget mesh.glb", web_glb, n_faces),
+    ):
+        med = statistics.median(rows[name])
+        t1.add(
+            name, nf, len(glb) / 1e6, med, " / ".join(f"{x:.2f}" for x in rows[name]), med / base
+        )
+    t2 = Table(
+        "Ten browsers at once on one server (web-budget mesh)",
+        ["clients connected", "all drawn after s", "median drawn s", "HTTP GET meanwhile s"],
+    )
+    t2.add(n_clients, max(drawn_at), statistics.median(drawn_at), http_s)
+    with contextlib.suppress(ValueError):
+        site_name = site.root.relative_to(REPO)
+    write_tables(
+        "viewer",
+        [t1, t2],
+        command="python -m bench.viewer" + (f" --site {site_name}" if "--site" in sys.argv else ""),
+        intro=f"Site: {site.load_config().site.name}.",
+    )
+
+
+if __name__ == "__main__":
+    main()
