@@ -40,6 +40,14 @@ Refine = Literal["edges", "subpix", "none"]
 _SQRT2PI = np.sqrt(2.0 * np.pi)
 _PIXEL_VAR = 1.0 / 12.0
 
+EDGE_OFFSET_FLOOR_PX = 0.045
+"""σ added to every fitted edge's offset, × √(50 px / side) for sides under 50 px
+(and σ = 2·floor / length to its angle):
+the fit's own σ assumes independent pixel noise, but JPEG compression shifts a whole
+edge coherently. On exact renders (JPEG q92) corners are off by 0.045 px RMS for
+90 px markers, 0.05 px at 40 px, 0.06 px at 30 px, where the pixel-noise σ says
+0.008–0.017 px."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class MarkerDetection:
@@ -122,6 +130,7 @@ def detect_markers(
     camera_matrix: np.ndarray | None = None,
     dist_coeffs: np.ndarray | None = None,
     linearize: bool = True,
+    edge_floor_px: float = EDGE_OFFSET_FLOOR_PX,
 ) -> list[MarkerDetection]:
     """Detect ArUco markers; corners of the black square's outer boundary.
 
@@ -132,6 +141,8 @@ def detect_markers(
     as straight lines in undistorted pixel coordinates, so lens distortion does not
     bend them; the corners are returned in the original (distorted) image.
     linearize: treat uint8 intensities as sRGB and fit in linear light.
+    edge_floor_px: σ floor of each edge's offset in the corner covariance (JPEG
+    errors; 0 for lossless images, to get the pixel-noise covariance alone).
 
     Several detections may share an id (a duplicated marker); callers decide.
     """
@@ -154,7 +165,7 @@ def detect_markers(
         if refine != "edges":
             out.append(MarkerDetection(id=int(i), corners_px=c0))
             continue
-        out.append(_refine_edges(lin, int(i), c0, bits, camera_matrix, dist_coeffs))
+        out.append(_refine_edges(lin, int(i), c0, bits, camera_matrix, dist_coeffs, edge_floor_px))
     return out
 
 
@@ -186,10 +197,14 @@ def _fit_side(
     half_width_px: float,
     K: np.ndarray | None,
     dist: np.ndarray | None,
+    fixed_blur: float | None = None,
+    floor_px: float = EDGE_OFFSET_FLOOR_PX,
 ) -> tuple[np.ndarray, np.ndarray, float, float] | str:
     """Fit one side's edge line. a, b: side end points (undistorted px); inside: a
     point inside the square. Returns (line [nx, ny, d], cov(θ, d) 2×2, σ, rel. rms)
-    with n·p = d in undistorted pixel coordinates, or a reason string on failure."""
+    with n·p = d in undistorted pixel coordinates, or a reason string on failure.
+    fixed_blur: hold the lens blur at this value (a side whose band is too narrow
+    for blur, contrast and position to be told apart)."""
     h, w = img.shape
     L = float(np.linalg.norm(b - a))
     if L < 8:
@@ -254,11 +269,26 @@ def _fit_side(
             J[:, 4] = -g * z * q[4] / sig
             return J
 
+        if fixed_blur is not None:
+            x0_[4] = fixed_blur
+            w_prior = 1e3
+
+            def resid_p(q, resid=resid, w_prior=w_prior):
+                return np.r_[resid(q), w_prior * (q[4] - fixed_blur)]
+
+            def jac_p(q, jac=jac, w_prior=w_prior):
+                row = np.zeros((1, 5))
+                row[0, 4] = w_prior
+                return np.r_[jac(q), row]
+
+            fun, fjac = resid_p, jac_p
+        else:
+            fun, fjac = resid, jac
         try:
             r = least_squares(
-                resid,
+                fun,
                 x0_,
-                jac=jac,
+                jac=fjac,
                 method="lm",
                 x_scale=np.array([1.0 / L, 1.0, 0.1, 0.1, 0.3]),
             )
@@ -274,12 +304,19 @@ def _fit_side(
         params = np.array([theta, dd, q[2], q[3], q[4]])
     # covariance of (θ, d_centred), then of (θ, d) at p0
     J = r.jac
-    dof = max(len(val) - 5, 1)
-    s2 = float(r.fun @ r.fun) / dof
+    res_img = r.fun[: len(val)]
+    dof = max(len(val) - (4 if fixed_blur is not None else 5), 1)
+    s2 = float(res_img @ res_img) / dof
     try:
         cov = np.linalg.inv(J.T @ J)[:2, :2] * s2
     except np.linalg.LinAlgError:
         return "singular edge fit"
+    # Floor: JPEG blocks and quantisation shift a whole edge together (errors that the
+    # independent-pixel fit does not see); measured on exact JPEG renders, see
+    # EDGE_OFFSET_FLOOR_PX. Offset and a matching tilt over the fitted length.
+    used = max(L - 2 * margin, 1.0)
+    floor = floor_px * max(1.0, np.sqrt(50.0 / L))  # shorter edges: fewer blocks
+    cov = cov + np.diag([(2 * floor / used) ** 2, floor**2])
     # d = d_c + n(θ)·p0 → ∂d/∂θ = n'(θ)·p0
     Jd = np.array([[1.0, 0.0], [np.array([-np.sin(theta), np.cos(theta)]) @ p0, 1.0]])
     cov = Jd @ cov @ Jd.T
@@ -322,6 +359,7 @@ def _refine_edges(
     bits: int,
     K: np.ndarray | None,
     dist: np.ndarray | None,
+    floor_px: float = EDGE_OFFSET_FLOOR_PX,
 ) -> MarkerDetection:
     und0 = _undistort(corners0, K, dist)
     centre = und0.mean(0)
@@ -330,9 +368,31 @@ def _refine_edges(
     # The band must stay clear of the next edge inside the marker (one cell in) and of
     # whatever lies outside the white margin; 0.4 cell, at most 4 px.
     hw = float(np.clip(0.4 * cell_px, 1.2, 4.0))
+    fits: list = [
+        _fit_side(img, und0[k], und0[(k + 1) % 4], centre, hw, K, dist, floor_px=floor_px)
+        for k in range(4)
+    ]
+    # The lens blur is the same along the four sides of a small square: a side whose
+    # fitted blur stands out (its band too narrow to separate blur from position, or
+    # disturbed) is fitted again with the blur of the others.
+    good = [f[2] for f in fits if not isinstance(f, str)]
+    if len(good) >= 2:
+        b_ref = float(np.median(good))
+        for k, f in enumerate(fits):
+            if isinstance(f, str) or abs(f[2] - b_ref) > 0.3 * b_ref + 0.1:
+                fits[k] = _fit_side(
+                    img,
+                    und0[k],
+                    und0[(k + 1) % 4],
+                    centre,
+                    hw,
+                    K,
+                    dist,
+                    fixed_blur=b_ref,
+                    floor_px=floor_px,
+                )
     lines, covs, blurs, rmss, notes = [], [], [], [], []
-    for k in range(4):
-        res = _fit_side(img, und0[k], und0[(k + 1) % 4], centre, hw, K, dist)
+    for k, res in enumerate(fits):
         if isinstance(res, str):
             notes.append(f"side {k}: {res}")
             continue
@@ -346,7 +406,7 @@ def _refine_edges(
         return MarkerDetection(id=marker_id, corners_px=corners0, refined=False, notes=tuple(notes))
     # corner k is the intersection of side k-1 (from corner k-1 to k) and side k
     und = np.array([_intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
-    if np.max(np.linalg.norm(und - und0, axis=1)) > max(3.0, 0.15 * side_px):
+    if np.max(np.linalg.norm(und - und0, axis=1)) > max(2.0, 0.3 * cell_px):
         notes.append("fitted corners far from the detected ones")
         return MarkerDetection(id=marker_id, corners_px=corners0, refined=False, notes=tuple(notes))
     cov8 = _corners_cov(lines, covs)

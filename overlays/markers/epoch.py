@@ -26,9 +26,11 @@ from overlays.markers.register import (
 
 logger = logging.getLogger(__name__)
 
-DISTANCE_GROUP_RATIO = 1.25
-"""Photos whose camera-to-pair distances differ by more than this ratio from the
-previous (sorted) one start a new distance group."""
+DISTANCE_GROUP_SPREAD = 1.3
+"""A group of photos whose farthest/nearest camera-to-pair distance exceeds this is
+split at its largest (relative) gap, recursively: the 3 / 6.5 / 9 m photos of the
+study come apart, and a survey whose distances spread continuously is cut where the
+gaps are widest."""
 
 
 @dataclass(kw_only=True)
@@ -71,13 +73,11 @@ def _na(epoch: str, obs: EpochObservations | None, reason: str, n_images: int) -
 
 def _groups(values: list[tuple[float, str]]) -> list[list[tuple[float, str]]]:
     values = sorted(values)
-    groups: list[list[tuple[float, str]]] = []
-    for v in values:
-        if groups and v[0] <= groups[-1][-1][0] * DISTANCE_GROUP_RATIO:
-            groups[-1].append(v)
-        else:
-            groups.append([v])
-    return groups
+    if len(values) < 2 or values[-1][0] <= values[0][0] * DISTANCE_GROUP_SPREAD:
+        return [values] if values else []
+    logs = np.log([v[0] for v in values])
+    cut = int(np.argmax(np.diff(logs))) + 1
+    return _groups(values[:cut]) + _groups(values[cut:])
 
 
 def by_distance(

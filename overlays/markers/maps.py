@@ -10,7 +10,7 @@
    rigid square of its declared size (the shape constraint is exact), weighted by the
    corners' covariance from the edge fits; scipy `least_squares` with a sparse
    Jacobian. Observations that do not fit (5 σ) are dropped and it is solved again.
-4. Covariance of every pose: σ0² (JᵀJ)⁻¹ with σ0² the a-posteriori variance factor.
+4. Covariance of every pose: max(σ0², 1)·(JᵀJ)⁻¹, σ0² the a-posteriori variance factor.
 
 Frames: the map frame is the gauge marker's frame (its pose is held fixed, which
 removes the 6-DoF gauge freedom); `register.py` moves the map into the site frame.
@@ -31,9 +31,10 @@ from overlays.markers.observe import ImageObservations
 
 logger = logging.getLogger(__name__)
 
-CORNER_SIGMA_FLOOR_PX = 0.02
-"""Added (in quadrature) to every corner's σ from the edge fit: unmodelled effects
-(JPEG, lens MTF asymmetry) make corners no better than this."""
+CORNER_SIGMA_FLOOR_PX = 0.01
+"""Added (in quadrature) to every corner coordinate's σ, on top of the detector's
+covariance (which already carries a floor for coherent edge errors, see
+reconstruct.detect.EDGE_OFFSET_FLOOR_PX)."""
 DEFAULT_CORNER_SIGMA_PX = 0.3
 """σ of corners that carry no covariance (not edge-refined)."""
 
@@ -345,7 +346,9 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs) -> dict:
         Hinv = np.linalg.inv(H)
     except np.linalg.LinAlgError:
         Hinv = np.linalg.pinv(H)
-    cov_free = Hinv[6 * nc :, 6 * nc :] * sigma0**2
+    # a-posteriori scaling only upwards: with few observations σ0 is itself noisy, and
+    # errors that a pose change absorbs (size, tilt) never show in the residuals
+    cov_free = Hinv[6 * nc :, 6 * nc :] * max(sigma0, 1.0) ** 2
     M = len(mk_ids)
     cov = np.zeros((6 * M, 6 * M))
     for a, ma in enumerate(free_m):

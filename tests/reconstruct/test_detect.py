@@ -171,11 +171,15 @@ def test_covariance_matches_scatter() -> None:
     errs, sig = [], []
     for seed in range(8):
         img = render_markers((260, 320), [(3, H)], noise=0.02, seed=100 + seed)
-        m = detect_markers(img, DICT)[0]
+        m = detect_markers(img, DICT, edge_floor_px=0.0)[0]
         errs.append(m.corners_px - truth)
         sig.append(np.sqrt(np.trace(m.corners_cov_px2, axis1=1, axis2=2) / 2))
-    spread = np.std(np.array(errs), axis=0).mean()
-    assert 0.4 < spread / np.mean(sig) < 2.5
+    spread = np.sqrt(np.mean(np.square(errs)))
+    # lossless render, no floor: the fit's σ is the corners' scatter
+    assert 0.5 < spread / np.mean(sig) < 2.0
+    # the default adds the JPEG floor (never below it)
+    m = detect_markers(img, DICT)[0]
+    assert np.all(np.sqrt(np.diagonal(m.corners_cov_px2, axis1=1, axis2=2)) > 0.045)
 
 
 def test_distortion_aware_fit() -> None:

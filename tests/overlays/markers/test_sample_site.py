@@ -1,0 +1,46 @@
+"""The markers step on the quick sample site, against its ground truth (issue #5 targets)."""
+
+from __future__ import annotations
+
+import pytest
+
+from overlays.markers.io import load_all
+
+
+@pytest.fixture(scope="module")
+def accuracy(processed_site):
+    evaluate = pytest.importorskip("sample_site.evaluate_markers").evaluate
+    return evaluate(processed_site)
+
+
+def test_every_epoch_measured(processed_site) -> None:
+    epochs = load_all(processed_site)
+    assert [e.epoch for e in epochs] == processed_site.epochs()
+    ok = [e for e in epochs if e.status == "ok"]
+    assert len(ok) == len(epochs)
+    ref = ok[0]
+    assert ref.registration["source"] in ("surveyed markers", "model/sparse")
+    for e in ok[1:]:
+        assert e.registration["source"] == "stable markers"
+        assert e.registration["residual_mm"] < 1.0
+    cfg = processed_site.load_config()
+    assert {p.id for p in ref.pairs} == {p.id for p in cfg.pairs}
+    assert all(p.distance_mm is not None for e in ok for p in e.pairs)
+
+
+def test_distance_accuracy(accuracy) -> None:
+    by = accuracy["distance_by_camera_distance"]
+    assert accuracy["distance_all_photos"]["median_abs_error_mm"] <= 0.2
+    assert by["3m"]["median_abs_error_mm"] <= 0.2
+    assert by["9m"]["median_abs_error_mm"] <= 0.6
+
+
+def test_changes_accuracy(accuracy) -> None:
+    assert accuracy["opening_change_rmse_mm"] <= 0.2
+    assert accuracy["delta_distance_rmse_mm"] <= 0.2
+    assert accuracy["rotation_error_deg"]["about_normal_max"] <= 0.05
+
+
+def test_uncertainties_are_honest(accuracy) -> None:
+    assert accuracy["n_intervals"] > 50
+    assert 0.85 <= accuracy["coverage_95"] <= 1.0
