@@ -521,10 +521,13 @@ def _truth(shot, k, k_full, r, c, hp, crop, gsd, psf, roll, ideal) -> dict[str, 
         for si, wm, wp, p in zip(s, crack_width_mm(y), width_px, cen, strict=True)
     ]
     segments = []
+    top, bottom = CRACK_SEGMENTS[0][2], CRACK_SEGMENTS[-1][1]
     for width, ya, yb in CRACK_SEGMENTS:
-        yy = np.linspace(ya + 1.0, yb - 1.0, 12)
+        # The segment's core: 1 mm clear of width steps and of the tapered ends.
+        y0, y1 = max(ya + 1.0, bottom + 2.5), min(yb - 1.0, top - 2.5)
+        yy = np.linspace(y0, y1, 12)
         cc, ll, rr = _edge_px(hp, yy)
-        sel = (y >= ya + 1.0) & (y <= yb - 1.0)
+        sel = (y >= y0) & (y <= y1)
         segments.append(
             {
                 "width_mm": width,

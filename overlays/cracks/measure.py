@@ -45,6 +45,8 @@ class MeasureParams:
     full resolution)."""
     min_crack_mm: float = 5.0
     """Shortest crack measured, mm along it."""
+    tangent_px: float = 8.0
+    """Half-chord over which the crack's local direction is taken, pixels."""
     average_px: int = 5
     """Parallel profiles averaged at each station (spread along the crack)."""
     saturated_fraction: float = 0.02
@@ -102,11 +104,21 @@ class PhotoMeasurement:
         return self.stations[int(np.argmax(sm))]
 
 
+_V = np.arange(256, dtype=np.float64) / 255.0
+_SRGB_TO_LINEAR = np.where(_V <= 0.04045, _V / 12.92, ((_V + 0.055) / 1.055) ** 2.4).astype(
+    np.float32
+)
+
+
 def srgb_to_linear(image: np.ndarray) -> np.ndarray:
     """(H, W) float32 linear light (mean of the linearised channels) from uint8."""
-    v = image.astype(np.float32) / 255.0
-    lin = np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
-    return lin.mean(axis=2) if lin.ndim == 3 else lin
+    if image.ndim == 2:
+        return _SRGB_TO_LINEAR[image]
+    out = _SRGB_TO_LINEAR[image[..., 0]]
+    for k in range(1, image.shape[2]):
+        out += _SRGB_TO_LINEAR[image[..., k]]
+    out /= image.shape[2]
+    return out
 
 
 def _marker_exclusion(ref: MarkerReference, shape: tuple[int, int], scale: float) -> np.ndarray:
@@ -238,7 +250,14 @@ def measure_photo(
         if st.size < 2:
             continue
         c = np.column_stack([np.interp(st, s_mm, q[:, 0]), np.interp(st, s_mm, q[:, 1])])
-        t = np.gradient(c, axis=0)
+        # Direction over a chord of ±tangent_px: the skeleton's staircase would
+        # tilt a local tangent by tens of degrees, and a profile cut obliquely
+        # across the crack reads it wider.
+        s_px = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+        sp = np.interp(st, s_mm, s_px)
+        lo = np.column_stack([np.interp(sp - p.tangent_px, s_px, q[:, k]) for k in range(2)])
+        hi = np.column_stack([np.interp(sp + p.tangent_px, s_px, q[:, k]) for k in range(2)])
+        t = hi - lo
         centers_l.append(c)
         tang_l.append(t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9))
         st_l.append(st + s_off)
@@ -257,10 +276,11 @@ def measure_photo(
     w_est = 2.0 * dist[iy, ix] * scale
     half_len = np.clip(2.5 * w_est + 8.0, 8.0, 200.0)
     profiles = _profiles(lin, centers, normals, tang, half_len, p.average_px)
-    blur = ref.blur_px
-    first = [
-        bar_width(pr, blur_sigma_px=blur) if np.all(np.isfinite(pr)) else None for pr in profiles
-    ]
+    # Pass 1: free fits (depth and blur from each profile). The marker's edge blur
+    # is not used: the profile's σ also holds the interpolation and the pixel's
+    # area, and a σ too small would be paid for by a wider bar.
+    blur: float | None = None
+    first = [bar_width(pr) if np.all(np.isfinite(pr)) else None for pr in profiles]
     resolved = [
         f for f in first if f is not None and f.ok and f.width_px > max(3.0, 2.5 * f.blur_px)
     ]
@@ -269,8 +289,7 @@ def measure_photo(
         floor = float(np.median(floors))
         floor_sigma = float(1.4826 * np.median(np.abs(floors - floor)) / np.sqrt(len(floors)))
         floor_from = "resolved stations"
-        if blur is None:
-            blur = float(np.median([f.blur_px for f in resolved]))
+        blur = float(np.median([f.blur_px for f in resolved]))
     else:
         # No resolved station: assume a dark gap (10 % of the background) with a
         # generous uncertainty, and say so in the output.

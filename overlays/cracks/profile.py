@@ -219,6 +219,8 @@ def bar_width(
     if fix_d and floor_sigma > 0:
         var_w += (w * floor_sigma / d) ** 2
     sig_w = float(np.sqrt(max(var_w, 0.0)))
+    if w < 3.0 * sig_w:
+        return _failed("no dark bar in the profile (the deficit is not significant)")
     return BarWidth(
         ok=True,
         width_px=float(w),

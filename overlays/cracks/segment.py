@@ -48,6 +48,9 @@ class SegmentParams:
     background_px: int = 15
     """Diameter of the grey closing that estimates the local background, pixels
     (must exceed the widest crack)."""
+    background_blur_px: float = 1.0
+    """σ of the smoothing of the closing; small, so that the border of a large dark
+    area (a marker's black square) is its own background and not a line."""
     high: float = 0.08
     """Ridge strength that seeds a crack (in units of local darkness)."""
     low: float = 0.05
@@ -86,10 +89,11 @@ def to_gray01(image: np.ndarray) -> np.ndarray:
     return g.astype(np.float32) / (255.0 if g.dtype == np.uint8 else 1.0)
 
 
-def darkness(gray01: np.ndarray, background_px: int) -> np.ndarray:
+def darkness(gray01: np.ndarray, background_px: int, blur_px: float = 1.0) -> np.ndarray:
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (background_px, background_px))
     bg = cv2.morphologyEx(gray01, cv2.MORPH_CLOSE, k)
-    bg = cv2.GaussianBlur(bg, (0, 0), 1.0)
+    if blur_px > 0:
+        bg = cv2.GaussianBlur(bg, (0, 0), blur_px)
     return np.clip(1.0 - gray01 / np.maximum(bg, 1e-3), 0.0, 1.0).astype(np.float32)
 
 
@@ -112,7 +116,7 @@ def segment_cracks(
     """
     p = params or SegmentParams()
     g = to_gray01(image)
-    c = darkness(g, p.background_px)
+    c = darkness(g, p.background_px, p.background_blur_px)
     r = sato(c, sigmas=list(p.sigmas_px), black_ridges=False).astype(np.float32)
     m = apply_hysteresis_threshold(r, p.low, p.high) & (c > p.min_contrast)
     if exclude is not None:

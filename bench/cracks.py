@@ -1,0 +1,223 @@
+"""Fine-crack widths: Fortezza vs Kye et al. (2021) on rendered close-ups, and
+segmentation F1 on real crack images vs the Otsu baseline.
+
+    python -m bench.cracks            # the study's grid (f = 50/100/135 mm, 0.3–2 m)
+    python -m bench.cracks --quick    # f = 50 mm only (a few minutes)
+
+Both methods run on the same photos in the same process. Close-ups come from
+`sample_site.closeups.render_closeup` (analytic pixel coverage, lens PSF, noise,
+JPEG); the real images from ../shared/data (masonry_cracks, crackforest).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bench.harness import Table, main_guard, write_tables
+
+DATA = Path(
+    os.environ.get("FORTEZZA_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
+)
+
+GRID = {
+    50.0: (0.3, 0.45, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0),
+    100.0: (0.45, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0),
+    135.0: (0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0),
+}
+TILTS_DEG = (0.0, 20.0, 35.0, 45.0)
+
+
+def closeup_rows(
+    grid: dict[float, tuple[float, ...]], tilts: tuple[float, ...]
+) -> tuple[list[dict], list[float]]:
+    from overlays.cracks.measure import measure_photo
+    from overlays.cracks.pipeline import record
+    from sample_site.closeups import render_closeup
+    from sample_site.evaluate_cracks import score_image
+
+    shots = [(f, d, 0.0) for f, ds in grid.items() for d in ds] + [
+        (50.0, 1.0, t) for t in tilts if t
+    ]
+    rows, times = [], []
+    for f, d, t in shots:
+        try:
+            image, truth = render_closeup(f, d, seed=0, tilt_deg=t)
+        except ValueError as e:
+            print(f"skip: {e}")
+            continue
+        t0 = time.perf_counter()
+        try:
+            m = measure_photo(image, marker_size_mm=40.0)
+            rec = record(m, photo="", epoch="", crack="H1", limit_mm=0.3, overlay=None)
+        except Exception as e:  # a failed photo is a row with no estimate
+            print(f"f={f} d={d} tilt={t}: {e}")
+            rec = None
+        times.append(time.perf_counter() - t0)
+        rows += score_image(image, truth, rec)
+        print(
+            f"f={f:g} mm, {d:g} m, tilt {t:g}°: {image.shape[1]}×{image.shape[0]} px, {times[-1]:.1f} s",
+            flush=True,
+        )
+    return rows, times
+
+
+def study_tables(rows: list[dict]) -> list[Table]:
+    from sample_site.evaluate_cracks import STUDY_WIDTHS_MM
+
+    tables = []
+    for wmm in STUDY_WIDTHS_MM:
+        t = Table(
+            f"Crack {wmm} mm (fronto-parallel): Fortezza vs Kye et al. 2021",
+            [
+                "f mm",
+                "distance m",
+                "GSD mm/px",
+                "pixels",
+                "Fortezza mm",
+                "error %",
+                "Kye mm",
+                "Kye px",
+                "Kye error %",
+            ],
+        )
+        for r in sorted(
+            (r for r in rows if r["width_mm"] == wmm and r["tilt_deg"] == 0),
+            key=lambda r: (r["focal_mm"], r["distance_m"]),
+        ):
+            t.add(r["focal_mm"], r["distance_m"], r["gsd_mm_per_px"], r["width_px"], r["estimate_mm"],
+                  r["error_pct"], r["baseline_mm"], r["baseline_px"], r["baseline_error_pct"])  # fmt: skip
+        tables.append(t)
+    return tables
+
+
+def summary_tables(rows: list[dict], times: list[float]) -> list[Table]:
+    from sample_site.evaluate_cracks import STUDY_WIDTHS_MM, summarise
+
+    s = summarise([r for r in rows if r["tilt_deg"] == 0])
+    t = Table(
+        "Effective distance (every shot within 10 % up to it), m",
+        ["focal / width", "Fortezza", "Kye et al.", "ratio"],
+    )
+    for k, v in s["effective_distance_m"].items():
+        b = s["baseline_effective_distance_m"][k]
+        t.add(k, v, b, v / b if np.isfinite(v) and np.isfinite(b) and b > 0 else float("nan"))
+    w = Table(
+        "Worst |error| by pixels across the crack (all widths, fronto)",
+        ["pixels across", "Fortezza %", "Kye et al. %"],
+    )
+    w.add("≥ 3", s["worst_error_pct_ge_3px"], s["baseline_worst_error_pct_ge_3px"])
+    w.add("1.5–3", s["worst_error_pct_1p5_to_3px"], s["baseline_worst_error_pct_1p5_to_3px"])
+    fr = [r for r in rows if r["tilt_deg"] == 0]
+    for lo, hi in ((1.0, 1.5), (0.0, 1.0)):
+        sel = [r for r in fr if lo <= r["width_px"] < hi]
+        if sel:
+
+            def worst(k, sel=sel):
+                return float(max(abs(r[k]) if np.isfinite(r[k]) else np.inf for r in sel))
+
+            w.add(f"{lo:g}–{hi:g}", worst("error_pct"), worst("baseline_error_pct"))
+    w.note = f"median measuring time per close-up {np.median(times):.1f} s (Fortezza, whole crack)"
+    o = Table(
+        "Oblique photos (f = 50 mm, 1 m): widths on the wall via the marker's homography",
+        ["tilt °", "width mm", "pixels", "Fortezza mm", "error %", "Kye mm", "Kye error %"],
+    )
+    for r in sorted(
+        (
+            r
+            for r in rows
+            if r["focal_mm"] == 50.0 and r["distance_m"] == 1.0 and r["width_mm"] in STUDY_WIDTHS_MM
+        ),
+        key=lambda r: (r["tilt_deg"], r["width_mm"]),
+    ):
+        o.add(
+            r["tilt_deg"],
+            r["width_mm"],
+            r["width_px"],
+            r["estimate_mm"],
+            r["error_pct"],
+            r["baseline_mm"],
+            r["baseline_error_pct"],
+        )
+    return [t, w, o]
+
+
+# --- segmentation on real images ----------------------------------------------------
+
+
+def real_sets() -> dict[str, list[tuple[Path, Path]]]:
+    out = {}
+    m = DATA / "masonry_cracks" / "dataset"
+    if m.is_dir():
+        imgs = sorted((m / "crack_detection_224_images").glob("*.png"))
+        out["masonry_cracks"] = [(p, m / "crack_detection_224_masks" / p.name) for p in imgs]
+    c = DATA / "crackforest"
+    if c.is_dir():
+        masks = sorted((c / "masks_png_derived").glob("*.png"))
+        out["crackforest"] = [(c / "image" / f"{p.stem}.jpg", p) for p in masks]
+    return out
+
+
+def f1_tolerant(
+    preds: list[np.ndarray], gts: list[np.ndarray], tol_px: int = 2
+) -> tuple[float, float, float]:
+    """Dataset-wide precision, recall, F1 with a `tol_px` boundary tolerance: a
+    predicted pixel is right within tol of a true one, and vice versa."""
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * tol_px + 1, 2 * tol_px + 1))
+    tp_p = n_p = tp_g = n_g = 0
+    for p, g in zip(preds, gts, strict=True):
+        gd = cv2.dilate(g.astype(np.uint8), k) > 0
+        pd = cv2.dilate(p.astype(np.uint8), k) > 0
+        tp_p += int(np.count_nonzero(p & gd))
+        n_p += int(np.count_nonzero(p))
+        tp_g += int(np.count_nonzero(g & pd))
+        n_g += int(np.count_nonzero(g))
+    prec = tp_p / max(n_p, 1)
+    rec = tp_g / max(n_g, 1)
+    return prec, rec, 2 * prec * rec / max(prec + rec, 1e-12)
+
+
+def segmentation_table(limit: int | None = None) -> Table | None:
+    from overlays.cracks.segment import otsu_baseline, segment_cracks
+
+    sets = real_sets()
+    if not sets:
+        return None
+    t = Table("Crack segmentation on real images (2 px tolerance, one parameter set)",
+              ["data set", "images", "method", "precision", "recall", "F1", "ms/image"])  # fmt: skip
+    for name, pairs in sets.items():
+        pairs = pairs[:limit] if limit else pairs
+        imgs = [cv2.imread(str(a), cv2.IMREAD_COLOR) for a, _ in pairs]
+        gts = [cv2.imread(str(b), cv2.IMREAD_GRAYSCALE) > 127 for _, b in pairs]
+        for label, fn in (
+            ("Otsu (Kye et al.)", otsu_baseline),
+            ("Fortezza ridge", lambda im: segment_cracks(im).mask),
+        ):
+            t0 = time.perf_counter()
+            preds = [fn(im) for im in imgs]
+            ms = 1000 * (time.perf_counter() - t0) / len(imgs)
+            p, r, f = f1_tolerant(preds, gts)
+            t.add(name, len(imgs), label, p, r, f, ms)
+    return t
+
+
+def main() -> None:
+    main_guard("cracks")
+    quick = "--quick" in sys.argv
+    grid = {50.0: GRID[50.0]} if quick else GRID
+    rows, times = closeup_rows(grid, TILTS_DEG)
+    tables = study_tables(rows) + summary_tables(rows, times)
+    seg = segmentation_table()
+    if seg is not None:
+        tables.append(seg)
+    cmd = "python -m bench.cracks" + (" --quick" if quick else "")
+    write_tables("cracks", tables, command=cmd, intro=(__doc__ or "").split("\n\n")[0])
+
+
+if __name__ == "__main__":
+    main()
