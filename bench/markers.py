@@ -7,6 +7,13 @@ two marker centres in the camera frame, averaged over the photos (of each distan
 group, for the per-distance table).
 
     python -m bench.markers [--site PATH]   (default: the quick sample site, seed 0)
+    python -m bench.markers --renders 5     (independent exact renders, 5 seeds)
+
+`--renders N` uses an independent scene instead of the sample site: the study's
+geometry (Canon EOS M at half resolution, 2592×1728, f = 24 mm; three pairs of 0.1 m
+markers; 6 photos each at 3, 6.5 and 9 m over ±30°), each photo drawn by the exact
+renderer of tests/reconstruct/test_detect.py (area coverage 6×6, Gaussian blur
+0.5–0.8 px, noise, sRGB, JPEG q92), so that the truth is exact.
 """
 
 from __future__ import annotations
@@ -70,11 +77,168 @@ def baseline_epoch(site: SiteFolder, epoch: str, resolver: CameraResolver) -> di
     return per_pair
 
 
+def render_study(seed: int) -> dict:
+    """One seed of the independent render study: errors and σ, ours and baseline."""
+    from overlays.markers.calibrate import from_colmap
+    from overlays.markers.epoch import by_distance
+    from overlays.markers.maps import build_map, make_T
+    from overlays.markers.observe import ImageObservations
+    from tests.reconstruct.test_detect import pose_homography, render_markers
+
+    W, H = 2592, 1728
+    f = 24 / 22.3 * W
+    cal = from_colmap("PINHOLE", (f, f, W / 2, H / 2), W, H, "render")
+    R_wall = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    centres = {
+        27: (0, 1.5),
+        20: (0.35, 1.55),
+        38: (0.2, 2.2),
+        23: (0.5, 2.15),
+        3: (-0.3, 1.0),
+        4: (0.05, 0.95),
+    }
+
+    def T_site_marker(mid):
+        return make_T(R_wall, np.array([centres[mid][0], 0, centres[mid][1]]))
+
+    rng = np.random.default_rng(seed)
+    images, base = [], {}
+    t_ours = t_base = 0.0
+    for dist in NOMINAL_DISTANCES_M:
+        for k in range(6):
+            yaw = np.radians(np.linspace(-30, 30, 6)[k] + rng.uniform(-3, 3))
+            tgt = np.array([0.1, 0, 1.6]) + rng.normal(0, 0.05, 3)
+            c = np.array(
+                [tgt[0] + dist * np.sin(yaw), -dist * np.cos(yaw), rng.uniform(1.45, 1.75)]
+            )
+            z = (tgt - c) / np.linalg.norm(tgt - c)
+            x = np.cross(z, [0, 0, 1.0])
+            x /= np.linalg.norm(x)
+            R = np.array([x, np.cross(z, x), z])
+            T = make_T(R, -R @ c)
+            ms = [
+                (
+                    m,
+                    pose_homography(
+                        cal.camera_matrix,
+                        (T @ T_site_marker(m))[:3, :3],
+                        (T @ T_site_marker(m))[:3, 3],
+                        0.1,
+                    ),
+                )
+                for m in centres
+            ]
+            img = render_markers(
+                (H, W),
+                ms,
+                ss=6,
+                blur_px=rng.uniform(0.5, 0.8),
+                noise=0.006,
+                seed=int(rng.integers(1e9)),
+                jpeg_quality=92,
+                background=0.25,
+            )
+            t0 = time.perf_counter()
+            dets = detect_markers(
+                img, "DICT_4X4_50", camera_matrix=cal.camera_matrix, dist_coeffs=cal.dist_coeffs
+            )
+            images.append(
+                ImageObservations(
+                    name=f"{dist}_{k}", calib=cal, detections={d.id: d for d in dets if d.refined}
+                )
+            )
+            t_ours += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            poses = {}
+            for d in detect_markers(img, "DICT_4X4_50", refine="subpix"):
+                ok, r, t = cv2.solvePnP(
+                    square_corners(0.1),
+                    d.corners_px,
+                    cal.camera_matrix,
+                    cal.dist_coeffs,
+                    flags=cv2.SOLVEPNP_IPPE_SQUARE,
+                )
+                poses[d.id] = t.ravel()
+            base[(dist, k)] = poses
+            t_base += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sizes = dict.fromkeys(centres, 0.1)
+    mmap = build_map(images, sizes)
+    rows = []
+    for a, b in ((27, 20), (38, 23), (3, 4)):
+        true = float(np.linalg.norm(T_site_marker(a)[:3, 3] - T_site_marker(b)[:3, 3])) * 1e3
+        bd = by_distance(images, mmap, (a, b), sizes)
+        for g in bd:
+            if g["distance_mm"] is None:
+                continue
+            nom = min(NOMINAL_DISTANCES_M, key=lambda d, g=g: abs(d - g["distance_m"]))
+            bl = [
+                np.linalg.norm(p[a] - p[b]) * 1e3
+                for (dd, _), p in base.items()
+                if dd == nom and a in p and b in p
+            ]
+            rows.append(
+                {
+                    "pair": f"{a}-{b}",
+                    "nominal": nom,
+                    "err": g["distance_mm"] - true,
+                    "z": (g["distance_mm"] - true) / g["distance_sigma_mm"],
+                    "base_err": float(np.mean(bl)) - true if bl else None,
+                }
+            )
+    t_ours += time.perf_counter() - t0
+    return {"rows": rows, "t_ours": t_ours, "t_base": t_base}
+
+
+def main_renders(n: int) -> None:
+    results = [render_study(seed) for seed in range(n)]
+    rows = [r for res in results for r in res["rows"]]
+    t = Table(
+        f"Independent renders ({n} seeds × 3 pairs of 0.1 m markers): pair distance error by camera distance, mm",
+        [
+            "photos",
+            "Fortezza |error| median",
+            "Fortezza mean error",
+            "95 % coverage",
+            "baseline |error| median",
+            "baseline mean error",
+            "ratio",
+        ],
+    )
+    for nom in NOMINAL_DISTANCES_M:
+        sel = [r for r in rows if r["nominal"] == nom]
+        e = [r["err"] for r in sel]
+        b = [r["base_err"] for r in sel if r["base_err"] is not None]
+        mo, mb = float(np.median(np.abs(e))), float(np.median(np.abs(b))) if b else None
+        t.add(
+            f"{nom:g} m",
+            mo,
+            float(np.mean(e)),
+            float(np.mean([abs(r["z"]) < 1.96 for r in sel])),
+            mb,
+            float(np.mean(b)) if b else None,
+            mb / mo if mb else None,
+        )
+    t2 = Table("Time per 18-photo epoch (s, detection + map)", ["method", "s / epoch"])
+    t2.add("Fortezza (edges + BA + per-distance)", float(np.mean([r["t_ours"] for r in results])))
+    t2.add("baseline (SUBPIX + PnP per photo)", float(np.mean([r["t_base"] for r in results])))
+    write_tables(
+        "markers_renders",
+        [t, t2],
+        command=f"python -m bench.markers --renders {n}",
+        intro="Exact renders of the study's geometry (see bench/markers.py); no sample site needed.",
+    )
+
+
 def main() -> None:
     main_guard("markers")
     ap = argparse.ArgumentParser()
     ap.add_argument("--site", type=Path, default=None)
+    ap.add_argument("--renders", type=int, default=0, help="use N seeds of exact renders")
     args = ap.parse_args()
+    if args.renders:
+        main_renders(args.renders)
+        return
     if args.site is None:
         from sample_site.generate import generate_site
 

@@ -92,3 +92,47 @@ def test_unchanged_epochs_are_skipped_and_failures_isolated(processed, tmp_path)
     (site.markers_dir / f"{EPOCHS[2]}.json").write_text("{broken")
     loaded = {e.epoch: e for e in load_all(site)}
     assert loaded[EPOCHS[2]].status == "n.a." and "unreadable" in loaded[EPOCHS[2]].reason
+
+
+def test_duplicates_unknown_camera_and_single_view(synthetic_site, tmp_path) -> None:
+    """A photo with a marker twice, one from an unknown camera, a marker seen once."""
+    import cv2
+
+    from fortezza.site import SiteFolder
+    from overlays.markers.cameras import CameraResolver
+    from overlays.markers.epoch import measure_epoch
+    from overlays.markers.observe import observe_epoch
+    from tests.overlays.markers.conftest import K, SIZE, T_site_marker, cameras
+    from tests.reconstruct.test_detect import pose_homography, render_markers
+
+    root = tmp_path / "site"
+    root.mkdir()
+    shutil.copy(synthetic_site.site.config_path, root / "site.toml")
+    site = SiteFolder(root)
+    d = site.photos_dir / "2026-09-01"
+    d.mkdir(parents=True)
+    cams = cameras(seed=7)
+    for i, (_, T_cam_site) in enumerate(cams[:3]):
+        ms = []
+        for mid in (27, 20, 3) if i < 2 else (27, 20, 4):
+            Tcm = T_cam_site @ T_site_marker(mid, False)
+            ms.append((mid, pose_homography(K, Tcm[:3, :3], Tcm[:3, 3], SIZE)))
+        if i == 0:  # marker 27 printed twice in the first photo
+            Tcm = T_cam_site @ T_site_marker(27, False)
+            Tcm[:3, 3] += Tcm[:3, :3] @ np.array([0.0, -0.2, 0.0])
+            ms.append((27, pose_homography(K, Tcm[:3, :3], Tcm[:3, 3], SIZE)))
+        cv2.imwrite(str(d / f"img_{i}.png"), render_markers((1200, 1600), ms, ss=4, seed=i))
+    cv2.imwrite(str(d / "small.png"), np.full((300, 500), 128, np.uint8))  # unknown camera
+    cfg = site.load_config()
+    obs = observe_epoch(
+        site, cfg, "2026-09-01", resolver=CameraResolver(site, cfg), show_progress=False
+    )
+    text = " | ".join(obs.warnings)
+    assert "marker 27 appears 2 times" in text
+    assert "small.png: photo size 500×300 does not match" in text
+    data, _ = measure_epoch(site, cfg, obs, reference=None, is_reference=True)
+    assert data["status"] == "ok"
+    assert 4 in data["single_view_ids"] and 3 not in data["single_view_ids"]
+    assert {m["id"] for m in data["markers"]} == {27, 20, 3}
+    pair = next(p for p in data["pairs"] if p["id"] == "3-4")
+    assert pair["distance_mm"] is None and "not mapped" in pair["reason"]
