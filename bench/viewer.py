@@ -103,6 +103,7 @@ def main() -> None:
         time_to_first_frame(ctx, app.url)  # warm Chromium's caches once
         for name, a in (("full-resolution (baseline)", full_app), ("web-budget mesh.glb", app)):
             rows[name] = [time_to_first_frame(ctx, a.url) for _ in range(3)]
+            print(name, rows[name], flush=True)
         # Ten browsers at once on the web-budget server.
         pages = []
         t0 = time.perf_counter()
@@ -111,10 +112,22 @@ def main() -> None:
             pg.set_viewport_size({"width": 480, "height": 360})
             pg.goto(app.url, wait_until="commit")
             pages.append(pg)
+
+        def n_ready() -> int:
+            n = 0
+            for c in app.server.get_clients().values():
+                with contextlib.suppress(AssertionError):
+                    c.camera.position  # noqa: B018 — set once the client has rendered
+                    n += 1
+            return n
+
+        while n_ready() < 10 and time.perf_counter() - t0 < 180:
+            time.sleep(0.05)
+        ready_s = time.perf_counter() - t0
         drawn_at = []
-        for pg in pages:
-            pg.wait_for_selector("canvas", timeout=120_000)
-            while not _drawn(_shot(pg)) and time.perf_counter() - t0 < 180:
+        for pg in pages:  # background tabs do not paint: bring each to the front
+            pg.bring_to_front()
+            while not _drawn(_shot(pg)) and time.perf_counter() - t0 < 240:
                 pass
             drawn_at.append(time.perf_counter() - t0)
         t = time.perf_counter()
@@ -144,9 +157,16 @@ def main() -> None:
         )
     t2 = Table(
         "Ten browsers at once on one server (web-budget mesh)",
-        ["clients connected", "all drawn after s", "median drawn s", "HTTP GET meanwhile s"],
+        [
+            "clients",
+            "all connected with a camera after s",
+            "all seen drawn after s",
+            "HTTP GET meanwhile s",
+        ],
+        note="Pages opened together; each is then brought to the front and checked "
+        "(headless background tabs do not paint), so the last column is an upper bound.",
     )
-    t2.add(n_clients, max(drawn_at), statistics.median(drawn_at), http_s)
+    t2.add(n_clients, ready_s, max(drawn_at), http_s)
     with contextlib.suppress(ValueError):
         site_name = site.root.relative_to(REPO)
     write_tables(

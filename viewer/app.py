@@ -20,7 +20,6 @@ import io
 import logging
 import socket
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from typing import Literal
@@ -375,10 +374,9 @@ def serve(
     app = start(SiteFolder(site.root), host=host, port=port, mode=mode)
     sys.stdout.write(f"Fortezza viewer ({mode} mode): {app.url}\n")
     sys.stdout.flush()
-    stop = threading.Event()
     try:
-        while not stop.wait(3600):
-            time.sleep(0)
+        while True:
+            time.sleep(3600)
     except KeyboardInterrupt:
         pass
     finally:

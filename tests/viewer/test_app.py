@@ -237,3 +237,18 @@ def test_static_export_is_self_contained(viewer_site, tmp_path):
         export_static(viewer_site, foreign)
     assert (foreign / "keep.txt").exists()
     shutil.rmtree(out)
+
+
+def test_statuses_from_the_monitoring_store(tmp_path):
+    """With monitoring.sqlite the store's verdicts colour the latest epoch; earlier
+    epochs still use the limits (the store judges the present)."""
+    from overlays.monitoring.pipeline import run as monitor
+    from viewer.data import load_site_data
+
+    site = sb.build_site(tmp_path / "s")
+    res = monitor(site, show_progress=False)
+    d = load_site_data(site)
+    assert d.store_statuses[("pair", "11-12")] == res.statuses["pair"]["11-12"] == "alert"
+    assert d.crack_status("C1", None) == res.statuses["crack"]["C1"]
+    assert d.crack_status("C2", None) == res.statuses["crack"]["C2"]
+    assert d.crack_status("C1", sb.EPOCHS[0]) == "normal"

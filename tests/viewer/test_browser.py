@@ -265,3 +265,26 @@ def test_static_export_loads_from_a_file_server(viewer_site, tmp_path, chromium,
         page.close()
     finally:
         httpd.shutdown()
+
+
+def test_processed_sample_site_end_to_end(processed_site, chromium, artifacts_dir):
+    """The quick sample site after every step: the viewer opens on its model."""
+    from viewer.app import start
+
+    if not (processed_site.model_dir / "mesh.glb").is_file():
+        pytest.skip("the processed sample site has no model/mesh.glb (reconstruct not built)")
+    app = start(processed_site, port=0, mode="engineer")
+    try:
+        page, client = open_viewer(chromium, app.url, app.server)
+        _wait_drawn(page, timeout_s=60)
+        dismiss_notifications(page)
+        time.sleep(0.5)
+        settle(page)
+        page.screenshot(path=str(artifacts_dir / "viewer-sample-site.png"))
+        drawn = [c.id for c in app.cfg.cracks if c.id in app.cracks]
+        assert drawn, "no crack of the sample site could be placed on the model"
+        for cid in drawn:
+            assert app.cracks[cid].handles["label"].text.startswith(cid)
+        page.close()
+    finally:
+        app.stop()
