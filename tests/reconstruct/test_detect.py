@@ -229,3 +229,19 @@ def test_real_photo_markers() -> None:
     assert n == 23 and n_refined == n
     # real JPEGs of printed markers: the refined corners stay near OpenCV's
     assert np.median(diffs) < 1.0
+
+
+def test_blur_is_measured_and_occlusion_is_flagged() -> None:
+    H = scene(120.0, seed=3)
+    blurred = render_markers((260, 320), [(5, H)], blur_px=2.5, seed=3)
+    m = detect_markers(blurred, DICT)[0]
+    assert m.refined and abs(m.blur_px - 2.5) < 0.4  # what observe.py reports as blurred
+    img = render_markers((260, 320), [(5, H)], seed=3)
+    c = true_corners(H)
+    # a dark stain over the middle of the top side's white margin
+    mid = ((c[0] + c[1]) / 2).astype(int)
+    occluded = img.copy()
+    cv2.rectangle(occluded, tuple(mid - [12, 10]), tuple(mid + [12, 2]), 40, -1)
+    det = detect_markers(occluded, DICT)
+    # observe.py drops markers whose edges fit worse than EDGE_RMS_MAX (0.25)
+    assert det == [] or not det[0].refined or det[0].edge_rms > 0.25
