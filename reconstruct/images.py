@@ -35,6 +35,8 @@ _EXIF_IFD = 0x8769
 _GPS_IFD = 0x8825
 _FOCAL = 0x920A
 _FOCAL_35MM = 0xA405
+_FPX_RES, _FP_UNIT = 0xA20E, 0xA210  # FocalPlaneXResolution, FocalPlaneResolutionUnit
+_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 1e-3}
 _MAKE, _MODEL = 0x010F, 0x0110
 
 
@@ -72,6 +74,9 @@ class PhotoInfo:
     make_model: str
     focal_mm: float | None
     focal_35mm: float | None
+    focal_px_exif: float | None
+    """Focal length in pixels of the full image from EXIF focal × focal-plane
+    resolution, when both are present (the most direct EXIF route)."""
     gps: GpsFix | None
     scale: float
     """Working size / full size (≤ 1)."""
@@ -140,6 +145,11 @@ def _read_one(src: Path, dst: Path, name: str, cfg: ImagesConfig) -> PhotoInfo |
         return f"too small ({w}×{h} px)"
     sub = exif.get_ifd(_EXIF_IFD)
     make_model = " ".join(str(exif.get(t, "")).strip("\x00 ") for t in (_MAKE, _MODEL)).strip()
+    focal_px = None
+    fmm, res = _ratio(sub.get(_FOCAL)), _ratio(sub.get(_FPX_RES))
+    if fmm and res:
+        per_mm = res / _UNIT_MM.get(int(sub.get(_FP_UNIT, 2)), 25.4)
+        focal_px = fmm * per_mm  # focal-plane resolution is given for this image's size
     scale = working_scale(w, h, cfg.max_size_px)
     rgb = np.asarray(upright)
     if scale < 1.0:
@@ -156,6 +166,7 @@ def _read_one(src: Path, dst: Path, name: str, cfg: ImagesConfig) -> PhotoInfo |
         make_model=make_model,
         focal_mm=_ratio(sub.get(_FOCAL)),
         focal_35mm=_ratio(sub.get(_FOCAL_35MM)),
+        focal_px_exif=focal_px,
         gps=_gps(exif),
         scale=scale,
     )
@@ -216,14 +227,17 @@ class Intrinsics:
 
 
 def _site_camera(cfg: SiteConfig, p: PhotoInfo) -> Camera | None:
-    by_model = [
+    """The site.toml camera of photo `p`: same EXIF make/model and size, else same
+    size, else same make/model, else the only camera."""
+    same_model = [
         c for c in cfg.cameras if c.make_model and c.make_model.lower() == p.make_model.lower()
     ]
-    by_size = [c for c in cfg.cameras if {c.width, c.height} == {p.width, p.height}]
-    cands = by_model or by_size
-    if not cands and len(cfg.cameras) == 1:
-        cands = list(cfg.cameras)
-    return cands[0] if cands else None
+    same_size = [c for c in cfg.cameras if {c.width, c.height} == {p.width, p.height}]
+    both = [c for c in same_model if c in same_size]
+    for cands in (both, same_size, same_model, list(cfg.cameras) if len(cfg.cameras) == 1 else []):
+        if cands:
+            return cands[0]
+    return None
 
 
 def initial_intrinsics(cfg: SiteConfig, p: PhotoInfo) -> Intrinsics:
@@ -251,6 +265,9 @@ def initial_intrinsics(cfg: SiteConfig, p: PhotoInfo) -> Intrinsics:
         sensor_long = max(cam.sensor_width_mm, cam.sensor_height_mm or 0)
         f_px = cam.focal_length_mm / sensor_long * max(w, h)
         source = "site.toml sensor + focal"
+    elif p.focal_px_exif:
+        f_px = p.focal_px_exif
+        source = "EXIF focal + focal-plane resolution"
     elif p.focal_35mm:
         f_px = p.focal_35mm / 36.0 * max(w, h)
         source = "EXIF 35 mm equivalent"
