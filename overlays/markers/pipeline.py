@@ -100,17 +100,19 @@ def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) ->
             t0 = time.perf_counter()
             with timer(f"epoch {epoch}"):
                 try:
-                    obs = observe_epoch(
-                        site, cfg, epoch, resolver=resolver, show_progress=show_progress
-                    )
-                    data, _ = measure_epoch(
-                        site,
-                        cfg,
-                        obs,
-                        reference=reference,
-                        is_reference=is_ref,
-                        ref_source=None if reference is None else reference.source,
-                    )
+                    with timer("detection"):
+                        obs = observe_epoch(
+                            site, cfg, epoch, resolver=resolver, show_progress=show_progress
+                        )
+                    with timer("maps and measures"):
+                        data, _ = measure_epoch(
+                            site,
+                            cfg,
+                            obs,
+                            reference=reference,
+                            is_reference=is_ref,
+                            ref_source=None if reference is None else reference.source,
+                        )
                 except UserError:
                     raise
                 except Exception as e:  # one epoch's failure must not stop the others
