@@ -7,7 +7,7 @@ comes back as an "n.a." object whose `reason` says why.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -15,7 +15,7 @@ from fortezza.config import SiteConfig
 from fortezza.site import SiteFolder
 from overlays.markers.io import FORMAT_VERSION
 from overlays.markers.maps import MarkerMap, build_map
-from overlays.markers.measures import crack_frame, pair_measure
+from overlays.markers.measures import crack_frame, pair_measure, registered_pair_measure
 from overlays.markers.observe import EpochObservations, ImageObservations
 from overlays.markers.register import (
     Registration,
@@ -42,6 +42,9 @@ class SiteMap:
     """(12, 12) joint pose covariance per pair (ref, mov), translations in site axes."""
     source: str = "none"
     """How the reference epoch was put into the site frame (register.py)."""
+    cov_all: np.ndarray | None = None
+    """Joint pose covariance of every marker (order `cov_all_ids`), site axes."""
+    cov_all_ids: list[int] = field(default_factory=list)
 
 
 def _rotate_cov(cov: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -166,6 +169,8 @@ def measure_epoch(
     warnings += reg.warnings
     R = reg.T_site_map[:3, :3]
     T_site = {m: reg.T_site_map @ T for m, T in mmap.T_map_marker.items()}
+    all_ids = sorted(T_site)
+    C_all = _rotate_cov(mmap.marker_cov(all_ids), R)
     markers_json = []
     for mid in sorted(T_site):
         T = T_site[mid]
@@ -205,16 +210,39 @@ def measure_epoch(
         # the polyline is in the site frame: meaningless when the map is not in it
         site_frame_known = (ref_source or reg.source) != "none"
         frame = crack_frame(T0a, T0b, crack.polyline if crack and site_frame_known else ())
-        pm = pair_measure(
-            T_site[a],
-            T_site[b],
-            C,
-            T0a,
-            T0b,
-            reference.cov_site[(a, b)] if have_ref else None,
-            frame,
-            T0a,
-        )
+        stable_used = []
+        if (
+            have_ref
+            and reg.source in ("stable markers", "consensus")
+            and reference.cov_all is not None
+        ):
+            stable_used = [m for m in reg.markers if m in reference.cov_all_ids]
+        if a in stable_used:
+            ids = sorted(set(stable_used) | {a, b})
+            idx = np.concatenate([np.arange(6) + 6 * reference.cov_all_ids.index(m) for m in ids])
+            pm = registered_pair_measure(
+                (a, b),
+                stable_used,
+                sizes,
+                mmap.T_map_marker,
+                mmap.marker_cov(ids),
+                reference.T_site_marker,
+                reference.cov_all[np.ix_(idx, idx)],
+                frame,
+            )
+            entry["relative_to"] = "stable block"
+        else:
+            pm = pair_measure(
+                T_site[a],
+                T_site[b],
+                C,
+                T0a,
+                T0b,
+                reference.cov_site[(a, b)] if have_ref else None,
+                frame,
+                T0a,
+            )
+            entry["relative_to"] = "reference marker"
         null_delta = not (have_ref or is_reference)
         entry |= {
             "distance_mm": pm.distance_mm,
@@ -249,8 +277,15 @@ def measure_epoch(
         "sigma0": mmap.sigma0,
         "gauge_marker": mmap.gauge_id,
         "camera_sources": sorted({im.calib.source for im in images}),
+        "pose_cov_all": {"ids": all_ids, "cov": C_all},
     }
-    return out, SiteMap(T_site_marker=T_site, cov_site=cov_site, source=reg.source)
+    return out, SiteMap(
+        T_site_marker=T_site,
+        cov_site=cov_site,
+        source=reg.source,
+        cov_all=C_all,
+        cov_all_ids=all_ids,
+    )
 
 
 def _null_pair(entry: dict, reason: str) -> dict:
@@ -289,6 +324,11 @@ def site_map_from_json(data: dict) -> SiteMap | None:
         for p in data["pairs"]
         if p.get("pose_cov") is not None
     }
+    allc = data.get("pose_cov_all") or {}
     return SiteMap(
-        T_site_marker=T, cov_site=cov, source=(data.get("registration") or {}).get("source", "none")
+        T_site_marker=T,
+        cov_site=cov,
+        source=(data.get("registration") or {}).get("source", "none"),
+        cov_all=np.asarray(allc["cov"], float) if allc.get("cov") is not None else None,
+        cov_all_ids=[int(i) for i in allc.get("ids", [])],
     )

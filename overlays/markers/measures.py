@@ -196,3 +196,86 @@ def true_measure(
     """The same measures from exact poses (no uncertainty): [distance, Δdistance,
     opening, sliding, out-of-plane, rot o, rot s, rot n] — for evaluation."""
     return _measure_vec(T_ref, T_mov, T0_ref, T0_mov, frame.R_site_crack.T @ T0_ref[:3, :3])
+
+
+def _corners(T: np.ndarray, size_m: float) -> np.ndarray:
+    h = size_m / 2
+    P = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)
+    return P @ T[:3, :3].T + T[:3, 3]
+
+
+def _kabsch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return make_T(R, cb - R @ ca)
+
+
+def registered_pair_measure(
+    pair: tuple[int, int],
+    stable: list[int],
+    sizes_m: dict[int, float],
+    T_map: dict[int, np.ndarray],
+    cov_map: np.ndarray,
+    T0_site: dict[int, np.ndarray],
+    cov0_site: np.ndarray,
+    frame: CrackFrame,
+) -> PairMeasure:
+    """Measures of a pair whose reference marker sits on the stable block, in the frame
+    of ALL the stable markers rather than of the reference marker alone.
+
+    The epoch's map is registered (rigidly, corners) onto the stable markers'
+    reference positions inside the measure, so the displacement is that of the moving
+    marker relative to the whole stable block, `C ᵀ((c_mov − c_ref)_e − (c_mov −
+    c_ref)_0)`, and the rotation change is the moving marker's, `Cᵀ·rotvec(R_mov,e
+    R_mov,0ᵀ)`. A single 0.1 m marker's tilt is known to ~0.05–0.1°; the stable block's
+    orientation, from markers metres apart, to a few thousandths of a degree — so this
+    removes the reference marker's tilt noise from opening, sliding, out-of-plane and
+    rotation. Same definitions as `pair_measure` when the reference marker is truly
+    fixed to the stable block (which the registration residual checks).
+
+    T_map / cov_map: epoch map poses and joint covariance over `ids = stable ∪ pair`
+    (order: `sorted(ids)`); T0_site / cov0_site: the same at the reference epoch, site
+    frame (translations in site axes).
+    """
+    a, b = pair
+    ids = sorted(set(stable) | {a, b})
+    k = {m: i for i, m in enumerate(ids)}
+    C = frame.R_site_crack
+
+    def f(x: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        pe = {m: _perturb(T_map[m], x[6 * k[m] : 6 * k[m] + 6]) for m in ids}
+        p0 = {m: _perturb(T0_site[m], x0[6 * k[m] : 6 * k[m] + 6]) for m in ids}
+        A = np.concatenate([_corners(pe[m], sizes_m[m]) for m in stable])
+        B = np.concatenate([_corners(p0[m], sizes_m[m]) for m in stable])
+        T = _kabsch(A, B)
+        ta, tb = T @ pe[a], T @ pe[b]
+        v = tb[:3, 3] - ta[:3, 3]
+        v0 = p0[b][:3, 3] - p0[a][:3, 3]
+        d, d0 = np.linalg.norm(v), np.linalg.norm(v0)
+        rot = C.T @ Rotation.from_matrix(tb[:3, :3] @ p0[b][:3, :3].T).as_rotvec()
+        return np.r_[d * 1e3, (d - d0) * 1e3, C.T @ (v - v0) * 1e3, np.rad2deg(rot)]
+
+    n = 6 * len(ids)
+    z = np.zeros(n)
+    y = f(z, z)
+    J = np.empty((len(y), n))
+    J0 = np.empty((len(y), n))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = 1e-7
+        J[:, i] = (f(e, z) - f(-e, z)) / 2e-7
+        J0[:, i] = (f(z, e) - f(z, -e)) / 2e-7
+    Cov = J @ cov_map @ J.T + J0 @ cov0_site @ J0.T
+    sig = np.sqrt(np.clip(np.diag(Cov), 0, None))
+    return PairMeasure(
+        distance_mm=float(y[0]),
+        distance_sigma_mm=float(np.sqrt(max(J[0] @ cov_map @ J[0], 0))),
+        delta_distance_mm=float(y[1]),
+        delta_distance_sigma_mm=float(sig[1]),
+        displacement_mm=y[2:5],
+        displacement_sigma_mm=sig[2:5],
+        rotation_deg=y[5:8],
+        rotation_sigma_deg=sig[5:8],
+    )
