@@ -39,3 +39,12 @@ def test_step_cache(tmp_path: Path) -> None:
     assert not cache.is_fresh("s", fingerprint(files=[f], options={"k": 2}), [out])
     out.unlink()
     assert not cache.is_fresh("s", fp, [out])
+
+
+def test_atomic_write_has_normal_permissions(tmp_path: Path) -> None:
+    import os
+
+    atomic_write_json(tmp_path / "r.json", {"x": 1})
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (tmp_path / "r.json").stat().st_mode & 0o777 == 0o666 & ~mask
