@@ -61,6 +61,9 @@ class DenseConfig:
     """Other photos that must agree with a depth for it to be kept."""
     consistency_rel: float = 0.01
     """Relative depth difference for two photos to agree."""
+    min_texture: float = 1.5
+    """Local grey-level standard deviation (7×7, 0-255) below which a pixel has too
+    little texture for its depth to be trusted (sky, blank render)."""
     depth_margin: float = 1.5
     """Depths beyond [p2 / margin, p98 × margin] of a photo's own sparse points are
     dropped (sky, far background)."""
@@ -411,6 +414,11 @@ def run_dense(
         for v, ds in zip(views, per_view, strict=True)
     ]
     for v, D in zip(views, depths, strict=True):
+        # texture-less pixels (sky, over-exposed render): SGBM guesses there
+        g = cv2.cvtColor(v.image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        mu = cv2.blur(g, (7, 7))
+        sd = np.sqrt(np.maximum(cv2.blur(g * g, (7, 7)) - mu * mu, 0))
+        D[sd < cfg.min_texture] = 0
         # sky and far background: outside the depth range of the view's own sparse points
         own = pts[[pid[p] for p in seen[v.name]]]
         if len(own) >= 20:

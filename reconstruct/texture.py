@@ -314,7 +314,8 @@ def bake_texture(
     faces_c = inv.reshape(-1, 3).astype(np.uint32)
     # scale charts down uniformly when their total area exceeds the atlas budget
     tri = uv_px[faces_c]
-    area = 0.5 * np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])).sum()
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
     budget = 0.55 * cfg.max_atlas_px**2
     tpu = float(min(1.0, np.sqrt(budget / max(area, 1.0))))
     seen_faces = label >= 0
