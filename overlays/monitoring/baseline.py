@@ -171,6 +171,8 @@ class Step:
     """Time of the last value at the old level."""
     before: dt.datetime
     """Time of the first value at the new level (the change happened in between)."""
+    onset: dt.datetime
+    """Time of the first value that departs from the old level."""
     size: float
     sigma: float
 
@@ -399,6 +401,7 @@ def fit_seasonal(
         step_objs.append(
             Step(
                 index=onset,
+                onset=times[onset],
                 after=times[onset - 1],
                 before=times[k],
                 size=float(beta[len(names) + i]),
@@ -576,7 +579,7 @@ def assess(
             elif since is not None and STATUS_RANK[st] < STATUS_RANK["watch"]:
                 st = "watch"
                 msg = (
-                    f"after the level change of {_fmt(since.size)} {unit} on {since.before.date()}; "
+                    f"after the level change of {_fmt(since.size)} {unit} on {since.onset.date()}; "
                     + msg
                 )
             statuses[i], messages[i] = st, msg
@@ -586,7 +589,7 @@ def assess(
             mag = abs(y[i] - ref)
             st, lim = classify_limits(mag, watch=limits.watch, alert=limits.alert)
             what = "change" if limits.relative else quantity
-            lmsg = f"{what} {y[i] - ref:+.3g} {unit}" + (
+            lmsg = f"{what} {y[i] - ref:+.4g} {unit}" + (
                 f" beyond the {st} limit {lim:g} {unit}"
                 if st != "normal"
                 else f" within limits (alert at {lim:g})"

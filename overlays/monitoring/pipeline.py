@@ -511,7 +511,7 @@ def _assess_all(
                 continue
             lo, hi = job.times[i - 1], job.times[i]
             seen = [
-                f"{name} changed by {st.size:+.3g} on {st.before.date()}"
+                f"{name} changed by {st.size:+.3g} on {st.onset.date()}"
                 for name, crack, st in sensor_steps
                 if (crack is None or crack == job.crack) and lo < st.before <= hi
             ]

@@ -136,7 +136,9 @@ def test_the_same_pipeline_on_each_backend(store_url, tmp_path):
 
 
 def test_a_damaged_marker_map_is_skipped_with_a_warning(tmp_path):
-    site, truth = make_site(tmp_path / "site", n_epochs=4, anomaly_index=None, with_sensors=False, with_cracks=False)
+    site, truth = make_site(
+        tmp_path / "site", n_epochs=4, anomaly_index=None, with_sensors=False, with_cracks=False
+    )
     (site.markers_dir / f"{truth.epochs[1]}.json").write_text('{"epoch": "2025-02-14", "pairs": [')
     result = run(site, show_progress=False)
     assert result.counts["epochs"] == 3
