@@ -104,7 +104,7 @@ def by_distance(
             )
             for _, n in g
         ]
-        m = build_map(sub, sizes, gauge_preference=[a], min_images=1, init=mmap)
+        m = build_map(sub, sizes, gauge_preference=[a], min_images=1, init=mmap, sigma0=mmap.sigma0)
         entry = {"distance_m": round(float(np.median([d for d, _ in g])), 2), "n_images": len(g)}
         if m is None or a not in m.T_map_marker or b not in m.T_map_marker:
             entry |= {"distance_mm": None, "distance_sigma_mm": None}

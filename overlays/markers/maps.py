@@ -10,7 +10,8 @@
    rigid square of its declared size (the shape constraint is exact), weighted by the
    corners' covariance from the edge fits; scipy `least_squares` with a sparse
    Jacobian. Observations that do not fit (5 σ) are dropped and it is solved again.
-4. Covariance of every pose: max(σ0², 1)·(JᵀJ)⁻¹, σ0² the a-posteriori variance factor.
+4. Covariance of every pose: max(σ0, SIGMA0_MIN)²·(JᵀJ)⁻¹, σ0² the a-posteriori
+   variance factor.
 
 Frames: the map frame is the gauge marker's frame (its pose is held fixed, which
 removes the 6-DoF gauge freedom); `register.py` moves the map into the site frame.
@@ -35,6 +36,12 @@ CORNER_SIGMA_FLOOR_PX = 0.01
 """Added (in quadrature) to every corner coordinate's σ, on top of the detector's
 covariance (which already carries a floor for coherent edge errors, see
 reconstruct.detect.EDGE_OFFSET_FLOOR_PX)."""
+SIGMA0_MIN = 0.6
+"""The covariance is scaled by the a-posteriori σ0², but not below SIGMA0_MIN²: errors
+that a pose change absorbs (a marker's size, its tilt) never show in the residuals,
+so a small σ0 overstates how well the poses are known. With the JPEG floor of the
+corner covariance, σ0 was 0.62–1.1 on exact JPEG renders (intervals then 91 %
+honest) and 0.39 on the sample site's photos (floor pessimistic there)."""
 DEFAULT_CORNER_SIGMA_PX = 0.3
 """σ of corners that carry no covariance (not edge-refined)."""
 
@@ -169,9 +176,12 @@ def build_map(
     max_iter: int = 2,
     min_images: int = 2,
     init: MarkerMap | None = None,
+    sigma0: float | None = None,
 ) -> MarkerMap | None:
     """Marker map from the observations (markers seen in ≥ 2 images). None when
-    fewer than `min_images` images have markers."""
+    fewer than `min_images` images have markers. init: a map of the same photos to
+    start from (sub-maps); sigma0: scale the covariance with this σ0 instead of the
+    sub-map's own (few residuals make a noisy σ0)."""
     cams = [im.name for im in images]
     calibs = [im.calib for im in images]
     mids = sorted({m for im in images for m in im.detections})
@@ -235,7 +245,7 @@ def build_map(
         dropped.append(f"photos {lost_c} share no marker with the map")
     obs = [o for o in obs if o.marker in T_m and o.cam in T_c]
     for _ in range(max_iter + 1):
-        res = _bundle_adjust(obs, T_c, T_m, gauge, sizes_m, calibs)
+        res = _bundle_adjust(obs, T_c, T_m, gauge, sizes_m, calibs, sigma0)
         T_c, T_m, r_obs = res["T_c"], res["T_m"], res["chi_obs"]
         bad = [o for o, chi in zip(obs, r_obs, strict=True) if chi > 5.0]
         if not bad:
@@ -273,7 +283,7 @@ def build_map(
     )
 
 
-def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs) -> dict:
+def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None) -> dict:
     cam_ids = sorted({o.cam for o in obs})
     mk_ids = sorted({o.marker for o in obs} | {gauge})
     free_m = [m for m in mk_ids if m != gauge]
@@ -346,9 +356,8 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs) -> dict:
         Hinv = np.linalg.inv(H)
     except np.linalg.LinAlgError:
         Hinv = np.linalg.pinv(H)
-    # a-posteriori scaling only upwards: with few observations σ0 is itself noisy, and
-    # errors that a pose change absorbs (size, tilt) never show in the residuals
-    cov_free = Hinv[6 * nc :, 6 * nc :] * max(sigma0, 1.0) ** 2
+    s0 = sigma0 if sigma0_given is None else sigma0_given
+    cov_free = Hinv[6 * nc :, 6 * nc :] * max(s0, SIGMA0_MIN) ** 2
     M = len(mk_ids)
     cov = np.zeros((6 * M, 6 * M))
     for a, ma in enumerate(free_m):

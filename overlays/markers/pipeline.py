@@ -36,7 +36,7 @@ from overlays.markers.observe import observe_epoch
 
 logger = logging.getLogger(__name__)
 
-ALGORITHM_VERSION = "markers-2"
+ALGORITHM_VERSION = "markers-3"
 """Bumped when results would change for the same inputs (invalidates the cache)."""
 
 

@@ -102,7 +102,7 @@ def test_duplicates_unknown_camera_and_single_view(synthetic_site, tmp_path) -> 
     from overlays.markers.cameras import CameraResolver
     from overlays.markers.epoch import measure_epoch
     from overlays.markers.observe import observe_epoch
-    from tests.overlays.markers.conftest import K, SIZE, T_site_marker, cameras
+    from tests.overlays.markers.conftest import SIZE, K, T_site_marker, cameras
     from tests.reconstruct.test_detect import pose_homography, render_markers
 
     root = tmp_path / "site"
