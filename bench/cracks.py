@@ -25,10 +25,12 @@ DATA = Path(
     os.environ.get("FORTEZZA_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
 )
 
+#: The study's distances (Kye et al.: 0.2–2 m), from where the panel fits the frame,
+#: continued to 4 m to find where each method's 10 % range ends.
 GRID = {
-    50.0: (0.3, 0.45, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0),
-    100.0: (0.45, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0),
-    135.0: (0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 2.0),
+    50.0: (0.45, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0, 3.5, 4.0),
+    100.0: (0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0, 3.5, 4.0),
+    135.0: (1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.5, 3.0, 3.5, 4.0),
 }
 TILTS_DEG = (0.0, 20.0, 35.0, 45.0)
 
@@ -210,9 +212,11 @@ def main() -> None:
     main_guard("cracks")
     quick = "--quick" in sys.argv
     grid = {50.0: GRID[50.0]} if quick else GRID
+    seg = segmentation_table()
+    if seg is not None:
+        seg.print()
     rows, times = closeup_rows(grid, TILTS_DEG)
     tables = study_tables(rows) + summary_tables(rows, times)
-    seg = segmentation_table()
     if seg is not None:
         tables.append(seg)
     cmd = "python -m bench.cracks" + (" --quick" if quick else "")

@@ -26,6 +26,20 @@ form (`_box2_cdf`). Texture is band-limited value noise (octaves finer than ~3
 pixels are left out, as the pixel would average them away). Then a Gaussian lens
 PSF (diffraction at f/8 plus a little defocus), photon and read noise, the sRGB tone
 curve and JPEG compression.
+
+`ground_truth/closeups.json`: `{"key": {preset, seed, ideal, version}, "panel": {the
+layout above, mm}, "images": {"closeups/<epoch>/<name>.jpg": truth}}`, where each
+truth holds `focal_mm`, `distance_m`, `tilt_deg`, `roll_deg`, `camera` (site.toml id),
+`pixel_pitch_mm`, `gsd_mm_per_px` (nominal, at the panel centre), `crop_px`
+[x0, y0, w, h] of the rendered crop in the full frame, `K` (3×3 of the crop: principal
+point moved by the crop offset; OpenCV convention), `K_full_frame`,
+`T_camera_panel` (4×4, metres), `H_px_panel_mm` (panel mm → crop pixels),
+`psf_sigma_px`, `ideal`, `crack`, `width_profile[]` (every 0.25 mm along the crack:
+`s_mm`, `width_mm`, `width_px` across the crack in the image, `x_px`, `y_px`),
+`segments[]` (`width_mm`, `y_mm`, `width_px` and `gsd_mm_per_px` over the segment's
+core — 1 mm clear of width steps and tapers —, `center_px`, `polygon_px` of the core,
+`centerline_px`), `aruco` (`id`, `size_mm`, `corners_px` TL TR BR BL) and `chessboard`
+(`square_mm`, `inner_corners_px`), and `epoch`.
 """
 
 from __future__ import annotations

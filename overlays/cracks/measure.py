@@ -121,12 +121,35 @@ def srgb_to_linear(image: np.ndarray) -> np.ndarray:
     return out
 
 
-def _marker_exclusion(ref: MarkerReference, shape: tuple[int, int], scale: float) -> np.ndarray:
-    """Mask of the marker and its card (the square grown by 40 %), working pixels."""
-    c = ref.corners_px.mean(axis=0)
-    quad = (c + 1.4 * (ref.corners_px - c)) / scale
+def _grown_quad(corners_px: np.ndarray, factor: float) -> np.ndarray:
+    c = corners_px.mean(axis=0)
+    return c + factor * (corners_px - c)
+
+
+def _marker_exclusion(
+    image: np.ndarray, ref: MarkerReference, shape: tuple[int, int], scale: float, dictionary: str
+) -> np.ndarray:
+    """Working-resolution mask of the reference marker with its card (the square
+    grown by 40 %) and of any 3×3 chessboard in view (its inner square grown to the
+    board and card): their edges are not cracks."""
+    from overlays.cracks.reference import find_chessboard
+
+    quads = []
+    if ref.kind == "aruco":
+        quads.append(_grown_quad(ref.corners_px, 1.4))
+        board = find_chessboard(image, square_mm=1.0)
+        if board is not None:
+            quads.append(_grown_quad(board.corners_px, 3.8))
+    else:
+        from reconstruct.detect import detect_markers
+
+        quads.append(_grown_quad(ref.corners_px, 3.8))
+        quads += [
+            _grown_quad(d.corners_px, 1.4) for d in detect_markers(image, dictionary, refine="none")
+        ]
     m = np.zeros(shape, np.uint8)
-    cv2.fillConvexPoly(m, np.round(quad).astype(np.int32), 1)
+    for q in quads:
+        cv2.fillConvexPoly(m, np.round(q / scale).astype(np.int32), 1)
     return m.astype(bool)
 
 
@@ -217,7 +240,7 @@ def measure_photo(
     while max(work.shape) > p.work_max_px:
         work = cv2.pyrDown(work)
         scale *= 2.0
-    excl = _marker_exclusion(ref, work.shape, scale)
+    excl = _marker_exclusion(image, ref, work.shape, scale, dictionary)
     seg = segment_cracks(work, p.segment, exclude=excl)
     gsd0 = float(ref.gsd_mm_per_px(ref.corners_px.mean(axis=0, keepdims=True))[0])
     min_len_px = p.min_crack_mm / (gsd0 * scale)

@@ -12,7 +12,9 @@ their shadow lines, stains, pits, texture. The method here:
    dark lines of the photo) over σ = 1–4 px; blobs and step edges (marker cards,
    joint borders) respond much less than lines.
 3. *Hysteresis*: pixels above ``low`` connected to pixels above ``high``, and
-   darker than ``min_contrast`` against their background.
+   darker than a threshold against their background (half the image's 99.5th
+   percentile of darkness, within 0.12–0.35: low on plain concrete, higher on
+   masonry full of dark joints).
 4. *Shape*: components shorter than ``min_length_px`` go; so do long *straight*
    ones (RMS distance to their own line under ``straight_rms_px``): the shadow line
    along a mortar joint is ruler-straight, a crack meanders.
@@ -48,15 +50,21 @@ class SegmentParams:
     background_px: int = 15
     """Diameter of the grey closing that estimates the local background, pixels
     (must exceed the widest crack)."""
-    background_blur_px: float = 1.0
+    background_blur_px: float = 3.0
     """σ of the smoothing of the closing; small, so that the border of a large dark
     area (a marker's black square) is its own background and not a line."""
     high: float = 0.08
     """Ridge strength that seeds a crack (in units of local darkness)."""
-    low: float = 0.05
+    low: float = 0.04
     """Ridge strength to which a seeded crack extends."""
-    min_contrast: float = 0.35
-    """Least darkness 1 − I/B of a crack pixel."""
+    contrast_rel: float = 0.5
+    """Least darkness 1 − I/B of a crack pixel, as a fraction of the image's 99.5th
+    percentile of darkness (a faint crack on plain concrete counts; on masonry,
+    where joints and shadows are dark, the bar rises)..."""
+    contrast_min: float = 0.12
+    """... but never below this darkness ..."""
+    contrast_max: float = 0.35
+    """... nor above this one."""
     min_length_px: int = 30
     """Shortest component kept (bounding-box side), pixels."""
     straight_rms_px: float = 1.2
@@ -118,7 +126,11 @@ def segment_cracks(
     g = to_gray01(image)
     c = darkness(g, p.background_px, p.background_blur_px)
     r = sato(c, sigmas=list(p.sigmas_px), black_ridges=False).astype(np.float32)
-    m = apply_hysteresis_threshold(r, p.low, p.high) & (c > p.min_contrast)
+    valid = c if exclude is None else c[~exclude]
+    thr = float(
+        np.clip(p.contrast_rel * np.percentile(valid, 99.5), p.contrast_min, p.contrast_max)
+    )
+    m = apply_hysteresis_threshold(r, p.low, p.high) & (c > thr)
     if exclude is not None:
         m &= ~exclude
     n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
@@ -136,7 +148,7 @@ def segment_cracks(
             continue
         keep[i] = True
     mask = keep[lab]
-    if p.extend_contrast < p.min_contrast and mask.any():
+    if p.extend_contrast < thr and mask.any():
         ext = (r > p.high) & (c > p.extend_contrast)
         if exclude is not None:
             ext &= ~exclude

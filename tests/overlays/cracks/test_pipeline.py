@@ -79,3 +79,17 @@ def test_cli(tiny_site, tmp_path, capsys) -> None:
     blank = site.closeups_dir / "2026-03-01" / "no_marker.jpg"
     assert main(["cracks", "measure", str(blank), "--marker-size-mm", "40"]) == 2
     assert "no DICT_4X4_50 marker" in capsys.readouterr().err
+
+
+def test_sample_site_closeups(processed_site) -> None:
+    """The quick sample site's close-ups (f = 50 mm, 0.8–2 m, one 30° oblique) after
+    `fortezza process`, scored by `fortezza evaluate`'s cracks topic."""
+    from sample_site.evaluate_cracks import evaluate
+
+    res = evaluate(processed_site)
+    assert res["n_images"] >= 4 and res["n_not_measured"] == 0
+    assert res["worst_error_pct_ge_3px"] <= 5.0
+    assert res["worst_error_pct_1p5_to_3px"] <= 10.0
+    assert res["baseline_worst_error_pct_1p5_to_3px"] > 2 * res["worst_error_pct_1p5_to_3px"]
+    recs = load_all(processed_site)
+    assert recs and all(r.status == "ok" and r.crack == "H1" for r in recs)
