@@ -220,7 +220,9 @@ def run(
     if not fresh("dense", fp_dense, [fused]):
         with timer("dense"):
             rec = pycolmap.Reconstruction(sparse_dir)
-            d = dense_mod.run_dense(rec, work / "images", cfg.dense, show_progress=show_progress)
+            d = dense_mod.run_dense(
+                rec, work / "images", cfg.dense, show_progress=show_progress, work_dir=work
+            )
             export.write_ply(fused, d.vertices, d.faces, d.colors, comment=f"voxel_m {d.voxel_m}")
             atomic_write_json(
                 model / "dense" / "dense.json",

@@ -40,14 +40,20 @@ class SfmConfig:
     large sets, needs good matches)."""
     matching: Matching = "auto"
     """"auto" picks by set size (see module docstring)."""
-    exhaustive_max_images: int = 60
+    exhaustive_max_images: int = 25
     """Largest set matched exhaustively under "auto"."""
     sequential_overlap: int = 12
     """Neighbours matched per image in sequential matching."""
+    spatial_neighbours: int = 15
+    """GPS neighbours matched per image in spatial matching."""
     vocab_tree_path: Path | None = None
     """A COLMAP vocabulary tree file (for very large sets); none is shipped."""
-    max_num_features: int = 8192
+    max_num_features: int = 4096
     """SIFT features kept per image."""
+    sift_first_octave: int = 0
+    """COLMAP's default -1 doubles the image before the first octave (4× the pixels,
+    ~3× the extraction time); on working images that are already downscaled the
+    features it adds are below the resolution we trust (bench/reconstruct.py)."""
     num_threads: int = 2
     """Threads for extraction, matching and bundle adjustment."""
     min_registered_fraction: float = 0.5
@@ -134,6 +140,7 @@ def extract(
     opts = pycolmap.FeatureExtractionOptions()
     opts.num_threads = cfg.num_threads
     opts.sift.max_num_features = cfg.max_num_features
+    opts.sift.first_octave = cfg.sift_first_octave
     for (_, _, _, scale, model, _), members in _camera_groups(photos, intrinsics).items():
         k = intrinsics[members[0].name]
         reader = pycolmap.ImageReaderOptions()
@@ -167,6 +174,7 @@ def match(db_path: Path, method: str, photos: tuple[PhotoInfo, ...], cfg: SfmCon
             raise UserError("spatial matching needs GPS in at least 3 photos; use --matching")
         po = pycolmap.SpatialPairingOptions()
         po.ignore_z = False
+        po.max_num_neighbors = cfg.spatial_neighbours
         pycolmap.match_spatial(db_path, mopts, po, verify, device=dev)
     elif method == "vocabtree":
         if cfg.vocab_tree_path is None or not Path(cfg.vocab_tree_path).is_file():
@@ -256,6 +264,8 @@ def run_sfm(
             f"only {len(photos)} usable photo(s): structure-from-motion needs at least 3 "
             "overlapping photos of the structure (better 20+, each seen in 3+ photos)"
         )
+    # COLMAP's own INFO lines (per image, per pair) only when debugging
+    pycolmap.logging.minloglevel = 0 if logger.isEnabledFor(logging.DEBUG) else 2
     db_path = work_dir / "database.db"
     if db_path.exists():
         db_path.unlink()
