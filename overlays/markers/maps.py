@@ -10,8 +10,8 @@
    rigid square of its declared size (the shape constraint is exact), weighted by the
    corners' covariance from the edge fits; scipy `least_squares` with a sparse
    Jacobian. Observations that do not fit (5 σ) are dropped and it is solved again.
-4. Covariance of every pose: max(σ0, SIGMA0_MIN)²·(JᵀJ)⁻¹, σ0² the a-posteriori
-   variance factor.
+4. Covariance of every pose: (1.6·σ0)²·(JᵀJ)⁻¹, σ0² the a-posteriori variance factor
+   (SIGMA0_INFLATION).
 
 Frames: the map frame is the gauge marker's frame (its pose is held fixed, which
 removes the 6-DoF gauge freedom); `register.py` moves the map into the site frame.
@@ -36,12 +36,12 @@ CORNER_SIGMA_FLOOR_PX = 0.01
 """Added (in quadrature) to every corner coordinate's σ, on top of the detector's
 covariance (which already carries a floor for coherent edge errors, see
 reconstruct.detect.EDGE_OFFSET_FLOOR_PX)."""
-SIGMA0_MIN = 0.6
-"""The covariance is scaled by the a-posteriori σ0², but not below SIGMA0_MIN²: errors
-that a pose change absorbs (a marker's size, its tilt) never show in the residuals,
-so a small σ0 overstates how well the poses are known. With the JPEG floor of the
-corner covariance, σ0 was 0.62–1.1 on exact JPEG renders (intervals then 91 %
-honest) and 0.39 on the sample site's photos (floor pessimistic there)."""
+SIGMA0_INFLATION = 1.6
+"""The covariance is (SIGMA0_INFLATION·σ0)²·(JᵀJ)⁻¹, σ0 the a-posteriori σ of unit
+weight. Errors that a pose change absorbs (a marker's size, its tilt: JPEG shifts
+whole edges) never show in the residuals, so σ0 understates them. Measured on exact
+JPEG renders of the study geometry (5 seeds, docs/markers.md): the intervals hold
+the truth 76 % of the time with σ0 alone, 91 % with 1.6·σ0."""
 DEFAULT_CORNER_SIGMA_PX = 0.3
 """σ of corners that carry no covariance (not edge-refined)."""
 
@@ -173,7 +173,7 @@ def build_map(
     sizes_m: dict[int, float],
     *,
     gauge_preference: list[int] = (),
-    max_iter: int = 2,
+    max_iter: int = 8,
     min_images: int = 2,
     init: MarkerMap | None = None,
     sigma0: float | None = None,
@@ -247,12 +247,16 @@ def build_map(
     for _ in range(max_iter + 1):
         res = _bundle_adjust(obs, T_c, T_m, gauge, sizes_m, calibs, sigma0)
         T_c, T_m, r_obs = res["T_c"], res["T_m"], res["chi_obs"]
-        bad = [o for o, chi in zip(obs, r_obs, strict=True) if chi > 5.0]
+        # drop only the worst offenders each round: one gross outlier pulls the whole
+        # least-squares solution and makes good observations look bad too
+        worst = float(np.max(r_obs)) if len(r_obs) else 0.0
+        limit = max(5.0, 0.5 * worst)
+        bad = [o for o, chi in zip(obs, r_obs, strict=True) if chi > limit]
         if not bad:
             break
         for o in bad:
             dropped.append(f"{cams[o.cam]}: marker {o.marker} reprojects badly, dropped")
-        obs = [o for o, chi in zip(obs, r_obs, strict=True) if chi <= 5.0]
+        obs = [o for o, chi in zip(obs, r_obs, strict=True) if chi <= limit]
         ok_m = {o.marker for o in obs}
         T_m = {m: T for m, T in T_m.items() if m in ok_m or m == gauge}
     marker_ids = sorted(T_m)
@@ -357,7 +361,7 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None) -
     except np.linalg.LinAlgError:
         Hinv = np.linalg.pinv(H)
     s0 = sigma0 if sigma0_given is None else sigma0_given
-    cov_free = Hinv[6 * nc :, 6 * nc :] * max(s0, SIGMA0_MIN) ** 2
+    cov_free = Hinv[6 * nc :, 6 * nc :] * (SIGMA0_INFLATION * s0) ** 2
     M = len(mk_ids)
     cov = np.zeros((6 * M, 6 * M))
     for a, ma in enumerate(free_m):

@@ -36,7 +36,7 @@ from overlays.markers.observe import observe_epoch
 
 logger = logging.getLogger(__name__)
 
-ALGORITHM_VERSION = "markers-3"
+ALGORITHM_VERSION = "markers-7"
 """Bumped when results would change for the same inputs (invalidates the cache)."""
 
 
@@ -54,7 +54,8 @@ def _inputs(site: SiteFolder, epoch: str, is_reference: bool) -> list[Path]:
     files += [site.root / c.calibration for c in cfg.cameras if c.calibration]
     files = [f for f in files if f.exists()]
     sparse = site.model_dir / "sparse"
-    if sparse.is_dir():
+    # only the reference epoch uses model/sparse; later ones follow via its fingerprint
+    if is_reference and sparse.is_dir():
         files += sorted(p for p in sparse.rglob("*") if p.is_file())
     return files
 
