@@ -368,7 +368,9 @@ def main() -> None:
     t3.add(
         "rotation about normal max, deg", ours["rotation_error_deg"]["about_normal_max"], None, ""
     )
-    t3.add("95 % interval coverage", ours["coverage_95"], None, "≈ 0.95")
+    t3.add("95 % interval coverage, all", ours["coverage_95"], None, "≈ 0.95")
+    for kind, v in ours["coverage_95_by_kind"].items():
+        t3.add(f"95 % interval coverage, {kind.replace('_', ' ')}", v, None, "≈ 0.95")
     t4 = Table("Time per epoch (s)", ["method", "s / epoch", "epochs"])
     t4.add("Fortezza (detect + BA + registration + measures + per-distance)", t_ours / n_ep, n_ep)
     t4.add("baseline (SUBPIX + PnP per photo)", t_base / n_ep, n_ep)

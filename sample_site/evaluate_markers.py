@@ -72,6 +72,7 @@ def evaluate_against(
     polylines = {c.id: c.polyline for c in cfg.cracks}
     rows: list[dict[str, Any]] = []
     z_all: list[float] = []
+    z_parts: dict[str, list[float]] = {"distance": [], "by_distance": [], "changes": []}
     for e in epochs:
         if e.status != "ok" or e.epoch not in truth or ref_epoch not in truth:
             continue
@@ -90,6 +91,7 @@ def evaluate_against(
                 "distance_z": (p.distance_mm - tm[0]) / max(p.distance_sigma_mm or 0, 1e-9),
             }
             z_all.append(row["distance_z"])
+            z_parts["distance"].append(row["distance_z"])
             if e.epoch != ref_epoch and p.opening_mm is not None:
                 got = np.array([p.delta_distance_mm, p.opening_mm, p.sliding_mm, p.out_of_plane_mm])
                 sig = np.array([p.delta_distance_sigma_mm, *p.displacement_sigma_mm])
@@ -104,9 +106,9 @@ def evaluate_against(
                     "out_of_plane_error_mm": float(err[3]),
                     "rotation_error_deg": rot_err.tolist(),
                 }
-                z_all += list(err / np.maximum(sig, 1e-9)) + list(
-                    rot_err / np.maximum(rot_sig, 1e-9)
-                )
+                zc = list(err / np.maximum(sig, 1e-9)) + list(rot_err / np.maximum(rot_sig, 1e-9))
+                z_all += zc
+                z_parts["changes"] += zc
             row["by_distance"] = [
                 {
                     "distance_m": bd.distance_m,
@@ -119,8 +121,13 @@ def evaluate_against(
                 if bd.distance_mm is not None
             ]
             z_all += [g["z"] for g in row["by_distance"]]
+            z_parts["by_distance"] += [g["z"] for g in row["by_distance"]]
             rows.append(row)
-    return summarize(rows, z_all)
+    out = summarize(rows, z_all)
+    out["coverage_95_by_kind"] = {
+        k: (float(np.mean(np.abs(v) < Z95)) if v else None) for k, v in z_parts.items()
+    }
+    return out
 
 
 def summarize(rows: list[dict[str, Any]], z_all: list[float]) -> dict[str, Any]:

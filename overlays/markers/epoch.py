@@ -26,6 +26,31 @@ from overlays.markers.register import (
 
 logger = logging.getLogger(__name__)
 
+TONE_EDGE_SHIFT_PX = 0.012
+"""Systematic σ of every edge's position, px, for the camera's unknown tone curve: a
+picture-style S-curve on top of sRGB shifts black/white edges by ~0.01 px (measured
+on exact renders: −0.027 % size at 70 px, −0.11 % at 25 px), which scales absolute
+distances by 2·shift/side. It cancels in the changes between epochs (same camera,
+same markers), so only the absolute distances carry it."""
+
+
+def _side_px(images: list[ImageObservations], ids: tuple[int, ...]) -> float | None:
+    sides = [
+        float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
+        for im in images
+        for m in ids
+        if m in im.detections
+        for c in [im.detections[m].corners_px]
+    ]
+    return float(np.median(sides)) if sides else None
+
+
+def _with_tone(distance_mm: float, sigma_mm: float, side_px: float | None) -> float:
+    if not side_px:
+        return sigma_mm
+    return float(np.hypot(sigma_mm, distance_mm * 2 * TONE_EDGE_SHIFT_PX / side_px))
+
+
 DISTANCE_GROUP_SPREAD = 1.3
 """A group of photos whose farthest/nearest camera-to-pair distance exceeds this is
 split at its largest (relative) gap, recursively: the 3 / 6.5 / 9 m photos of the
@@ -113,9 +138,12 @@ def by_distance(
             u = (cb - ca) / np.linalg.norm(cb - ca)
             C = m.marker_cov([a, b])
             Jd = np.r_[np.zeros(3), -u, np.zeros(3), u]
+            dist_mm = float(np.linalg.norm(cb - ca) * 1e3)
             entry |= {
-                "distance_mm": float(np.linalg.norm(cb - ca) * 1e3),
-                "distance_sigma_mm": float(np.sqrt(max(Jd @ C @ Jd, 0)) * 1e3),
+                "distance_mm": dist_mm,
+                "distance_sigma_mm": _with_tone(
+                    dist_mm, float(np.sqrt(max(Jd @ C @ Jd, 0)) * 1e3), _side_px(sub, (a, b))
+                ),
             }
         out.append(entry)
     return out
@@ -246,7 +274,9 @@ def measure_epoch(
         null_delta = not (have_ref or is_reference)
         entry |= {
             "distance_mm": pm.distance_mm,
-            "distance_sigma_mm": pm.distance_sigma_mm,
+            "distance_sigma_mm": _with_tone(
+                pm.distance_mm, pm.distance_sigma_mm, _side_px(images, (a, b))
+            ),
             "delta_distance_mm": None if null_delta else pm.delta_distance_mm,
             "delta_distance_sigma_mm": None if null_delta else pm.delta_distance_sigma_mm,
             "opening_mm": None if null_delta else float(pm.displacement_mm[0]),

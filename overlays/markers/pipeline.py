@@ -36,7 +36,7 @@ from overlays.markers.observe import observe_epoch
 
 logger = logging.getLogger(__name__)
 
-ALGORITHM_VERSION = "markers-7"
+ALGORITHM_VERSION = "markers-8"
 """Bumped when results would change for the same inputs (invalidates the cache)."""
 
 

@@ -46,6 +46,6 @@ def test_changes_accuracy(accuracy) -> None:
 
 def test_uncertainties_are_honest(accuracy) -> None:
     assert accuracy["n_intervals"] > 50
-    # measured 0.83 (target 0.95): the tone-curve bias of absolute distances is not
-    # in the covariance; the changes are covered (docs/markers.md)
-    assert 0.75 <= accuracy["coverage_95"] <= 1.0
+    assert 0.85 <= accuracy["coverage_95"] <= 1.0
+    for kind, v in accuracy["coverage_95_by_kind"].items():
+        assert v is None or v >= 0.8, kind
