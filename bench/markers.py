@@ -29,7 +29,7 @@ import numpy as np
 from bench.harness import Table, main_guard, write_tables
 from fortezza.site import SiteFolder
 from overlays.markers.cameras import CameraResolver
-from overlays.markers.epoch import _groups
+from overlays.markers.epoch import distance_groups
 from overlays.markers.io import load_all
 from overlays.markers.maps import square_corners
 from overlays.markers.measures import crack_frame, true_measure
@@ -280,7 +280,7 @@ def main() -> None:
             mean_all = float(np.mean([o[0] for o in obs]))
             b_err.setdefault("all", []).append(mean_all - tm[0])
             b_pair.setdefault((p.id, "all"), []).append(mean_all - tm[0])
-            for g in _groups([(o[1], str(k)) for k, o in enumerate(obs)]):
+            for g in distance_groups([(o[1], str(k)) for k, o in enumerate(obs)]):
                 nom = min(
                     NOMINAL_DISTANCES_M, key=lambda d, g=g: abs(d - np.median([x for x, _ in g]))
                 )

@@ -82,7 +82,7 @@ def _rotate_cov(cov: np.ndarray, R: np.ndarray) -> np.ndarray:
     return G @ cov @ G.T
 
 
-def _na(epoch: str, obs: EpochObservations | None, reason: str, n_images: int) -> dict:
+def na_epoch(epoch: str, obs: EpochObservations | None, reason: str, n_images: int) -> dict:
     return {
         "format_version": FORMAT_VERSION,
         "epoch": epoch,
@@ -99,13 +99,13 @@ def _na(epoch: str, obs: EpochObservations | None, reason: str, n_images: int) -
     }
 
 
-def _groups(values: list[tuple[float, str]]) -> list[list[tuple[float, str]]]:
+def distance_groups(values: list[tuple[float, str]]) -> list[list[tuple[float, str]]]:
     values = sorted(values)
     if len(values) < 2 or values[-1][0] <= values[0][0] * DISTANCE_GROUP_SPREAD:
         return [values] if values else []
     logs = np.log([v[0] for v in values])
     cut = int(np.argmax(np.diff(logs))) + 1
-    return _groups(values[:cut]) + _groups(values[cut:])
+    return distance_groups(values[:cut]) + distance_groups(values[cut:])
 
 
 def by_distance(
@@ -120,7 +120,7 @@ def by_distance(
     ]
     out = []
     byname = {im.name: im for im in images}
-    for g in _groups(per_image):
+    for g in distance_groups(per_image):
         sub = [
             ImageObservations(
                 name=n,
@@ -161,9 +161,9 @@ def measure_epoch(
     """JSON object of markers/<epoch>.json, and the site-frame map (None if n.a.)."""
     epoch = obs.epoch
     if obs.n_images == 0:
-        return _na(epoch, obs, "no photos in this epoch", 0), None
+        return na_epoch(epoch, obs, "no photos in this epoch", 0), None
     if not obs.images:
-        return _na(epoch, obs, "no usable photo shows a declared marker", obs.n_images), None
+        return na_epoch(epoch, obs, "no usable photo shows a declared marker", obs.n_images), None
     sizes = {m.id: m.size_m for m in cfg.markers.list}
     counts: dict[int, int] = {}
     for im in obs.images:
@@ -185,7 +185,7 @@ def measure_epoch(
     stable = [m.id for m in cfg.markers.list if m.stable]
     mmap = build_map(images, sizes, gauge_preference=stable)
     if mmap is None or len(mmap.T_map_marker) < 1:
-        out = _na(epoch, obs, "no marker seen in two or more photos", obs.n_images)
+        out = na_epoch(epoch, obs, "no marker seen in two or more photos", obs.n_images)
         out["single_view_ids"] = single
         out["warnings"] = warnings
         return out, None

@@ -30,7 +30,7 @@ from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_json, fingerprint, read_json
 from fortezza.site import SiteFolder
 from overlays.markers.cameras import CameraResolver
-from overlays.markers.epoch import SiteMap, _na, measure_epoch, site_map_from_json
+from overlays.markers.epoch import SiteMap, measure_epoch, na_epoch, site_map_from_json
 from overlays.markers.io import epoch_path
 from overlays.markers.observe import observe_epoch
 
@@ -118,7 +118,7 @@ def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) ->
                     raise
                 except Exception as e:  # one epoch's failure must not stop the others
                     logger.exception("epoch %s failed", epoch)
-                    data = _na(epoch, None, f"failed: {type(e).__name__}: {e}", 0)
+                    data = na_epoch(epoch, None, f"failed: {type(e).__name__}: {e}", 0)
             data["seconds"] = round(time.perf_counter() - t0, 2)
             atomic_write_json(out_path, data)
             cache.store(key, fp)
