@@ -8,7 +8,8 @@ run on the same photo in the same run (chessboard GSD from Harris corners; media
 filter, Otsu, area filter, whole-pixel count across the crack inside the segment's
 region, as an operator would select it). Headline figures:
 
-- worst error where ≥ 3 px span the crack, and where 1.5–3 px do (ours, baseline);
+- worst error where ≥ 3 px span the crack, and where 1.5–3 px do (ours, baseline;
+  fronto-parallel close-ups, and ours on the oblique ones);
 - effective distance per focal length and width: the farthest distance up to which
   every close-up is within 10 % (ours, baseline) and their ratio.
 

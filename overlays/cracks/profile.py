@@ -144,40 +144,32 @@ def bar_width(
         d0 = d_peak
     w0 = float(np.clip(area / max(d0, 1e-9), 0.1, max_w))
 
-    # Parameters: c, w, [d], [s], b0 (background at c), b1.
+    # Parameters: c, log w, [log d], [log(σ − σ_min)], b0 (background at c), b1 —
+    # logs keep w, d, σ positive without bounds, so MINPACK's Levenberg-Marquardt
+    # (fast) can be used.
+    s_min = 0.25
+
     def unpack(p: np.ndarray) -> tuple[float, float, float, float, float, float]:
-        c, w = p[0], p[1]
+        c, w = p[0], float(np.exp(min(p[1], 30.0)))
         i = 2
-        if fix_d:
-            d = None
-        else:
-            d = p[i]
+        d = None
+        if not fix_d:
+            d = float(np.exp(min(p[i], 30.0)))
             i += 1
-        if fix_s:
-            s = s0
-        else:
-            s = p[i]
-            i += 1
+        s = s0 if fix_s else s_min + float(np.exp(min(p[i], 30.0)))
+        i += 0 if fix_s else 1
         b0, b1_ = p[i], p[i + 1]
         if d is None:  # depth from the known floor: background at c minus floor
             d = b0 - float(floor)
         return c, w, d, s, b0, b1_
 
-    p0 = [c0, w0]
-    lo = [x[0], 0.02]
-    hi = [x[-1], max_w]
+    p0 = [c0, np.log(w0)]
     if not fix_d:
-        p0.append(d0)
-        lo.append(0.0)
-        hi.append(np.inf)
+        p0.append(np.log(max(d0, 1e-6)))
     if not fix_s:
-        p0.append(s0)
-        lo.append(0.25)
-        hi.append(max(10.0, length / 4))
+        p0.append(np.log(max(s0 - s_min, 1e-3)))
     p0 += [float(b0_at0 + b1 * c0), float(b1)]
-    lo += [-np.inf, -np.inf]
-    hi += [np.inf, np.inf]
-    p0 = np.clip(np.asarray(p0, float), np.asarray(lo) + 1e-9, np.asarray(hi) - 1e-9)
+    p0 = np.asarray(p0, float)
 
     def resid(p: np.ndarray) -> np.ndarray:
         c, w, d, s, b0, b1_ = unpack(p)
@@ -190,19 +182,21 @@ def bar_width(
         f1 = np.exp(-0.5 * a1**2) / _SQRT2PI
         f2 = np.exp(-0.5 * a2**2) / _SQRT2PI
         box = ndtr(a1) - ndtr(a2)
-        cols = [-b1_ + d * (f1 - f2) / s, -d * (f1 + f2) / (2 * s)]
+        cols = [-b1_ + d * (f1 - f2) / s, -d * (f1 + f2) / (2 * s) * w]
         if not fix_d:
-            cols.append(-box)
+            cols.append(-box * d)
         if not fix_s:
-            cols.append(d * (f1 * a1 - f2 * a2) / s)
+            cols.append(d * (f1 * a1 - f2 * a2) / s * (s - s_min))
         cols.append(np.ones_like(x) - (box if fix_d else 0.0))
         cols.append(x - c)
         return np.column_stack(cols)
 
     try:
-        sol = least_squares(resid, p0, jac=jac, bounds=(lo, hi), x_scale="jac", max_nfev=200)
+        sol = least_squares(resid, p0, jac=jac, method="lm", x_scale="jac", max_nfev=200)
     except (ValueError, np.linalg.LinAlgError) as e:  # pragma: no cover - defensive
         return _failed(f"fit failed: {e}")
+    if not np.all(np.isfinite(sol.x)):
+        return _failed("fit diverged")
     c, w, d, s, b0, b1_ = unpack(sol.x)
     dof = max(n - sol.x.size, 1)
     rms = float(np.sqrt(np.sum(sol.fun**2) / dof))
@@ -213,7 +207,7 @@ def bar_width(
     try:
         jtj = sol.jac.T @ sol.jac
         cov = np.linalg.pinv(jtj) * rms**2
-        var_w = float(cov[1, 1])
+        var_w = float(cov[1, 1]) * w**2  # from log w
     except np.linalg.LinAlgError:  # pragma: no cover - defensive
         var_w = float("inf")
     if fix_d and floor_sigma > 0:
