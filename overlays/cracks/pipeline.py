@@ -22,7 +22,7 @@ from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprint
 from fortezza.progress import track
 from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name
-from overlays.cracks.io import FORMAT_VERSION, record_path
+from overlays.cracks.io import FORMAT_VERSION, load_record, record_path
 from overlays.cracks.measure import MeasureParams, PhotoMeasurement, draw_overlay, measure_photo
 
 logger = logging.getLogger(__name__)
@@ -204,6 +204,10 @@ def run(
         if not force and cache.is_fresh(key, fp, [out_json]):
             n_skipped += 1
             written.append(out_json)
+            old = load_record(out_json)
+            if old is not None:
+                summary.append({"photo": rel, "status": old.status, "max_width_mm": old.max_width_mm,
+                                "reason": old.reason})  # fmt: skip
             continue
         with timer("measure"):
             image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
