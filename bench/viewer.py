@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import statistics
 import sys
 import tempfile
@@ -62,18 +63,30 @@ def _shot(page) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(page.screenshot(clip=box))).convert("RGB"))
 
 
-def time_to_first_frame(ctx, url: str, *, timeout_s: float = 60) -> float:
+def time_to_first_frame(ctx, url: str, *, timeout_s: float = 90, empty: bool = False) -> float:
+    """Seconds from page.goto to the first screenshot showing the model (for the
+    empty scene: to the first frame at all)."""
     page = ctx.new_page()
     t0 = time.perf_counter()
     page.goto(url)
     page.wait_for_selector("canvas", timeout=timeout_s * 1000)
     while time.perf_counter() - t0 < timeout_s:
-        if _drawn(_shot(page)):
+        if _drawn(_shot(page)) or empty:
             dt = time.perf_counter() - t0
             page.close()
             return dt
     page.close()
     return float("nan")
+
+
+def _empty_server():
+    import viser
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    server.gui.main_panel.dock_right()
+    server.gui.add_markdown("empty scene")
+    return server
 
 
 def main() -> None:
@@ -101,9 +114,16 @@ def main() -> None:
             viewport=VIEWPORT,
         )
         time_to_first_frame(ctx, app.url)  # warm Chromium's caches once
+        empty = _empty_server()
+        empty_url = f"http://127.0.0.1:{empty.get_port()}/"
+        rows["empty scene (client start-up floor)"] = [
+            time_to_first_frame(ctx, empty_url, empty=True) for _ in range(3)
+        ]
+        empty.stop()
         for name, a in (("full-resolution (baseline)", full_app), ("web-budget mesh.glb", app)):
             rows[name] = [time_to_first_frame(ctx, a.url) for _ in range(3)]
             print(name, rows[name], flush=True)
+        load_1min = os.getloadavg()[0]
         # Ten browsers at once on the web-budget server.
         pages = []
         t0 = time.perf_counter()
@@ -144,9 +164,19 @@ def main() -> None:
     t1 = Table(
         "URL opened → first textured frame, headless Chromium (SwiftShader)",
         ["mesh", "faces", "GLB MB", "median s", "runs s", "ratio vs baseline"],
-        note=f"Baseline: {baseline}. Target ≤ 5 s for the sample site.",
+        note=f"Baseline: {baseline}. Target ≤ 5 s for the sample site. Load average "
+        f"during the runs: {load_1min:.1f} on {os.cpu_count()} cores (the machine is shared).",
     )
     base = statistics.median(rows["full-resolution (baseline)"])
+    med0 = statistics.median(rows["empty scene (client start-up floor)"])
+    t1.add(
+        "empty scene (client start-up floor)",
+        0,
+        0.0,
+        med0,
+        " / ".join(f"{x:.2f}" for x in rows["empty scene (client start-up floor)"]),
+        med0 / base,
+    )
     for name, glb, nf in (
         ("full-resolution (baseline)", full_glb, n_faces_full),
         ("web-budget mesh.glb", web_glb, n_faces),

@@ -222,7 +222,11 @@ class ViewerApp:
                 polyline_site_m=geo.points_site_m,
                 normal_site=geo.normal_site,
                 status=data.crack_status(crack.id, e),
-                label=describe.crack_text_label(data, crack.id, e),
+                label=(
+                    describe.public_crack_label(data, crack.id)
+                    if self.mode == "public"
+                    else describe.crack_text_label(data, crack.id, e)
+                ),
                 tube_radius_m=max(0.008, self.model.size_m / 300),
                 on_click=self._click("crack"),
             )

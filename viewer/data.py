@@ -263,7 +263,7 @@ def read_store_statuses(site: SiteFolder, cfg: SiteConfig) -> dict[tuple[str, st
     try:
         store = open_store(site, create=False)
     except UserError as e:
-        logger.info("no monitoring store: %s", e)
+        logger.debug("no monitoring store: %s", e)
         return {}
     out: dict[tuple[str, str], Status] = {}
     try:

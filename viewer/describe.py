@@ -46,6 +46,28 @@ def crack_text_label(data: SiteData, crack_id: str, epoch: str | None) -> str:
     )
 
 
+_PUBLIC_WORD = {
+    "normal": "stable",
+    "watch": "being watched",
+    "alert": "beyond its limit",
+    "unknown": "not measured yet",
+}
+
+
+def public_crack_label(data: SiteData, crack_id: str) -> str:
+    """ "Main crack · opened 1.2 mm · beyond its limit" (for the public mode)."""
+    crack = next(c for c in data.cfg.cracks if c.id == crack_id)
+    parts = [crack.name or f"Crack {crack_id}"]
+    opening = crack_opening_mm(data, crack_id, None)
+    if opening is not None:
+        parts.append(f"{'opened' if opening >= 0 else 'closed'} {abs(opening):.1f} mm")
+    width = crack_width_mm(data, crack_id, None)
+    if width is not None:
+        parts.append(f"{width:.2f} mm wide")
+    parts.append(_PUBLIC_WORD[data.crack_status(crack_id, None)])
+    return " · ".join(parts)
+
+
 def sensor_text_label(data: SiteData, sensor_id: str, epoch: str | None) -> str:
     series = data.sensors.get(sensor_id, [])
     when = epoch_end(epoch) if epoch else dt.datetime.max.replace(tzinfo=dt.UTC)

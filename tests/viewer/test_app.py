@@ -42,6 +42,10 @@ def test_statuses_follow_the_limits_of_site_toml(viewer_site):
     (temp, hum) = d.sensors["TH1"]
     assert (temp.name, temp.unit, hum.unit) == ("temperature", "°C", "%")
     assert len(temp.times) == 200
+    from viewer import describe
+
+    assert describe.public_crack_label(d, "C1") == "Main crack · opened 1.2 mm · beyond its limit"
+    assert "0.26 mm wide at its widest; the limit is 0.30 mm" in describe.plain_crack_text(d, "C2")
 
 
 def test_malformed_sensor_csv_names_the_line(tmp_path):

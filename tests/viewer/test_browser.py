@@ -195,14 +195,18 @@ def test_public_mode_tour_and_no_paths(viewer_site, chromium, artifacts_dir):
         app.stop()
 
 
-def test_ten_browsers_at_once(engineer, chromium):
-    """Ten pages on one server: every one connects, replays the scene and reports its
+@pytest.mark.parametrize(
+    "n_browsers", [4, pytest.param(10, marks=pytest.mark.slow, id="ten")], ids=str
+)
+def test_browsers_at_once(engineer, chromium, n_browsers):
+    """N pages on one server: every one connects, replays the scene and reports its
     camera; the server answers HTTP promptly meanwhile; the last one draws the model.
-    (bench/viewer.py times all ten to their first frame.)"""
+    Four in the default run (software rendering is the cost); ten with `make test-all`
+    and in bench/viewer.py, which times all ten to their first frame."""
     before = set(engineer.server.get_clients())
     pages = []
     try:
-        for _ in range(10):
+        for _ in range(n_browsers):
             p = chromium.new_page()
             p.set_viewport_size({"width": 320, "height": 240})  # ten software renderers
             p.goto(engineer.url, wait_until="commit")
@@ -217,9 +221,9 @@ def test_ten_browsers_at_once(engineer, chromium):
                     ok += 1
                 except AssertionError:
                     pass
-            return ok if ok >= 10 else None
+            return ok if ok >= n_browsers else None
 
-        wait_for(ready, timeout_s=90, what="10 clients with the scene")
+        wait_for(ready, timeout_s=120, what=f"{n_browsers} clients with the scene")
         t = time.monotonic()
         with urllib.request.urlopen(engineer.url, timeout=5) as r:
             assert r.status == 200
