@@ -280,11 +280,26 @@ def test_processed_sample_site_end_to_end(processed_site, chromium, artifacts_di
     app = start(processed_site, port=0, mode="engineer")
     try:
         page, client = open_viewer(chromium, app.url, app.server)
-        _wait_drawn(page, timeout_s=60)
         dismiss_notifications(page)
+
+        def frame():
+            settle(page, frames=2)
+            img = canvas_shot(page)
+            return img if img.std() > 15 else None
+
+        wait_for(frame, timeout_s=60, what="a frame")
+        time.sleep(1.0)
+        settle(page)
+        shown = canvas_shot(page, artifacts_dir / "viewer-sample-site.png")
+        mesh = app.server.scene.get_handle_by_name("/site/mesh")
+        mesh.visible = False
         time.sleep(0.5)
         settle(page)
-        page.screenshot(path=str(artifacts_dir / "viewer-sample-site.png"))
+        hidden = canvas_shot(page)
+        mesh.visible = True
+        differs = np.abs(shown.astype(int) - hidden.astype(int)).max(axis=2) > 30
+        assert differs.mean() > 0.05, "the sample site's model is not drawn"
+        page.screenshot(path=str(artifacts_dir / "viewer-sample-site-page.png"))
         drawn = [c.id for c in app.cfg.cracks if c.id in app.cracks]
         assert drawn, "no crack of the sample site could be placed on the model"
         for cid in drawn:
