@@ -1,0 +1,396 @@
+"""Meshes of the sample bastion: two rigid blocks split by a through crack,
+marker plates glued on them, the terrain and the earth fill behind the parapet.
+
+Every part is built in its block's own frame (= the site frame at the reference
+epoch); the renderer moves the moving block's parts by `T_site_moving` of the
+epoch, so the textures, indexed by per-vertex attributes, move with the block.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from sample_site.layout import Layout, MarkerPlacement
+
+WALL_THICKNESS_M = 1.5
+PLATE_MARGIN = 0.25
+"""White margin of a marker plate around the black square, as a fraction of its side."""
+PLATE_THICKNESS_M = 0.003
+ADHESIVE_M = 0.0015
+"""Adhesive under the plate's proud points (covers the mesh's sub-mm facetting)."""
+
+
+class Material(enum.IntEnum):
+    WALL = 0  # attrs: (s_m, z_m) on the wall atlas
+    CRACK = 1  # attrs: (depth_m, z_m) inside the crack
+    TERRAIN = 2  # attrs: (x_m, y_m)
+    GRASS_TOP = 3  # attrs: (x_m, y_m)
+    PLATE = 4  # attrs: (x_m, y_m) in the marker frame
+    PLATE_EDGE = 5
+    STONE_CAP = 6  # attrs: (u_m, z_m)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Part:
+    name: str
+    block: Literal["stable", "moving", "static"]
+    material: Material
+    vertices: np.ndarray
+    """(N, 3) float32, metres, block frame."""
+    triangles: np.ndarray
+    """(M, 3) uint32."""
+    attrs: np.ndarray
+    """(N, 2) float32, interpolated at hits (meaning per material)."""
+    marker_id: int = -1
+
+
+@dataclass(frozen=True, kw_only=True)
+class MarkerPose:
+    id: int
+    size_m: float
+    block: Literal["stable", "moving"]
+    T_block_marker: np.ndarray
+    """4x4; marker frame: origin at the square's centre on the plate's face, x along
+    the top edge, y up, z outward (towards the camera)."""
+
+    def corners_block(self) -> np.ndarray:
+        """(4, 3) TL, TR, BR, BL, metres, block frame."""
+        h = self.size_m / 2
+        c = np.array([[-h, h, 0, 1], [h, h, 0, 1], [h, -h, 0, 1], [-h, -h, 0, 1]], float)
+        return (self.T_block_marker @ c.T).T[:, :3]
+
+
+# --- the surface -----------------------------------------------------------------
+
+
+def _plan(layout: Layout, s: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Plan points (x, y) of the wall line offset outward by `offset`, and the
+    outward normal, for arc lengths s (mitred at the salient corner)."""
+    a = np.radians(layout.flank_angle_deg)
+    c = np.array([layout.corner_x_m, 0.0])
+    d_b = np.array([np.cos(a), np.sin(a)])
+    n_a = np.array([0.0, -1.0])
+    n_b = np.array([d_b[1], -d_b[0]])
+    miter = (n_a + n_b) / (1.0 + n_a @ n_b)
+    s = np.asarray(s, float)
+    off = np.broadcast_to(np.asarray(offset, float), s.shape)
+    corner = c + off[..., None] * miter
+    start = np.array([layout.s_min_m, 0.0]) + off[..., None] * n_a
+    end = c + layout.flank_length_m * d_b + off[..., None] * n_b
+    on_a = s <= layout.corner_x_m
+    ta = ((s - layout.s_min_m) / (layout.corner_x_m - layout.s_min_m))[..., None]
+    tb = ((s - layout.corner_x_m) / layout.flank_length_m)[..., None]
+    pa = start + ta * (corner - start)
+    pb = corner + tb * (end - corner)
+    xy = np.where(on_a[..., None], pa, pb)
+    n = np.where(on_a[..., None], n_a, n_b)
+    return xy, n
+
+
+def _undulation(layout: Layout, s: np.ndarray, z: np.ndarray) -> np.ndarray:
+    rng = np.random.default_rng([layout.seed, 77])
+    out = np.zeros(np.broadcast(s, z).shape)
+    for _ in range(5):
+        ls, lz = rng.uniform(1.2, 4.0), rng.uniform(1.0, 3.5)
+        ps, pz = rng.uniform(0, 2 * np.pi, 2)
+        out += (
+            rng.uniform(0.3, 1.0)
+            * np.sin(2 * np.pi * s / ls + ps)
+            * np.sin(2 * np.pi * z / lz + pz)
+        )
+    out *= layout.undulation_m / 2.5
+    # Vanishes at the corner, the ends and the foot so that edges meet cleanly.
+    ramp = lambda d: np.clip(d / 0.6, 0.0, 1.0) ** 2  # noqa: E731
+    taper = ramp(np.abs(s - layout.corner_x_m)) * ramp(s - layout.s_min_m)
+    taper = taper * ramp(layout.s_max_m - s) * ramp(z)
+    return out * taper
+
+
+def surface_point(layout: Layout, s: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Points (..., 3) of the wall face at (s, z), metres, site frame (reference)."""
+    s, z = np.broadcast_arrays(np.asarray(s, float), np.asarray(z, float))
+    xy, n = _plan(layout, s, layout.setback_m(z))
+    xy = xy + n * _undulation(layout, s, z)[..., None]
+    return np.concatenate([xy, z[..., None]], axis=-1)
+
+
+# --- meshes ----------------------------------------------------------------------
+
+
+def _grid_triangles(n_rows: int, n_cols: int) -> np.ndarray:
+    idx = np.arange(n_rows * n_cols).reshape(n_rows, n_cols)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    return np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)]).astype(np.uint32)
+
+
+def _fractions(length_m: float, spacing_m: float) -> np.ndarray:
+    """Column fractions in [0, 1], dense (mm) near 0 where the crack edge is."""
+    near = np.array([0.0, 0.0015, 0.004, 0.008, 0.015, 0.03, 0.06, 0.1])
+    far = np.arange(0.2, length_m, spacing_m)
+    return np.unique(np.concatenate([near, far, [length_m]]) / length_m)
+
+
+def _flip_if_needed(tris: np.ndarray, verts: np.ndarray, outward: np.ndarray) -> np.ndarray:
+    v = verts[tris]
+    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    return tris if np.mean(np.sum(n * outward, axis=1)) > 0 else tris[:, ::-1].copy()
+
+
+def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
+    """Front faces, crack faces, coping and end caps of both blocks."""
+    z = np.arange(0.0, layout.height_m + 1e-9, row_step_m)
+    z[-1] = layout.height_m
+    sc, w = layout.crack_at(z)
+    edge_st, edge_mv = sc - w / 2, sc + w / 2
+    parts: list[Part] = []
+
+    # Stable block: s from the crack edge back to the west end.
+    f = _fractions(float(np.mean(edge_st)) - layout.s_min_m, 0.1)
+    S = edge_st[:, None] - (edge_st[:, None] - layout.s_min_m) * f[None, :]
+    S = S[:, ::-1]
+    # Moving block: edge → corner (dense at the edge), then face B.
+    f2 = _fractions(layout.corner_x_m - float(np.mean(edge_mv)), 0.1)
+    fb = np.arange(0.1, layout.flank_length_m, 0.1) / layout.flank_length_m
+    S2 = np.concatenate(
+        [
+            edge_mv[:, None] + (layout.corner_x_m - edge_mv[:, None]) * f2[None, :],
+            layout.corner_x_m
+            + layout.flank_length_m * np.broadcast_to(np.r_[fb, 1.0], (len(z), len(fb) + 1)),
+        ],
+        axis=1,
+    )
+    for name, block, Sg in (("front_stable", "stable", S), ("front_moving", "moving", S2)):
+        Z = np.broadcast_to(z[:, None], Sg.shape)
+        P = surface_point(layout, Sg, Z).reshape(-1, 3)
+        tris = _grid_triangles(*Sg.shape)
+        out = np.zeros_like(P)
+        out[:, 1] = -1.0
+        tris = _flip_if_needed(tris, P, out[tris[:, 0]])
+        attrs = np.stack([Sg.ravel(), Z.ravel()], 1)
+        parts.append(
+            Part(
+                name=name,
+                block=block,
+                material=Material.WALL,
+                vertices=P.astype(np.float32),
+                triangles=tris,
+                attrs=attrs.astype(np.float32),
+            )
+        )
+
+    # Crack faces: each edge extruded straight into the wall (through crack).
+    depths = np.array([0.0, 0.004, 0.01, 0.025, 0.06, 0.15, 0.4, WALL_THICKNESS_M])
+    for name, block, edge, sign in (
+        ("crack_stable", "stable", edge_st, 1.0),
+        ("crack_moving", "moving", edge_mv, -1.0),
+    ):
+        front = surface_point(layout, edge, z)
+        _, n = _plan(layout, edge, 0.0)
+        n3 = np.concatenate([n, np.zeros((len(z), 1))], 1)
+        P = front[:, None, :] - depths[None, :, None] * n3[:, None, :]
+        tris = _grid_triangles(len(z), len(depths))
+        Pf = P.reshape(-1, 3)
+        tris = _flip_if_needed(tris, Pf, np.array([sign, 0.0, 0.0]))
+        D = np.broadcast_to(depths[None, :], (len(z), len(depths)))
+        attrs = np.stack([D.ravel(), np.repeat(z, len(depths))], 1)
+        parts.append(
+            Part(
+                name=name,
+                block=block,
+                material=Material.CRACK,
+                vertices=Pf.astype(np.float32),
+                triangles=tris,
+                attrs=attrs.astype(np.float32),
+            )
+        )
+
+    # Coping (top of the parapet), cut by the crack.
+    H = layout.height_m
+    for name, block, s_a, s_b in (
+        ("top_stable", "stable", layout.s_min_m, float(edge_st[-1])),
+        ("top_moving", "moving", float(edge_mv[-1]), layout.s_max_m),
+    ):
+        s = np.unique(
+            np.r_[
+                np.arange(s_a, s_b, 0.1),
+                s_b,
+                layout.corner_x_m if s_a < layout.corner_x_m < s_b else s_b,
+            ]
+        )
+        front = surface_point(layout, s, np.full_like(s, H))
+        back_xy, _ = _plan(layout, s, -WALL_THICKNESS_M)
+        back = np.concatenate([back_xy, np.full((len(s), 1), H)], 1)
+        P = np.stack([front, back], 1).reshape(-1, 3)
+        tris = _grid_triangles(len(s), 2)
+        tris = _flip_if_needed(tris, P, np.array([0.0, 0.0, 1.0]))
+        attrs = P[:, :2]
+        parts.append(
+            Part(
+                name=name,
+                block=block,
+                material=Material.STONE_CAP,
+                vertices=P.astype(np.float32),
+                triangles=tris,
+                attrs=attrs.astype(np.float32),
+            )
+        )
+
+    # End caps (the wall is cut off beyond the bastion).
+    for name, block, s_end, out_sign in (
+        ("end_west", "stable", layout.s_min_m, -1.0),
+        ("end_east", "moving", layout.s_max_m, 1.0),
+    ):
+        zz = np.linspace(0, H, 14)
+        front = surface_point(layout, np.full_like(zz, s_end), zz)
+        back_xy, _ = _plan(layout, np.full_like(zz, s_end), -WALL_THICKNESS_M)
+        back = np.concatenate([back_xy, zz[:, None]], 1)
+        P = np.stack([front, back], 1).reshape(-1, 3)
+        tris = _grid_triangles(len(zz), 2)
+        d = P[1] - P[0]
+        outward = np.cross(d, [0, 0, 1.0]) * out_sign
+        tris = _flip_if_needed(tris, P, outward)
+        attrs = np.stack([np.tile([0.0, WALL_THICKNESS_M], len(zz)), P[:, 2]], 1)
+        parts.append(
+            Part(
+                name=name,
+                block=block,
+                material=Material.STONE_CAP,
+                vertices=P.astype(np.float32),
+                triangles=tris,
+                attrs=attrs.astype(np.float32),
+            )
+        )
+    return parts
+
+
+def ground_parts(layout: Layout) -> list[Part]:
+    """Terrain in front (z = 0) and the earth fill behind the parapet."""
+    xs = np.linspace(-60, 60, 25)
+    ys = np.linspace(-60, 12, 19)
+    X, Y = np.meshgrid(xs, ys)
+    # A gentle fall away from the wall so that the ground is not a perfect plane.
+    Zt = -0.015 * np.clip(-Y - 3.0, 0, None)
+    P = np.stack([X, Y, Zt], -1).reshape(-1, 3)
+    tris = _grid_triangles(len(ys), len(xs))
+    tris = _flip_if_needed(tris, P, np.array([0, 0, 1.0]))
+    terrain = Part(
+        name="terrain",
+        block="static",
+        material=Material.TERRAIN,
+        vertices=P.astype(np.float32),
+        triangles=tris,
+        attrs=P[:, :2].astype(np.float32),
+    )
+    H = layout.height_m - 0.03
+    s = np.array([layout.s_min_m, layout.corner_x_m, layout.s_max_m])
+    back_xy, _ = _plan(layout, s, -WALL_THICKNESS_M + 0.02)
+    far = 40.0
+    poly = np.array(
+        [back_xy[0], back_xy[1], back_xy[2], [back_xy[2][0], far], [back_xy[0][0], far]]
+    )
+    P = np.concatenate([poly, np.full((5, 1), H)], 1)
+    tris = np.array([[4, 0, 1], [4, 1, 2], [4, 2, 3]], np.uint32)
+    tris = _flip_if_needed(tris, P, np.array([0, 0, 1.0]))
+    fill = Part(
+        name="terreplein",
+        block="static",
+        material=Material.GRASS_TOP,
+        vertices=P.astype(np.float32),
+        triangles=tris,
+        attrs=P[:, :2].astype(np.float32),
+    )
+    return [terrain, fill]
+
+
+# --- markers ---------------------------------------------------------------------
+
+
+def place_markers(layout: Layout) -> list[MarkerPose]:
+    """Glue each marker plate on its block: the plate rests on the highest bumps
+    of the surface under it, its top edge level up to the hand roll."""
+    return [_place_one(layout, m) for m in layout.markers]
+
+
+def _place_one(layout: Layout, m: MarkerPlacement) -> MarkerPose:
+    c0 = surface_point(layout, np.array(m.s_m), np.array(m.z_m))
+    half = m.size_m * (0.5 + PLATE_MARGIN)
+    # Sample the surface densely over the plate's footprint to fit its plane
+    # (the mesh interpolates the same surface to well under a millimetre).
+    g = np.linspace(-half, half, 13)
+    ds, dz = np.meshgrid(g, g)
+    hits = surface_point(layout, m.s_m + ds.ravel(), m.z_m + dz.ravel())
+    _, n_plan = _plan(layout, np.array(m.s_m), 0.0)
+    n0 = np.r_[n_plan, 0.0]
+    centroid = hits.mean(0)
+    _, _, vt = np.linalg.svd(hits - centroid)
+    n = vt[2] if vt[2] @ n0 > 0 else -vt[2]
+    # Level top edge, then the hand-glued roll about the normal.
+    x = np.cross([0.0, 0.0, 1.0], n)
+    x /= np.linalg.norm(x)
+    y = np.cross(n, x)
+    r = np.radians(m.roll_deg)
+    x, y = np.cos(r) * x + np.sin(r) * y, -np.sin(r) * x + np.cos(r) * y
+    height = (hits - centroid) @ n
+    back = centroid + n * (height.max() + ADHESIVE_M)  # adhesive on the proud points
+    origin = back + n * PLATE_THICKNESS_M
+    # Centre the square on its nominal point (projected on the plate plane).
+    d = c0 - origin
+    origin = origin + d - (d @ n) * n
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, n, origin
+    return MarkerPose(id=m.id, size_m=m.size_m, block=m.block, T_block_marker=T)
+
+
+def plate_parts(poses: list[MarkerPose]) -> list[Part]:
+    """A printed plate per marker: front face (marker coords as attrs) + edges."""
+    parts = []
+    for mp in poses:
+        h = mp.size_m * (0.5 + PLATE_MARGIN)
+        sq = np.array([[-h, h], [h, h], [h, -h], [-h, -h]])
+        front = np.c_[sq, np.zeros(4), np.ones(4)]
+        back = np.c_[sq, np.full(4, -PLATE_THICKNESS_M - 0.01), np.ones(4)]
+        T = mp.T_block_marker
+        F = (T @ front.T).T[:, :3]
+        B = (T @ back.T).T[:, :3]
+        tris = np.array([[0, 3, 2], [0, 2, 1]], np.uint32)
+        tris = _flip_if_needed(tris, F, T[:3, 2])
+        parts.append(
+            Part(
+                name=f"plate_{mp.id}",
+                block=mp.block,
+                material=Material.PLATE,
+                vertices=F.astype(np.float32),
+                triangles=tris,
+                attrs=sq.astype(np.float32),
+                marker_id=mp.id,
+            )
+        )
+        V = np.concatenate([F, B])
+        side = []
+        for i in range(4):
+            j = (i + 1) % 4
+            side += [[i, j, 4 + j], [i, 4 + j, 4 + i]]
+        side = np.array(side, np.uint32)
+        parts.append(
+            Part(
+                name=f"plate_edge_{mp.id}",
+                block=mp.block,
+                material=Material.PLATE_EDGE,
+                vertices=V.astype(np.float32),
+                triangles=side,
+                attrs=np.zeros((8, 2), np.float32),
+                marker_id=mp.id,
+            )
+        )
+    return parts
+
+
+def transformed(part: Part, T: np.ndarray) -> Part:
+    v = part.vertices.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    return dataclasses.replace(part, vertices=v.astype(np.float32))

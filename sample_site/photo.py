@@ -1,0 +1,132 @@
+"""From scene radiance to a camera JPEG: exposure, vignetting, lens blur, sensor
+noise, tone curve, JPEG compression and EXIF (make/model, focal length, time, GPS).
+
+`ideal=True` keeps the exposure and the lens distortion (geometry) but skips
+vignetting, blur, noise and JPEG: a lossless PNG for debugging detectors.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import io
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import piexif
+from PIL import Image
+
+from sample_site.camera import FOCAL_MM, SENSOR_H_MM, SENSOR_W_MM, Shot
+
+MAKE, MODEL = "Canon", "Canon EOS M"
+LENS = "EF-M18-55mm f/3.5-5.6 IS STM"
+JPEG_QUALITY = 92
+
+
+def develop(
+    radiance: np.ndarray, shot: Shot, *, exposure_bias_ev: float, ideal: bool
+) -> np.ndarray:
+    """(H, W, 3) linear RGB radiance → (H, W, 3) uint8 RGB, as the camera would."""
+    img = radiance.astype(np.float32)
+    h, w = img.shape[:2]
+    # Centre-weighted average metering to 18 % grey, plus the photographer's bias.
+    lum = img @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    yy, xx = np.mgrid[0:h:8, 0:w:8]
+    wgt = np.exp(-(((xx - w / 2) / (0.35 * w)) ** 2 + ((yy - h / 2) / (0.35 * h)) ** 2))
+    mean = float(np.sum(lum[::8, ::8] * wgt) / np.sum(wgt))
+    img *= 0.18 / max(mean, 1e-6) * 2.0**exposure_bias_ev
+    if not ideal:
+        # Natural vignetting of the lens at f/8 (~0.6 EV in the corners).
+        r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
+        vig = cv2.resize(
+            (1.0 / (1.0 + 0.5 * r2) ** 2).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR
+        )
+        img *= vig[..., None]
+        # Defocus + diffraction + anti-aliasing filter: a Gaussian PSF.
+        img = cv2.GaussianBlur(img, (0, 0), sigmaX=shot.blur_sigma_px, sigmaY=shot.blur_sigma_px)
+        # Shot noise (Poisson ~ Gaussian) and read noise, in electrons at this ISO.
+        full_well = 26000.0 * 100.0 / shot.iso
+        rng = np.random.default_rng(shot.seed)
+        e = np.clip(img, 0, 1.5) * full_well
+        img = (e + rng.standard_normal(e.shape, np.float32) * np.sqrt(e + 9.0)) / full_well
+    img = np.clip(img, 0.0, 1.0)
+    # sRGB transfer with a gentle S-curve (the camera's picture style).
+    srgb = np.where(img <= 0.0031308, 12.92 * img, 1.055 * np.power(img, 1 / 2.4) - 0.055)
+    srgb = srgb + 0.08 * srgb * (1 - srgb) * (2 * srgb - 1)
+    return (np.clip(srgb, 0, 1) * 255.0 + 0.5).astype(np.uint8)
+
+
+def _rational(x: float, den: int = 10000) -> tuple[int, int]:
+    return (int(round(x * den)), den)
+
+
+def _dms(deg: float) -> tuple[tuple[int, int], tuple[int, int], tuple[int, int]]:
+    deg = abs(deg)
+    d = int(deg)
+    m = int((deg - d) * 60)
+    s = (deg - d - m / 60) * 3600
+    return ((d, 1), (m, 1), _rational(s, 10000))
+
+
+def exif_bytes(shot: Shot, *, gps: tuple[float, float, float], exposure_s: float) -> bytes:
+    """EXIF of a Canon EOS M photo: time (UTC), focal length, sensor size, GPS."""
+    w, h = shot.intrinsics.width, shot.intrinsics.height
+    t = shot.time.astimezone(dt.UTC)
+    stamp = t.strftime("%Y:%m:%d %H:%M:%S").encode()
+    lat, lon, alt = gps
+    zeroth = {
+        piexif.ImageIFD.Make: MAKE.encode(),
+        piexif.ImageIFD.Model: MODEL.encode(),
+        piexif.ImageIFD.Software: b"fortezza sample-site",
+        piexif.ImageIFD.DateTime: stamp,
+        piexif.ImageIFD.Orientation: 1,
+    }
+    exif = {
+        piexif.ExifIFD.DateTimeOriginal: stamp,
+        piexif.ExifIFD.DateTimeDigitized: stamp,
+        piexif.ExifIFD.OffsetTimeOriginal: b"+00:00",
+        piexif.ExifIFD.FocalLength: _rational(FOCAL_MM, 100),
+        piexif.ExifIFD.FocalLengthIn35mmFilm: int(
+            round(FOCAL_MM * 43.27 / math.hypot(SENSOR_W_MM, SENSOR_H_MM))
+        ),
+        piexif.ExifIFD.FNumber: (8, 1),
+        piexif.ExifIFD.ExposureTime: (1, int(round(1 / exposure_s))),
+        piexif.ExifIFD.ISOSpeedRatings: shot.iso,
+        piexif.ExifIFD.PixelXDimension: w,
+        piexif.ExifIFD.PixelYDimension: h,
+        piexif.ExifIFD.FocalPlaneXResolution: _rational(w / SENSOR_W_MM, 1000),
+        piexif.ExifIFD.FocalPlaneYResolution: _rational(h / SENSOR_H_MM, 1000),
+        piexif.ExifIFD.FocalPlaneResolutionUnit: 4,  # millimetres
+        piexif.ExifIFD.LensModel: LENS.encode(),
+        piexif.ExifIFD.BodySerialNumber: b"043071002431",
+    }
+    gps_ifd = {
+        piexif.GPSIFD.GPSVersionID: (2, 3, 0, 0),
+        piexif.GPSIFD.GPSLatitudeRef: b"N" if lat >= 0 else b"S",
+        piexif.GPSIFD.GPSLatitude: _dms(lat),
+        piexif.GPSIFD.GPSLongitudeRef: b"E" if lon >= 0 else b"W",
+        piexif.GPSIFD.GPSLongitude: _dms(lon),
+        piexif.GPSIFD.GPSAltitudeRef: 0 if alt >= 0 else 1,
+        piexif.GPSIFD.GPSAltitude: _rational(abs(alt), 100),
+        piexif.GPSIFD.GPSMapDatum: b"WGS-84",
+        piexif.GPSIFD.GPSDateStamp: t.strftime("%Y:%m:%d").encode(),
+        piexif.GPSIFD.GPSTimeStamp: ((t.hour, 1), (t.minute, 1), (t.second, 1)),
+    }
+    return piexif.dump({"0th": zeroth, "Exif": exif, "GPS": gps_ifd, "1st": {}, "thumbnail": None})
+
+
+def encode_photo(rgb: np.ndarray, exif: bytes, *, ideal: bool) -> bytes:
+    """JPEG (quality 92, 4:2:0) with EXIF, or PNG with EXIF when ideal."""
+    im = Image.fromarray(rgb, "RGB")
+    buf = io.BytesIO()
+    if ideal:
+        im.save(buf, format="PNG", exif=exif)
+    else:
+        im.save(buf, format="JPEG", quality=JPEG_QUALITY, subsampling=2, exif=exif)
+    return buf.getvalue()
+
+
+def photo_path(epoch_dir: Path, shot: Shot, *, ideal: bool) -> Path:
+    p = epoch_dir / shot.name
+    return p.with_suffix(".png") if ideal else p
