@@ -47,7 +47,7 @@ from sample_site.motion import (
     sun_direction,
     write_sensor_csvs,
 )
-from sample_site.photo import develop, encode_photo, exif_bytes, photo_path
+from sample_site.photo import contact_sheet, develop, encode_photo, exif_bytes, photo_path
 from sample_site.render import EpochScene, Lighting, Renderer
 from sample_site.siteconfig import DICTIONARY, build_config
 from sample_site.texture import WallTexture, ground_atlas
@@ -344,9 +344,9 @@ def _write_everything(
         )
     site.save_config(cfg)
     with timer("ground_truth"):
-        _write_truth(model, site, cam_truth, sensor_truth, pos)
+        truth.write_all(model, site, cam_truth, sensor_truth, pos)
     with timer("contact_sheet"):
-        _contact_sheet(
+        contact_sheet(
             site.reports_dir / "sample_site.png", [sheet[n] for n in sheet_names if n in sheet]
         )
     return {
@@ -444,109 +444,3 @@ def _closeups(site: SiteFolder, cfg, *, preset: str, seed: int, ideal: bool, sho
         markers=dataclasses.replace(cfg.markers, list=cfg.markers.list + tuple(add.markers)),
         cracks=cfg.cracks + tuple(add.cracks),
     )
-
-
-def _write_truth(
-    model: SceneModel, site: SiteFolder, cam_truth: list[dict], sensor_truth: dict, pos: dict
-) -> None:
-    L = model.layout
-    gt = site.ground_truth_dir
-    meshes = truth.write_meshes(gt, model.parts)
-    ref_markers = truth.marker_truth(model.poses, np.eye(4))
-    markers, pairs, epochs = {}, {}, []
-    for i, ep in enumerate(L.epochs):
-        T = model.T_moving(i)
-        mk = truth.marker_truth(model.poses, T)
-        markers[ep.date] = mk
-        pairs[ep.date] = truth.pair_truth(L, ref_markers, mk, T)
-        from sample_site.motion import motion_crack
-
-        tr, rot = motion_crack(L, model.weather, ep.start)
-        light = model.lighting(i)
-        epochs.append(
-            {
-                "date": ep.date,
-                "start": ep.start.isoformat(),
-                "survey": ep.survey,
-                "anomaly": ep.anomaly,
-                "T_site_moving": T,
-                "translation_crack_mm": tr,
-                "rotation_crack_deg": rot,
-                "wall_temperature_c": model.weather.at(ep.start, model.weather.wall_c),
-                "air_temperature_c": model.weather.at(ep.start, model.weather.air_c),
-                "sun_direction_site": light.sun_dir,
-                "sun_strength": ep.sun_strength,
-                "exposure_bias_ev": ep.exposure_bias_ev,
-            }
-        )
-    z = L.crack_path[:, 0]
-    sc, w = L.crack_at(z)
-    scene = {
-        "frames": "site frame: ENU metres at site.origin; block frames = site frame at the reference epoch",
-        "meshes": meshes,
-        "blocks": {
-            "stable": "west of crack C1",
-            "moving": "east of crack C1, with the salient corner and flank",
-        },
-        "T_site_crack": L.crack_frame(),
-        "crack_frame_axes": {
-            "x": "opening (normal to the crack plane, stable to moving)",
-            "y": "sliding (along the crack, up)",
-            "z": "out of plane (outward normal of the wall)",
-        },
-        "crack_C1": {
-            "z_m": z[::5],
-            "centre_site_m": geo.surface_point(L, sc, z)[::5],
-            "gap_width_mm": (w * 1000)[::5],
-        },
-        "markers": {
-            str(m.id): {"block": m.block, "size_m": m.size_m, "T_block_marker": m.T_block_marker}
-            for m in model.poses
-        },
-        "sensors": {k: v for k, v in pos.items()},
-        "motion": dataclasses.asdict(L.motion),
-        "wall": {
-            "height_m": L.height_m,
-            "scarp_top_m": L.scarp_top_m,
-            "cordon_radius_m": L.cordon_radius_m,
-        },
-    }
-    truth.write_json(gt, "scene.json", scene)
-    truth.write_json(gt, "cameras.json", {"images": cam_truth})
-    truth.write_json(gt, "markers.json", markers)
-    truth.write_json(gt, "pairs.json", pairs)
-    truth.write_json(
-        gt,
-        "epochs.json",
-        {
-            "reference_epoch": L.reference_epoch,
-            "anomaly_epochs": [e.date for e in L.epochs if e.anomaly],
-            "anomaly_time": L.motion.anomaly_time.isoformat(),
-            "epochs": epochs,
-        },
-    )
-    truth.write_json(gt, "sensors.json", sensor_truth)
-
-
-def _contact_sheet(path: Path, views: list[tuple[np.ndarray, str]], width: int = 1800) -> None:
-    if not views:
-        return
-    cols = 2
-    tile_w = width // cols
-    tiles = []
-    for rgb, label in views[:4]:
-        h = int(round(rgb.shape[0] * tile_w / rgb.shape[1]))
-        t = cv2.resize(rgb, (tile_w, h), interpolation=cv2.INTER_AREA)
-        cv2.rectangle(t, (0, 0), (tile_w, 34), (0, 0, 0), -1)
-        cv2.putText(
-            t, label, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 1, cv2.LINE_AA
-        )
-        tiles.append(t)
-    h = min(t.shape[0] for t in tiles)
-    tiles = [t[:h] for t in tiles]
-    while len(tiles) % cols:
-        tiles.append(np.zeros_like(tiles[0]))
-    rows = [np.hstack(tiles[i : i + cols]) for i in range(0, len(tiles), cols)]
-    sheet = np.vstack(rows)
-    ok, buf = cv2.imencode(".png", sheet[..., ::-1])
-    atomic_write_bytes(path, buf.tobytes())

@@ -17,6 +17,7 @@ import numpy as np
 import piexif
 from PIL import Image
 
+from fortezza.io import atomic_write_bytes
 from sample_site.camera import FOCAL_MM, SENSOR_H_MM, SENSOR_W_MM, Shot
 
 MAKE, MODEL = "Canon", "Canon EOS M"
@@ -130,3 +131,28 @@ def encode_photo(rgb: np.ndarray, exif: bytes, *, ideal: bool) -> bytes:
 def photo_path(epoch_dir: Path, shot: Shot, *, ideal: bool) -> Path:
     p = epoch_dir / shot.name
     return p.with_suffix(".png") if ideal else p
+
+
+def contact_sheet(path: Path, views: list[tuple[np.ndarray, str]], width: int = 1800) -> None:
+    """A grid of labelled views (PNG), e.g. reports/sample_site.png."""
+    if not views:
+        return
+    cols = 2
+    tile_w = width // cols
+    tiles = []
+    for rgb, label in views[:4]:
+        h = int(round(rgb.shape[0] * tile_w / rgb.shape[1]))
+        t = cv2.resize(rgb, (tile_w, h), interpolation=cv2.INTER_AREA)
+        cv2.rectangle(t, (0, 0), (tile_w, 34), (0, 0, 0), -1)
+        cv2.putText(
+            t, label, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 1, cv2.LINE_AA
+        )
+        tiles.append(t)
+    h = min(t.shape[0] for t in tiles)
+    tiles = [t[:h] for t in tiles]
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.hstack(tiles[i : i + cols]) for i in range(0, len(tiles), cols)]
+    sheet = np.vstack(rows)
+    ok, buf = cv2.imencode(".png", sheet[..., ::-1])
+    atomic_write_bytes(path, buf.tobytes())

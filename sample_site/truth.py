@@ -5,18 +5,25 @@ Only `fortezza evaluate` (sample_site/evaluate*.py) reads it; the pipeline never
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from fortezza.io import atomic_write_json
+from sample_site import geometry as geo
 from sample_site.camera import Shot
 from sample_site.geometry import MarkerPose, Part
 from sample_site.layout import PAIRS, Layout
+from sample_site.motion import motion_crack
+
+if TYPE_CHECKING:
+    from fortezza.site import SiteFolder
+    from sample_site.generate import SceneModel
 
 GENERATOR_VERSION = "1.1"
 """Bumped whenever the generated site changes; part of the idempotence manifest."""
@@ -123,3 +130,83 @@ def write_json(gt: Path, name: str, obj: Any) -> None:
 
 def iso(t: dt.datetime) -> str:
     return t.isoformat()
+
+
+def write_all(
+    model: SceneModel, site: SiteFolder, cam_truth: list[dict], sensor_truth: dict, pos: dict
+) -> None:
+    L = model.layout
+    gt = site.ground_truth_dir
+    meshes = write_meshes(gt, model.parts)
+    ref_markers = marker_truth(model.poses, np.eye(4))
+    markers, pairs, epochs = {}, {}, []
+    for i, ep in enumerate(L.epochs):
+        T = model.T_moving(i)
+        mk = marker_truth(model.poses, T)
+        markers[ep.date] = mk
+        pairs[ep.date] = pair_truth(L, ref_markers, mk, T)
+        tr, rot = motion_crack(L, model.weather, ep.start)
+        light = model.lighting(i)
+        epochs.append(
+            {
+                "date": ep.date,
+                "start": ep.start.isoformat(),
+                "survey": ep.survey,
+                "anomaly": ep.anomaly,
+                "T_site_moving": T,
+                "translation_crack_mm": tr,
+                "rotation_crack_deg": rot,
+                "wall_temperature_c": model.weather.at(ep.start, model.weather.wall_c),
+                "air_temperature_c": model.weather.at(ep.start, model.weather.air_c),
+                "sun_direction_site": light.sun_dir,
+                "sun_strength": ep.sun_strength,
+                "exposure_bias_ev": ep.exposure_bias_ev,
+            }
+        )
+    z = L.crack_path[:, 0]
+    sc, w = L.crack_at(z)
+    scene = {
+        "frames": "site frame: ENU metres at site.origin; block frames = site frame at the reference epoch",
+        "meshes": meshes,
+        "blocks": {
+            "stable": "west of crack C1",
+            "moving": "east of crack C1, with the salient corner and flank",
+        },
+        "T_site_crack": L.crack_frame(),
+        "crack_frame_axes": {
+            "x": "opening (normal to the crack plane, stable to moving)",
+            "y": "sliding (along the crack, up)",
+            "z": "out of plane (outward normal of the wall)",
+        },
+        "crack_C1": {
+            "z_m": z[::5],
+            "centre_site_m": geo.surface_point(L, sc, z)[::5],
+            "gap_width_mm": (w * 1000)[::5],
+        },
+        "markers": {
+            str(m.id): {"block": m.block, "size_m": m.size_m, "T_block_marker": m.T_block_marker}
+            for m in model.poses
+        },
+        "sensors": {k: v for k, v in pos.items()},
+        "motion": dataclasses.asdict(L.motion),
+        "wall": {
+            "height_m": L.height_m,
+            "scarp_top_m": L.scarp_top_m,
+            "cordon_radius_m": L.cordon_radius_m,
+        },
+    }
+    write_json(gt, "scene.json", scene)
+    write_json(gt, "cameras.json", {"images": cam_truth})
+    write_json(gt, "markers.json", markers)
+    write_json(gt, "pairs.json", pairs)
+    write_json(
+        gt,
+        "epochs.json",
+        {
+            "reference_epoch": L.reference_epoch,
+            "anomaly_epochs": [e.date for e in L.epochs if e.anomaly],
+            "anomaly_time": L.motion.anomaly_time.isoformat(),
+            "epochs": epochs,
+        },
+    )
+    write_json(gt, "sensors.json", sensor_truth)

@@ -251,3 +251,29 @@ def test_refuses_to_overwrite_a_user_folder(tmp_path: Path) -> None:
     with pytest.raises(UserError, match="not a sample site"):
         generate_site(tmp_path, show_progress=False)
     assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_ideal_photos_are_lossless_png_without_defects() -> None:
+    """--ideal: same exposure, no blur/noise/vignetting, PNG with EXIF."""
+    from sample_site.camera import Intrinsics, Shot
+    from sample_site.photo import develop, encode_photo, exif_bytes
+
+    intr = Intrinsics.canon(0.05)
+    shot = Shot(name="d3m/IMG_0001.JPG", epoch=0, camera_id="c", intrinsics=intr,
+                T_site_camera=np.eye(4), time=dt.datetime(2026, 1, 1, 10, tzinfo=dt.UTC),
+                group="d3m", distance_m=3.0, blur_sigma_px=0.7, iso=400, seed=3)  # fmt: skip
+    rad = np.full((intr.height, intr.width, 3), 0.2, np.float32)
+    rad[:, : intr.width // 2] = 0.02
+    ideal = develop(rad, shot, exposure_bias_ev=0.0, ideal=True)
+    real = develop(rad, shot, exposure_bias_ev=0.0, ideal=False)
+    col = intr.width // 2
+    assert ideal[:, col - 1].std() == 0  # no noise
+    assert (ideal[:, col - 1, 0] < ideal[:, col, 0]).all()  # a sharp step
+    assert real[:, col + 5 :].std() > 0.5  # noise
+    assert real[0, -1].mean() < real[intr.height // 2, -1].mean()  # vignetting
+    data = encode_photo(
+        ideal, exif_bytes(shot, gps=(43.5, 10.3, 2.0), exposure_s=1 / 250), ideal=True
+    )
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    im = Image.open(io.BytesIO(data))
+    assert np.array_equal(np.asarray(im), ideal) and im.getexif().get(0x0110) == "Canon EOS M"
