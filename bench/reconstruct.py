@@ -8,7 +8,8 @@
 3. The whole pipeline on the quick sample site (when it can be generated): each
    step's share; and the second, unchanged run.
 
-Run: `python -m bench.reconstruct [--quick]` (--quick: fewer resolutions).
+Run: `python -m bench.reconstruct [--quick] [--no-site]` (--quick: fewer
+resolutions; --no-site: skip the sample-site pipeline, ~30 min on a loaded machine).
 """
 
 from __future__ import annotations
@@ -235,11 +236,13 @@ def bench_sample_site() -> list[Table]:
 def main() -> None:
     main_guard("reconstruct")
     quick = "--quick" in sys.argv
-    tables = [bench_sparse(quick), bench_texture(), *bench_sample_site()]
+    tables = [bench_sparse(quick), bench_texture()]
+    if "--no-site" not in sys.argv:
+        tables += bench_sample_site()
     write_tables(
         "reconstruct",
         tables,
-        command="python -m bench.reconstruct" + (" --quick" if quick else ""),
+        command="python -m bench.reconstruct " + " ".join(a for a in sys.argv[1:]),
         intro="Sparse step against COLMAP's defaults, texture packing, whole pipeline.",
     )
 
