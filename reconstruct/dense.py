@@ -386,69 +386,6 @@ def median_gsd_m(views: list[DenseView], depths: list[np.ndarray]) -> float:
     return float(np.median(vals))
 
 
-def cuda_available() -> bool:
-    return bool(getattr(pycolmap, "has_cuda", False))
-
-
-def run_patch_match(
-    rec: pycolmap.Reconstruction, image_dir: Path, work_dir: Path, cfg: DenseConfig
-) -> DenseResult:
-    """COLMAP PatchMatch stereo + fusion (CUDA builds of pycolmap only), Poisson mesh."""
-    import shutil
-
-    import open3d as o3d
-
-    ws = work_dir / "mvs"
-    shutil.rmtree(ws, ignore_errors=True)
-    sparse = work_dir / "mvs_input"
-    shutil.rmtree(sparse, ignore_errors=True)
-    sparse.mkdir(parents=True)
-    rec = pycolmap.Reconstruction(rec)  # a copy, cameras at the working images' size
-    from PIL import Image
-
-    scales: dict[int, float] = {}
-    for img in rec.images.values():
-        if img.camera_id not in scales:
-            cam = rec.cameras[img.camera_id]
-            with Image.open(image_dir / img.name) as im:
-                w, h = im.size
-            scales[img.camera_id] = w / cam.width
-            cam.rescale(w, h)
-            rec.cameras[img.camera_id] = cam
-        if scales[img.camera_id] != 1.0:
-            for pt in img.points2D:
-                pt.xy = pt.xy * scales[img.camera_id]
-    rec.write(sparse)
-    uopts = pycolmap.UndistortCameraOptions()
-    uopts.max_image_size = cfg.max_size_px
-    pycolmap.undistort_images(ws, sparse, image_dir, undistort_options=uopts)
-    pm = pycolmap.PatchMatchOptions()
-    pm.max_image_size = cfg.max_size_px
-    pm.geom_consistency = True
-    pycolmap.patch_match_stereo(ws, options=pm)
-    fused = ws / "fused.ply"
-    pycolmap.stereo_fusion(fused, ws, options=pycolmap.StereoFusionOptions(), output_type="PLY")
-    pcd = o3d.io.read_point_cloud(str(fused))
-    if len(pcd.points) == 0:
-        raise UserError("PatchMatch fusion produced no points")
-    spacing = float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
-    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=11)
-    dens = np.asarray(dens)
-    mesh.remove_vertices_by_mask(dens < np.quantile(dens, 0.05))
-    V = np.asarray(mesh.vertices)
-    F = np.asarray(mesh.triangles)
-    C = (np.clip(np.asarray(mesh.vertex_colors), 0, 1) * 255).astype(np.uint8)
-    return DenseResult(
-        vertices=V,
-        faces=F,
-        colors=C,
-        voxel_m=2 * spacing,
-        n_pairs=0,
-        n_depth_px=len(pcd.points),
-        method="colmap-patchmatch+poisson",
-    )
-
-
 def run_dense(
     rec: pycolmap.Reconstruction,
     image_dir: Path,
@@ -459,9 +396,11 @@ def run_dense(
 ) -> DenseResult:
     """MVS on `rec` (site frame) → raw mesh in the site frame (CPU SGBM + TSDF, or
     COLMAP PatchMatch when pycolmap has CUDA and `cfg.use_cuda == "auto"`)."""
-    if cfg.use_cuda == "auto" and cuda_available() and work_dir is not None:
+    from reconstruct import patchmatch
+
+    if cfg.use_cuda == "auto" and patchmatch.cuda_available() and work_dir is not None:
         logger.info("dense: pycolmap has CUDA, using COLMAP PatchMatch stereo")
-        return run_patch_match(rec, image_dir, work_dir, cfg)
+        return patchmatch.run_patch_match(rec, image_dir, work_dir, cfg)
     views = undistorted_views(rec, image_dir, cfg, show_progress=show_progress)
     names = [v.name for v in views]
     pairs = choose_pairs(rec, names, cfg)
