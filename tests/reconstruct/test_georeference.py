@@ -44,3 +44,23 @@ def test_berlin_is_georeferenced(tmp_path):
     c = np.array([rec.image(i).projection_center() for i in rec.reg_image_ids()])
     assert 1 < np.linalg.norm(c[0] - c[-1]) < 100
     assert isinstance(T.sim3d(), pycolmap.Sim3d)
+
+
+def test_global_mapper_option(tmp_path):
+    d = shared_data("berlin_dom", "images")
+    files = sorted(d.glob("*.jpg"))
+    res = read_photos(
+        files, d, tmp_path / "images", ImagesConfig(max_size_px=800), show_progress=False
+    )
+    cfg = parse_config({"site": {"name": "Berliner Dom"}})
+    K = {p.name: initial_intrinsics(cfg, p) for p in res.photos}
+    sfm = run_sfm(
+        tmp_path,
+        tmp_path / "images",
+        res.photos,
+        K,
+        SfmConfig(mapper="global", max_num_features=2048),
+        show_progress=False,
+    )
+    assert sfm.reconstruction.num_reg_images() == 3
+    assert sfm.reconstruction.compute_mean_reprojection_error() < 2.0
