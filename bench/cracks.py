@@ -101,7 +101,8 @@ def study_tables(rows: list[dict]) -> list[Table]:
 def summary_tables(rows: list[dict], times: list[float]) -> list[Table]:
     from sample_site.evaluate_cracks import STUDY_WIDTHS_MM, summarise
 
-    s = summarise([r for r in rows if r["tilt_deg"] == 0])
+    fronto = [r for r in rows if r["tilt_deg"] == 0]
+    s = summarise(fronto)
     t = Table(
         "Effective distance (every shot within 10 % up to it), m",
         ["focal / width", "Fortezza", "Kye et al.", "ratio"],
@@ -109,22 +110,35 @@ def summary_tables(rows: list[dict], times: list[float]) -> list[Table]:
     for k, v in s["effective_distance_m"].items():
         b = s["baseline_effective_distance_m"][k]
         t.add(k, v, b, v / b if np.isfinite(v) and np.isfinite(b) and b > 0 else float("nan"))
-    w = Table(
-        "Worst |error| by pixels across the crack (all widths, fronto)",
-        ["pixels across", "Fortezza %", "Kye et al. %"],
+    t.note = "distances tried: " + "; ".join(
+        f"f = {f:g} mm: {ds[0]:g}–{ds[-1]:g} m" for f, ds in GRID.items()
     )
-    w.add("≥ 3", s["worst_error_pct_ge_3px"], s["baseline_worst_error_pct_ge_3px"])
-    w.add("1.5–3", s["worst_error_pct_1p5_to_3px"], s["baseline_worst_error_pct_1p5_to_3px"])
-    fr = [r for r in rows if r["tilt_deg"] == 0]
-    for lo, hi in ((1.0, 1.5), (0.0, 1.0)):
-        sel = [r for r in fr if lo <= r["width_px"] < hi]
-        if sel:
+    w = Table(
+        "Worst |error| by pixels across the crack (all segments, fronto-parallel)",
+        ["distances", "pixels across", "Fortezza %", "missed", "Kye et al. %", "Kye missed"],
+    )
+    for label, sel in (
+        ("study, ≤ 2 m", [r for r in fronto if r["distance_m"] <= 2.0]),
+        ("all, ≤ 4 m", fronto),
+    ):
+        for lo, hi in ((3.0, np.inf), (1.5, 3.0), (1.0, 1.5)):
+            rs = [r for r in sel if lo <= r["width_px"] < hi]
+            if not rs:
+                continue
 
-            def worst(k, sel=sel):
-                return float(max(abs(r[k]) if np.isfinite(r[k]) else np.inf for r in sel))
+            def worst(k, rs=rs):
+                v = [abs(r[k]) for r in rs if np.isfinite(r[k])]
+                return max(v) if v else float("nan")
 
-            w.add(f"{lo:g}–{hi:g}", worst("error_pct"), worst("baseline_error_pct"))
-    w.note = f"median measuring time per close-up {np.median(times):.1f} s (Fortezza, whole crack)"
+            def missed(k, rs=rs):
+                return sum(1 for r in rs if not np.isfinite(r[k]))
+
+            w.add(label, f"{lo:g}–{hi:g}" if np.isfinite(hi) else f"≥ {lo:g}", worst("error_pct"), missed("error_pct"),
+                  worst("baseline_error_pct"), missed("baseline_error_pct"))  # fmt: skip
+    w.note = (
+        f"median measuring time per close-up {np.median(times):.1f} s (Fortezza, whole crack, shared 2-core machine); "
+        "missed: segments with no estimate (not found, or the photo refused)"
+    )
     o = Table(
         "Oblique photos (f = 50 mm, 1 m): widths on the wall via the marker's homography",
         ["tilt °", "width mm", "pixels", "Fortezza mm", "error %", "Kye mm", "Kye error %"],

@@ -106,12 +106,14 @@ def score_image(
 
 
 def _worst(rows: list[dict[str, Any]], key: str, lo_px: float, hi_px: float) -> float:
-    vals = [
-        abs(r[key]) if np.isfinite(r[key]) else np.inf
-        for r in rows
-        if lo_px <= r["width_px"] < hi_px
-    ]
+    """Largest |error| among the rows with lo ≤ pixels < hi that have an estimate."""
+    vals = [abs(r[key]) for r in rows if lo_px <= r["width_px"] < hi_px and np.isfinite(r[key])]
     return float(max(vals)) if vals else float("nan")
+
+
+def _missed(rows: list[dict[str, Any]], key: str, lo_px: float) -> int:
+    """Rows with at least lo pixels across the crack and no estimate."""
+    return sum(1 for r in rows if r["width_px"] >= lo_px and not np.isfinite(r[key]))
 
 
 def effective_distances(
@@ -150,6 +152,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "worst_error_pct_1p5_to_3px": _worst(rows, "error_pct", 1.5, 3.0),
         "baseline_worst_error_pct_ge_3px": _worst(rows, "baseline_error_pct", 3.0, np.inf),
         "baseline_worst_error_pct_1p5_to_3px": _worst(rows, "baseline_error_pct", 1.5, 3.0),
+        "n_missed_ge_1p5px": _missed(rows, "error_pct", 1.5),
+        "baseline_n_missed_ge_1p5px": _missed(rows, "baseline_error_pct", 1.5),
         "effective_distance_m": ours,
         "baseline_effective_distance_m": base,
         "min_effective_distance_ratio": float(min(ratios)) if ratios else float("nan"),

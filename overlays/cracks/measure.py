@@ -19,6 +19,7 @@ oblique, saturated photo, no crack found.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -44,7 +45,9 @@ class MeasureParams:
     """Longest side of the image the crack is segmented on (widths are measured at
     full resolution)."""
     min_crack_mm: float = 5.0
-    """Shortest crack measured, mm along it."""
+    """Shortest crack measured, mm along it (all its pieces together)."""
+    min_piece_mm: float = 2.0
+    """Shortest piece of crack kept, mm on the wall."""
     tangent_px: float = 8.0
     """Half-chord over which the crack's local direction is taken, pixels."""
     average_px: int = 5
@@ -241,10 +244,15 @@ def measure_photo(
         work = cv2.pyrDown(work)
         scale *= 2.0
     excl = _marker_exclusion(image, ref, work.shape, scale, dictionary)
-    seg = segment_cracks(work, p.segment, exclude=excl)
     gsd0 = float(ref.gsd_mm_per_px(ref.corners_px.mean(axis=0, keepdims=True))[0])
-    min_len_px = p.min_crack_mm / (gsd0 * scale)
-    paths = crack_paths(seg.mask, min_length_px=min_len_px)
+    # The scale is known: pieces of crack are kept from `min_piece_mm` on the wall
+    # (a far photo's crack may break where it is narrowest).
+    piece_px = p.min_piece_mm / (gsd0 * scale)
+    seg_params = dataclasses.replace(
+        p.segment, min_length_px=int(np.clip(piece_px, 8, p.segment.min_length_px))
+    )
+    seg = segment_cracks(work, seg_params, exclude=excl)
+    paths = crack_paths(seg.mask, min_length_px=max(piece_px, 8.0))
     if not paths:
         raise UserError(
             "no crack found beside the marker (nothing line-like and dark enough, at least "

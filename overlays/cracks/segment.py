@@ -61,6 +61,9 @@ class SegmentParams:
     """Least darkness 1 − I/B of a crack pixel, as a fraction of the image's 99.5th
     percentile of darkness (a faint crack on plain concrete counts; on masonry,
     where joints and shadows are dark, the bar rises)..."""
+    two_sided: float = 0.5
+    """Least darkness against the unsmoothed closing, as a fraction of the crack
+    threshold (rejects the inner borders of large dark areas)."""
     contrast_min: float = 0.12
     """... but never below this darkness ..."""
     contrast_max: float = 0.35
@@ -130,7 +133,11 @@ def segment_cracks(
     thr = float(
         np.clip(p.contrast_rel * np.percentile(valid, 99.5), p.contrast_min, p.contrast_max)
     )
-    m = apply_hysteresis_threshold(r, p.low, p.high) & (c > thr)
+    # A crack is darker than the surface on *both* sides: against the unsmoothed
+    # closing, the inner border of a large dark area (a marker's square, a shadow)
+    # is not dark at all, while a crack stays as dark as against the smoothed one.
+    sharp = darkness(g, p.background_px, 0.0)
+    m = apply_hysteresis_threshold(r, p.low, p.high) & (c > thr) & (sharp > p.two_sided * thr)
     if exclude is not None:
         m &= ~exclude
     n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
@@ -149,7 +156,7 @@ def segment_cracks(
         keep[i] = True
     mask = keep[lab]
     if p.extend_contrast < thr and mask.any():
-        ext = (r > p.high) & (c > p.extend_contrast)
+        ext = (r > p.high) & (c > p.extend_contrast) & (sharp > p.two_sided * p.extend_contrast)
         if exclude is not None:
             ext &= ~exclude
         n2, lab2 = cv2.connectedComponents((ext | mask).astype(np.uint8), connectivity=8)

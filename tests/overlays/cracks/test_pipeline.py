@@ -90,6 +90,7 @@ def test_sample_site_closeups(processed_site) -> None:
     assert res["n_images"] >= 4 and res["n_not_measured"] == 0
     assert res["worst_error_pct_ge_3px"] <= 5.0
     assert res["worst_error_pct_1p5_to_3px"] <= 10.0
+    assert res["n_missed_ge_1p5px"] == 0
     assert res["oblique_worst_error_pct_ge_3px"] <= 5.0
     assert res["min_effective_distance_ratio"] >= 2.0
     assert res["baseline_worst_error_pct_1p5_to_3px"] > 2 * res["worst_error_pct_1p5_to_3px"]
