@@ -267,8 +267,10 @@ def _render(shot: _Shot, *, seed: int, ideal: bool, surface: _Surface | None = N
             np.maximum(lin, 0) / full_well + read**2
         ).astype(np.float32)
     tint = np.array([0.93, 1.0, 1.05], np.float32)  # B, G, R
-    srgb = _srgb_encode(lin[..., None] * tint[None, None, :])
-    image = np.round(255.0 * srgb).astype(np.uint8)
+    image = np.empty((h, w, 3), np.uint8)
+    for r0 in range(0, h, strip):  # by strips: a 0.2 m close-up is 58 Mpx
+        srgb = _srgb_encode(lin[r0 : r0 + strip, :, None] * tint[None, None, :])
+        image[r0 : r0 + strip] = np.round(255.0 * srgb).astype(np.uint8)
     truth = _truth(shot, k, k_full, r, c, hp, (cx0, cy0, w, h), gsd, psf, roll, ideal)
     return image, truth
 
