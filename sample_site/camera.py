@@ -7,7 +7,6 @@ frame: OpenCV (x right, y down, z forward). Poses are `T_site_camera`.
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as dt
 from dataclasses import dataclass
 from functools import cached_property
@@ -250,7 +249,3 @@ def _survey_viewpoints(
         tgt = np.array([x, 0.5, H - 1.0])
         out.append((np.array([x, -6.5, H + 4.5]) + jit(), tgt))
     return out
-
-
-def with_name(shot: Shot, name: str) -> Shot:
-    return dataclasses.replace(shot, name=name)

@@ -78,7 +78,7 @@ def print_table(result: dict[str, Any]) -> None:
 
     table = Table(title="Accuracy against the ground truth")
     table.add_column("topic")
-    table.add_column("figure")
+    table.add_column("figure", overflow="fold")
     table.add_column("value", justify="right")
     for topic, res in result["topics"].items():
         rows: list[tuple[str, str]] = []

@@ -50,7 +50,7 @@ from sample_site.motion import (
 from sample_site.photo import contact_sheet, develop, encode_photo, exif_bytes, photo_path
 from sample_site.render import EpochScene, Lighting, Renderer
 from sample_site.siteconfig import DICTIONARY, build_config
-from sample_site.texture import WallTexture, ground_atlas
+from sample_site.texture import Atlas, WallTexture, ground_atlas, load_atlas, save_atlas
 
 logger = logging.getLogger(__name__)
 
@@ -107,8 +107,11 @@ class SceneModel:
         return EpochScene(self.parts, self.T_moving(epoch_index))
 
 
-def build_scene(preset: Preset = "quick", seed: int = 0, *, workers: int = 1) -> SceneModel:
-    """Geometry, textures, weather and the shot list; no rendering."""
+def build_scene(
+    preset: Preset = "quick", seed: int = 0, *, workers: int = 1, wall_atlas: Atlas | None = None
+) -> SceneModel:
+    """Geometry, textures, weather and the shot list; no rendering. `wall_atlas`:
+    an already baked masonry atlas of the same preset and seed."""
     if preset not in PRESETS:
         raise UserError(f"unknown preset {preset!r}: use 'quick' or 'full'")
     timer = Timer()
@@ -119,7 +122,7 @@ def build_scene(preset: Preset = "quick", seed: int = 0, *, workers: int = 1) ->
         poses = geo.place_markers(layout)
         parts = walls + geo.plate_parts(poses) + geo.ground_parts(layout)
     with timer("textures"):
-        wall = WallTexture(layout).atlas(spec.texel_m, workers=workers)
+        wall = wall_atlas or WallTexture(layout).atlas(spec.texel_m, workers=workers)
         ground = ground_atlas(layout.noise_seed)
     with timer("weather"):
         weather = make_weather(layout)
@@ -226,7 +229,9 @@ def generate_site(
 
     Idempotent: a finished site with the same preset, seed and options is returned
     at once. An existing folder that is not a sample site is never overwritten.
-    `workers` processes render in parallel (default: 2, or fewer CPUs).
+    `workers` processes render in parallel (default: 2, or fewer CPUs); they are
+    spawned, so a script calling this needs the usual `if __name__ == "__main__":`
+    guard (the `fortezza` command and pytest have it).
     """
     workers = default_workers() if workers is None else max(1, int(workers))
     out = Path(out)
@@ -366,6 +371,13 @@ _MODEL: SceneModel | None = None
 _SCENE: tuple[int, EpochScene] | None = None
 
 
+def _init_worker(preset: str, seed: int, atlas_dir: str) -> None:
+    """Render worker (spawned): the same scene, the parent's atlas memory-mapped."""
+    global _MODEL, _SCENE
+    _MODEL = build_scene(preset, seed, wall_atlas=load_atlas(Path(atlas_dir)))  # type: ignore[arg-type]
+    _SCENE = None
+
+
 def _encoded_photo(
     model: SceneModel, shot: Shot, *, ideal: bool, scene: EpochScene
 ) -> tuple[bytes, np.ndarray, dict[str, float]]:
@@ -406,11 +418,19 @@ def _render_all(model: SceneModel, *, ideal: bool, workers: int, sheet_names: se
                 yield model.shots[i], data, info, small
             return
         import multiprocessing as mp
+        import tempfile
 
-        # fork: workers inherit the textures; each builds its own ray-casting scene.
-        with mp.get_context("fork").Pool(workers) as pool:
-            for i, data, info, small in pool.imap(_job, args):
-                yield model.shots[i], data, info, small
+        # spawn, not fork: the caller may hold TBB/OpenCV threads (a test session),
+        # which forked children would inherit half-dead.
+        L = model.layout
+        with tempfile.TemporaryDirectory(prefix="fortezza-atlas-") as tmp:
+            save_atlas(model.renderer.wall, Path(tmp))
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(
+                workers, initializer=_init_worker, initargs=(L.preset, L.seed, tmp)
+            ) as pool:
+                for i, data, info, small in pool.imap(_job, args):
+                    yield model.shots[i], data, info, small
     finally:
         _MODEL, _SCENE = None, None
 

@@ -13,7 +13,9 @@ aliasing.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -375,24 +377,52 @@ class WallTexture:
 _JOB: WallTexture | None = None
 
 
+def _init_strips(preset: str, seed: int) -> None:
+    global _JOB
+    from sample_site.layout import make_layout
+
+    _JOB = WallTexture(make_layout(preset, seed))  # type: ignore[arg-type]
+
+
 def _strip_job(g: Grid) -> np.ndarray:
     assert _JOB is not None
     return _encode(_JOB.albedo(g))
 
 
 def _map_strips(tex: WallTexture, grids: list[Grid], workers: int):
-    global _JOB
     if workers <= 1:
         yield from (_encode(tex.albedo(g)) for g in grids)
         return
     import multiprocessing as mp
 
-    _JOB = tex
-    try:
-        with mp.get_context("fork").Pool(workers) as pool:
-            yield from pool.imap(_strip_job, grids)
-    finally:
-        _JOB = None
+    # spawn, not fork: the caller may hold TBB/OpenCV threads (a test session).
+    L = tex.layout
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_strips, initargs=(L.preset, L.seed)) as pool:
+        yield from pool.imap(_strip_job, grids)
+
+
+def save_atlas(atlas: Atlas, folder: Path) -> None:
+    """Levels as .npy (memory-mapped by render workers) + their placement."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, lv in enumerate(atlas.levels):
+        np.save(folder / f"level{k}.npy", lv)
+    meta = {
+        "x0": atlas.x0,
+        "y0": atlas.y0,
+        "texel_m": atlas.texel_m,
+        "wrap": atlas.wrap,
+        "n": len(atlas.levels),
+    }
+    (folder / "atlas.json").write_text(json.dumps(meta), encoding="utf-8")
+
+
+def load_atlas(folder: Path) -> Atlas:
+    meta = json.loads((folder / "atlas.json").read_text(encoding="utf-8"))
+    levels = [np.load(folder / f"level{k}.npy", mmap_mode="r") for k in range(meta["n"])]
+    return Atlas(
+        levels=levels, x0=meta["x0"], y0=meta["y0"], texel_m=meta["texel_m"], wrap=meta["wrap"]
+    )
 
 
 def ground_atlas(
