@@ -23,7 +23,7 @@ from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_json, atomic_write_text, fingerprint
 from fortezza.site import SiteFolder
 from overlays.missions.plan import FlightConfig, build_plan, viewpoints_csv
-from overlays.missions.viewpoints import Viewpoint, ViewpointConfig, plan_viewpoints
+from overlays.missions.viewpoints import NoCameraError, Viewpoint, ViewpointConfig, plan_viewpoints
 
 logger = logging.getLogger(__name__)
 
@@ -87,9 +87,15 @@ def run(
         return MissionResult(skipped=True)
     notes: list[str] = []
     with timer("viewpoints"):
-        vps = plan_viewpoints(site, config=viewpoints, include_all=include_all)
+        try:
+            vps = plan_viewpoints(site, config=viewpoints, include_all=include_all)
+            no_camera = None
+        except NoCameraError as e:
+            vps, no_camera = [], str(e)
     plan_path = csv_path = None
-    if not vps:
+    if no_camera:
+        notes.append(f"{no_camera}; add the camera's sensor size and focal length to plan")
+    elif not vps:
         notes.append("no area on watch or in alert: no reinspection flight needed")
     else:
         csv_path = site.missions_dir / f"{day}.csv"

@@ -41,6 +41,10 @@ logger = logging.getLogger(__name__)
 SubjectKind = Literal["pair", "crack", "sensor"]
 
 
+class NoCameraError(UserError):
+    """site.toml has no camera whose optics give a ground sample distance."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class ViewpointConfig:
     """How viewpoints are chosen."""
@@ -164,7 +168,7 @@ def pick_camera(cfg: SiteConfig, camera_id: str | None) -> Camera:
         )
     usable = [c for c in cfg.cameras if focal_px(c) is not None]
     if not usable:
-        raise UserError(
+        raise NoCameraError(
             "site.toml: no camera with focal_length_mm and sensor_width_mm (or params): "
             "cannot compute the ground sample distance of a viewpoint"
         )
@@ -360,13 +364,15 @@ def plan_viewpoints(
         left out.
     """
     cfg = site.load_config()
-    camera = pick_camera(cfg, config.camera_id)
-    f = focal_px(camera) or 1.0
-    locator = _Locator(cfg, load_marker_epochs(site))
     if statuses is None:
         known = _statuses_from_store(site)
     else:
         known = {k: v if isinstance(v, tuple) else (v, "") for k, v in statuses.items()}
+    if not include_all and not any(v[0] in config.statuses for v in known.values()):
+        return []  # nothing anomalous: no camera needed
+    camera = pick_camera(cfg, config.camera_id)
+    f = focal_px(camera) or 1.0
+    locator = _Locator(cfg, load_marker_epochs(site))
     candidates: list[tuple[SubjectKind, str]] = [("pair", p.id) for p in cfg.pairs]
     # A crack watched by pairs is reinspected at its pairs; its own viewpoint is for
     # fine cracks (widths) and cracks without pairs.

@@ -176,3 +176,18 @@ def test_mission_step_writes_plan_csv_and_report(site):
         and report["plan"] == "missions/2026-05-02.plan"
     )
     assert run(site, date="2026-05-02", include_all=True, show_progress=False).skipped
+
+
+def test_a_site_without_camera_optics_plans_nothing_and_says_why(tmp_path):
+    from fortezza.site import SiteFolder
+    from overlays.missions.pipeline import run
+
+    root = tmp_path / "site"
+    root.mkdir()
+    (root / "site.toml").write_text('[site]\nname = "Own photos"\n[[pairs]]\nid = "P"\nmarkers = [1, 2]\ncrack = "C"\n'
+                                    '[[cracks]]\nid = "C"\n[markers]\n[[markers.list]]\nid = 1\nsize_m = 0.1\n'
+                                    '[[markers.list]]\nid = 2\nsize_m = 0.1\n')  # fmt: skip
+    site = SiteFolder(root)
+    assert plan_viewpoints(site) == []  # nothing anomalous: no camera needed
+    result = run(site, include_all=True, date="2026-01-01", show_progress=False)
+    assert result.plan is None and "no camera" in result.notes[0]
