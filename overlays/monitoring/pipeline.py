@@ -4,7 +4,7 @@ Reads ``markers/<epoch>.json`` (pair distances, openings, rotations; marker
 positions), ``cracks/<epoch>/*.json`` (fine-crack widths) and the sensor CSV files
 named in site.toml; writes them into the monitoring store (idempotent: a re-run
 adds nothing twice, a new epoch is appended), judges every monitored series
-(`baseline.assess`) and writes ``reports/monitor.json``.
+(`verdicts.assess`) and writes ``reports/monitor.json``.
 
 Everything is parsed before the store is touched, and all writes of a run are one
 transaction: a malformed file stops the step with a message naming it (and the
@@ -29,16 +29,11 @@ from fortezza.io import Timer, fingerprint
 from fortezza.progress import track
 from fortezza.site import SiteFolder
 from overlays.monitoring.alerts import STATUS_RANK, Alert
-from overlays.monitoring.baseline import (
-    BaselineConfig,
-    Temperature,
-    assess,
-    best_thermal_lag,
-    limits_for,
-)
+from overlays.monitoring.baseline import BaselineConfig, Temperature, best_thermal_lag
 from overlays.monitoring.inputs import EpochMarkers, load_crack_measurements, load_marker_epochs
 from overlays.monitoring.sensors import SensorData, check_kind, read_sensor_csv
 from overlays.monitoring.store import STORE_URL_ENV, NewMeasurement, Store, epoch_time, open_store
+from overlays.monitoring.verdicts import assess, limits_for
 
 logger = logging.getLogger(__name__)
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from fortezza.config import Thresholds
-from overlays.monitoring.baseline import Temperature, assess, best_thermal_lag, limits_for
+from overlays.monitoring.baseline import Temperature, best_thermal_lag
+from overlays.monitoring.verdicts import assess, limits_for
 
 UTC = dt.UTC
 T0 = dt.datetime(2025, 1, 1, tzinfo=UTC)
