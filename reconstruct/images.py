@@ -8,9 +8,10 @@ which is what SfM and dense stereo read.
 
 Why a working resolution: SIFT + matching cost grows with the pixel count while
 the pose accuracy of SfM barely improves past ~1500 px on the long side for
-photos taken a few metres from a wall (measured in docs/reconstruct.md: on the
-Sceaux photos, half resolution registers the same 11 images with a lower
-reprojection error in pixels of the full image, in a quarter of the time). The
+photos taken a few metres from a wall. Measured (docs/bench/reconstruct.md): on
+the Sceaux photos (2832 px), the sparse step at 1600 px registers the same 11
+photos as COLMAP's defaults at full resolution, with 0.49 px mean reprojection
+error in full-resolution pixels (COLMAP: 0.61 px), in 0.17× the time. The
 full-resolution geometry is restored afterwards: ``model/sparse`` holds cameras
 at the photos' own size.
 """
