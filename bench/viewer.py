@@ -63,20 +63,50 @@ def _shot(page) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(page.screenshot(clip=box))).convert("RGB"))
 
 
-def time_to_first_frame(ctx, url: str, *, timeout_s: float = 90, empty: bool = False) -> float:
-    """Seconds from page.goto to the first screenshot showing the model (for the
-    empty scene: to the first frame at all)."""
+def _chromium_cpu_s(profile: str) -> float:
+    """CPU seconds used so far by the Chromium started with `profile` and all its
+    child processes (from /proc): unlike wall time, barely changed by other users'
+    load on a shared machine."""
+    procs = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            cmd = (d / "cmdline").read_bytes()
+        except OSError:
+            continue
+        procs[int(d.name)] = (int(stat[1]), int(stat[11]) + int(stat[12]), cmd)
+    roots = {pid for pid, (_, _, cmd) in procs.items() if profile.encode() in cmd}
+    family, grew = set(roots), True
+    while grew:
+        kids = {pid for pid, (ppid, _, _) in procs.items() if ppid in family} - family
+        family |= kids
+        grew = bool(kids)
+    return sum(procs[p][1] for p in family) / os.sysconf("SC_CLK_TCK")
+
+
+PROFILE = tempfile.mkdtemp(prefix="bench-chromium-")
+
+
+def time_to_first_frame(
+    ctx, url: str, *, timeout_s: float = 90, empty: bool = False
+) -> tuple[float, float]:
+    """(wall seconds, Chromium CPU seconds) from page.goto to the first screenshot
+    showing the model (for the empty scene: to the first frame at all)."""
     page = ctx.new_page()
+    cpu0 = _chromium_cpu_s(PROFILE)
     t0 = time.perf_counter()
     page.goto(url)
     page.wait_for_selector("canvas", timeout=timeout_s * 1000)
     while time.perf_counter() - t0 < timeout_s:
         if _drawn(_shot(page)) or empty:
             dt = time.perf_counter() - t0
+            cpu = _chromium_cpu_s(PROFILE) - cpu0
             page.close()
-            return dt
+            return dt, cpu
     page.close()
-    return float("nan")
+    return float("nan"), float("nan")
 
 
 def _empty_server():
@@ -91,6 +121,7 @@ def _empty_server():
 
 def main() -> None:
     main_guard("viewer")
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
@@ -104,10 +135,9 @@ def main() -> None:
     n_faces = len(app.model.mesh.faces)
     n_faces_full = len(trimesh.load(io.BytesIO(full_glb), file_type="glb", force="mesh").faces)
     rows = {}
-    profile = tempfile.mkdtemp(prefix="bench-chromium-")
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
-            profile,
+            PROFILE,
             executable_path="/usr/bin/chromium",
             headless=True,
             args=CHROMIUM_ARGS,
@@ -119,6 +149,7 @@ def main() -> None:
         rows["empty scene (client start-up floor)"] = [
             time_to_first_frame(ctx, empty_url, empty=True) for _ in range(3)
         ]
+        print("empty", rows["empty scene (client start-up floor)"], flush=True)
         empty.stop()
         for name, a in (("full-resolution (baseline)", full_app), ("web-budget mesh.glb", app)):
             rows[name] = [time_to_first_frame(ctx, a.url) for _ in range(3)]
@@ -147,14 +178,18 @@ def main() -> None:
         drawn_at = []
         for pg in pages:  # background tabs do not paint: bring each to the front
             pg.bring_to_front()
-            while not _drawn(_shot(pg)) and time.perf_counter() - t0 < 240:
-                pass
-            drawn_at.append(time.perf_counter() - t0)
+            pg.set_viewport_size(VIEWPORT)
+            ok = False
+            while not ok and time.perf_counter() - t0 < 300:
+                with contextlib.suppress(PlaywrightError):
+                    ok = _drawn(_shot(pg))
+            drawn_at.append(time.perf_counter() - t0 if ok else float("nan"))
         t = time.perf_counter()
         with urllib.request.urlopen(app.url, timeout=10) as r:
             r.read()
         http_s = time.perf_counter() - t
         n_clients = len(app.server.get_clients())
+        print("ten", n_clients, ready_s, drawn_at, http_s, flush=True)
         for pg in pages:
             pg.close()
         ctx.close()
@@ -163,28 +198,27 @@ def main() -> None:
 
     t1 = Table(
         "URL opened → first textured frame, headless Chromium (SwiftShader)",
-        ["mesh", "faces", "GLB MB", "median s", "runs s", "ratio vs baseline"],
+        ["mesh", "faces", "GLB MB", "median s", "runs s", "Chromium CPU s", "ratio vs baseline"],
         note=f"Baseline: {baseline}. Target ≤ 5 s for the sample site. Load average "
-        f"during the runs: {load_1min:.1f} on {os.cpu_count()} cores (the machine is shared).",
+        f"during the runs: {load_1min:.1f} on {os.cpu_count()} cores (the machine is shared): "
+        "wall times stretch with it; Chromium's CPU seconds (all its processes) do not.",
     )
-    base = statistics.median(rows["full-resolution (baseline)"])
-    med0 = statistics.median(rows["empty scene (client start-up floor)"])
-    t1.add(
-        "empty scene (client start-up floor)",
-        0,
-        0.0,
-        med0,
-        " / ".join(f"{x:.2f}" for x in rows["empty scene (client start-up floor)"]),
-        med0 / base,
-    )
-    for name, glb, nf in (
-        ("full-resolution (baseline)", full_glb, n_faces_full),
-        ("web-budget mesh.glb", web_glb, n_faces),
+
+    def wall(name: str) -> list[float]:
+        return [w for w, _ in rows[name]]
+
+    def cpu(name: str) -> float:
+        return statistics.median(c for _, c in rows[name])
+
+    base = statistics.median(wall("full-resolution (baseline)"))
+    for name, glb_mb, nf in (
+        ("empty scene (client start-up floor)", 0.0, 0),
+        ("full-resolution (baseline)", len(full_glb) / 1e6, n_faces_full),
+        ("web-budget mesh.glb", len(web_glb) / 1e6, n_faces),
     ):
-        med = statistics.median(rows[name])
-        t1.add(
-            name, nf, len(glb) / 1e6, med, " / ".join(f"{x:.2f}" for x in rows[name]), med / base
-        )
+        med = statistics.median(wall(name))
+        runs = " / ".join(f"{x:.2f}" for x in wall(name))
+        t1.add(name, nf, glb_mb, med, runs, cpu(name), med / base)
     t2 = Table(
         "Ten browsers at once on one server (web-budget mesh)",
         [
@@ -196,7 +230,8 @@ def main() -> None:
         note="Pages opened together; each is then brought to the front and checked "
         "(headless background tabs do not paint), so the last column is an upper bound.",
     )
-    t2.add(n_clients, ready_s, max(drawn_at), http_s)
+    all_drawn = max(drawn_at) if all(d == d for d in drawn_at) else float("nan")
+    t2.add(n_clients, ready_s, all_drawn, http_s)  # n.a. if one never drew
     with contextlib.suppress(ValueError):
         site_name = site.root.relative_to(REPO)
     write_tables(
