@@ -179,8 +179,14 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
             raise UserError(f"{photo}: close-up missing or unreadable")
         for r in score_image(image, truth, record):
             rows.append({"photo": rel, **r})
+    fronto = [r for r in rows if r["tilt_deg"] == 0]
+    oblique = [r for r in rows if r["tilt_deg"] != 0]
     return {
-        **summarise(rows),
+        **summarise(fronto),
+        # Oblique close-ups: ours only (the baseline assumes a fronto-parallel photo).
+        "oblique_worst_error_pct_ge_3px": _worst(oblique, "error_pct", 3.0, np.inf),
+        "oblique_worst_error_pct_1p5_to_3px": _worst(oblique, "error_pct", 1.5, 3.0),
+        "oblique_n_missed_ge_1p5px": _missed(oblique, "error_pct", 1.5),
         "n_images": len(gt["images"]),
         "n_not_measured": n_failed,
         "rows": rows,
