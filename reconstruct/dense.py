@@ -347,7 +347,9 @@ def consistency_filter(
     return out
 
 
-def _fuse_tsdf(views: list[DenseView], depths: list[np.ndarray], voxel: float, cfg: DenseConfig):
+def _fuse_tsdf(
+    views: list[DenseView], depths: list[np.ndarray], voxel: float, cfg: DenseConfig, show: bool
+):
     import open3d as o3d
     import open3d.core as o3c
 
@@ -360,7 +362,7 @@ def _fuse_tsdf(views: list[DenseView], depths: list[np.ndarray], voxel: float, c
         block_resolution=8,
         block_count=100000,
     )
-    for v, D in zip(views, depths, strict=True):
+    for v, D in track(list(zip(views, depths, strict=True)), "TSDF fusion", show=show):
         if not (D > 0).any():
             continue
         dmax = float(D[D > 0].max()) * 1.05
@@ -445,7 +447,7 @@ def run_dense(
     n_px = int(sum((D > 0).sum() for D in depths))
     voxel = cfg.voxel_m or 1.5 * median_gsd_m(views, depths)
     logger.info("dense: %d pairs, %d depth px kept, voxel %.1f mm", len(pairs), n_px, voxel * 1e3)
-    V, F, C = _fuse_tsdf(views, depths, voxel, cfg)
+    V, F, C = _fuse_tsdf(views, depths, voxel, cfg, show_progress)
     if len(F) == 0:
         raise UserError("dense fusion produced an empty mesh (depth maps disagree everywhere)")
     return DenseResult(

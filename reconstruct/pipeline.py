@@ -30,6 +30,7 @@ import pycolmap
 
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_path, atomic_write_json, fingerprint
+from fortezza.progress import bar
 from fortezza.site import SiteFolder
 from reconstruct import dense as dense_mod
 from reconstruct import export
@@ -244,7 +245,8 @@ def run(
     if not fresh("mesh", fp_mesh, [full_ply, web_ply]):
         with timer("mesh"):
             V, F, C = export.read_ply(fused)
-            m = run_mesh(V, F, C, dense_info["voxel_m"], cfg.mesh)
+            with bar("cleaning + decimating the mesh", total=None, show=show_progress):
+                m = run_mesh(V, F, C, dense_info["voxel_m"], cfg.mesh)
             export.write_ply(full_ply, m.full_vertices, m.full_faces, m.full_colors)
             export.write_ply(web_ply, m.web_vertices, m.web_faces, m.web_colors)
         cache.store("reconstruct/mesh", fp_mesh)
