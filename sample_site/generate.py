@@ -120,7 +120,7 @@ def build_scene(
         layout = make_layout(preset, seed)
         walls = geo.wall_parts(layout)
         poses = geo.place_markers(layout)
-        parts = walls + geo.plate_parts(poses) + geo.ground_parts(layout)
+        parts = walls + geo.plate_parts(poses) + geo.device_parts(layout) + geo.ground_parts(layout)
     with timer("textures"):
         wall = wall_atlas or WallTexture(layout).atlas(spec.texel_m, workers=workers)
         ground = ground_atlas(layout.noise_seed)

@@ -33,6 +33,7 @@ class Material(enum.IntEnum):
     PLATE = 4  # attrs: (x_m, y_m) in the marker frame
     PLATE_EDGE = 5
     STONE_CAP = 6  # attrs: (u_m, z_m)
+    DEVICE = 7  # attrs: (albedo, 0): sensor housings
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -394,3 +395,73 @@ def plate_parts(poses: list[MarkerPose]) -> list[Part]:
 def transformed(part: Part, T: np.ndarray) -> Part:
     v = part.vertices.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
     return dataclasses.replace(part, vertices=v.astype(np.float32))
+
+
+def _box(
+    layout: Layout,
+    name: str,
+    block: str,
+    s_m: float,
+    z_m: float,
+    size_m: tuple[float, float, float],
+    albedo: float,
+    *,
+    standoff_m: float = 0.0,
+) -> Part:
+    """A housing on the wall: (along, up, out) sizes, its back 1 cm into the masonry."""
+    c = surface_point(layout, np.array(s_m), np.array(z_m))
+    _, n_plan = _plan(layout, np.array(s_m), 0.0)
+    n = np.r_[n_plan, 0.0]
+    x = np.cross([0.0, 0.0, 1.0], n)
+    y = np.array([0.0, 0.0, 1.0])
+    a, b, d = size_m
+    V = []
+    for k in (-0.01 + standoff_m, standoff_m + d):
+        for j in (-b / 2, b / 2):
+            for i in (-a / 2, a / 2):
+                V.append(c + i * x + j * y + k * n)
+    V = np.array(V)
+    # Vertex index = 4 * out + 2 * up + along.
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    tris = np.array([t for q in quads for t in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))], np.uint32)
+    attrs = np.tile([[albedo, 0.0]], (8, 1))
+    return Part(
+        name=name,
+        block=block,
+        material=Material.DEVICE,
+        vertices=V.astype(np.float32),  # type: ignore[arg-type]
+        triangles=tris,
+        attrs=attrs.astype(np.float32),
+    )
+
+
+def device_parts(layout: Layout) -> list[Part]:
+    """Sensor housings: thermo-hygrometer, crackmeter (body on the stable lip, rod
+    and anchor on the moving one, across the gap) and tiltmeter."""
+    parts = []
+    for s in layout.sensors:
+        if s.kind == "temperature_humidity":
+            parts.append(_box(layout, "TH1", "stable", s.s_m, s.z_m, (0.08, 0.12, 0.05), 0.72))
+        elif s.kind == "tiltmeter":
+            parts.append(_box(layout, "TL1", "moving", s.s_m, s.z_m, (0.1, 0.1, 0.06), 0.3))
+        else:
+            sc, w = layout.crack_at(s.z_m)
+            lip_s, lip_m = float(sc - w / 2), float(sc + w / 2)
+            parts.append(
+                _box(layout, "CM1_body", "stable", lip_s - 0.1, s.z_m, (0.16, 0.035, 0.035), 0.55)
+            )
+            parts.append(
+                _box(layout, "CM1_anchor", "moving", lip_m + 0.06, s.z_m, (0.03, 0.04, 0.035), 0.55)
+            )
+            rod = _box(
+                layout,
+                "CM1_rod",
+                "moving",
+                (lip_s - 0.04 + lip_m + 0.06) / 2,
+                s.z_m,
+                (lip_m + 0.1 - lip_s, 0.008, 0.008),
+                0.65,
+                standoff_m=0.014,
+            )
+            parts.append(rod)
+    return parts

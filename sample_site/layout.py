@@ -211,6 +211,17 @@ def _crack_path(rng: np.random.Generator, height_m: float, s0: float) -> np.ndar
     return np.stack([z, s, np.clip(w, 0.002, 0.04)], axis=1)
 
 
+def _free_height(markers: list[MarkerPlacement], target: float, cordon_z: float) -> float:
+    """The height nearest `target` at least 6 cm clear of every marker plate."""
+    cand = np.arange(0.35, 3.6, 0.005)
+    ok = np.abs(cand - cordon_z) > 0.22
+    for m in markers:
+        ok &= np.abs(cand - m.z_m) > m.size_m * 0.75 + 0.08
+    if not ok.any():
+        return target
+    return float(cand[ok][np.argmin(np.abs(cand[ok] - target))])
+
+
 def make_layout(preset: Preset = "quick", seed: int = 0) -> Layout:
     """The site for `seed`: deterministic, cheap."""
     if preset not in ("quick", "full"):
@@ -247,7 +258,8 @@ def make_layout(preset: Preset = "quick", seed: int = 0) -> Layout:
                     surveyed=mk_id in (27, 3, 25),
                 )
             )
-    z_cm = float(rng.uniform(1.45, 1.6))
+    # The crackmeter goes where no marker plate is, near chest height.
+    z_cm = _free_height(markers, float(rng.uniform(1.3, 1.7)), probe.scarp_top_m)
     sensors = (
         SensorPlacement(id="TH1", kind="temperature_humidity", s_m=s0 - 2.5, z_m=2.0),
         SensorPlacement(id="CM1", kind="crackmeter", s_m=float(probe.crack_at(z_cm)[0]), z_m=z_cm),

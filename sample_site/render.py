@@ -160,13 +160,15 @@ class Renderer:
                 cavity[sel] = w / (w + 2.0 * np.maximum(at[:, 0], 0.0))
             elif m == Material.PLATE:
                 albedo[sel] = self._plate(part.marker_id, at)
+            elif m == Material.DEVICE:
+                albedo[sel] = at[:, 0:1] * np.array([1.0, 1.0, 0.97], np.float32)
             else:
                 albedo[sel] = 0.6
         cos_l = np.clip(n @ light.sun_dir.astype(np.float32), 0.0, None)
         vis = np.ones(m_n, np.float32)
         if light.sun.max() > 0:
             need = (cos_l > 0) & np.isin(
-                mat, [Material.TERRAIN, Material.GRASS_TOP, Material.PLATE_EDGE]
+                mat, [Material.TERRAIN, Material.GRASS_TOP, Material.PLATE_EDGE, Material.DEVICE]
             )
             # Under the cordon the torus shades the wall when the sun is high.
             need |= (
