@@ -56,6 +56,10 @@ class MeasureParams:
     """Fraction of clipped pixels around the crack beyond which the photo is rejected."""
     segment: SegmentParams = field(default_factory=SegmentParams)
     """Crack segmentation parameters."""
+    segment_method: str = "classical"
+    """"classical" (the ridge method, validated on the close-ups' widths), "learned"
+    (`learned.segment_learned`, better on real masonry; classical when the model file
+    is absent) or "auto" (learned when the model file is present)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -251,7 +255,13 @@ def measure_photo(
     seg_params = dataclasses.replace(
         p.segment, min_length_px=int(np.clip(piece_px, 8, p.segment.min_length_px))
     )
-    seg = segment_cracks(work, seg_params, exclude=excl)
+    if p.segment_method == "classical":
+        seg = segment_cracks(work, seg_params, exclude=excl)
+    else:
+        from overlays.cracks.learned import LearnedParams, segment_auto
+
+        lp = LearnedParams(classical=seg_params, min_length_px=seg_params.min_length_px)
+        seg = segment_auto(work, method=p.segment_method, params=lp, exclude=excl)
     paths = crack_paths(seg.mask, min_length_px=max(piece_px, 8.0))
     if not paths:
         raise UserError(

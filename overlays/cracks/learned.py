@@ -1,0 +1,201 @@
+"""A small learned per-pixel crack classifier: a filter bank and a tiny MLP.
+
+The classical method (`segment.segment_cracks`) confuses mortar-joint shadows and
+brick edges with cracks on masonry. Here a per-pixel classifier weighs a bank of
+cheap filter responses instead of fixed thresholds:
+
+- local darkness ``1 − I/B`` (smoothed and sharp background), black-hat at two sizes,
+  intensity normalised by the local mean and spread at two scales;
+- Hessian eigenvalues of the darkness at σ = 1, 2, 4 px (ridge strength and
+  anisotropy, i.e. line-ness vs blob/edge-ness) and Sato's ridge response;
+- context: the same darkness and ridge responses blurred at σ = 8 px, and the
+  classical segmentation's mask (and its blurred density);
+
+every response normalised by an image-level statistic, so that one model serves
+photos of different exposure and texture. The model is an MLP with one hidden
+layer (tanh), trained by `overlays.cracks.train` with numpy only and shipped as a
+small ``.npz`` (`model/crack_mlp.npz`). Its probability map is thresholded with
+hysteresis and short components are removed; the result is a `Segmentation` like
+the classical one, so `crack_paths` (skeleton, longest path) works unchanged.
+
+When the model file is absent, `load_model` returns None and callers fall back to
+the classical method (`segment_auto`).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+from skimage.feature import hessian_matrix, hessian_matrix_eigvals
+from skimage.filters import apply_hysteresis_threshold
+
+from overlays.cracks.segment import (
+    Segmentation,
+    SegmentParams,
+    darkness,
+    segment_cracks,
+    to_gray01,
+)
+
+logger = logging.getLogger(__name__)
+
+MODEL_PATH = Path(__file__).with_name("model") / "crack_mlp.npz"
+"""The shipped model (written by `python -m overlays.cracks.train`)."""
+
+HESSIAN_SIGMAS_PX = (1.0, 2.0, 4.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LearnedParams:
+    """Post-processing of the learned classifier's probability map."""
+
+    high: float | None = None
+    """Probability that seeds a crack (None: the model's, chosen on its training images)."""
+    low: float | None = None
+    """Probability to which a seeded crack extends (None: the model's)."""
+    min_length_px: int = 20
+    """Shortest component kept (bounding-box side), pixels."""
+    classical: SegmentParams = field(default_factory=SegmentParams)
+    """Parameters of the classical segmentation, one of the features."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CrackMLP:
+    """One-hidden-layer perceptron over standardised features."""
+
+    mean: np.ndarray
+    """(F,) feature means (training set)."""
+    std: np.ndarray
+    """(F,) feature standard deviations."""
+    w1: np.ndarray
+    """(F, H) first-layer weights."""
+    b1: np.ndarray
+    """(H,)"""
+    w2: np.ndarray
+    """(H,) output weights."""
+    b2: float
+    high: float = 0.6
+    """Hysteresis thresholds chosen at training (on training images)."""
+    low: float = 0.35
+
+    def predict(self, feats: np.ndarray) -> np.ndarray:
+        """Crack probability for (N, F) features."""
+        z = np.tanh(((feats - self.mean) / self.std) @ self.w1 + self.b1)
+        return 1.0 / (1.0 + np.exp(-(z @ self.w2 + self.b2)))
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez_compressed(
+            tmp, mean=self.mean, std=self.std, w1=self.w1, b1=self.b1, w2=self.w2,
+            b2=np.float32(self.b2), high=np.float32(self.high), low=np.float32(self.low),
+        )  # fmt: skip
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> CrackMLP:
+        with np.load(path) as z:
+            return cls(
+                mean=z["mean"], std=z["std"], w1=z["w1"], b1=z["b1"], w2=z["w2"],
+                b2=float(z["b2"]), high=float(z["high"]), low=float(z["low"]),
+            )  # fmt: skip
+
+
+def load_model(path: Path | None = None) -> CrackMLP | None:
+    """The model at `path` (default `MODEL_PATH`), or None when the file is absent
+    (classical fallback)."""
+    return _load_cached(Path(path or MODEL_PATH))
+
+
+@lru_cache(maxsize=4)
+def _load_cached(path: Path) -> CrackMLP | None:
+    if not path.is_file():
+        logger.info("no crack model at %s: classical segmentation", path)
+        return None
+    return CrackMLP.load(path)
+
+
+def _norm(x: np.ndarray, valid: np.ndarray | None, q: float = 99.0) -> np.ndarray:
+    v = x if valid is None else x[valid]
+    s = float(np.percentile(v, q)) if v.size else 1.0
+    return x / max(s, 1e-4)
+
+
+def features(
+    image: np.ndarray, params: LearnedParams | None = None, *, exclude: np.ndarray | None = None
+) -> tuple[np.ndarray, Segmentation]:
+    """(H, W, F) float32 filter bank of `image`, and the classical segmentation."""
+    p = params or LearnedParams()
+    g = to_gray01(image)
+    valid = None if exclude is None else ~exclude
+    seg = segment_cracks(image, p.classical, exclude=exclude)
+    c = seg.darkness
+    sharp = darkness(g, p.classical.background_px, 0.0)
+    fs = [c, _norm(c, valid), sharp, _norm(seg.ridge, valid), seg.ridge]
+    for k in (7, 15):
+        se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        fs.append(_norm(cv2.morphologyEx(g, cv2.MORPH_BLACKHAT, se), valid))
+    for s in (4.0, 12.0):
+        mu = cv2.GaussianBlur(g, (0, 0), s)
+        sd = np.sqrt(np.maximum(cv2.GaussianBlur(g * g, (0, 0), s) - mu * mu, 1e-6))
+        fs.append(np.clip((g - mu) / (sd + 0.01), -6, 6))
+    for s in HESSIAN_SIGMAS_PX:
+        h = hessian_matrix(c, sigma=s, order="rc", use_gaussian_derivatives=False)
+        l1, l2 = hessian_matrix_eigvals(h)  # l1 >= l2; bright ridge of c: l2 << 0
+        ridge = np.maximum(-l2, 0) * s * s
+        fs += [_norm(ridge, valid), (np.abs(l1) / (np.abs(l2) + 1e-4)).clip(0, 1)]
+    fs.append(_norm(cv2.GaussianBlur(c, (0, 0), 8.0), valid))
+    fs.append(_norm(cv2.GaussianBlur(seg.ridge, (0, 0), 8.0), valid))
+    m = seg.mask.astype(np.float32)
+    fs += [m, cv2.GaussianBlur(m, (0, 0), 3.0), cv2.GaussianBlur(m, (0, 0), 10.0)]
+    return np.stack([f.astype(np.float32) for f in fs], axis=-1), seg
+
+
+def segment_learned(
+    image: np.ndarray,
+    model: CrackMLP,
+    params: LearnedParams | None = None,
+    *,
+    exclude: np.ndarray | None = None,
+) -> Segmentation:
+    """Crack pixels of `image` by the learned classifier (hysteresis on its probability)."""
+    p = params or LearnedParams()
+    f, seg = features(image, p, exclude=exclude)
+    h, w, nf = f.shape
+    prob = model.predict(f.reshape(-1, nf)).reshape(h, w).astype(np.float32)
+    if exclude is not None:
+        prob[exclude] = 0.0
+    high = model.high if p.high is None else p.high
+    low = model.low if p.low is None else p.low
+    m = apply_hysteresis_threshold(prob, min(low, high), high)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[1:] = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= (
+        p.min_length_px
+    )
+    return Segmentation(
+        mask=keep[lab], darkness=seg.darkness, ridge=prob, n_dropped_straight=seg.n_dropped_straight
+    )
+
+
+def segment_auto(
+    image: np.ndarray,
+    *,
+    method: str = "auto",
+    params: LearnedParams | None = None,
+    exclude: np.ndarray | None = None,
+) -> Segmentation:
+    """Segment with the learned model when `method` is "learned", or "auto" and the
+    model file is present; else the classical ridge method."""
+    p = params or LearnedParams()
+    model = load_model() if method in ("auto", "learned") else None
+    if model is None:
+        if method == "learned":
+            logger.warning("no crack model at %s: classical segmentation instead", MODEL_PATH)
+        return segment_cracks(image, p.classical, exclude=exclude)
+    return segment_learned(image, model, p, exclude=exclude)

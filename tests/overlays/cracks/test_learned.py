@@ -1,0 +1,61 @@
+"""The shipped learned crack classifier, on held-out real images only, and the
+classical fallback when the model file is absent."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from overlays.cracks import learned
+from overlays.cracks.segment import segment_cracks
+from overlays.cracks.train import f1_tolerant, is_training, load_pair, real_sets, split
+from tests.conftest import shared_data
+
+
+def _held_out(name: str, n: int = 20):
+    shared_data(name)  # skips without the data
+    pairs = split(real_sets()[name], training=False)
+    idx = np.linspace(0, len(pairs) - 1, min(n, len(pairs))).round().astype(int)
+    return [load_pair(pairs[i]) for i in idx]
+
+
+# crackforest: every held-out image (62; its F1 is near the target, a subset would be
+# noise); masonry_cracks: 30 of its 131 held-out patches.
+@pytest.mark.parametrize(("name", "n"), [("masonry_cracks", 30), ("crackforest", 1000)])
+def test_learned_f1_on_held_out(name: str, n: int) -> None:
+    model = learned.load_model()
+    assert model is not None, "the model file ships with the package"
+    data = _held_out(name, n)
+    gts = [g for _, g in data]
+    _, _, f = f1_tolerant([learned.segment_learned(im, model).mask for im, _ in data], gts)
+    assert f >= 0.70
+    if name == "masonry_cracks":  # where the classical method falls short (joint shadows)
+        _, _, fc = f1_tolerant([segment_cracks(im).mask for im, _ in data], gts)
+        assert f > fc + 0.1
+
+
+def test_split_is_deterministic_and_halves() -> None:
+    names = [f"{i:03d}.png" for i in range(400)]
+    tr = [n for n in names if is_training(n)]
+    assert 150 < len(tr) < 250
+    assert tr == [n for n in names if is_training(n)]
+
+
+def test_fallback_without_model(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(learned, "MODEL_PATH", tmp_path / "absent.npz")
+    learned._load_cached.cache_clear()
+    try:
+        assert learned.load_model(tmp_path / "absent.npz") is None
+        rng = np.random.default_rng(0)
+        img = (150 + 10 * rng.standard_normal((120, 160))).clip(0, 255).astype(np.uint8)
+        xs = np.arange(20, 140)
+        ys = 60 + 6 * np.sin(xs / 12.0)  # a dark, meandering line
+        pts = np.column_stack([xs, ys]).round().astype(np.int32)
+        cv2.polylines(img, [pts], False, 40, 2)
+        got = learned.segment_auto(img, method="auto")
+        want = segment_cracks(img)
+        assert np.array_equal(got.mask, want.mask)
+        assert got.mask[ys.round().astype(int)[10:-10], xs[10:-10]].mean() > 0.8
+    finally:
+        learned._load_cached.cache_clear()
