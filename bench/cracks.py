@@ -199,26 +199,39 @@ def f1_tolerant(
 
 
 def segmentation_table(limit: int | None = None) -> Table | None:
+    """Otsu baseline, classical ridge method and the learned classifier, on the
+    images held out from the learned model's training (`overlays.cracks.train`)."""
+    from overlays.cracks.learned import load_model, segment_learned
     from overlays.cracks.segment import otsu_baseline, segment_cracks
+    from overlays.cracks.train import split
 
     sets = real_sets()
     if not sets:
         return None
-    t = Table("Crack segmentation on real images (2 px tolerance, one parameter set)",
+    model = load_model()
+    t = Table("Crack segmentation on real images, held-out half (2 px tolerance, one parameter set)",
               ["data set", "images", "method", "precision", "recall", "F1", "ms/image"])  # fmt: skip
     for name, pairs in sets.items():
+        pairs = split(pairs, training=False)
         pairs = pairs[:limit] if limit else pairs
         imgs = [cv2.imread(str(a), cv2.IMREAD_COLOR) for a, _ in pairs]
         gts = [cv2.imread(str(b), cv2.IMREAD_GRAYSCALE) > 127 for _, b in pairs]
-        for label, fn in (
+        methods = [
             ("Otsu (Kye et al.)", otsu_baseline),
-            ("Fortezza ridge", lambda im: segment_cracks(im).mask),
-        ):
+            ("Fortezza ridge (classical)", lambda im: segment_cracks(im).mask),
+        ]
+        if model is not None:
+            methods.append(("Fortezza learned (MLP)", lambda im: segment_learned(im, model).mask))
+        for label, fn in methods:
             t0 = time.perf_counter()
             preds = [fn(im) for im in imgs]
             ms = 1000 * (time.perf_counter() - t0) / len(imgs)
             p, r, f = f1_tolerant(preds, gts)
             t.add(name, len(imgs), label, p, r, f, ms)
+    t.note = (
+        "held-out images only: those whose SHA-1 of the file name starts with a byte ≥ 128 "
+        "(overlays/cracks/train.py trains on the others)"
+    )
     return t
 
 
