@@ -11,19 +11,13 @@ JPEG); the real images from ../shared/data (masonry_cracks, crackforest).
 
 from __future__ import annotations
 
-import os
 import sys
 import time
-from pathlib import Path
 
-import cv2
 import numpy as np
 
 from bench.harness import Table, main_guard, write_tables
-
-DATA = Path(
-    os.environ.get("FORTEZZA_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
-)
+from overlays.cracks.train import f1_tolerant, real_sets
 
 #: The study's distances (Kye et al.: 0.2–2 m), from where the panel fits the frame,
 #: continued to 4 m to find where each method's 10 % range ends.
@@ -166,44 +160,12 @@ def summary_tables(rows: list[dict], times: list[float]) -> list[Table]:
 # --- segmentation on real images ----------------------------------------------------
 
 
-def real_sets() -> dict[str, list[tuple[Path, Path]]]:
-    out = {}
-    m = DATA / "masonry_cracks" / "dataset"
-    if m.is_dir():
-        imgs = sorted((m / "crack_detection_224_images").glob("*.png"))
-        out["masonry_cracks"] = [(p, m / "crack_detection_224_masks" / p.name) for p in imgs]
-    c = DATA / "crackforest"
-    if c.is_dir():
-        masks = sorted((c / "masks_png_derived").glob("*.png"))
-        out["crackforest"] = [(c / "image" / f"{p.stem}.jpg", p) for p in masks]
-    return out
-
-
-def f1_tolerant(
-    preds: list[np.ndarray], gts: list[np.ndarray], tol_px: int = 2
-) -> tuple[float, float, float]:
-    """Dataset-wide precision, recall, F1 with a `tol_px` boundary tolerance: a
-    predicted pixel is right within tol of a true one, and vice versa."""
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * tol_px + 1, 2 * tol_px + 1))
-    tp_p = n_p = tp_g = n_g = 0
-    for p, g in zip(preds, gts, strict=True):
-        gd = cv2.dilate(g.astype(np.uint8), k) > 0
-        pd = cv2.dilate(p.astype(np.uint8), k) > 0
-        tp_p += int(np.count_nonzero(p & gd))
-        n_p += int(np.count_nonzero(p))
-        tp_g += int(np.count_nonzero(g & pd))
-        n_g += int(np.count_nonzero(g))
-    prec = tp_p / max(n_p, 1)
-    rec = tp_g / max(n_g, 1)
-    return prec, rec, 2 * prec * rec / max(prec + rec, 1e-12)
-
-
 def segmentation_table(limit: int | None = None) -> Table | None:
     """Otsu baseline, classical ridge method and the learned classifier, on the
     images held out from the learned model's training (`overlays.cracks.train`)."""
     from overlays.cracks.learned import load_model, segment_learned
     from overlays.cracks.segment import otsu_baseline, segment_cracks
-    from overlays.cracks.train import split
+    from overlays.cracks.train import load_pair, split
 
     sets = real_sets()
     if not sets:
@@ -214,8 +176,9 @@ def segmentation_table(limit: int | None = None) -> Table | None:
     for name, pairs in sets.items():
         pairs = split(pairs, training=False)
         pairs = pairs[:limit] if limit else pairs
-        imgs = [cv2.imread(str(a), cv2.IMREAD_COLOR) for a, _ in pairs]
-        gts = [cv2.imread(str(b), cv2.IMREAD_GRAYSCALE) > 127 for _, b in pairs]
+        loaded = [load_pair(pair) for pair in pairs]
+        imgs = [im for im, _ in loaded]
+        gts = [gt for _, gt in loaded]
         methods = [
             ("Otsu (Kye et al.)", otsu_baseline),
             ("Fortezza ridge (classical)", lambda im: segment_cracks(im).mask),
