@@ -22,6 +22,16 @@ ClickCallback = Callable[[str, Any], None]
 """Called with (object id, viser client handle) when the object is clicked."""
 
 
+def bind_click(handle: Any, on_click: ClickCallback | None, object_id: str) -> None:
+    """Forward clicks on the scene node `handle` to ``on_click(object_id, client)``."""
+    if on_click is None:
+        return
+
+    @handle.on_click
+    def _(event: Any) -> None:
+        on_click(object_id, event.client)
+
+
 def tube_mesh(
     points_m: np.ndarray, *, radius_m: float, sides: int = 8
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -114,12 +124,7 @@ class CrackOverlay:
             cast_shadow=False,
             receive_shadow=False,
         )
-        if self.on_click is not None:
-            callback = self.on_click
-
-            @line.on_click
-            def _(event: Any) -> None:
-                callback(self.crack_id, event.client)
+        bind_click(line, self.on_click, self.crack_id)
 
         self.handles["line"] = line
         self.handles["label"] = server.scene.add_label(

@@ -15,7 +15,7 @@ import numpy as np
 import viser.transforms as vtf
 
 from overlays.charts import STATUS_RGB
-from overlays.scene.cracks import ClickCallback, tube_mesh
+from overlays.scene.cracks import ClickCallback, bind_click, tube_mesh
 
 
 def pair_label(pair_id: str, *, distance_mm: float | None, sigma_mm: float | None) -> str:
@@ -80,12 +80,7 @@ class MarkerPairOverlay:
             cast_shadow=False,
             receive_shadow=False,
         )
-        if self.on_click is not None:
-            callback = self.on_click
-
-            @link.on_click
-            def _(event: Any) -> None:
-                callback(self.pair_id, event.client)
+        bind_click(link, self.on_click, self.pair_id)
 
         self.handles["link"] = link
         mid = (self.T_site_ref[:3, 3] + self.T_site_moving[:3, 3]) / 2

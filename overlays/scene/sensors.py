@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from overlays.charts import STATUS_RGB
-from overlays.scene.cracks import ClickCallback
+from overlays.scene.cracks import ClickCallback, bind_click
 
 _KIND_RGB = {
     "temperature_humidity": (40, 120, 220),
@@ -75,12 +75,7 @@ class SensorOverlay:
             icon = server.scene.add_icosphere(
                 name, radius=s / 2, color=self._colour(), position=pos, subdivisions=2
             )
-        if self.on_click is not None:
-            callback = self.on_click
-
-            @icon.on_click
-            def _(event: Any) -> None:
-                callback(self.sensor_id, event.client)
+        bind_click(icon, self.on_click, self.sensor_id)
 
         self.handles["icon"] = icon
         self.handles["label"] = server.scene.add_label(
