@@ -23,7 +23,7 @@ boundary as seen facing the marker.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
@@ -31,6 +31,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from fortezza.errors import UserError
+from reconstruct.tone import linear_lut
 
 logger = logging.getLogger(__name__)
 
@@ -72,6 +73,17 @@ class MarkerDetection:
     value flags occlusion or a damaged marker)."""
     notes: tuple[str, ...] = field(default=())
     """Why a side could not be refined, if any."""
+    corners0_px: np.ndarray | None = None
+    """(4, 2) OpenCV's unrefined corners (the start of the edge fits)."""
+    side_lines: np.ndarray | None = None
+    """(4, 3) fitted side k (corner k → k+1) as n·p = d, n the outward unit normal,
+    in undistorted pixels."""
+    side_blur_px: np.ndarray | None = None
+    """(4,) fitted lens blur σ of each side, pixels."""
+    side_cov_d_px2: np.ndarray | None = None
+    """(4,) variance of each side's offset at the centre of its fitted pixels, px²."""
+    contrast: float = 0.0
+    """Tone-curve contrast term the edges were fitted with (`reconstruct.tone`)."""
 
 
 def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
@@ -97,19 +109,11 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
     return image
 
 
-_SRGB_LUT = None
-
-
-def _linear(gray: np.ndarray) -> np.ndarray:
-    """sRGB-encoded uint8 → linear light in [0, 1] (float32)."""
-    global _SRGB_LUT
-    if _SRGB_LUT is None:
-        c = np.arange(256, dtype=np.float64) / 255.0
-        _SRGB_LUT = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(
-            np.float32
-        )
+def _linear(gray: np.ndarray, contrast: float = 0.0) -> np.ndarray:
+    """sRGB-encoded uint8 → linear light in [0, 1] (float32), after undoing a
+    picture-style contrast term (`reconstruct.tone.linear_lut`)."""
     if gray.dtype == np.uint8:
-        return _SRGB_LUT[gray]
+        return linear_lut(contrast)[gray]
     return gray.astype(np.float32)
 
 
@@ -130,6 +134,7 @@ def detect_markers(
     dist_coeffs: np.ndarray | None = None,
     linearize: bool = True,
     edge_floor_px: float = EDGE_OFFSET_FLOOR_PX,
+    contrast: float | Literal["estimate"] = 0.0,
 ) -> list[MarkerDetection]:
     """Detect ArUco markers; corners of the black square's outer boundary.
 
@@ -140,6 +145,10 @@ def detect_markers(
     as straight lines in undistorted pixel coordinates, so lens distortion does not
     bend them; the corners are returned in the original (distorted) image.
     linearize: treat uint8 intensities as sRGB and fit in linear light.
+    contrast: the camera's tone-curve contrast term (`reconstruct.tone`): a number
+    (0 = plain sRGB, e.g. one measured on a whole epoch by
+    `reconstruct.tone.estimate_contrast`), or "estimate" to measure it on this
+    image's well-resolved markers (kept at 0 when they cannot tell).
     edge_floor_px: σ floor of each edge's offset in the corner covariance (JPEG
     errors; 0 for lossless images, to get the pixel-noise covariance alone).
 
@@ -155,16 +164,45 @@ def detect_markers(
     if ids is None:
         return []
     out: list[MarkerDetection] = []
-    lin = _linear(gray) if (refine == "edges" and linearize) else None
-    if refine == "edges" and lin is None:
+    c0s = [np.asarray(c, dtype=np.float64).reshape(4, 2) for c in corners]
+    if refine != "edges":
+        return [
+            MarkerDetection(id=int(i), corners_px=c0)
+            for c0, i in zip(c0s, ids.ravel(), strict=True)
+        ]
+    out = [
+        MarkerDetection(id=int(i), corners_px=c0, corners0_px=c0)
+        for c0, i in zip(c0s, ids.ravel(), strict=True)
+    ]
+    if not linearize or gray.dtype != np.uint8:
         lin = gray.astype(np.float32) / (255.0 if gray.dtype == np.uint8 else 1.0)
-    bits = _marker_bits(d)
-    for c, i in zip(corners, ids.ravel(), strict=True):
-        c0 = np.asarray(c, dtype=np.float64).reshape(4, 2)
-        if refine != "edges":
-            out.append(MarkerDetection(id=int(i), corners_px=c0))
-            continue
-        out.append(_refine_edges(lin, int(i), c0, bits, camera_matrix, dist_coeffs, edge_floor_px))
+        return refine_detections(lin, out, d, camera_matrix, dist_coeffs, edge_floor_px)
+    if contrast == "estimate":
+        from reconstruct.tone import estimate_contrast
+
+        contrast = estimate_contrast(
+            [(gray, out, camera_matrix, dist_coeffs)], d, edge_floor_px=edge_floor_px
+        ).contrast
+    lin = _linear(gray, float(contrast))
+    out = refine_detections(lin, out, d, camera_matrix, dist_coeffs, edge_floor_px)
+    return [replace(o, contrast=float(contrast)) for o in out]
+
+
+def refine_detections(
+    lin: np.ndarray,
+    dets: list[MarkerDetection],
+    dictionary: cv2.aruco.Dictionary,
+    camera_matrix: np.ndarray | None,
+    dist_coeffs: np.ndarray | None,
+    edge_floor_px: float = EDGE_OFFSET_FLOOR_PX,
+) -> list[MarkerDetection]:
+    """Edge-refine detections again from OpenCV's corners (`corners0_px`), on an
+    image already in linear light (float, 0–1), e.g. with another tone curve."""
+    bits = _marker_bits(dictionary)
+    out = []
+    for det in dets:
+        c0 = det.corners0_px if det.corners0_px is not None else det.corners_px
+        out.append(_refine_edges(lin, det.id, c0, bits, camera_matrix, dist_coeffs, edge_floor_px))
     return out
 
 
@@ -198,12 +236,15 @@ def _fit_side(
     dist: np.ndarray | None,
     fixed_blur: float | None = None,
     floor_px: float = EDGE_OFFSET_FLOOR_PX,
-) -> tuple[np.ndarray, np.ndarray, float, float] | str:
+    intervals: list[tuple[float, float]] | None = None,
+) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray] | str:
     """Fit one side's edge line. a, b: side end points (undistorted px); inside: a
-    point inside the square. Returns (line [nx, ny, d], cov(θ, d) 2×2, σ, rel. rms)
-    with n·p = d in undistorted pixel coordinates, or a reason string on failure.
-    fixed_blur: hold the lens blur at this value (a side whose band is too narrow
-    for blur, contrast and position to be told apart)."""
+    point on the dark side. Returns (line [nx, ny, d], cov(θ, d) 2×2, σ, rel. rms,
+    centroid of the fitted pixels) with n·p = d in undistorted pixel coordinates, or
+    a reason string on failure. fixed_blur: hold the lens blur at this value (a side
+    whose band is too narrow for blur, contrast and position to be told apart).
+    intervals: fit only the pixels whose position along a→b (px from a) lies in one
+    of these intervals, instead of the side less its corner margins."""
     h, w = img.shape
     L = float(np.linalg.norm(b - a))
     if L < 8:
@@ -221,7 +262,12 @@ def _fit_side(
         # image coordinates are sampled; their undistorted positions are fitted)
         hw = half_width_px + (1.0 if it == 0 else 0.0)
         nn = np.array([np.cos(theta), np.sin(theta)])
-        ends = np.array([a + t * margin, b - t * margin])
+        if intervals is None:
+            ends = np.array([a + t * margin, b - t * margin])
+        else:
+            ends = np.array(
+                [a + t * min(i[0] for i in intervals), a + t * max(i[1] for i in intervals)]
+            )
         box_pts = np.r_[ends + nn * (hw + 1), ends - nn * (hw + 1)]
         box_pts = _distort(box_pts, K, dist)
         x0, y0 = np.floor(box_pts.min(0)).astype(int) - 1
@@ -233,7 +279,13 @@ def _fit_side(
         und = _undistort(raw, K, dist)
         s_along = (und - a) @ t
         s_norm = und @ nn - dd
-        sel = (np.abs(s_norm) < hw) & (s_along > margin) & (s_along < L - margin)
+        if intervals is None:
+            along = (s_along > margin) & (s_along < L - margin)
+        else:
+            along = np.zeros(len(s_along), bool)
+            for s0, s1 in intervals:
+                along |= (s_along > s0) & (s_along < s1)
+        sel = (np.abs(s_norm) < hw) & along
         if sel.sum() < 12:
             return "too few edge pixels"
         xy = und[sel]
@@ -307,7 +359,7 @@ def _fit_side(
     # Floor: JPEG blocks and quantisation shift a whole edge together (errors that the
     # independent-pixel fit does not see); measured on exact JPEG renders, see
     # EDGE_OFFSET_FLOOR_PX. Offset and a matching tilt over the fitted length.
-    used = max(L - 2 * margin, 1.0)
+    used = max(L - 2 * margin, 1.0) if intervals is None else max(np.ptp(xy @ t), 1.0)
     floor = floor_px * max(1.0, np.sqrt(50.0 / L))  # shorter edges: fewer blocks
     cov = cov + np.diag([(2 * floor / used) ** 2, floor**2])
     # d = d_c + n(θ)·p0 → ∂d/∂θ = n'(θ)·p0
@@ -315,7 +367,7 @@ def _fit_side(
     cov = Jd @ cov @ Jd.T
     rel_rms = float(np.sqrt(s2) / max(q[3], 1e-9))
     line = np.array([np.cos(theta), np.sin(theta), dd])
-    return line, cov, float(q[4]), rel_rms
+    return line, cov, float(q[4]), rel_rms, p0
 
 
 @dataclass
@@ -423,24 +475,29 @@ def _refine_edges(
                     fixed_blur=b_ref,
                     floor_px=floor_px,
                 )
-    lines, covs, blurs, rmss, notes = [], [], [], [], []
+    lines, covs, blurs, rmss, notes, var_d = [], [], [], [], [], []
     for k, res in enumerate(fits):
         if isinstance(res, str):
             notes.append(f"side {k}: {res}")
             continue
-        line, cov, blur, rms = res
+        line, cov, blur, rms, p0 = res
         lines.append(line)
         covs.append(cov)
         blurs.append(blur)
         rmss.append(rms)
+        jd = np.array([-(np.array([-line[1], line[0]]) @ p0), 1.0])
+        var_d.append(float(jd @ cov @ jd))
+    unrefined = MarkerDetection(
+        id=marker_id, corners_px=corners0, corners0_px=corners0, refined=False, notes=()
+    )
     if len(lines) < 4:
         logger.debug("marker %d: edge refinement skipped (%s)", marker_id, "; ".join(notes))
-        return MarkerDetection(id=marker_id, corners_px=corners0, refined=False, notes=tuple(notes))
+        return replace(unrefined, notes=tuple(notes))
     # corner k is the intersection of side k-1 (from corner k-1 to k) and side k
     und = np.array([_intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
     if np.max(np.linalg.norm(und - und0, axis=1)) > max(2.0, 0.3 * cell_px):
         notes.append("fitted corners far from the detected ones")
-        return MarkerDetection(id=marker_id, corners_px=corners0, refined=False, notes=tuple(notes))
+        return replace(unrefined, notes=tuple(notes))
     cov8 = _corners_cov(lines, covs)
     ccov = np.array([cov8[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(4)])
     corners = _distort(und, K, dist)
@@ -452,4 +509,8 @@ def _refine_edges(
         refined=True,
         blur_px=float(np.median(blurs)),
         edge_rms=float(max(rmss)),
+        corners0_px=corners0,
+        side_lines=np.array(lines),
+        side_blur_px=np.array(blurs),
+        side_cov_d_px2=np.array(var_d),
     )

@@ -22,6 +22,7 @@ others.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +37,7 @@ from overlays.markers.observe import observe_epoch
 
 logger = logging.getLogger(__name__)
 
-ALGORITHM_VERSION = "markers-8"
+ALGORITHM_VERSION = "markers-9"
 """Bumped when results would change for the same inputs (invalidates the cache)."""
 
 
@@ -58,6 +59,13 @@ def _inputs(site: SiteFolder, epoch: str, is_reference: bool) -> list[Path]:
     if is_reference and sparse.is_dir():
         files += sorted(p for p in sparse.rglob("*") if p.is_file())
     return files
+
+
+def _json_tone(tone: dict[str, dict]) -> dict[str, dict]:
+    def clean(v):
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    return {cam: {k: clean(v) for k, v in t.items()} for cam, t in tone.items()}
 
 
 def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) -> MarkersResult:
@@ -85,6 +93,7 @@ def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) ->
     summary: dict[str, dict] = {}
     reference: SiteMap | None = None
     ref_fp = ""
+    ref_tone: dict[str, dict] = {}
     outputs = []
     for epoch in order:
         is_ref = epoch == ref
@@ -103,7 +112,12 @@ def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) ->
                 try:
                     with timer("detection"):
                         obs = observe_epoch(
-                            site, cfg, epoch, resolver=resolver, show_progress=show_progress
+                            site,
+                            cfg,
+                            epoch,
+                            resolver=resolver,
+                            show_progress=show_progress,
+                            tone_reference=ref_tone,
                         )
                     with timer("maps and measures"):
                         data, _ = measure_epoch(
@@ -119,6 +133,8 @@ def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) ->
                 except Exception as e:  # one epoch's failure must not stop the others
                     logger.exception("epoch %s failed", epoch)
                     data = na_epoch(epoch, None, f"failed: {type(e).__name__}: {e}", 0)
+                else:
+                    data["tone"] = _json_tone(obs.tone)
             data["seconds"] = round(time.perf_counter() - t0, 2)
             atomic_write_json(out_path, data)
             cache.store(key, fp)
@@ -130,6 +146,7 @@ def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) ->
         if is_ref:
             reference = site_map_from_json(data)
             ref_fp = fp
+            ref_tone = data.get("tone") or {}
         outputs.append(out_path)
         summary[epoch] = {
             "status": data["status"],

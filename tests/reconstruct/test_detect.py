@@ -51,8 +51,10 @@ def render_markers(
     background: float = 0.3,
     jpeg_quality: int | None = None,
     seed: int = 0,
+    encode=None,
 ) -> np.ndarray:
-    """Grey uint8 image of markers [(id, H)], H from `pose_homography`."""
+    """Grey uint8 image of markers [(id, H)], H from `pose_homography`. encode:
+    linear light → uint8 (default `srgb_encode`), e.g. a camera's tone curve."""
     d = aruco_dictionary(dictionary)
     h, w = shape
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -108,7 +110,7 @@ def render_markers(
         lin = cv2.GaussianBlur(lin, (0, 0), blur_px)
     rng = np.random.default_rng(seed)
     lin = lin + rng.normal(0, noise, lin.shape)
-    img = srgb_encode(lin)
+    img = (encode or srgb_encode)(lin)
     if jpeg_quality:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
         img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
