@@ -66,6 +66,11 @@ def calibrate(
 def markers(
     site: Path = typer.Argument(..., help="Site folder."),
     force: bool = typer.Option(False, "--force", help="Redo every epoch, even unchanged ones."),
+    reference_map: str = typer.Option(
+        "markers",
+        help="Reference epoch's map: 'markers' (marker-only bundle adjustment, as every "
+        "later epoch) or 'sfm' (triangulated from the SfM poses of model/sparse).",
+    ),
 ) -> None:
     """Marker map of every epoch, pair distances, crack opening and rotation.
 
@@ -75,18 +80,25 @@ def markers(
     reference epoch, the stable markers for later ones), and measures every pair:
     distance, its change, opening / sliding / out-of-plane, relative rotation, each
     with its 1σ uncertainty, plus the distance from the near, middle and far photos
-    separately. Writes SITE/markers/EPOCH.json and SITE/reports/markers.json;
-    epochs whose inputs did not change are skipped.
+    separately. The camera's tone curve (sRGB plus its picture style's contrast) is
+    measured on the markers' borders so that edges are fitted in linear light.
+    When the reference photos are in model/sparse, the reference map is also
+    triangulated from the SfM poses and compared (a cross-check in its JSON).
+    Writes SITE/markers/EPOCH.json and SITE/reports/markers.json; epochs whose
+    inputs did not change are skipped.
 
     Example: fortezza markers demo-site
     """
+    from fortezza.errors import UserError
     from fortezza.progress import _console
     from fortezza.site import SiteFolder
     from overlays.markers.io import load_all
     from overlays.markers.pipeline import run
 
+    if reference_map not in ("markers", "sfm"):
+        raise UserError(f"--reference-map must be 'markers' or 'sfm', not {reference_map!r}")
     folder = SiteFolder(site)
-    result = run(folder, force=force)
+    result = run(folder, force=force, reference_map=reference_map)  # type: ignore[arg-type]
     for e in load_all(folder):
         if e.epoch not in result.epochs:
             continue

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -23,8 +24,11 @@ from overlays.markers.register import (
     register_epoch,
     register_reference,
 )
+from overlays.markers.sfm_map import compare_maps, sfm_cameras, triangulate_map
 
 logger = logging.getLogger(__name__)
+
+ReferenceMap = Literal["markers", "sfm"]
 
 TONE_EDGE_SHIFT_PX = 0.012
 """Systematic σ of every edge's position, px, for the camera's unknown tone curve: a
@@ -157,8 +161,16 @@ def measure_epoch(
     reference: SiteMap | None,
     is_reference: bool,
     ref_source: str | None = None,
+    reference_map: ReferenceMap = "markers",
 ) -> tuple[dict, SiteMap | None]:
-    """JSON object of markers/<epoch>.json, and the site-frame map (None if n.a.)."""
+    """JSON object of markers/<epoch>.json, and the site-frame map (None if n.a.).
+
+    reference_map: for the reference epoch, "markers" uses the marker-only map (the
+    same estimator as every later epoch) and "sfm" the triangulation from the SfM
+    poses of model/sparse (`sfm_map.py`); either way, when the photos are in
+    model/sparse the other one is computed too and written as a cross-check
+    ("sfm_triangulation"). docs/markers.md has the measurements behind the default.
+    """
     epoch = obs.epoch
     if obs.n_images == 0:
         return na_epoch(epoch, obs, "no photos in this epoch", 0), None
@@ -190,6 +202,11 @@ def measure_epoch(
         out["warnings"] = warnings
         return out, None
     warnings += mmap.dropped
+    sfm_check = None
+    if is_reference:
+        mmap, sfm_check = _reference_map(site, cfg, images, sizes, mmap, reference_map)
+        if sfm_check is not None and reference_map == "sfm" and not sfm_check["used"]:
+            warnings.append("no photo registered in model/sparse: marker-only map used")
     if is_reference or reference is None:
         reg = register_reference(site, cfg, mmap, epoch)
     else:
@@ -309,6 +326,8 @@ def measure_epoch(
         "camera_sources": sorted({im.calib.source for im in images}),
         "pose_cov_all": {"ids": all_ids, "cov": C_all},
     }
+    if sfm_check is not None:
+        out["sfm_triangulation"] = sfm_check
     return out, SiteMap(
         T_site_marker=T_site,
         cov_site=cov_site,
@@ -316,6 +335,26 @@ def measure_epoch(
         cov_all=C_all,
         cov_all_ids=all_ids,
     )
+
+
+def _reference_map(
+    site: SiteFolder,
+    cfg: SiteConfig,
+    images: list[ImageObservations],
+    sizes: dict[int, float],
+    mmap: MarkerMap,
+    method: ReferenceMap,
+) -> tuple[MarkerMap, dict | None]:
+    """The reference epoch's map by `method`, and the SfM cross-check (None without
+    model/sparse)."""
+    T_cam_site = sfm_cameras(site.model_dir / "sparse")
+    tri = triangulate_map(images, sizes, T_cam_site) if T_cam_site else None
+    if tri is None:
+        return mmap, ({"used": False} if T_cam_site else None)
+    sfm, scale = tri
+    pairs = [(p.id, *p.markers) for p in cfg.pairs]
+    check = compare_maps(sfm, mmap, pairs, scale) | {"used": method == "sfm"}
+    return (sfm if method == "sfm" else mmap), check
 
 
 def _null_pair(entry: dict, reason: str) -> dict:

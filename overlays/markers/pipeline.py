@@ -31,7 +31,13 @@ from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_json, fingerprint, read_json
 from fortezza.site import SiteFolder
 from overlays.markers.cameras import CameraResolver
-from overlays.markers.epoch import SiteMap, measure_epoch, na_epoch, site_map_from_json
+from overlays.markers.epoch import (
+    ReferenceMap,
+    SiteMap,
+    measure_epoch,
+    na_epoch,
+    site_map_from_json,
+)
 from overlays.markers.io import epoch_path
 from overlays.markers.observe import observe_epoch
 
@@ -68,8 +74,19 @@ def _json_tone(tone: dict[str, dict]) -> dict[str, dict]:
     return {cam: {k: clean(v) for k, v in t.items()} for cam, t in tone.items()}
 
 
-def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) -> MarkersResult:
-    """Marker maps and pair measures of every epoch of `site`."""
+def run(
+    site: SiteFolder,
+    *,
+    force: bool = False,
+    show_progress: bool = True,
+    reference_map: ReferenceMap = "markers",
+) -> MarkersResult:
+    """Marker maps and pair measures of every epoch of `site`.
+
+    reference_map: how the reference epoch is mapped — "markers" (marker-only map,
+    default) or "sfm" (triangulated from the SfM poses of model/sparse); see
+    `epoch.measure_epoch`.
+    """
     site = SiteFolder(site.root if isinstance(site, SiteFolder) else Path(site))
     cfg = site.load_config()
     epochs = site.epochs()
@@ -100,7 +117,13 @@ def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) ->
         out_path = epoch_path(site, epoch)
         fp = fingerprint(
             files=_inputs(site, epoch, is_ref),
-            options={"v": ALGORITHM_VERSION, "epoch": epoch, "ref": ref, "ref_fp": ref_fp},
+            options={
+                "v": ALGORITHM_VERSION,
+                "epoch": epoch,
+                "ref": ref,
+                "ref_fp": ref_fp,
+                "reference_map": reference_map,
+            },
         )
         key = f"markers/{epoch}"
         if not force and cache.is_fresh(key, fp, [out_path]):
@@ -127,6 +150,7 @@ def run(site: SiteFolder, *, force: bool = False, show_progress: bool = True) ->
                             reference=reference,
                             is_reference=is_ref,
                             ref_source=None if reference is None else reference.source,
+                            reference_map=reference_map,
                         )
                 except UserError:
                     raise
