@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from bench.harness import Table, main_guard, write_tables
+from fortezza.io import read_json
 from fortezza.site import SiteFolder
 from overlays.markers.cameras import CameraResolver
 from overlays.markers.epoch import distance_groups
@@ -35,7 +36,12 @@ from overlays.markers.maps import square_corners
 from overlays.markers.measures import crack_frame, true_measure
 from overlays.markers.pipeline import run
 from reconstruct.detect import detect_markers
-from sample_site.evaluate_markers import NOMINAL_DISTANCES_M, evaluate_against, load_truth
+from sample_site.evaluate_markers import (
+    NOMINAL_DISTANCES_M,
+    detector_size_bias,
+    evaluate_against,
+    load_truth,
+)
 
 
 def baseline_epoch(site: SiteFolder, epoch: str, resolver: CameraResolver) -> dict:
@@ -188,6 +194,42 @@ def render_study(seed: int) -> dict:
             )
     t_ours += time.perf_counter() - t0
     return {"rows": rows, "t_ours": t_ours, "t_base": t_base}
+
+
+def tone_table(n_images: int = 4) -> Table:
+    """Size bias of the edge-fitted squares on exact renders through five tone
+    curves (markers of 24–90 px), with sRGB alone and with the curve measured by
+    `reconstruct.tone.estimate_contrast` on the same images."""
+    from reconstruct.detect import aruco_dictionary
+    from reconstruct.tone import estimate_contrast
+    from tests.reconstruct.test_detect import _size_ratio, true_corners
+    from tests.reconstruct.test_detect_tone import CURVES, _srgb, _u8, _views
+
+    curves = dict(CURVES)
+    curves["srgb+contrast 0.08"] = lambda x: _u8(
+        (lambda s: s + 0.08 * s * (1 - s) * (2 * s - 1))(_srgb(x))
+    )
+    curves["filmic (tanh)"] = lambda x: _u8(np.tanh(2.2 * _srgb(x) - 1.1) / np.tanh(1.1) / 2 + 0.5)
+    t = Table(
+        f"Exact renders ({n_images} images × 8 markers of 26–92 px, blur 0.6 px, JPEG q92): "
+        "size bias of markers under 40 px (%) by the camera's tone curve",
+        ["tone curve", "measured contrast", "± σ", "sRGB only", "measured curve"],
+    )
+    for name, enc in curves.items():
+        views = _views(enc, n_images)
+        dets = [(img, detect_markers(img, "DICT_4X4_50"), None, None) for img, _ in views]
+        est = estimate_contrast(dets, aruco_dictionary("DICT_4X4_50"), edge_floor_px=0.045)
+        bias = []
+        for c in (0.0, est.contrast):
+            e = []
+            for img, truth in views:
+                for d in detect_markers(img, "DICT_4X4_50", contrast=c):
+                    tc = true_corners(truth[d.id])
+                    if d.refined and np.linalg.norm(tc[1] - tc[0]) < 40:
+                        e.append(_size_ratio(d.corners_px, tc) - 1)
+            bias.append(100 * float(np.mean(e)))
+        t.add(name, est.contrast, est.sigma, f"{bias[0]:+.3f}", f"{bias[1]:+.3f}")
+    return t
 
 
 def main_renders(n: int) -> None:
@@ -371,12 +413,52 @@ def main() -> None:
     t3.add("95 % interval coverage, all", ours["coverage_95"], None, "≈ 0.95")
     for kind, v in ours["coverage_95_by_kind"].items():
         t3.add(f"95 % interval coverage, {kind.replace('_', ' ')}", v, None, "≈ 0.95")
+    ref_json = next((e for e in epochs if e.epoch == ref), None)
+    tone = read_json(site.markers_dir / f"{ref}.json").get("tone") or {}
+    c_ref = float(next(iter(tone.values()), {}).get("contrast") or 0.0)
+    t0b = Table(
+        f"Detector size bias on the reference photos (detected / true perimeter − 1, %; "
+        f"true corners projected with the true cameras): sRGB only vs the tone curve "
+        f"measured on the markers (contrast {c_ref:.3f})",
+        ["photos", "marker", "side px", "n", "sRGB only", "measured curve", "± s.e."],
+    )
+    before = {(r["group"], r["size_m"]): r for r in detector_size_bias(site, ref, contrast=0.0)}
+    for r in detector_size_bias(site, ref, contrast=c_ref):
+        b = before.get((r["group"], r["size_m"]))
+        t0b.add(
+            r["group"],
+            f"{r['size_m']:g} m",
+            r["side_px"],
+            r["n"],
+            f"{100 * b['size_bias']:+.3f}" if b else "n.a.",
+            f"{100 * r['size_bias']:+.3f}",
+            f"{100 * (r['size_bias_se'] or 0):.3f}",
+        )
+    t0c = tone_table()
+    sfm = read_json(site.markers_dir / f"{ref}.json").get("sfm_triangulation")
+    t0d = Table(
+        "Reference epoch: marker-only map (used) vs triangulation from the SfM poses "
+        "(cross-check), pair distance error against the truth, mm",
+        ["pair", "marker-only map", "SfM triangulation", "SfM − marker-only"],
+    )
+    if sfm and ref_json is not None:
+        rows_ref = {r["pair"]: r for r in ours["rows"] if r["epoch"] == ref}
+        for pr in sfm["pairs"]:
+            r = rows_ref.get(pr["id"])
+            if r is None:
+                continue
+            t0d.add(
+                pr["id"],
+                r["distance_error_mm"],
+                r["distance_error_mm"] + pr["minus_marker_map_mm"],
+                pr["minus_marker_map_mm"],
+            )
     t4 = Table("Time per epoch (s)", ["method", "s / epoch", "epochs"])
     t4.add("Fortezza (detect + BA + registration + measures + per-distance)", t_ours / n_ep, n_ep)
     t4.add("baseline (SUBPIX + PnP per photo)", t_base / n_ep, n_ep)
     write_tables(
         "markers",
-        [t1, t2, t3, t4],
+        [t1, t2, t3, t0b, t0c, t0d, t4],
         command="python -m bench.markers",
         intro=(
             f"Site: {site.root.name} ({len(epochs)} epochs, reference {ref}); truth from "

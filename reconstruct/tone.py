@@ -37,6 +37,10 @@ logger = logging.getLogger(__name__)
 MIN_CELL_PX = 5.5
 """Markers whose cells are smaller than this are not used to measure the curve (too
 few pixels between a bit's corners)."""
+MAX_CELL_PX = 16.0
+"""…nor those whose cells are larger: their edge band (0.4 cell, at most 4 px) is so
+wide against the blur that the fit hardly moves with the tone curve (no
+information about it, only cost)."""
 CONTRAST_BOUND = 0.9
 """|c| searched; beyond it the curve is not a picture style but a wrong camera."""
 
@@ -200,7 +204,7 @@ def estimate_contrast(
     dictionary: cv2.aruco.Dictionary,
     *,
     edge_floor_px: float,
-    max_markers: int = 400,
+    max_markers: int = 200,
     min_samples: int = 6,
     max_sigma: float = 0.05,
 ) -> ContrastEstimate:
@@ -218,7 +222,7 @@ def estimate_contrast(
         for d in dets:
             c = d.corners0_px if d.corners0_px is not None else d.corners_px
             side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
-            if side / (nb + 2) >= MIN_CELL_PX:
+            if MIN_CELL_PX <= side / (nb + 2) <= MAX_CELL_PX:
                 chosen.append((v, d))
     if not chosen:
         return ContrastEstimate(contrast=0.0, sigma=float("inf"), n_samples=0, shift_px_srgb=0.0)
@@ -235,7 +239,12 @@ def estimate_contrast(
             if not mine:
                 continue
             lin = _linear(gray, c)
-            for j, d in enumerate(refine_detections(lin, mine, dictionary, K, dist, edge_floor_px)):
+            # detections already fitted at this c (the caller's first pass) are reused
+            done = all(d.side_lines is not None and d.contrast == c for d in mine)
+            fits = (
+                mine if done else refine_detections(lin, mine, dictionary, K, dist, edge_floor_px)
+            )
+            for j, d in enumerate(fits):
                 for r, smp in enumerate(border_samples(lin, d, dictionary, K, dist)):
                     out[(v, j, r)] = (smp.thin_px * f, smp.var_px2 * f * f)
         return out

@@ -177,3 +177,55 @@ def summarize(rows: list[dict[str, Any]], z_all: list[float]) -> dict[str, Any]:
         "n_intervals": int(len(z)),
         "rows": rows,
     }
+
+
+def detector_size_bias(
+    site: SiteFolder, epoch: str, *, contrast: float, dictionary: str = "DICT_4X4_50"
+) -> list[dict[str, Any]]:
+    """Relative size error of the edge-fitted squares against the true corners
+    projected with the true cameras (ground_truth/cameras.json, markers.json), per
+    photo group and marker size: [{"group", "size_m", "side_px", "n",
+    "size_bias", "size_bias_se"}] (size_bias = detected / true perimeter − 1)."""
+    import cv2
+
+    from reconstruct.detect import detect_markers
+
+    cams = json.loads((site.ground_truth_dir / "cameras.json").read_text(encoding="utf-8"))
+    truth = json.loads((site.ground_truth_dir / "markers.json").read_text(encoding="utf-8"))
+    truth = truth.get("epochs", truth)[epoch]
+    acc: dict[tuple[str, float], list[tuple[float, float]]] = {}
+    for im in cams["images"]:
+        if im["epoch"] != epoch:
+            continue
+        img = cv2.imread(str(site.root / im["path"]), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            continue
+        K, dist = np.array(im["K"]), np.array(im["dist_opencv"], float)
+        T = np.linalg.inv(np.array(im["T_site_camera"]))
+        for d in detect_markers(
+            img, dictionary, camera_matrix=K, dist_coeffs=dist, contrast=contrast
+        ):
+            t = truth.get(str(d.id))
+            if t is None or not d.refined:
+                continue
+            X = np.asarray(t["corners_site_m"]) @ T[:3, :3].T + T[:3, 3]
+            p, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K, dist)
+            p = p.reshape(4, 2)
+            per = lambda q: float(np.linalg.norm(q - np.roll(q, -1, 0), axis=1).sum())  # noqa: E731
+            acc.setdefault((im["group"], float(t["size_m"])), []).append(
+                (per(d.corners_px) / per(p) - 1, per(p) / 4)
+            )
+    rows = []
+    for (group, size), v in sorted(acc.items()):
+        b = np.array([x[0] for x in v])
+        rows.append(
+            {
+                "group": group,
+                "size_m": size,
+                "side_px": float(np.median([x[1] for x in v])),
+                "n": len(v),
+                "size_bias": float(b.mean()),
+                "size_bias_se": float(b.std(ddof=1) / np.sqrt(len(b))) if len(b) > 1 else None,
+            }
+        )
+    return rows

@@ -32,9 +32,10 @@ def test_distance_accuracy(accuracy) -> None:
     by = accuracy["distance_by_camera_distance"]
     assert accuracy["distance_all_photos"]["median_abs_error_mm"] <= 0.2
     assert by["3m"]["median_abs_error_mm"] <= 0.2
-    # measured 0.64 mm (target 0.5): the sample camera's tone curve biases 25 px
-    # markers by ~0.1 % (docs/markers.md, "Limits")
-    assert by["9m"]["median_abs_error_mm"] <= 1.0
+    # issue #5 targets; 0.12 mm measured at 9 m since the tone curve is measured on
+    # the markers (0.55–0.64 mm with sRGB alone: 25 px squares looked 0.14 % small)
+    assert by["9m"]["median_abs_error_mm"] <= 0.5
+    assert by["6.5m"]["median_abs_error_mm"] <= 0.5
 
 
 def test_changes_accuracy(accuracy) -> None:
@@ -42,6 +43,25 @@ def test_changes_accuracy(accuracy) -> None:
     assert accuracy["delta_distance_rmse_mm"] <= 0.2
     assert accuracy["rotation_error_deg"]["about_normal_max"] <= 0.05
     assert accuracy["rotation_error_deg"]["median"] <= 0.05
+    # target 0.05°, measured 0.049°: the out-of-plane tilt of the 0.1 m pairs, whose
+    # reported σ is 0.06–0.075° (docs/markers.md, "Rotation"); a regression guard
+    assert accuracy["rotation_error_deg"]["max"] <= 0.075
+
+
+def test_tone_curve_and_sfm_cross_check(processed_site) -> None:
+    from fortezza.io import read_json
+
+    cfg = processed_site.load_config()
+    ref = read_json(processed_site.markers_dir / f"{processed_site.reference_epoch(cfg)}.json")
+    (tone,) = ref["tone"].values()
+    assert tone["source"] == "measured" and tone["sigma"] < 0.05, tone
+    later = read_json(processed_site.markers_dir / f"{processed_site.epochs()[-1]}.json")
+    assert next(iter(later["tone"].values()))["source"] == "reference epoch"
+    sfm = ref["sfm_triangulation"]
+    assert not sfm["used"] and sfm["n_images"] >= 10 and sfm["n_markers"] == len(cfg.markers.list)
+    # the two reference maps agree to a fraction of a millimetre on every pair
+    assert sfm["median_abs_difference_mm"] < 0.3
+    assert all(abs(p["minus_marker_map_mm"]) < 0.6 for p in sfm["pairs"])
 
 
 def test_uncertainties_are_honest(accuracy) -> None:
