@@ -30,12 +30,14 @@ logger = logging.getLogger(__name__)
 
 ReferenceMap = Literal["markers", "sfm"]
 
-TONE_EDGE_SHIFT_PX = 0.012
-"""Systematic σ of every edge's position, px, for the camera's unknown tone curve: a
-picture-style S-curve on top of sRGB shifts black/white edges by ~0.01 px (measured
-on exact renders: −0.027 % size at 70 px, −0.11 % at 25 px), which scales absolute
-distances by 2·shift/side. It cancels in the changes between epochs (same camera,
-same markers), so only the absolute distances carry it."""
+TONE_EDGE_SHIFT_PX = 0.006
+"""Systematic σ of every edge's position, px, left by the camera's tone curve once it
+is measured on the markers (`reconstruct.tone`): with plain sRGB a picture-style
+contrast curve shifts black/white edges by up to ~0.02 px (0.14 % size at 25 px on
+the sample site); the measured curve's own σ (~0.02 in contrast) leaves ~0.003 px,
+doubled here for curves outside the one-parameter family. It scales absolute
+distances by 2·shift/side and cancels in the changes between epochs (same camera,
+same curve, same markers), so only the absolute distances carry it."""
 
 
 def _side_px(images: list[ImageObservations], ids: tuple[int, ...]) -> float | None:

@@ -5,13 +5,14 @@ in every photo (`observe.py`), build the marker-only map (`maps.py`), bring it i
 the site frame (`register.py`) and measure every pair (`measures.py`), writing
 `markers/<epoch>.json` and `reports/markers.json`.
 
-Why a marker-only map at every epoch, the reference one included (rather than
-triangulating from the SfM poses): the markers themselves are the best-measured
-features in the photos (edge-fitted corners, a few hundredths of a pixel), the
-square-shape constraint fixes the scale, and using the same estimator at every
-epoch makes systematic effects cancel in the changes, which are what the monitoring
-needs. The SfM model is used to put the reference map into the site frame when no
-marker is surveyed. See docs/markers.md for the measurements behind this choice.
+Why a marker-only map at every epoch, the reference one included, by default: the
+reference epoch is also triangulated from the SfM poses of model/sparse
+(`sfm_map.py`, written as a cross-check, or used with reference_map="sfm"), but
+measured on the sample site the SfM cameras (~0.3 px) disagree with the edge-fitted
+corners (~0.03 px) by σ0 ≈ 2, and a reference made by another estimator than the
+later epochs' does not cancel its systematic effects in the changes (opening-change
+RMSE 0.106 mm vs 0.017 mm). The SfM model puts the reference map into the site
+frame when no marker is surveyed. docs/markers.md has the measurements.
 
 Unchanged epochs are skipped (StepCache keyed on the photos, site.toml, the
 calibration files, model/sparse for the reference, and the reference epoch's result
