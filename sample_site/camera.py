@@ -89,17 +89,27 @@ class Intrinsics:
 
     def rays(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(N, 3) unit ray directions (camera frame) through distorted pixel positions."""
-        m = self._undistort_map
-        mx = (np.asarray(x, np.float32) + 1.0).reshape(-1, 1)
-        my = (np.asarray(y, np.float32) + 1.0).reshape(-1, 1)
-        out = []
-        for k in range(0, len(mx), 30000):
-            out.append(
-                cv2.remap(m, mx[k : k + 30000], my[k : k + 30000], cv2.INTER_LINEAR).reshape(-1, 2)
-            )
-        xy = np.concatenate(out) if out else np.zeros((0, 2), np.float32)
-        d = np.concatenate([xy, np.ones((len(xy), 1), np.float32)], 1)
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        x = np.asarray(x, np.float32).ravel()
+        n = len(x)
+        if n == 0:
+            return np.zeros((0, 3), np.float32)
+        # Maps folded to (rows, 4096): cv2.remap wants sides under 32767.
+        rows = -(-n // 4096)
+        maps = np.zeros((2, rows * 4096), np.float32)
+        maps[0, :n] = x
+        maps[1, :n] = np.asarray(y, np.float32).ravel()
+        maps += 1.0
+        xy = cv2.remap(
+            self._undistort_map,
+            maps[0].reshape(rows, 4096),
+            maps[1].reshape(rows, 4096),
+            cv2.INTER_LINEAR,
+        ).reshape(-1, 2)[:n]
+        d = np.empty((n, 3), np.float32)
+        d[:, :2] = xy
+        d[:, 2] = 1.0
+        d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+        return d
 
     @cached_property
     def pixel_rays(self) -> np.ndarray:

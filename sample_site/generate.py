@@ -9,6 +9,7 @@ once (`ground_truth/manifest.json`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as dt
 import importlib
@@ -17,6 +18,7 @@ import math
 import os
 import resource
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,8 +53,33 @@ from sample_site.photo import contact_sheet, develop, encode_photo, exif_bytes, 
 from sample_site.render import EpochScene, Lighting, Renderer
 from sample_site.siteconfig import DICTIONARY, build_config
 from sample_site.texture import Atlas, WallTexture, ground_atlas, load_atlas, save_atlas
+from sample_site.workers import ray_threads, spawn_pool
 
 logger = logging.getLogger(__name__)
+
+
+def cpu_now() -> float:
+    """CPU seconds of this process and of its finished (joined) child processes."""
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
+
+
+class CpuTimer(Timer):
+    """A Timer that also sums CPU seconds per name (this process + joined workers):
+    the machines this runs on are shared, so wall time alone says little."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.cpu_seconds: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        c0 = cpu_now()
+        try:
+            with super().__call__(name):
+                yield
+        finally:
+            self.cpu_seconds[name] = self.cpu_seconds.get(name, 0.0) + cpu_now() - c0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,6 +114,7 @@ class SceneModel:
     shots: list[Shot]
     cameras: list[tuple[str, Intrinsics]]
     seconds: dict[str, float]
+    cpu_seconds: dict[str, float]
 
     def T_moving(self, epoch_index: int) -> np.ndarray:
         return T_site_moving(self.layout, self.weather, self.layout.epochs[epoch_index].start)
@@ -103,8 +131,8 @@ class SceneModel:
             sky=k * clear_sky + (1 - k) * overcast,
         )
 
-    def epoch_scene(self, epoch_index: int) -> EpochScene:
-        return EpochScene(self.parts, self.T_moving(epoch_index))
+    def epoch_scene(self, epoch_index: int, *, threads: int = 0) -> EpochScene:
+        return EpochScene(self.parts, self.T_moving(epoch_index), threads=threads)
 
 
 def build_scene(
@@ -114,7 +142,7 @@ def build_scene(
     an already baked masonry atlas of the same preset and seed."""
     if preset not in PRESETS:
         raise UserError(f"unknown preset {preset!r}: use 'quick' or 'full'")
-    timer = Timer()
+    timer = CpuTimer()
     spec = PRESETS[preset]
     with timer("layout_geometry"):
         layout = make_layout(preset, seed)
@@ -145,6 +173,7 @@ def build_scene(
         shots=shots,
         cameras=cams,
         seconds=timer.seconds,
+        cpu_seconds=timer.cpu_seconds,
     )
 
 
@@ -166,7 +195,8 @@ def enu_to_geodetic(p_site: np.ndarray) -> tuple[float, float, float]:
 def render_photo(
     model: SceneModel, shot: Shot, *, ideal: bool, scene: EpochScene | None = None
 ) -> tuple[np.ndarray, dict[str, float]]:
-    """The developed photo (H, W, 3) uint8 RGB of one shot, and render counts."""
+    """The developed photo (H, W, 3) uint8 RGB of one shot, and render counts and
+    CPU seconds (`Renderer.render`, + develop_s)."""
     es = scene or model.epoch_scene(shot.epoch)
     rng = np.random.default_rng([shot.seed, 7])
     rad, info = model.renderer.render(
@@ -178,7 +208,10 @@ def render_photo(
         ss=model.spec.supersample,
     )
     ep = model.layout.epochs[shot.epoch]
-    return develop(rad, shot, exposure_bias_ev=ep.exposure_bias_ev, ideal=ideal), info
+    c0 = time.process_time()
+    rgb = develop(rad, shot, exposure_bias_ev=ep.exposure_bias_ev, ideal=ideal)
+    info["develop_s"] = time.process_time() - c0
+    return rgb, info
 
 
 def _gps(shot: Shot) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -247,12 +280,11 @@ def generate_site(
     if out.exists() and any(out.iterdir()):
         logger.info("%s: regenerating (another preset, seed or generator version)", out)
     t_all = time.perf_counter()
-    cpu0 = time.process_time()
-    k0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    kids0 = k0.ru_utime + k0.ru_stime
+    cpu0 = cpu_now()
     model = build_scene(preset, seed, workers=workers)
-    timer = Timer()
+    timer = CpuTimer()
     timer.seconds.update(model.seconds)
+    timer.cpu_seconds.update(model.cpu_seconds)
     with atomic_path(out) as tmp:
         tmp.mkdir(parents=True)
         site = SiteFolder(tmp)
@@ -268,10 +300,8 @@ def generate_site(
         )
         body["seconds"] = {k: round(v, 2) for k, v in timer.seconds.items()}
         body["seconds"]["total"] = round(time.perf_counter() - t_all, 2)
-        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-        body["cpu_seconds"] = round(
-            time.process_time() - cpu0 + kids.ru_utime + kids.ru_stime - kids0, 1
-        )
+        body["cpu_seconds"] = round(cpu_now() - cpu0, 1)
+        body["cpu_seconds_by_stage"] = {k: round(v, 2) for k, v in timer.cpu_seconds.items()}
         site.write_report("sample_site", body)
         truth.write_json(
             site.ground_truth_dir,
@@ -296,7 +326,7 @@ def generate_site(
 def _write_everything(
     model: SceneModel,
     site: SiteFolder,
-    timer: Timer,
+    timer: CpuTimer,
     *,
     preset: str,
     seed: int,
@@ -324,6 +354,7 @@ def _write_everything(
     site.save_config(cfg)
 
     cam_truth, sheet, n_rays, n_ss, n_px = [], {}, 0.0, 0.0, 0.0
+    photo_cpu: dict[str, float] = {}
     sheet_names = _sheet_shots(model.shots)
     per_epoch = {e.date: 0 for e in L.epochs}
     with timer("render"):
@@ -332,6 +363,9 @@ def _write_everything(
             jobs, "rendering photos", total=len(model.shots), show=show_progress
         ):
             n_rays += info["rays"]
+            for k, v in info.items():
+                if k.endswith("_s"):
+                    photo_cpu[k[:-2]] = photo_cpu.get(k[:-2], 0.0) + v
             n_ss += info["supersampled_px"]
             n_px += shot.intrinsics.width * shot.intrinsics.height
             date = L.epochs[shot.epoch].date
@@ -363,6 +397,9 @@ def _write_everything(
         "cameras": {cid: [i.width, i.height] for cid, i in model.cameras},
         "rays_per_pixel": round(n_rays / max(n_px, 1), 3),
         "supersampled_fraction": round(n_ss / max(n_px, 1), 4),
+        # Render stage CPU by part, summed over the photos (the rest of the stage's
+        # CPU time: starting the workers, moving photos between processes, writing).
+        "render_cpu_seconds": {k: round(v, 2) for k, v in photo_cpu.items()},
         "anomaly_epochs": [e.date for e in L.epochs if e.anomaly],
     }
 
@@ -382,9 +419,12 @@ def _encoded_photo(
     model: SceneModel, shot: Shot, *, ideal: bool, scene: EpochScene
 ) -> tuple[bytes, np.ndarray, dict[str, float]]:
     rgb, info = render_photo(model, shot, ideal=ideal, scene=scene)
+    c0 = time.process_time()
     _, gps_exif = _gps(shot)
     exif = exif_bytes(shot, gps=gps_exif, exposure_s=_exposure_s(model, shot))
-    return encode_photo(rgb, exif, ideal=ideal), rgb, info
+    data = encode_photo(rgb, exif, ideal=ideal)
+    info["encode_s"] = time.process_time() - c0
+    return data, rgb, info
 
 
 def _job(args: tuple[int, bool, bool]) -> tuple[int, bytes, dict[str, float], np.ndarray | None]:
@@ -393,9 +433,12 @@ def _job(args: tuple[int, bool, bool]) -> tuple[int, bytes, dict[str, float], np
     i, ideal, keep = args
     assert _MODEL is not None
     shot = _MODEL.shots[i]
+    c0 = time.process_time()
     if _SCENE is None or _SCENE[0] != shot.epoch:
-        _SCENE = (shot.epoch, _MODEL.epoch_scene(shot.epoch))
+        _SCENE = (shot.epoch, _MODEL.epoch_scene(shot.epoch, threads=ray_threads()))
+    scene_s = time.process_time() - c0
     data, rgb, info = _encoded_photo(_MODEL, shot, ideal=ideal, scene=_SCENE[1])
+    info["scene_s"] = scene_s
     small = (
         cv2.resize(
             rgb, (1200, int(1200 * rgb.shape[0] / rgb.shape[1])), interpolation=cv2.INTER_AREA
@@ -417,18 +460,12 @@ def _render_all(model: SceneModel, *, ideal: bool, workers: int, sheet_names: se
             for i, data, info, small in results:
                 yield model.shots[i], data, info, small
             return
-        import multiprocessing as mp
         import tempfile
 
-        # spawn, not fork: the caller may hold TBB/OpenCV threads (a test session),
-        # which forked children would inherit half-dead.
         L = model.layout
         with tempfile.TemporaryDirectory(prefix="fortezza-atlas-") as tmp:
             save_atlas(model.renderer.wall, Path(tmp))
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(
-                workers, initializer=_init_worker, initargs=(L.preset, L.seed, tmp)
-            ) as pool:
+            with spawn_pool(workers, _init_worker, (L.preset, L.seed, tmp)) as pool:
                 for i, data, info, small in pool.imap(_job, args):
                     yield model.shots[i], data, info, small
     finally:

@@ -143,6 +143,38 @@ def _flip_if_needed(tris: np.ndarray, verts: np.ndarray, outward: np.ndarray) ->
     return tris if np.mean(np.sum(n * outward, axis=1)) > 0 else tris[:, ::-1].copy()
 
 
+def _grid_part(
+    name: str,
+    block: str,
+    material: Material,
+    points: np.ndarray,
+    attrs: np.ndarray,
+    outward: np.ndarray,
+) -> Part:
+    """A part meshing a (rows, cols, 3) grid of points (block frame) with (rows, cols,
+    2) vertex attributes, its triangles facing `outward` (3, or one per vertex)."""
+    rows, cols = points.shape[:2]
+    P = points.reshape(-1, 3)
+    tris = _grid_triangles(rows, cols)
+    out = np.asarray(outward, float)
+    tris = _flip_if_needed(tris, P, out.reshape(-1, 3)[tris[:, 0]] if out.ndim > 1 else out)
+    return Part(
+        name=name,
+        block=block,  # type: ignore[arg-type]
+        material=material,
+        vertices=P.astype(np.float32),
+        triangles=tris,
+        attrs=attrs.reshape(-1, 2).astype(np.float32),
+    )
+
+
+def _through_wall(layout: Layout, s: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(len(s), 2, 3): the wall face at (s, z) and the back of the wall behind it."""
+    front = surface_point(layout, s, z)
+    back_xy, _ = _plan(layout, s, -WALL_THICKNESS_M)
+    return np.stack([front, np.concatenate([back_xy, z[:, None]], 1)], 1)
+
+
 def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
     """Front faces, crack faces, coping and end caps of both blocks."""
     z = np.arange(0.0, layout.height_m + 1e-9, row_step_m)
@@ -168,22 +200,10 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
     )
     for name, block, Sg in (("front_stable", "stable", S), ("front_moving", "moving", S2)):
         Z = np.broadcast_to(z[:, None], Sg.shape)
-        P = surface_point(layout, Sg, Z).reshape(-1, 3)
-        tris = _grid_triangles(*Sg.shape)
+        P = surface_point(layout, Sg, Z)
         out = np.zeros_like(P)
-        out[:, 1] = -1.0
-        tris = _flip_if_needed(tris, P, out[tris[:, 0]])
-        attrs = np.stack([Sg.ravel(), Z.ravel()], 1)
-        parts.append(
-            Part(
-                name=name,
-                block=block,
-                material=Material.WALL,
-                vertices=P.astype(np.float32),
-                triangles=tris,
-                attrs=attrs.astype(np.float32),
-            )
-        )
+        out[..., 1] = -1.0
+        parts.append(_grid_part(name, block, Material.WALL, P, np.stack([Sg, Z], -1), out))
 
     # Crack faces: each edge extruded straight into the wall (through crack).
     depths = np.array([0.0, 0.004, 0.01, 0.025, 0.06, 0.15, 0.4, WALL_THICKNESS_M])
@@ -195,20 +215,9 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
         _, n = _plan(layout, edge, 0.0)
         n3 = np.concatenate([n, np.zeros((len(z), 1))], 1)
         P = front[:, None, :] - depths[None, :, None] * n3[:, None, :]
-        tris = _grid_triangles(len(z), len(depths))
-        Pf = P.reshape(-1, 3)
-        tris = _flip_if_needed(tris, Pf, np.array([sign, 0.0, 0.0]))
-        D = np.broadcast_to(depths[None, :], (len(z), len(depths)))
-        attrs = np.stack([D.ravel(), np.repeat(z, len(depths))], 1)
+        D, Z = np.meshgrid(depths, z)
         parts.append(
-            Part(
-                name=name,
-                block=block,
-                material=Material.CRACK,
-                vertices=Pf.astype(np.float32),
-                triangles=tris,
-                attrs=attrs.astype(np.float32),
-            )
+            _grid_part(name, block, Material.CRACK, P, np.stack([D, Z], -1), [sign, 0.0, 0.0])
         )
 
     # Coping (top of the parapet), cut by the crack.
@@ -224,23 +233,8 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
                 layout.corner_x_m if s_a < layout.corner_x_m < s_b else s_b,
             ]
         )
-        front = surface_point(layout, s, np.full_like(s, H))
-        back_xy, _ = _plan(layout, s, -WALL_THICKNESS_M)
-        back = np.concatenate([back_xy, np.full((len(s), 1), H)], 1)
-        P = np.stack([front, back], 1).reshape(-1, 3)
-        tris = _grid_triangles(len(s), 2)
-        tris = _flip_if_needed(tris, P, np.array([0.0, 0.0, 1.0]))
-        attrs = P[:, :2]
-        parts.append(
-            Part(
-                name=name,
-                block=block,
-                material=Material.STONE_CAP,
-                vertices=P.astype(np.float32),
-                triangles=tris,
-                attrs=attrs.astype(np.float32),
-            )
-        )
+        P = _through_wall(layout, s, np.full_like(s, H))
+        parts.append(_grid_part(name, block, Material.STONE_CAP, P, P[..., :2], [0.0, 0.0, 1.0]))
 
     # End caps (the wall is cut off beyond the bastion).
     for name, block, s_end, out_sign in (
@@ -248,25 +242,10 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
         ("end_east", "moving", layout.s_max_m, 1.0),
     ):
         zz = np.linspace(0, H, 14)
-        front = surface_point(layout, np.full_like(zz, s_end), zz)
-        back_xy, _ = _plan(layout, np.full_like(zz, s_end), -WALL_THICKNESS_M)
-        back = np.concatenate([back_xy, zz[:, None]], 1)
-        P = np.stack([front, back], 1).reshape(-1, 3)
-        tris = _grid_triangles(len(zz), 2)
-        d = P[1] - P[0]
-        outward = np.cross(d, [0, 0, 1.0]) * out_sign
-        tris = _flip_if_needed(tris, P, outward)
-        attrs = np.stack([np.tile([0.0, WALL_THICKNESS_M], len(zz)), P[:, 2]], 1)
-        parts.append(
-            Part(
-                name=name,
-                block=block,
-                material=Material.STONE_CAP,
-                vertices=P.astype(np.float32),
-                triangles=tris,
-                attrs=attrs.astype(np.float32),
-            )
-        )
+        P = _through_wall(layout, np.full_like(zz, s_end), zz)
+        outward = np.cross(P[0, 1] - P[0, 0], [0, 0, 1.0]) * out_sign
+        attrs = np.stack([np.broadcast_to([0.0, WALL_THICKNESS_M], (len(zz), 2)), P[..., 2]], -1)
+        parts.append(_grid_part(name, block, Material.STONE_CAP, P, attrs, outward))
     return parts
 
 
@@ -277,17 +256,8 @@ def ground_parts(layout: Layout) -> list[Part]:
     X, Y = np.meshgrid(xs, ys)
     # A gentle fall away from the wall so that the ground is not a perfect plane.
     Zt = -0.015 * np.clip(-Y - 3.0, 0, None)
-    P = np.stack([X, Y, Zt], -1).reshape(-1, 3)
-    tris = _grid_triangles(len(ys), len(xs))
-    tris = _flip_if_needed(tris, P, np.array([0, 0, 1.0]))
-    terrain = Part(
-        name="terrain",
-        block="static",
-        material=Material.TERRAIN,
-        vertices=P.astype(np.float32),
-        triangles=tris,
-        attrs=P[:, :2].astype(np.float32),
-    )
+    P = np.stack([X, Y, Zt], -1)
+    terrain = _grid_part("terrain", "static", Material.TERRAIN, P, P[..., :2], [0, 0, 1.0])
     H = layout.height_m - 0.03
     s = np.array([layout.s_min_m, layout.corner_x_m, layout.s_max_m])
     back_xy, _ = _plan(layout, s, -WALL_THICKNESS_M + 0.02)

@@ -29,33 +29,62 @@ def develop(
     radiance: np.ndarray, shot: Shot, *, exposure_bias_ev: float, ideal: bool
 ) -> np.ndarray:
     """(H, W, 3) linear RGB radiance → (H, W, 3) uint8 RGB, as the camera would."""
-    img = radiance.astype(np.float32)
-    h, w = img.shape[:2]
+    h, w = radiance.shape[:2]
     # Centre-weighted average metering to 18 % grey, plus the photographer's bias.
-    lum = img @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    lum = radiance[::8, ::8].astype(np.float32) @ np.array([0.2126, 0.7152, 0.0722], np.float32)
     yy, xx = np.mgrid[0:h:8, 0:w:8]
     wgt = np.exp(-(((xx - w / 2) / (0.35 * w)) ** 2 + ((yy - h / 2) / (0.35 * h)) ** 2))
-    mean = float(np.sum(lum[::8, ::8] * wgt) / np.sum(wgt))
-    img *= 0.18 / max(mean, 1e-6) * 2.0**exposure_bias_ev
-    if not ideal:
-        # Natural vignetting of the lens at f/8 (~0.6 EV in the corners).
+    mean = float(np.sum(lum * wgt) / np.sum(wgt))
+    gain = np.float32(0.18 / max(mean, 1e-6) * 2.0**exposure_bias_ev)
+    if ideal:
+        img = radiance.astype(np.float32) * gain
+    else:
+        # Natural vignetting of the lens at f/8 (~0.6 EV in the corners), with the gain.
         r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
         vig = cv2.resize(
-            (1.0 / (1.0 + 0.5 * r2) ** 2).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR
+            (gain / (1.0 + 0.5 * r2) ** 2).astype(np.float32),
+            (w, h),
+            interpolation=cv2.INTER_LINEAR,
         )
-        img *= vig[..., None]
+        img = radiance.astype(np.float32) * vig[..., None]
         # Defocus + diffraction + anti-aliasing filter: a Gaussian PSF.
         img = cv2.GaussianBlur(img, (0, 0), sigmaX=shot.blur_sigma_px, sigmaY=shot.blur_sigma_px)
         # Shot noise (Poisson ~ Gaussian) and read noise, in electrons at this ISO.
-        full_well = 26000.0 * 100.0 / shot.iso
+        full_well = np.float32(26000.0 * 100.0 / shot.iso)
         rng = np.random.default_rng(shot.seed)
-        e = np.clip(img, 0, 1.5) * full_well
-        img = (e + rng.standard_normal(e.shape, np.float32) * np.sqrt(e + 9.0)) / full_well
-    img = np.clip(img, 0.0, 1.0)
-    # sRGB transfer with a gentle S-curve (the camera's picture style).
-    srgb = np.where(img <= 0.0031308, 12.92 * img, 1.055 * np.power(img, 1 / 2.4) - 0.055)
+        e = np.clip(img, 0, 1.5, out=img)
+        e *= full_well
+        sigma = e + np.float32(9.0)
+        np.sqrt(sigma, out=sigma)
+        noise = rng.standard_normal(e.shape, np.float32)
+        noise *= sigma
+        noise += e
+        noise *= np.float32(1.0 / full_well)
+        img = noise
+    return _tone_curve(img)
+
+
+_TONE_STEPS = 65535
+
+
+def _tone_lut() -> np.ndarray:
+    """uint8 output for linear values 0 .. 1 in 1/65535 steps: the sRGB transfer with
+    a gentle S-curve (the camera's picture style)."""
+    x = np.arange(_TONE_STEPS + 1, dtype=np.float64) / _TONE_STEPS
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
     srgb = srgb + 0.08 * srgb * (1 - srgb) * (2 * srgb - 1)
     return (np.clip(srgb, 0, 1) * 255.0 + 0.5).astype(np.uint8)
+
+
+_TONE = _tone_lut()
+
+
+def _tone_curve(img: np.ndarray) -> np.ndarray:
+    """Linear (H, W, 3) float32 (clipped to 0..1) → uint8 camera values."""
+    q = np.clip(img, 0.0, 1.0, out=img)
+    q *= np.float32(_TONE_STEPS)
+    q += np.float32(0.5)
+    return _TONE[q.astype(np.uint16)]
 
 
 def _rational(x: float, den: int = 10000) -> tuple[int, int]:

@@ -8,6 +8,8 @@ inside the crack only the sky seen through the gap lights its faces.
 
 from __future__ import annotations
 
+import functools
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -17,10 +19,13 @@ import open3d as o3d
 from sample_site.camera import Intrinsics
 from sample_site.geometry import MarkerPose, Material, Part, transformed
 from sample_site.layout import Layout
-from sample_site.texture import Atlas
+from sample_site.texture import Atlas, put_rows, take_rows
 
 PAPER_WHITE = 0.80
 INK_BLACK = 0.03
+_CAST_SHADOW = np.zeros(len(Material), bool)
+"""Materials that the bastion can shade from the sun (the wall, only under the cordon)."""
+_CAST_SHADOW[[Material.TERRAIN, Material.GRASS_TOP, Material.PLATE_EDGE, Material.DEVICE]] = True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -41,11 +46,16 @@ def marker_bits(dictionary: str, marker_id: int) -> np.ndarray:
 
 
 class EpochScene:
-    """The scene of one epoch: parts placed (moving block moved) in a ray-casting scene."""
+    """The scene of one epoch: parts placed (moving block moved) in a ray-casting scene.
 
-    def __init__(self, parts: list[Part], T_site_moving: np.ndarray):
+    `threads`: ray-casting threads (0 = open3d's choice, all cores); a render
+    worker that shares the machine with others should use 1.
+    """
+
+    def __init__(self, parts: list[Part], T_site_moving: np.ndarray, *, threads: int = 0):
         self.scene = o3d.t.geometry.RaycastingScene()
         self.parts: list[Part] = []
+        self.threads = threads
         for p in parts:
             q = transformed(p, T_site_moving) if p.block == "moving" else p
             gid = self.scene.add_triangles(
@@ -53,13 +63,17 @@ class EpochScene:
             )
             assert gid == len(self.parts)
             self.parts.append(q)
-        self.material = np.array([int(p.material) for p in self.parts] + [-1], np.int32)
+        self.material = np.array([int(p.material) for p in self.parts] + [-1], np.int8)
+        self.marker_id = np.array([p.marker_id for p in self.parts] + [-1], np.int32)
+        n_tri = np.array([len(p.triangles) for p in self.parts])
+        self.tri_offset = np.concatenate([[0], np.cumsum(n_tri)[:-1], [0]]).astype(np.int64)
+        self.tri_attrs = attribute_table(self.parts)
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
         rays = np.empty((len(dirs), 6), np.float32)
         rays[:, :3] = origins  # broadcast: one camera centre
         rays[:, 3:] = dirs
-        ans = self.scene.cast_rays(o3d.core.Tensor(rays))
+        ans = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.threads)
         out = {
             k: ans[k].numpy()
             for k in (
@@ -70,10 +84,33 @@ class EpochScene:
                 "primitive_normals",
             )
         }
-        gid = out["geometry_ids"].astype(np.int64)
-        gid[gid >= len(self.parts)] = len(self.parts)  # INVALID_ID -> sky
-        out["gid"] = gid
+        gid = out["geometry_ids"]
+        # INVALID_ID (uint32 max) -> len(parts): the sky.
+        out["gid"] = np.minimum(gid, np.uint32(len(self.parts))).astype(np.int32)
         return out
+
+    def occluded(self, points: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """(N,) bool: is the ray from each point towards `direction` blocked?"""
+        rays = np.empty((len(points), 6), np.float32)
+        rays[:, :3] = points
+        rays[:, 3:] = direction
+        return (
+            self.scene.test_occlusions(
+                o3d.core.Tensor.from_numpy(rays), tnear=1e-4, nthreads=self.threads
+            )
+            .numpy()
+            .astype(bool)
+        )
+
+
+def attribute_table(parts: list[Part]) -> np.ndarray:
+    """(total triangles, 6) float32: per triangle a0, a1 - a0, a2 - a0 of the vertex
+    attributes, so that a hit's attributes are one gather and two multiply-adds."""
+    out = []
+    for p in parts:
+        a = p.attrs[p.triangles]  # (M, 3, 2)
+        out.append(np.concatenate([a[:, 0], a[:, 1] - a[:, 0], a[:, 2] - a[:, 0]], 1))
+    return np.concatenate(out).astype(np.float32)
 
 
 class Renderer:
@@ -89,8 +126,11 @@ class Renderer:
         self.layout = layout
         self.wall = wall
         self.ground = ground
-        self.bits = {m.id: marker_bits(dictionary, m.id) for m in markers}
-        self.sizes = {m.id: m.size_m for m in markers}
+        # Marker id -> row of the stacked bit grids and sizes.
+        self.marker_row = np.zeros(max([m.id for m in markers] + [0]) + 2, np.intp)
+        self.marker_row[[m.id for m in markers]] = np.arange(len(markers))
+        self.bits = np.stack([marker_bits(dictionary, m.id) for m in markers] or [np.ones((6, 6))])
+        self.sizes = np.array([m.size_m for m in markers] or [1.0], np.float32)
 
     # --- shading ---------------------------------------------------------------
     def shade(
@@ -104,37 +144,45 @@ class Renderer:
     ) -> np.ndarray:
         """Radiance (N, 3) of rays; `spread` = ray spacing, radians (footprints)."""
         gid_all = hit["gid"]
-        mat_all = es.material[gid_all]
-        sky = mat_all < 0
+        sky = gid_all == len(es.parts)
         n_sky = int(np.count_nonzero(sky))
-        # Shade only what was hit when much is sky; else every ray (no gathers).
-        idx = np.flatnonzero(~sky) if n_sky > len(dirs) // 4 else slice(None)
-        gid, mat, d = gid_all[idx], mat_all[idx], dirs[idx]
-        t = hit["t_hit"][idx]
-        n = hit["primitive_normals"][idx]
+        out = np.empty((len(dirs), 3), np.float32)
+        if n_sky:
+            dz = np.clip(dirs[sky, 2], -0.2, 1.0)[:, None]
+            out[sky] = light.sky * (
+                (1.1 - 0.5 * dz) + np.array([-0.35, -0.2, 0.1], np.float32) * dz
+            )
+        if n_sky == len(dirs):
+            return out
+        if n_sky:
+            idx = np.flatnonzero(~sky)
+            gid, d, t = take_rows(gid_all, idx), take_rows(dirs, idx), take_rows(hit["t_hit"], idx)
+            n, uv = take_rows(hit["primitive_normals"], idx), take_rows(hit["primitive_uvs"], idx)
+            prim = take_rows(hit["primitive_ids"], idx)
+        else:
+            gid, d, t = gid_all, dirs, hit["t_hit"]
+            n, uv, prim = hit["primitive_normals"], hit["primitive_uvs"], hit["primitive_ids"]
+        mat = es.material[gid]
         dn = np.einsum("ij,ij->i", n, d)
-        n *= np.where(dn > 0, np.float32(-1.0), np.float32(1.0))[:, None]
-        fp = t * spread / np.maximum(np.abs(dn), 0.25)
-        uv = hit["primitive_uvs"][idx]
-        prim = hit["primitive_ids"][idx]
+        n *= np.where(dn > 0, np.float32(-1.0), np.float32(1.0))[:, None]  # face the ray
+        np.abs(dn, out=dn)
+        fp = t * np.float32(spread) / np.maximum(dn, np.float32(0.25))
+        tab = take_rows(es.tri_attrs, es.tri_offset[gid] + prim)
+        attrs = tab[:, 2:4] * uv[:, 0:1]
+        attrs += tab[:, 4:6] * uv[:, 1:2]
+        attrs += tab[:, 0:2]
         m_n = len(gid)
         albedo = np.empty((m_n, 3), np.float32)
-        attrs = np.empty((m_n, 2), np.float32)
         cavity = np.ones(m_n, np.float32)
-        counts = np.bincount(gid, minlength=len(es.parts) + 1)[: len(es.parts)]
-        for g in np.flatnonzero(counts):
-            sel = np.flatnonzero(gid == g)
-            part = es.parts[g]
-            tri = part.triangles[prim[sel]]
-            a = part.attrs
-            u, v = uv[sel, 0:1], uv[sel, 1:2]
-            at = a[tri[:, 0]] * (1 - u - v) + a[tri[:, 1]] * u + a[tri[:, 2]] * v
-            attrs[sel] = at
-            m = part.material
+        counts = np.bincount(mat, minlength=len(Material))
+        for m in np.flatnonzero(counts):
+            sel = slice(None) if counts[m] == m_n else np.flatnonzero(mat == m)
+            at, fps = take_rows(attrs, sel), take_rows(fp, sel)
+            put = functools.partial(put_rows, albedo, sel)
             if m == Material.WALL:
-                albedo[sel] = self.wall.sample(at[:, 0], at[:, 1], fp[sel])
+                put(self.wall.sample(at[:, 0], at[:, 1], fps))
             elif m == Material.TERRAIN:
-                g1 = self.ground.sample(at[:, 0], at[:, 1], fp[sel])
+                g1 = self.ground.sample(at[:, 0], at[:, 1], fps)
                 # A trodden gravel strip along the foot of the walls.
                 foot = np.clip((at[:, 1] + 1.6) / 0.5, 0, 1) * (
                     at[:, 0] < self.layout.corner_x_m + 0.8
@@ -144,72 +192,62 @@ class Renderer:
                     * (0.55 + 1.6 * g1.mean(1, keepdims=True))
                     * np.array([1.0, 0.93, 0.82], np.float32)
                 )
-                albedo[sel] = g1 * (1 - foot[:, None]) + gravel * foot[:, None]
+                put(g1 * (1 - foot[:, None]) + gravel * foot[:, None])
             elif m == Material.GRASS_TOP:
-                albedo[sel] = self.ground.sample(
-                    at[:, 0] * 0.7 + 1.3, at[:, 1] * 0.7, fp[sel]
-                ) * np.array([0.8, 1.15, 0.7], np.float32)
+                g = self.ground.sample(at[:, 0] * 0.7 + 1.3, at[:, 1] * 0.7, fps)
+                put(g * np.array([0.8, 1.15, 0.7], np.float32))
             elif m == Material.STONE_CAP:
-                g2 = self.ground.sample(at[:, 0] * 0.5 + 2.0, at[:, 1] * 0.5 + 1.0, fp[sel])
+                g2 = self.ground.sample(at[:, 0] * 0.5 + 2.0, at[:, 1] * 0.5 + 1.0, fps)
                 k = 0.75 + 1.2 * (g2.mean(1, keepdims=True) - 0.1)
-                albedo[sel] = np.array([0.42, 0.39, 0.33], np.float32) * np.clip(k, 0.5, 1.2)
+                put(np.array([0.42, 0.39, 0.33], np.float32) * np.clip(k, 0.5, 1.2))
             elif m == Material.CRACK:
                 _, w = self.layout.crack_at(at[:, 1])
-                albedo[sel] = np.array([0.16, 0.1, 0.07], np.float32)
+                put(np.array([0.16, 0.1, 0.07], np.float32))
                 # Light reaching a crack face at depth d through a gap w: ~ w / (w + 2 d).
                 cavity[sel] = w / (w + 2.0 * np.maximum(at[:, 0], 0.0))
             elif m == Material.PLATE:
-                albedo[sel] = self._plate(part.marker_id, at)
+                put(self._plate(self.marker_row[es.marker_id[take_rows(gid, sel)]], at))
             elif m == Material.DEVICE:
-                albedo[sel] = at[:, 0:1] * np.array([1.0, 1.0, 0.97], np.float32)
+                put(at[:, 0:1] * np.array([1.0, 1.0, 0.97], np.float32))
             else:
-                albedo[sel] = 0.6
+                put(0.6)
         cos_l = np.clip(n @ light.sun_dir.astype(np.float32), 0.0, None)
         vis = np.ones(m_n, np.float32)
         if light.sun.max() > 0:
-            need = (cos_l > 0) & np.isin(
-                mat, [Material.TERRAIN, Material.GRASS_TOP, Material.PLATE_EDGE, Material.DEVICE]
-            )
+            need = (cos_l > 0) & _CAST_SHADOW[mat]
             # Under the cordon the torus shades the wall when the sun is high.
             need |= (
                 (cos_l > 0)
                 & (mat == Material.WALL)
                 & (np.abs(attrs[:, 1] - self.layout.scarp_top_m + 0.3) < 0.45)
             )
-            if need.any():
-                p = origin + d[need] * t[need, None] + n[need] * 1e-3
-                rays = np.concatenate([p, np.broadcast_to(light.sun_dir, p.shape)], 1).astype(
-                    np.float32
-                )
-                occ = es.scene.test_occlusions(o3d.core.Tensor(rays), tnear=1e-4).numpy()
-                vis[need] = 1.0 - occ.astype(np.float32)
+            sel = np.flatnonzero(need)
+            if len(sel):
+                p = take_rows(d, sel) * take_rows(t, sel)[:, None]
+                p += take_rows(n, sel) * np.float32(1e-3)
+                p += origin
+                vis[sel] = 1.0 - es.occluded(p, light.sun_dir).astype(np.float32)
         crack = mat == Material.CRACK
         vis[crack] = np.clip(cavity[crack] * 3 - 2, 0, 1)
-        nz = n[:, 2:3]
-        sky_term = ((0.6 + 0.4 * nz) + 0.12 * (0.5 - 0.5 * nz)) * light.sky.astype(np.float32)
-        rad = albedo * (
-            light.sun.astype(np.float32) * (cos_l * vis)[:, None] + sky_term * cavity[:, None]
+        # Sun and sky (a dome, brighter up, plus a little ground bounce), one product.
+        k_sun = cos_l * vis
+        k_sky = (np.float32(0.66) + np.float32(0.34) * n[:, 2]) * cavity
+        light_rgb = np.stack([k_sun, k_sky], 1) @ np.stack([light.sun, light.sky]).astype(
+            np.float32
         )
-        if isinstance(idx, slice):
-            out = rad
-        else:
-            out = np.empty((len(dirs), 3), np.float32)
-            out[idx] = rad
+        albedo *= light_rgb
         if n_sky:
-            dz = np.clip(dirs[sky, 2], -0.2, 1.0)[:, None]
-            out[sky] = light.sky * (
-                (1.1 - 0.5 * dz) + np.array([-0.35, -0.2, 0.1], np.float32) * dz
-            )
-        return out
+            put_rows(out, idx, albedo)
+            return out
+        return albedo
 
-    def _plate(self, marker_id: int, xy: np.ndarray) -> np.ndarray:
-        s = self.sizes[marker_id]
-        bits = self.bits[marker_id]
+    def _plate(self, marker_index: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        s = self.sizes[marker_index]
         x, y = xy[:, 0], xy[:, 1]
         inside = (np.abs(x) < s / 2) & (np.abs(y) < s / 2)
-        col = np.clip(np.floor((x + s / 2) / (s / 6)), 0, 5).astype(int)
-        row = np.clip(np.floor((s / 2 - y) / (s / 6)), 0, 5).astype(int)
-        white = np.where(inside, bits[row, col] > 0, True)
+        col = np.clip(np.floor((x + s / 2) / (s / 6)), 0, 5).astype(np.intp)
+        row = np.clip(np.floor((s / 2 - y) / (s / 6)), 0, 5).astype(np.intp)
+        white = np.where(inside, self.bits[marker_index, row, col] > 0, True)
         a = np.where(white, PAPER_WHITE, INK_BLACK).astype(np.float32)
         return np.stack([a * 0.98, a, a * 0.95], 1)
 
@@ -224,20 +262,29 @@ class Renderer:
         rng: np.random.Generator,
         ss: int = 4,
     ) -> tuple[np.ndarray, dict[str, float]]:
-        """Linear radiance (H, W, 3) float32 and counts {rays, supersampled_px}."""
+        """Linear radiance (H, W, 3) float32, and counts {rays, supersampled_px} and
+        CPU seconds {pixel_rays_s, cast_s, shade_s (one ray a pixel), supersample_s}."""
         W, H = intr.width, intr.height
         R, o = T_site_camera[:3, :3].astype(np.float32), T_site_camera[:3, 3].astype(np.float32)
         spread = 1.0 / intr.fx
         img = np.empty((H * W, 3), np.float32)
         gid = np.empty(H * W, np.int32)
         t = np.empty(H * W, np.float32)
-        rays = intr.pixel_rays
+        c0 = time.process_time()
+        rays = intr.pixel_rays  # cached per camera
         # Bands of ~3 Mpx bound the memory at full resolution (18 Mpx photos).
         band = max(1, 3_000_000 // W) * W
+        cpu = {"pixel_rays_s": time.process_time() - c0, "cast_s": 0.0, "shade_s": 0.0}
+        c0 = time.process_time()
         for a in range(0, H * W, band):
             dirs = rays[a : a + band] @ R.T
             hit = es.cast(o, dirs)
+            c1 = time.process_time()
             img[a : a + band] = self.shade(es, o, dirs, hit, spread, light)
+            c2 = time.process_time()
+            cpu["cast_s"] += c1 - c0
+            cpu["shade_s"] += c2 - c1
+            c0 = c2
             gid[a : a + band] = hit["gid"]
             t[a : a + band] = np.where(np.isfinite(hit["t_hit"]), hit["t_hit"], 1e4)
         gid = gid.reshape(H, W)
@@ -247,7 +294,7 @@ class Renderer:
         # steps (silhouettes, the crack's lips, plate edges), inside the crack, and
         # along the printed edges of the markers (a contrast test on the plates).
         need = np.isin(mat, [Material.PLATE_EDGE, Material.CRACK])
-        lum = img.reshape(H, W, 3).mean(2)
+        lum = (img[:, 0] + img[:, 1] + img[:, 2]).reshape(H, W) / np.float32(3.0)
         plate = mat == Material.PLATE
         for axis in (0, 1):
             dg = np.diff(gid, axis=axis) != 0
@@ -264,7 +311,10 @@ class Renderer:
             else:
                 need[:, :-1] |= e
                 need[:, 1:] |= e
-        need = cv2.dilate(need.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        # Flagging both pixels of every differing 4-neighbour pair is enough: a
+        # straight edge that crosses a pixel's footprint always separates its centre
+        # from one of its 4 neighbours' (the neighbour along the larger component of
+        # the edge normal), so no dilation is needed (it doubled the rays).
         ys, xs = np.nonzero(need)
         k = len(xs)
         if k:
@@ -285,4 +335,6 @@ class Renderer:
         return img.reshape(H, W, 3), {
             "rays": float(H * W + k * ss * ss),
             "supersampled_px": float(k),
+            **cpu,
+            "supersample_s": time.process_time() - c0,
         }

@@ -132,32 +132,75 @@ class Atlas:
     wrap: bool = False
 
     def sample(self, x: np.ndarray, y: np.ndarray, footprint_m: np.ndarray) -> np.ndarray:
-        """Linear albedo (N, 3) at surface coords (x, y), trilinear in footprint."""
-        lvl = np.log2(np.maximum(footprint_m / self.texel_m, 1e-6))
-        lvl = np.clip(lvl, 0.0, len(self.levels) - 1.0001)
-        lo = lvl.astype(np.int32)
-        frac = (lvl - lo).astype(np.float32)
+        """Linear albedo (N, 3) at surface coords (x, y), trilinear in footprint
+        (bilinear in each of the two nearest mip levels, decoded to linear, then
+        blended)."""
+        n_lv = len(self.levels)
+        inv = np.float32(1.0 / self.texel_m)
+        lvl = np.log2(np.maximum(np.asarray(footprint_m, np.float32) * inv, np.float32(1e-6)))
+        np.clip(lvl, 0.0, n_lv - 1.0001, out=lvl)
+        # Group -1: magnified (footprint under a texel), level 0 alone.
+        lo = np.where(lvl > 0, lvl.astype(np.int32), -1)
         out = np.empty((len(x), 3), np.float32)
+        counts = np.bincount(lo + 1, minlength=n_lv + 1)
+        for k in np.flatnonzero(counts) - 1:
+            sel = slice(None) if counts[k + 1] == len(x) else np.flatnonzero(lo == k)
+            m = int(counts[k + 1])
+            if k < 0:
+                mixed = self._bilinear(0, take_rows(x, sel), take_rows(y, sel))
+            else:
+                frac = _folded(take_rows(lvl, sel), np.float32(1.0), np.float32(-k))
+                xs, ys = take_rows(x, sel), take_rows(y, sel)
+                a0 = self._bilinear(k, xs, ys)
+                a1 = self._bilinear(k + 1, xs, ys)
+                mixed = cv2.blendLinear(a0, a1, np.float32(1.0) - frac, frac)
+            if m == len(x):
+                return mixed.reshape(-1, 3)[:m]
+            put_rows(out, sel, mixed.reshape(-1, 3)[:m])
+        return out
+
+    def _bilinear(self, k: int, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Linear albedo at level k, folded (rows, _FOLD, 3) float32 (see `_folded`)."""
+        sc = np.float32(0.5**k / self.texel_m)
+        mx = _folded(x, sc, np.float32(-self.x0 * sc - 0.5))
+        my = _folded(y, sc, np.float32(-self.y0 * sc - 0.5))
         border = cv2.BORDER_WRAP if self.wrap else cv2.BORDER_REPLICATE
-        counts = np.bincount(lo, minlength=len(self.levels))
-        u0 = ((x - self.x0) / self.texel_m).astype(np.float32)
-        v0 = ((y - self.y0) / self.texel_m).astype(np.float32)
-        for k in np.flatnonzero(counts):
-            sel = slice(None) if counts[k] == len(x) else np.flatnonzero(lo == k)
-            u, v = u0[sel], v0[sel]
-            n = len(u)
-            acc = []
-            for kk in (k, k + 1):
-                sc = np.float32(0.5**kk)
-                mx, _ = _flat_map(u * sc - 0.5)
-                my, _ = _flat_map(v * sc - 0.5)
-                img = cv2.remap(self.levels[kk], mx, my, cv2.INTER_LINEAR, borderMode=border)
-                acc.append(img.reshape(-1, 3)[:n])
-            f = frac[sel, None]
-            a0 = acc[0].astype(np.float32)
-            out[sel] = a0 + (acc[1].astype(np.float32) - a0) * f
-        out *= np.float32(1.0 / 255.0)
-        return out * out
+        img = cv2.remap(self.levels[k], mx, my, cv2.INTER_LINEAR, borderMode=border)
+        return cv2.LUT(img, _DECODE)
+
+
+def take_rows(a: np.ndarray, idx: np.ndarray | slice) -> np.ndarray:
+    """a[idx] along the first axis (np.take is several times faster than fancy
+    indexing on (N, C) arrays)."""
+    return a[idx] if isinstance(idx, slice) else np.take(a, idx, axis=0)
+
+
+def put_rows(dst: np.ndarray, idx: np.ndarray | slice, src: np.ndarray) -> None:
+    """dst[idx] = src for (N, C) arrays, through a one-item-per-row view (NumPy's
+    fancy assignment of rows is ~2x slower)."""
+    if isinstance(idx, slice) or dst.ndim == 1:
+        dst[idx] = src
+        return
+    row = np.dtype((np.void, dst.shape[1] * dst.itemsize))
+    src = np.ascontiguousarray(np.broadcast_to(src, (len(idx), dst.shape[1])), dst.dtype)
+    dst.view(row).reshape(-1)[idx] = src.view(row).reshape(-1)
+
+
+_FOLD = 4096
+_DECODE = np.square(np.arange(256, dtype=np.float32) / np.float32(255.0))
+"""uint8 atlas value -> linear albedo (the atlases are gamma-2 encoded)."""
+
+
+def _folded(v: np.ndarray, scale: np.float32, offset: np.float32) -> np.ndarray:
+    """scale * v + offset as a (rows, _FOLD) float32 image, zero-padded: the shape
+    cv2.remap wants for maps of N points (sides under 32767)."""
+    n = len(v)
+    rows = max(1, -(-n // _FOLD))
+    buf = np.empty(rows * _FOLD, np.float32)
+    np.multiply(v, scale, out=buf[:n], casting="unsafe")
+    buf[:n] += offset
+    buf[n:] = 0.0
+    return buf.reshape(rows, _FOLD)
 
 
 def _mips(img: np.ndarray, n: int) -> list[np.ndarray]:
@@ -393,12 +436,10 @@ def _map_strips(tex: WallTexture, grids: list[Grid], workers: int):
     if workers <= 1:
         yield from (_encode(tex.albedo(g)) for g in grids)
         return
-    import multiprocessing as mp
+    from sample_site.workers import spawn_pool
 
-    # spawn, not fork: the caller may hold TBB/OpenCV threads (a test session).
     L = tex.layout
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_strips, initargs=(L.preset, L.seed)) as pool:
+    with spawn_pool(workers, _init_strips, (L.preset, L.seed)) as pool:
         yield from pool.imap(_strip_job, grids)
 
 
