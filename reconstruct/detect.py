@@ -31,7 +31,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from fortezza.errors import UserError
-from reconstruct.tone import linear_lut
+from reconstruct.tone import MarkerPatches, linear_lut
 
 logger = logging.getLogger(__name__)
 
@@ -112,6 +112,8 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
 def _linear(gray: np.ndarray, contrast: float = 0.0) -> np.ndarray:
     """sRGB-encoded uint8 → linear light in [0, 1] (float32), after undoing a
     picture-style contrast term (`reconstruct.tone.linear_lut`)."""
+    if isinstance(gray, MarkerPatches):
+        return gray.mapped(linear_lut(contrast))
     if gray.dtype == np.uint8:
         return linear_lut(contrast)[gray]
     return gray.astype(np.float32)

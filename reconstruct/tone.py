@@ -306,3 +306,45 @@ def _robust_mean(vals: list[tuple[float, float]]) -> tuple[float, float]:
     w = 1.0 / np.maximum([v[1] for v in vals], 1e-8)
     ok = np.abs(d - np.median(d)) < 4.0 / np.sqrt(w) + 0.05
     return float(np.sum(w[ok] * d[ok]) / np.sum(w[ok])), float(1 / np.sqrt(np.sum(w[ok])))
+
+
+class MarkerPatches:
+    """The pixels around each detected marker of one photo, standing in for the whole
+    image where only the markers are fitted again (an epoch's photos are kept this
+    way between the tone-curve estimate and the refit, not whole: 24 MP × 100 photos
+    would be 2.4 GB). Indexing `[ys, xs]` with absolute pixel coordinates reads the
+    one patch that holds them all; `shape` is the whole image's."""
+
+    def __init__(
+        self, gray: np.ndarray, dets: list[MarkerDetection], *, grow: float = 0.5, pad_px: int = 12
+    ) -> None:
+        self.shape = gray.shape
+        self.dtype = gray.dtype
+        h, w = gray.shape
+        self.patches: list[tuple[int, int, np.ndarray]] = []
+        for d in dets:
+            c = d.corners0_px if d.corners0_px is not None else d.corners_px
+            lo, hi = c.min(0), c.max(0)
+            g = grow * float(np.max(hi - lo)) + pad_px
+            x0, y0 = np.maximum(np.floor(lo - g).astype(int), 0)
+            x1, y1 = np.minimum(np.ceil(hi + g).astype(int), [w - 1, h - 1])
+            self.patches.append((int(x0), int(y0), gray[y0 : y1 + 1, x0 : x1 + 1].copy()))
+
+    def mapped(self, lut: np.ndarray) -> MarkerPatches:
+        """The same patches through a lookup table (e.g. `linear_lut`)."""
+        out = object.__new__(MarkerPatches)
+        out.shape, out.dtype = self.shape, lut.dtype
+        out.patches = [(x0, y0, lut[p]) for x0, y0, p in self.patches]
+        return out
+
+    def __getitem__(self, idx: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        ys, xs = (np.asarray(i) for i in idx)
+        for x0, y0, p in self.patches:
+            if (
+                xs.min() >= x0
+                and ys.min() >= y0
+                and xs.max() < x0 + p.shape[1]
+                and ys.max() < y0 + p.shape[0]
+            ):
+                return p[ys - y0, xs - x0]
+        raise IndexError("pixels outside every marker patch")

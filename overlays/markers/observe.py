@@ -37,7 +37,7 @@ from reconstruct.detect import (
     detect_markers,
     refine_detections,
 )
-from reconstruct.tone import ContrastEstimate, estimate_contrast
+from reconstruct.tone import ContrastEstimate, MarkerPatches, estimate_contrast
 
 logger = logging.getLogger(__name__)
 
@@ -76,7 +76,8 @@ class EpochObservations:
 class _Raw:
     path: Path
     name: str
-    gray: np.ndarray
+    gray: MarkerPatches
+    """The pixels around its markers (the photo itself is not kept)."""
     calib: CameraCalibration
     camera: str
     dets: list[MarkerDetection]
@@ -150,7 +151,8 @@ def _detect_one(
         contrast=contrast,
     )
     cam = exif_make_model(path) or f"{w}x{h}"
-    return _Raw(path=path, name=name, gray=img, calib=calib, camera=cam, dets=dets)
+    patches = MarkerPatches(img, dets)
+    return _Raw(path=path, name=name, gray=patches, calib=calib, camera=cam, dets=dets)
 
 
 def _correct_tone(
