@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from PIL import Image
 
 from bench.harness import Table, main_guard, write_tables
 from fortezza.site import SiteFolder
@@ -57,8 +58,6 @@ def _drawn(img: np.ndarray) -> bool:
 
 
 def _shot(page) -> np.ndarray:
-    from PIL import Image
-
     box = page.locator("canvas").first.bounding_box()
     return np.asarray(Image.open(io.BytesIO(page.screenshot(clip=box))).convert("RGB"))
 
@@ -134,6 +133,20 @@ def main() -> None:
     full_app.server.scene.add_glb("/site/mesh", full_glb)
     n_faces = len(app.model.mesh.faces)
     n_faces_full = len(trimesh.load(io.BytesIO(full_glb), file_type="glb", force="mesh").faces)
+    # What the first frame cost before: the same mesh under an environment map (the
+    # viewer's lighting until 2026-12-15), and with the full atlas as a PNG texture.
+    env_app = ViewerApp(site, mode="engineer").start(port=0)
+    env_app.server.scene.configure_environment_map("warehouse", environment_intensity=0.5)
+    variants = {"web-budget mesh.glb under an environment map": (env_app, web_glb)}
+    atlas = site.model_dir / "texture.png"
+    if atlas.is_file():
+        from reconstruct.export import glb_replace_image
+
+        png_glb = glb_replace_image(web_glb, atlas.read_bytes(), "image/png")
+        png_app = ViewerApp(site, mode="engineer").start(port=0)
+        png_app.server.scene.add_glb("/site/mesh", png_glb)
+        with Image.open(atlas) as im:
+            variants[f"web-budget mesh, full {im.width}×{im.height} PNG atlas"] = (png_app, png_glb)
     rows = {}
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
@@ -151,7 +164,9 @@ def main() -> None:
         ]
         print("empty", rows["empty scene (client start-up floor)"], flush=True)
         empty.stop()
-        for name, a in (("full-resolution (baseline)", full_app), ("web-budget mesh.glb", app)):
+        timed = [("full-resolution (baseline)", full_app)]
+        timed += [(name, a) for name, (a, _) in variants.items()] + [("web-budget mesh.glb", app)]
+        for name, a in timed:
             rows[name] = [time_to_first_frame(ctx, a.url) for _ in range(3)]
             print(name, rows[name], flush=True)
         load_1min = os.getloadavg()[0]
@@ -193,8 +208,8 @@ def main() -> None:
         for pg in pages:
             pg.close()
         ctx.close()
-    app.stop()
-    full_app.stop()
+    for a in (app, full_app, *(a for a, _ in variants.values())):
+        a.stop()
 
     t1 = Table(
         "URL opened → first textured frame, headless Chromium (SwiftShader)",
@@ -214,6 +229,7 @@ def main() -> None:
     for name, glb_mb, nf in (
         ("empty scene (client start-up floor)", 0.0, 0),
         ("full-resolution (baseline)", len(full_glb) / 1e6, n_faces_full),
+        *((name, len(g) / 1e6, n_faces) for name, (_, g) in variants.items()),
         ("web-budget mesh.glb", len(web_glb) / 1e6, n_faces),
     ):
         med = statistics.median(wall(name))
@@ -232,12 +248,11 @@ def main() -> None:
     )
     all_drawn = max(drawn_at) if all(d == d for d in drawn_at) else float("nan")
     t2.add(n_clients, ready_s, all_drawn, http_s)  # n.a. if one never drew
-    with contextlib.suppress(ValueError):
-        site_name = site.root.relative_to(REPO)
+    site_arg = sys.argv[sys.argv.index("--site") + 1] if "--site" in sys.argv else None
     write_tables(
         "viewer",
         [t1, t2],
-        command="python -m bench.viewer" + (f" --site {site_name}" if "--site" in sys.argv else ""),
+        command="python -m bench.viewer" + (f" --site {site_arg}" if site_arg else ""),
         intro=f"Site: {site.load_config().site.name}.",
     )
 

@@ -21,7 +21,7 @@ def reconstruct(
     dense_size: int = typer.Option(
         1000, "--dense-size", help="Long side (px) of the images depth maps are computed on."
     ),
-    faces: int = typer.Option(300_000, "--faces", help="Face budget of the web mesh (mesh.glb)."),
+    faces: int = typer.Option(100_000, "--faces", help="Face budget of the web mesh (mesh.glb)."),
     matching: str = typer.Option(
         "auto",
         "--matching",

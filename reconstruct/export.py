@@ -8,6 +8,8 @@ the marker maps and sparse model without a conversion; viewers rotate it.
 from __future__ import annotations
 
 import io
+import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -73,8 +75,69 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return V, F, C
 
 
+WEB_TEXTURE_PX = 2048
+"""Largest side of mesh.glb's texture. A browser without a GPU (software WebGL) takes
+~1 s longer to show its first frame with the full 4k atlas (docs/bench/viewer.md);
+the full atlas stays, lossless, in texture.png beside mesh.obj."""
+WEB_JPEG_QUALITY = 90
+
+
+def web_texture_jpeg(atlas: np.ndarray, *, max_px: int = WEB_TEXTURE_PX) -> bytes:
+    """The atlas as mesh.glb carries it: JPEG, at most `max_px` on its longer side.
+    UVs are relative, so a uniformly scaled atlas keeps them."""
+    im = Image.fromarray(atlas).convert("RGB")
+    k = max_px / max(im.size)
+    if k < 1:
+        im = im.resize((max(1, round(im.width * k)), max(1, round(im.height * k))), Image.LANCZOS)
+    buf = io.BytesIO()
+    im.save(buf, format="JPEG", quality=WEB_JPEG_QUALITY)
+    return buf.getvalue()
+
+
+def glb_replace_image(glb: bytes, image: bytes, mime_type: str) -> bytes:
+    """A GLB with its (only) embedded image replaced by `image`.
+
+    trimesh writes textures as PNG (or re-encodes JPEG at quality 75); this swaps in
+    our own encoding and rebuilds the binary chunk's buffer views around it.
+    """
+    magic, version, _ = struct.unpack_from("<4sII", glb, 0)
+    json_len, json_type = struct.unpack_from("<I4s", glb, 12)
+    if magic != b"glTF" or version != 2 or json_type != b"JSON":
+        raise ValueError("not a glTF 2.0 binary")
+    tree = json.loads(glb[20 : 20 + json_len])
+    bin_at = 20 + json_len
+    bin_len, _ = struct.unpack_from("<I4s", glb, bin_at)
+    blob = glb[bin_at + 8 : bin_at + 8 + bin_len]
+    images = {im["bufferView"]: im for im in tree.get("images", []) if "bufferView" in im}
+    if len(images) != 1:
+        raise ValueError(f"expected one embedded image, found {len(images)}")
+    out = bytearray()
+    for k, view in enumerate(tree["bufferViews"]):
+        start = view.get("byteOffset", 0)
+        data = blob[start : start + view["byteLength"]]
+        if k in images:
+            data = image
+            images[k]["mimeType"] = mime_type
+        out += b"\0" * (-len(out) % 4)
+        view["byteOffset"], view["byteLength"] = len(out), len(data)
+        out += data
+    out += b"\0" * (-len(out) % 4)
+    tree["buffers"][0]["byteLength"] = len(out)
+    js = json.dumps(tree, separators=(",", ":")).encode()
+    js += b" " * (-len(js) % 4)
+    total = 12 + 8 + len(js) + 8 + len(out)
+    return (
+        struct.pack("<4sII", b"glTF", 2, total)
+        + struct.pack("<I4s", len(js), b"JSON")
+        + js
+        + struct.pack("<I4s", len(out), b"BIN\0")
+        + bytes(out)
+    )
+
+
 def write_textured(model_dir: Path, tm) -> None:
-    """mesh.glb, mesh.obj + mesh.mtl + texture.png from a `TexturedMesh`."""
+    """mesh.glb (web: JPEG texture ≤ WEB_TEXTURE_PX), mesh.obj + mesh.mtl +
+    texture.png (the full atlas, lossless) from a `TexturedMesh`."""
     import trimesh
 
     png = io.BytesIO()
@@ -82,7 +145,7 @@ def write_textured(model_dir: Path, tm) -> None:
     atomic_write_bytes(model_dir / "texture.png", png.getvalue())
     mat = trimesh.visual.material.PBRMaterial(
         name="fortezza_texture",
-        baseColorTexture=Image.fromarray(tm.atlas),
+        baseColorTexture=Image.fromarray(tm.atlas[:1, :1]),  # replaced below
         metallicFactor=0.0,
         roughnessFactor=1.0,
         doubleSided=True,
@@ -94,7 +157,8 @@ def write_textured(model_dir: Path, tm) -> None:
         process=False,
     )
     with atomic_path(model_dir / "mesh.glb") as tmp:
-        tmp.write_bytes(mesh.export(file_type="glb"))
+        glb = mesh.export(file_type="glb")
+        tmp.write_bytes(glb_replace_image(glb, web_texture_jpeg(tm.atlas), "image/jpeg"))
     V, UV, F = tm.vertices, tm.uv, tm.faces + 1
     buf = io.StringIO()
     buf.write("# Fortezza textured mesh, site frame, metres\nmtllib mesh.mtl\nusemtl texture\n")

@@ -23,8 +23,10 @@ logger = logging.getLogger(__name__)
 class MeshConfig:
     """Cleaning and decimation."""
 
-    web_faces: int = 300_000
-    """Face budget of the web mesh (mesh.glb)."""
+    web_faces: int = 100_000
+    """Face budget of the web mesh (mesh.glb, mesh.obj). 100k faces with a 2k JPEG
+    texture draw their first frame in ~3.5 s in a browser without a GPU, 300k with
+    the 4k PNG in ~7 s (docs/bench/viewer.md); mesh_full.ply keeps every face."""
     min_component_faces: int = 500
     """Connected pieces smaller than this are removed..."""
     min_component_fraction: float = 0.01

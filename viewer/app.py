@@ -36,6 +36,7 @@ from overlays.scene.pilot import PilotOverlay
 from overlays.scene.sensors import SensorOverlay
 from viewer import describe
 from viewer.data import SiteData, load_site_data
+from viewer.labels import Callout, layout_labels
 from viewer.panels import DetailsPanels, Kind
 from viewer.scene import SiteModel, SurfaceQuery, framing, load_model
 from viewer.tools import LightTool, MeasureTool, SectionTool
@@ -230,7 +231,6 @@ class ViewerApp:
                 tube_radius_m=max(0.008, self.model.size_m / 300),
                 on_click=self._click("crack"),
             )
-            ov.install(server)
             self.cracks[crack.id] = ov
         if self.mode == "engineer":
             for pair in cfg.pairs:
@@ -249,7 +249,6 @@ class ViewerApp:
                     ),
                     on_click=self._click("pair"),
                 )
-                ov.install(server)
                 self.pairs[pair.id] = ov
         for sensor in cfg.sensors:
             ov = SensorOverlay(
@@ -261,8 +260,10 @@ class ViewerApp:
                 size_m=max(0.05, self.model.size_m / 60),
                 on_click=self._click("sensor"),
             )
-            ov.install(server)
             self.sensors[sensor.id] = ov
+        self._layout_labels()
+        for ov in [*self.cracks.values(), *self.pairs.values(), *self.sensors.values()]:
+            ov.install(server)
         if self.mode == "pilot":
             vps = plan(self.site, data)
             fov, aspect = fov_of(vps)
@@ -273,6 +274,29 @@ class ViewerApp:
                 fov_vertical_rad=fov,
                 aspect=aspect,
             )
+
+    def _layout_labels(self) -> None:
+        """Move the labels that would cover each other in the opening view (cracks
+        keep their place first, then pairs, then sensors), with a leader line."""
+        overlays = [*self.cracks.values(), *self.pairs.values(), *self.sensors.values()]
+        callouts = [
+            Callout(
+                key=ov.root,
+                position_site_m=ov.label_position,
+                text=ov.label or ov.root.rsplit("/", 1)[-1],
+                anchor=ov.label_anchor,
+            )
+            for ov in overlays
+        ]
+        moved = layout_labels(callouts, self.camera)
+        # Moved labels and their leaders come forward, off the wall, so that the
+        # mesh does not hide the leader lines (labels are drawn over everything).
+        towards = np.asarray(self.camera.position) - np.asarray(self.camera.look_at)
+        lift = towards / max(np.linalg.norm(towards), 1e-9) * max(0.03, self.model.size_m / 300)
+        for ov in overlays:
+            if ov.root in moved:
+                ov.label_moved_to_site_m = moved[ov.root] + lift
+                ov.label_leader_from_site_m = ov.label_position + lift
 
     # --- GUI ----------------------------------------------------------------------
     def _install_gui(self, server: viser.ViserServer) -> None:

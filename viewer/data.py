@@ -6,7 +6,8 @@ empty collection, never an error. Malformed JSON files are skipped with a warnin
 that one bad epoch does not take the viewer down.
 
 Statuses come from the fixed limits of `site.toml` ([thresholds], `width_limit_mm`)
-until the monitoring store gives seasonal baselines.
+until the monitoring store gives seasonal baselines; sensor readings come from the
+store once `fortezza monitor` has taken them in, from the sensors' CSV files before.
 """
 
 from __future__ import annotations
@@ -255,17 +256,28 @@ def pairs_from_maps(maps: list[EpochMarkers]) -> dict[str, list[PairEpoch]]:
     return pairs
 
 
-def read_store_statuses(site: SiteFolder, cfg: SiteConfig) -> dict[tuple[str, str], Status]:
-    """Current verdicts of the monitoring store (seasonal baselines or limits), by
-    (kind, id); empty when the site has no store yet."""
+_QUANTITY_ORDER = ("temperature", "humidity", "opening", "tilt_x", "tilt_y")
+
+
+def _quantity_rank(name: str) -> tuple[int, str]:
+    return (_QUANTITY_ORDER.index(name) if name in _QUANTITY_ORDER else len(_QUANTITY_ORDER), name)
+
+
+def read_store(
+    site: SiteFolder, cfg: SiteConfig
+) -> tuple[dict[tuple[str, str], Status], dict[str, list[Series]]]:
+    """From the monitoring store, when the site has one: the current verdicts
+    (seasonal baselines or limits) by (kind, id), and every sensor's readings by id
+    (one `Series` per quantity). Both empty without a store."""
     from overlays.monitoring.store import open_store
 
     try:
         store = open_store(site, create=False)
     except UserError as e:
         logger.debug("no monitoring store: %s", e)
-        return {}
-    out: dict[tuple[str, str], Status] = {}
+        return {}, {}
+    statuses: dict[tuple[str, str], Status] = {}
+    sensors: dict[str, list[Series]] = {}
     try:
         subjects = [("crack", c.id) for c in cfg.cracks] + [("pair", p.id) for p in cfg.pairs]
         subjects += [("sensor", s.id) for s in cfg.sensors]
@@ -274,10 +286,32 @@ def read_store_statuses(site: SiteFolder, cfg: SiteConfig) -> dict[tuple[str, st
         watched_cracks |= {s.crack for s in cfg.sensors if ("sensor", s.id) in assessed}
         for kind, sid in subjects:
             if (kind, sid) in assessed or (kind == "crack" and sid in watched_cracks):
-                out[(kind, sid)] = store.status(kind, sid)  # type: ignore[arg-type]
+                statuses[(kind, sid)] = store.status(kind, sid)  # type: ignore[arg-type]
+        for sensor in cfg.sensors:
+            quantities = store.quantities("sensor", sensor.id)
+            series = []
+            for name in sorted(quantities, key=_quantity_rank):
+                points = store.series("sensor", sensor.id, name)
+                times = tuple(
+                    p.time.replace(tzinfo=dt.UTC) if p.time.tzinfo is None else p.time
+                    for p in points
+                )
+                values = np.asarray([p.value for p in points], dtype=float)
+                sig = np.asarray([math.nan if p.sigma is None else p.sigma for p in points])
+                series.append(
+                    Series(
+                        name=name,
+                        unit=quantities[name],
+                        times=times,
+                        values=values,
+                        sigmas=sig if np.isfinite(sig).any() else None,
+                    )
+                )
+            if series:
+                sensors[sensor.id] = series
     finally:
         store.close()
-    return out
+    return statuses, sensors
 
 
 def read_widths(site: SiteFolder) -> dict[str, list[WidthEpoch]]:
@@ -360,8 +394,11 @@ def load_site_data(site: SiteFolder, cfg: SiteConfig | None = None) -> SiteData:
 
     maps = load_all(site)
     data = SiteData(cfg=cfg, epochs=[], pairs=pairs_from_maps(maps), widths=read_widths(site))
-    data.store_statuses = read_store_statuses(site, cfg)
+    data.store_statuses, stored_sensors = read_store(site, cfg)
     for sensor in cfg.sensors:
+        if sensor.id in stored_sensors:  # the store holds what the CSV held, and more
+            data.sensors[sensor.id] = stored_sensors[sensor.id]
+            continue
         path = site.root / sensor.csv
         if not path.is_file():
             data.notes.append(f"Sensor {sensor.id}: no readings yet.")

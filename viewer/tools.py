@@ -219,14 +219,22 @@ class LightTool:
     azimuth_deg: float = 240.0
     elevation_deg: float = 35.0
     intensity: float = 2.0
+    ambient: float = 0.8
+    """Ambient ("sky") light, so that faces turned away from the sun stay readable."""
     _light: Any = None
     _gui: dict[str, Any] = field(default_factory=dict)
 
     def install(self, server: viser.ViserServer) -> None:
-        """The lights (every mode): a sun, some sky and a soft environment."""
+        """The lights (every mode): a sun and an even sky.
+
+        No environment map and no shadows: on a browser without a GPU (software
+        WebGL) the environment map's pre-filtering and the shadow pass cost 5-20 s
+        before the first frame (docs/bench/viewer.md), and on this diffuse masonry
+        (roughness 1, not metallic) they change the picture by almost nothing.
+        """
         server.scene.configure_default_lights(enabled=False)
-        server.scene.configure_environment_map("warehouse", environment_intensity=0.5)
-        server.scene.add_light_ambient("/lights/ambient", intensity=0.6)
+        server.scene.configure_environment_map(None)
+        server.scene.add_light_ambient("/lights/ambient", intensity=self.ambient)
         self._light = server.scene.add_light_directional(
             "/lights/sun",
             intensity=self.intensity,

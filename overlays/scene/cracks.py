@@ -32,6 +32,42 @@ def bind_click(handle: Any, on_click: ClickCallback | None, object_id: str) -> N
         on_click(object_id, event.client)
 
 
+LEADER_RGB = (60, 60, 60)
+
+
+def add_label(
+    server: Any,
+    root: str,
+    text: str,
+    *,
+    position_site_m: np.ndarray,
+    anchor: str,
+    moved_to_site_m: np.ndarray | None,
+    leader_from_site_m: np.ndarray | None = None,
+    handles: dict[str, Any],
+) -> None:
+    """``root/label`` at its position, or where the label layout moved it with a thin
+    ``root/leader`` line back to what it names (from `leader_from_site_m`, default
+    the label's own position)."""
+    at = position_site_m if moved_to_site_m is None else moved_to_site_m
+    handles["label"] = server.scene.add_label(
+        f"{root}/label", text, position=tuple(np.asarray(at, dtype=float)), anchor=anchor
+    )
+    if moved_to_site_m is not None:
+        handles["leader"] = server.scene.add_line_segments(
+            f"{root}/leader",
+            points=np.stack(
+                [
+                    position_site_m if leader_from_site_m is None else leader_from_site_m,
+                    moved_to_site_m,
+                ]
+            )[None].astype(np.float32),
+            colors=LEADER_RGB,
+            thickness=1.5,
+            thickness_units="screen",
+        )
+
+
 def tube_mesh(
     points_m: np.ndarray, *, radius_m: float, sides: int = 8
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +131,11 @@ class CrackOverlay:
     status: str = "unknown"
     label: str = ""
     tube_radius_m: float = 0.015
+    label_moved_to_site_m: np.ndarray | None = None
+    """(3,) where the label layout put the label, or None to leave it at `label_position`."""
+    label_leader_from_site_m: np.ndarray | None = None
+    """(3,) start of the leader line to a moved label (default `label_position`)."""
+    label_anchor: str = "bottom-center"
     on_click: ClickCallback | None = None
     handles: dict[str, Any] = field(default_factory=dict, repr=False)
 
@@ -127,11 +168,15 @@ class CrackOverlay:
         bind_click(line, self.on_click, self.crack_id)
 
         self.handles["line"] = line
-        self.handles["label"] = server.scene.add_label(
-            f"{self.root}/label",
+        add_label(
+            server,
+            self.root,
             self.label or self.crack_id,
-            position=tuple(self.label_position),
-            anchor="bottom-center",
+            position_site_m=self.label_position,
+            anchor=self.label_anchor,
+            moved_to_site_m=self.label_moved_to_site_m,
+            leader_from_site_m=self.label_leader_from_site_m,
+            handles=self.handles,
         )
 
     def update(self, *, status: str, label: str) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 import viser.transforms as vtf
 
 from overlays.charts import STATUS_RGB
-from overlays.scene.cracks import ClickCallback, bind_click, tube_mesh
+from overlays.scene.cracks import ClickCallback, add_label, bind_click, tube_mesh
 
 
 def pair_label(pair_id: str, *, distance_mm: float | None, sigma_mm: float | None) -> str:
@@ -48,12 +48,23 @@ class MarkerPairOverlay:
     marker_size_m: float = 0.1
     status: str = "unknown"
     label: str = ""
+    label_moved_to_site_m: np.ndarray | None = None
+    """(3,) where the label layout put the label, or None to leave it at `label_position`."""
+    label_leader_from_site_m: np.ndarray | None = None
+    """(3,) start of the leader line to a moved label (default `label_position`)."""
+    label_anchor: str = "top-center"
     on_click: ClickCallback | None = None
     handles: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def root(self) -> str:
         return f"/overlays/pairs/{self.pair_id}"
+
+    @property
+    def label_position(self) -> np.ndarray:
+        """Just below the middle of the link."""
+        mid = (self.T_site_ref[:3, 3] + self.T_site_moving[:3, 3]) / 2
+        return mid - np.array([0.0, 0.0, 0.04])
 
     def _link(self) -> tuple[np.ndarray, np.ndarray]:
         a, b = self.T_site_ref[:3, 3], self.T_site_moving[:3, 3]
@@ -83,12 +94,15 @@ class MarkerPairOverlay:
         bind_click(link, self.on_click, self.pair_id)
 
         self.handles["link"] = link
-        mid = (self.T_site_ref[:3, 3] + self.T_site_moving[:3, 3]) / 2
-        self.handles["label"] = server.scene.add_label(
-            f"{self.root}/label",
+        add_label(
+            server,
+            self.root,
             self.label or self.pair_id,
-            position=tuple(mid - np.array([0.0, 0.0, 0.04])),
-            anchor="top-center",
+            position_site_m=self.label_position,
+            anchor=self.label_anchor,
+            moved_to_site_m=self.label_moved_to_site_m,
+            leader_from_site_m=self.label_leader_from_site_m,
+            handles=self.handles,
         )
 
     def update(

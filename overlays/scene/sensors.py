@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from overlays.charts import STATUS_RGB
-from overlays.scene.cracks import ClickCallback, bind_click
+from overlays.scene.cracks import ClickCallback, add_label, bind_click
 
 _KIND_RGB = {
     "temperature_humidity": (40, 120, 220),
@@ -47,12 +47,22 @@ class SensorOverlay:
     label: str = ""
     status: str = "normal"
     size_m: float = 0.08
+    label_moved_to_site_m: np.ndarray | None = None
+    """(3,) where the label layout put the label, or None to leave it at `label_position`."""
+    label_leader_from_site_m: np.ndarray | None = None
+    """(3,) start of the leader line to a moved label (default `label_position`)."""
+    label_anchor: str = "bottom-center"
     on_click: ClickCallback | None = None
     handles: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def root(self) -> str:
         return f"/overlays/sensors/{self.sensor_id}"
+
+    @property
+    def label_position(self) -> np.ndarray:
+        """Just above the icon."""
+        return np.asarray(self.position_site_m, dtype=float) + np.array([0.0, 0.0, self.size_m])
 
     def _colour(self) -> tuple[int, int, int]:
         if self.status in ("watch", "alert"):
@@ -78,11 +88,15 @@ class SensorOverlay:
         bind_click(icon, self.on_click, self.sensor_id)
 
         self.handles["icon"] = icon
-        self.handles["label"] = server.scene.add_label(
-            f"{self.root}/label",
+        add_label(
+            server,
+            self.root,
             self.label or self.sensor_id,
-            position=(pos[0], pos[1], pos[2] + s),
-            anchor="bottom-center",
+            position_site_m=self.label_position,
+            anchor=self.label_anchor,
+            moved_to_site_m=self.label_moved_to_site_m,
+            leader_from_site_m=self.label_leader_from_site_m,
+            handles=self.handles,
         )
 
     def update(self, *, label: str, status: str) -> None:

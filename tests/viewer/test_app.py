@@ -256,3 +256,23 @@ def test_statuses_from_the_monitoring_store(tmp_path):
     assert d.crack_status("C1", None) == res.statuses["crack"]["C1"]
     assert d.crack_status("C2", None) == res.statuses["crack"]["C2"]
     assert d.crack_status("C1", sb.EPOCHS[0]) == "normal"
+
+
+def test_sensor_readings_from_the_monitoring_store(tmp_path):
+    """Once `fortezza monitor` has taken the CSV readings in, the viewer reads them
+    from the store: the same values, in the CSV's column order, even with the CSV
+    gone (a PostgreSQL store need not sit beside the files)."""
+    from overlays.monitoring.pipeline import run as monitor
+    from viewer.data import load_site_data, read_sensor_csv
+
+    site = sb.build_site(tmp_path / "s")
+    monitor(site, show_progress=False)
+    csv_th = read_sensor_csv(site.root / "sensors" / "TH1.csv")
+    (site.root / "sensors" / "TH1.csv").unlink()
+    d = load_site_data(site)
+    got = d.sensors["TH1"]
+    assert [s.name for s in got] == [s.name for s in csv_th] == ["temperature", "humidity"]
+    for a, b in zip(got, csv_th, strict=True):
+        assert a.unit == b.unit and a.times == b.times
+        np.testing.assert_allclose(a.values, b.values)
+    assert not any("TH1" in n for n in d.notes)
