@@ -459,9 +459,9 @@ def main() -> None:
     write_tables(
         "markers",
         [t1, t2, t3, t0b, t0c, t0d, t4],
-        command="python -m bench.markers",
+        command="python -m bench.markers" + (f" --site {args.site}" if args.site else ""),
         intro=(
-            f"Site: {site.root.name} ({len(epochs)} epochs, reference {ref}); truth from "
+            f"Site: {cfg.site.name}, {site.root} ({len(epochs)} epochs, reference {ref}); truth from "
             "ground_truth/ via sample_site/evaluate_markers.py. Baseline: SUBPIX corners + "
             "IPPE PnP per photo, averaged over photos (the study-style pipeline)."
         ),
