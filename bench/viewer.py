@@ -98,8 +98,14 @@ def time_to_first_frame(
     t0 = time.perf_counter()
     page.goto(url)
     page.wait_for_selector("canvas", timeout=timeout_s * 1000)
+    from playwright.sync_api import Error as PlaywrightError
+
     while time.perf_counter() - t0 < timeout_s:
-        if _drawn(_shot(page)) or empty:
+        try:
+            drawn = empty or _drawn(_shot(page))
+        except PlaywrightError:  # a renderer busy for 30 s with a huge mesh: try again
+            continue
+        if drawn:
             dt = time.perf_counter() - t0
             cpu = _chromium_cpu_s(PROFILE) - cpu0
             page.close()
@@ -190,8 +196,16 @@ def main() -> None:
         while n_ready() < 10 and time.perf_counter() - t0 < 180:
             time.sleep(0.05)
         ready_s = time.perf_counter() - t0
+        t = time.perf_counter()
+        with urllib.request.urlopen(app.url, timeout=10) as r:
+            r.read()
+        http_s = time.perf_counter() - t
+        n_clients = len(app.server.get_clients())
+        # Background tabs do not paint: bring each to the front in turn, and close it
+        # once it has drawn the model (ten software renderers drawing at once on two
+        # cores would measure the machine, not the server).
         drawn_at = []
-        for pg in pages:  # background tabs do not paint: bring each to the front
+        for pg in pages:
             pg.bring_to_front()
             pg.set_viewport_size(VIEWPORT)
             ok = False
@@ -199,14 +213,8 @@ def main() -> None:
                 with contextlib.suppress(PlaywrightError):
                     ok = _drawn(_shot(pg))
             drawn_at.append(time.perf_counter() - t0 if ok else float("nan"))
-        t = time.perf_counter()
-        with urllib.request.urlopen(app.url, timeout=10) as r:
-            r.read()
-        http_s = time.perf_counter() - t
-        n_clients = len(app.server.get_clients())
-        print("ten", n_clients, ready_s, drawn_at, http_s, flush=True)
-        for pg in pages:
             pg.close()
+        print("ten", n_clients, ready_s, drawn_at, http_s, flush=True)
         ctx.close()
     for a in (app, full_app, *(a for a, _ in variants.values())):
         a.stop()
@@ -243,8 +251,10 @@ def main() -> None:
             "all seen drawn after s",
             "HTTP GET meanwhile s",
         ],
-        note="Pages opened together; each is then brought to the front and checked "
-        "(headless background tabs do not paint), so the last column is an upper bound.",
+        note="Pages opened together, all connected at once; the HTTP request is made while "
+        "all ten are connected. Each is then brought to the front and checked, and closed "
+        "once drawn (headless background tabs do not paint), so the third column is an "
+        "upper bound.",
     )
     all_drawn = max(drawn_at) if all(d == d for d in drawn_at) else float("nan")
     t2.add(n_clients, ready_s, all_drawn, http_s)  # n.a. if one never drew
