@@ -396,7 +396,7 @@ def load_site_data(site: SiteFolder, cfg: SiteConfig | None = None) -> SiteData:
     data = SiteData(cfg=cfg, epochs=[], pairs=pairs_from_maps(maps), widths=read_widths(site))
     data.store_statuses, stored_sensors = read_store(site, cfg)
     for sensor in cfg.sensors:
-        if sensor.id in stored_sensors:  # the store holds what the CSV held, and more
+        if sensor.id in stored_sensors:  # what `fortezza monitor` took in from the CSV
             data.sensors[sensor.id] = stored_sensors[sensor.id]
             continue
         path = site.root / sensor.csv
