@@ -123,7 +123,12 @@ def framing(
     fov_rad: float = math.radians(50.0),
 ) -> CameraPose:
     """A camera in front of the model, slightly above, that fits it all: on the side
-    `towards` points to (e.g. where the cracks face) or else of its largest face."""
+    `towards` points to (e.g. where the cracks face) or else of its largest face.
+
+    The distance is the least at which every vertex projects inside the view with a
+    10 % margin, the horizontal field of view taken equal to the vertical one (a
+    canvas about square beside the side panel; wider canvases only add room), so a
+    long wall fills the view instead of its bounding sphere."""
     centre = model.centre_site_m
     d = None
     if towards is not None:
@@ -131,10 +136,28 @@ def framing(
         d = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else None
     if d is None:
         d = main_view_direction(model.mesh)
-    radius = model.size_m / 2
-    dist = radius / math.tan(fov_rad / 2) * 1.1
     elev = math.radians(15.0)
-    pos = centre + dist * (math.cos(elev) * d + math.sin(elev) * np.array([0.0, 0.0, 1.0]))
+    back = math.cos(elev) * d + math.sin(elev) * np.array([0.0, 0.0, 1.0])  # towards the camera
+    right = np.cross(-back, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, -back)
+    V = np.asarray(model.mesh.vertices, dtype=float)
+    V = V[:: max(1, len(V) // 20000)] - centre
+    x, y, z = V @ right, V @ up, V @ back  # z: towards the camera
+    tan_half = math.tan(fov_rad / 2) / 1.1
+
+    def fits(dist: float) -> bool:
+        depth = dist - z
+        return bool(np.all(depth > 1e-3) and np.all(np.maximum(abs(x), abs(y)) < tan_half * depth))
+
+    hi = model.size_m / 2 / math.tan(fov_rad / 2) * 1.1  # the bounding sphere: always fits
+    while not fits(hi):
+        hi *= 1.5
+    lo = 0.0
+    for _ in range(30):
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
+    pos = centre + hi * back
     return CameraPose(position=tuple(pos), look_at=tuple(centre), fov_rad=fov_rad)
 
 

@@ -289,6 +289,7 @@ def test_processed_sample_site_end_to_end(processed_site, chromium, artifacts_di
 
         wait_for(frame, timeout_s=60, what="a frame")
         time.sleep(1.0)
+        dismiss_notifications(page)  # the software-WebGL notice comes after the first frame
         settle(page)
         shown = canvas_shot(page, artifacts_dir / "viewer-sample-site.png")
         mesh = app.server.scene.get_handle_by_name("/site/mesh")
