@@ -262,7 +262,7 @@ class ViewerApp:
             )
             self.sensors[sensor.id] = ov
         self._layout_labels()
-        for ov in [*self.cracks.values(), *self.pairs.values(), *self.sensors.values()]:
+        for ov in self._labelled_overlays:
             ov.install(server)
         if self.mode == "pilot":
             vps = plan(self.site, data)
@@ -275,10 +275,15 @@ class ViewerApp:
                 aspect=aspect,
             )
 
+    @property
+    def _labelled_overlays(self) -> list[CrackOverlay | MarkerPairOverlay | SensorOverlay]:
+        """Cracks, then pairs, then sensors: the order their labels keep their place."""
+        return [*self.cracks.values(), *self.pairs.values(), *self.sensors.values()]
+
     def _layout_labels(self) -> None:
         """Move the labels that would cover each other in the opening view (cracks
         keep their place first, then pairs, then sensors), with a leader line."""
-        overlays = [*self.cracks.values(), *self.pairs.values(), *self.sensors.values()]
+        overlays = self._labelled_overlays
         callouts = [
             Callout(
                 key=ov.root,

@@ -292,10 +292,7 @@ def read_store(
             series = []
             for name in sorted(quantities, key=_quantity_rank):
                 points = store.series("sensor", sensor.id, name)
-                times = tuple(
-                    p.time.replace(tzinfo=dt.UTC) if p.time.tzinfo is None else p.time
-                    for p in points
-                )
+                times = tuple(p.time for p in points)  # the store's times are UTC-aware
                 values = np.asarray([p.value for p in points], dtype=float)
                 sig = np.asarray([math.nan if p.sigma is None else p.sigma for p in points])
                 series.append(

@@ -22,6 +22,7 @@ from typing import Literal
 
 import numpy as np
 
+from overlays.scene.pilot import look_at_axes
 from viewer.scene import CameraPose
 
 Anchor = Literal["bottom-center", "top-center", "center-center"]
@@ -57,16 +58,18 @@ class LabelStyle:
     panel open. On a larger canvas the labels only get further apart."""
 
 
-def _camera_axes(cam: CameraPose) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(position, forward, right, up) of a z-up camera looking at `look_at`."""
-    c = np.asarray(cam.position, dtype=float)
-    f = np.asarray(cam.look_at, dtype=float) - c
-    f /= max(np.linalg.norm(f), 1e-12)
-    r = np.cross(f, [0.0, 0.0, 1.0])
-    if np.linalg.norm(r) < 1e-9:  # looking straight down or up
-        r = np.cross(f, [0.0, 1.0, 0.0])
-    r /= np.linalg.norm(r)
-    return c, f, r, np.cross(r, f)
+def project_px(
+    cam: CameraPose, p_site_m: np.ndarray, style: LabelStyle
+) -> tuple[np.ndarray, float]:
+    """(pixel (2,), depth m) of a site point in the assumed viewport of `cam`; a
+    depth ≤ 0 means behind the camera (the pixel is then NaN)."""
+    R_site_cam = look_at_axes(np.asarray(cam.position), np.asarray(cam.look_at))
+    q = R_site_cam.T @ (np.asarray(p_site_m, dtype=float) - np.asarray(cam.position, dtype=float))
+    W, H = style.viewport_px
+    focal_px = H / 2 / math.tan(cam.fov_rad / 2)
+    if q[2] <= 1e-6:
+        return np.array([math.nan, math.nan]), float(q[2])
+    return np.array([W / 2 + focal_px * q[0] / q[2], H / 2 + focal_px * q[1] / q[2]]), float(q[2])
 
 
 def _box(centre_px: np.ndarray, c: Callout, style: LabelStyle) -> tuple[float, float, float, float]:
@@ -94,20 +97,17 @@ def layout_labels(
     at its own depth. Callouts behind the camera are left alone.
     """
     style = style or LabelStyle()
-    W, H = style.viewport_px
-    c0, f, r, u = _camera_axes(camera)
-    focal_px = H / 2 / math.tan(camera.fov_rad / 2)
+    R_site_cam = look_at_axes(np.asarray(camera.position), np.asarray(camera.look_at))
+    right, down = R_site_cam[:, 0], R_site_cam[:, 1]
+    focal_px = style.viewport_px[1] / 2 / math.tan(camera.fov_rad / 2)
     step_y = style.height_px + style.gap_px
     placed: list[tuple[float, float, float, float]] = []
     moved: dict[str, np.ndarray] = {}
     for c in callouts:
         p = np.asarray(c.position_site_m, dtype=float)
-        depth = float((p - c0) @ f)
+        px, depth = project_px(camera, p, style)
         if depth <= 1e-6:
             continue
-        px = np.array(
-            [W / 2 + focal_px * ((p - c0) @ r) / depth, H / 2 - focal_px * ((p - c0) @ u) / depth]
-        )
         half_w = (len(c.text) * style.char_px + style.pad_px) / 2
         candidates = sorted(
             {
@@ -127,5 +127,5 @@ def layout_labels(
         placed.append(box)
         if dx or dy:
             m_per_px = depth / focal_px
-            moved[c.key] = p + m_per_px * (dx * r - dy * u)
+            moved[c.key] = p + m_per_px * (dx * right + dy * down)
     return moved

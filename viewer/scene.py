@@ -18,6 +18,7 @@ import trimesh
 
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.scene.pilot import look_at_axes
 
 logger = logging.getLogger(__name__)
 
@@ -138,12 +139,10 @@ def framing(
         d = main_view_direction(model.mesh)
     elev = math.radians(15.0)
     back = math.cos(elev) * d + math.sin(elev) * np.array([0.0, 0.0, 1.0])  # towards the camera
-    right = np.cross(-back, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, -back)
+    R_site_cam = look_at_axes(centre + back, centre)
     V = np.asarray(model.mesh.vertices, dtype=float)
     V = V[:: max(1, len(V) // 20000)] - centre
-    x, y, z = V @ right, V @ up, V @ back  # z: towards the camera
+    x, y, z = V @ R_site_cam[:, 0], V @ R_site_cam[:, 1], V @ back  # z: towards the camera
     tan_half = math.tan(fov_rad / 2) / 1.1
 
     def fits(dist: float) -> bool:

@@ -97,12 +97,13 @@ def _triangulate_corner(views: list[_View], k: int) -> np.ndarray:
 
 def _kabsch_square(P: np.ndarray, size_m: float) -> np.ndarray:
     """T_site_marker of the square of `size_m` closest to the 4 points P."""
-    S = square_corners(size_m)
-    ca, cb = S.mean(0), P.mean(0)
-    U, _, Vt = np.linalg.svd((S - ca).T @ (P - cb))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return make_T(R, cb - R @ ca)
+    # here, not at the top: reconstruct.scale loads pycolmap, which must not come
+    # before open3d in a process (see reconstruct/pipeline.py); sfm_cameras has
+    # loaded it already by the time a square is fitted
+    from reconstruct.scale import umeyama
+
+    _, R, t = umeyama(square_corners(size_m), P, with_scale=False)
+    return make_T(R, t)
 
 
 def _resid(x: np.ndarray, T0: np.ndarray, views: list[_View], size_m: float, s: float, c0):

@@ -64,9 +64,10 @@ def disc_mesh(
     return verts, np.asarray(faces, dtype=np.uint32)
 
 
-def look_at_wxyz(position: np.ndarray, look_at: np.ndarray) -> tuple[float, ...]:
-    """Orientation of an OpenCV camera (+z forward, +y down) at `position` looking at
-    `look_at` with the site's z axis up in the image."""
+def look_at_axes(position: np.ndarray, look_at: np.ndarray) -> np.ndarray:
+    """R_site_cam (3, 3) of an OpenCV camera (+z forward, +y down) at `position`
+    looking at `look_at` with the site's z axis up in the image: its columns are the
+    camera's right, down and forward directions in the site frame."""
     fwd = np.asarray(look_at, dtype=float) - np.asarray(position, dtype=float)
     fwd /= max(np.linalg.norm(fwd), 1e-12)
     up = np.array([0.0, 0.0, 1.0])
@@ -75,8 +76,12 @@ def look_at_wxyz(position: np.ndarray, look_at: np.ndarray) -> tuple[float, ...]
     right = np.cross(fwd, up)
     right /= np.linalg.norm(right)
     down = np.cross(fwd, right)
-    R_site_cam = np.stack([right, down, fwd], axis=1)
-    return tuple(vtf.SO3.from_matrix(R_site_cam).wxyz)
+    return np.stack([right, down, fwd], axis=1)
+
+
+def look_at_wxyz(position: np.ndarray, look_at: np.ndarray) -> tuple[float, ...]:
+    """Orientation (wxyz) of the camera of `look_at_axes`."""
+    return tuple(vtf.SO3.from_matrix(look_at_axes(position, look_at)).wxyz)
 
 
 @dataclass(kw_only=True)

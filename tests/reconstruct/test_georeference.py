@@ -13,22 +13,25 @@ from reconstruct.sfm import SfmConfig, run_sfm
 from tests.conftest import shared_data
 
 
-def test_berlin_is_georeferenced(tmp_path):
+def _berlin_sfm(tmp_path, *, max_size_px: int, sfm: SfmConfig):
+    """(photo folder, read photos, site config, SfM result) for the three photos."""
     d = shared_data("berlin_dom", "images")
     files = sorted(d.glob("*.jpg"))
     res = read_photos(
-        files, d, tmp_path / "images", ImagesConfig(max_size_px=1024), show_progress=False
+        files, d, tmp_path / "images", ImagesConfig(max_size_px=max_size_px), show_progress=False
     )
     cfg = parse_config({"site": {"name": "Berliner Dom"}})
     K = {p.name: initial_intrinsics(cfg, p) for p in res.photos}
-    sfm = run_sfm(
-        tmp_path,
-        tmp_path / "images",
-        res.photos,
-        K,
-        SfmConfig(max_num_features=4096),
-        show_progress=False,
+    return (
+        d,
+        res,
+        cfg,
+        run_sfm(tmp_path, tmp_path / "images", res.photos, K, sfm, show_progress=False),
     )
+
+
+def test_berlin_is_georeferenced(tmp_path):
+    d, res, cfg, sfm = _berlin_sfm(tmp_path, max_size_px=1024, sfm=SfmConfig(max_num_features=4096))
     rec = sfm.reconstruction
     assert rec.num_reg_images() == 3
     _to_full_resolution(rec, {p.name: p for p in res.photos})
@@ -47,20 +50,8 @@ def test_berlin_is_georeferenced(tmp_path):
 
 
 def test_global_mapper_option(tmp_path):
-    d = shared_data("berlin_dom", "images")
-    files = sorted(d.glob("*.jpg"))
-    res = read_photos(
-        files, d, tmp_path / "images", ImagesConfig(max_size_px=800), show_progress=False
-    )
-    cfg = parse_config({"site": {"name": "Berliner Dom"}})
-    K = {p.name: initial_intrinsics(cfg, p) for p in res.photos}
-    sfm = run_sfm(
-        tmp_path,
-        tmp_path / "images",
-        res.photos,
-        K,
-        SfmConfig(mapper="global", max_num_features=2048),
-        show_progress=False,
+    *_, sfm = _berlin_sfm(
+        tmp_path, max_size_px=800, sfm=SfmConfig(mapper="global", max_num_features=2048)
     )
     assert sfm.reconstruction.num_reg_images() == 3
     assert sfm.reconstruction.compute_mean_reprojection_error() < 2.0

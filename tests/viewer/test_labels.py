@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from viewer.labels import Callout, LabelStyle, _box, _camera_axes, layout_labels
+from viewer.labels import Callout, LabelStyle, _box, layout_labels, project_px
 from viewer.scene import CameraPose
 
 CAM = CameraPose(position=(0.0, -10.0, 1.5), look_at=(0.0, 0.0, 1.5), fov_rad=math.radians(50))
@@ -16,15 +16,10 @@ CAM = CameraPose(position=(0.0, -10.0, 1.5), look_at=(0.0, 0.0, 1.5), fov_rad=ma
 
 def _screen_boxes(callouts, moved, style=LabelStyle()):
     """Project each (possibly moved) label with CAM, as the browser would."""
-    c0, f, r, u = _camera_axes(CAM)
-    W, H = style.viewport_px
-    fpx = H / 2 / math.tan(CAM.fov_rad / 2)
-    out = []
-    for c in callouts:
-        p = moved.get(c.key, c.position_site_m) - c0
-        z = p @ f
-        out.append(_box(np.array([W / 2 + fpx * (p @ r) / z, H / 2 - fpx * (p @ u) / z]), c, style))
-    return out
+    return [
+        _box(project_px(CAM, moved.get(c.key, c.position_site_m), style)[0], c, style)
+        for c in callouts
+    ]
 
 
 def test_crowded_labels_are_spread_without_overlap_and_the_first_stays():
