@@ -454,14 +454,18 @@ def main() -> None:
                 pr["minus_marker_map_mm"],
             )
     t4 = Table("Time per epoch (s)", ["method", "s / epoch", "epochs"])
+    gen = read_json(site.reports_dir / "sample_site.json") or {}
+    preset = gen.get("preset", "?")
+    cam = next((c for c in cfg.cameras if c.id == "canon_eos_m"), cfg.cameras[0])
     t4.add("Fortezza (detect + BA + registration + measures + per-distance)", t_ours / n_ep, n_ep)
     t4.add("baseline (SUBPIX + PnP per photo)", t_base / n_ep, n_ep)
     write_tables(
-        "markers",
-        [t1, t2, t3, t0b, t0c, t0d, t4],
+        "markers" if preset == "full" else f"markers-{preset}",
+        [t for t in (t1, t2, t3, t0b, t0c, t0d, t4) if t.rows],
         command="python -m bench.markers" + (f" --site {args.site}" if args.site else ""),
         intro=(
-            f"Site: {cfg.site.name}, {site.root} ({len(epochs)} epochs, reference {ref}); truth from "
+            f"Site: {cfg.site.name}, preset {preset} (monitoring photos {cam.width}×{cam.height}), "
+            f"{site.root} ({len(epochs)} epochs, reference {ref}); truth from "
             "ground_truth/ via sample_site/evaluate_markers.py. Baseline: SUBPIX corners + "
             "IPPE PnP per photo, averaged over photos (the study-style pipeline)."
         ),

@@ -40,6 +40,16 @@ Refine = Literal["edges", "subpix", "none"]
 _SQRT2PI = np.sqrt(2.0 * np.pi)
 _PIXEL_VAR = 1.0 / 12.0
 
+CLIPPED_LINEAR = 0.975
+"""Linear level (code 252 in sRGB) at or above which a white pixel counts as clipped:
+an overexposed white reads 252–255 after JPEG."""
+CLIPPED_FRACTION = 0.5
+"""A marker is clipped when more than this fraction of one side's white pixels are.
+A clipped white flattens the edge profile and moves the fitted line into the black
+(on exact renders the square is 0.16–0.43 % small at 1.3× overexposure, 0.7–2.2 %
+at 2.2×, for 120–40 px markers);
+whites that only touch the clip level (gain 1.15) leave no bias."""
+
 EDGE_OFFSET_FLOOR_PX = 0.045
 """σ added to every fitted edge's offset, × √(50 px / side) for sides under 50 px
 (and σ = 2·floor / length to its angle):
@@ -84,6 +94,14 @@ class MarkerDetection:
     """(4,) variance of each side's offset at the centre of its fitted pixels, px²."""
     contrast: float = 0.0
     """Tone-curve contrast term the edges were fitted with (`reconstruct.tone`)."""
+    clipped: float = 0.0
+    """Largest fraction, over the four sides, of the white-side pixels that are
+    clipped (overexposed); over CLIPPED_FRACTION the corners are corrected by the
+    border width (`reconstruct.tone.correct_clipped`)."""
+    clip_shift_px: float | None = None
+    """Edge shift into the black measured on the border of a clipped marker and
+    removed from its corners, pixels (None: not clipped, or too small to measure —
+    then noted in `notes` and the corners are biased small)."""
 
 
 def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
@@ -200,11 +218,16 @@ def refine_detections(
 ) -> list[MarkerDetection]:
     """Edge-refine detections again from OpenCV's corners (`corners0_px`), on an
     image already in linear light (float, 0–1), e.g. with another tone curve."""
+    from reconstruct.tone import correct_clipped
+
     bits = _marker_bits(dictionary)
     out = []
     for det in dets:
         c0 = det.corners0_px if det.corners0_px is not None else det.corners_px
-        out.append(_refine_edges(lin, det.id, c0, bits, camera_matrix, dist_coeffs, edge_floor_px))
+        r = _refine_edges(lin, det.id, c0, bits, camera_matrix, dist_coeffs, edge_floor_px)
+        if r.refined and r.clipped > CLIPPED_FRACTION:
+            r = correct_clipped(lin, r, dictionary, camera_matrix, dist_coeffs)
+        out.append(r)
     return out
 
 
@@ -239,12 +262,13 @@ def _fit_side(
     fixed_blur: float | None = None,
     floor_px: float = EDGE_OFFSET_FLOOR_PX,
     intervals: list[tuple[float, float]] | None = None,
-) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray] | str:
+) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray, float] | str:
     """Fit one side's edge line. a, b: side end points (undistorted px); inside: a
     point on the dark side. Returns (line [nx, ny, d], cov(θ, d) 2×2, σ, rel. rms,
-    centroid of the fitted pixels) with n·p = d in undistorted pixel coordinates, or
-    a reason string on failure. fixed_blur: hold the lens blur at this value (a side
-    whose band is too narrow for blur, contrast and position to be told apart).
+    centroid of the fitted pixels, fraction of its white-side pixels that are clipped)
+    with n·p = d in undistorted pixel coordinates, or a reason string on failure.
+    fixed_blur: hold the lens blur at this value (a side whose band is too narrow for
+    blur, contrast and position to be told apart).
     intervals: fit only the pixels whose position along a→b (px from a) lies in one
     of these intervals, instead of the side less its corner margins."""
     h, w = img.shape
@@ -369,7 +393,9 @@ def _fit_side(
     cov = Jd @ cov @ Jd.T
     rel_rms = float(np.sqrt(s2) / max(q[3], 1e-9))
     line = np.array([np.cos(theta), np.sin(theta), dd])
-    return line, cov, float(q[4]), rel_rms, p0
+    white = val > q[2] + 0.5 * q[3]
+    clipped = float(np.mean(val[white] >= CLIPPED_LINEAR)) if white.any() else 0.0
+    return line, cov, float(q[4]), rel_rms, p0, clipped
 
 
 @dataclass
@@ -477,12 +503,13 @@ def _refine_edges(
                     fixed_blur=b_ref,
                     floor_px=floor_px,
                 )
-    lines, covs, blurs, rmss, notes, var_d = [], [], [], [], [], []
+    lines, covs, blurs, rmss, notes, var_d, clips = [], [], [], [], [], [], []
     for k, res in enumerate(fits):
         if isinstance(res, str):
             notes.append(f"side {k}: {res}")
             continue
-        line, cov, blur, rms, p0 = res
+        line, cov, blur, rms, p0, clipped = res
+        clips.append(clipped)
         lines.append(line)
         covs.append(cov)
         blurs.append(blur)
@@ -515,4 +542,5 @@ def _refine_edges(
         side_lines=np.array(lines),
         side_blur_px=np.array(blurs),
         side_cov_d_px2=np.array(var_d),
+        clipped=float(max(clips)),
     )

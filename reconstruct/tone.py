@@ -150,7 +150,7 @@ def border_samples(
             )  # fmt: skip
             if isinstance(res, str):
                 continue
-            line_in, cov_in, _, rms, p0 = res
+            line_in, cov_in, _, rms, p0, _ = res
             if rms > 0.25:
                 continue
             # predicted inner line (image of the grid line) through the fitted centroid
@@ -179,6 +179,55 @@ def shift_per_blur(samples: list[BorderSample], nb: int) -> tuple[float, float]:
     lam, w = lam[keep], w[keep]
     f = (nb + 2) / (2.0 * (nb + 1))
     return float(np.sum(w * lam) / np.sum(w)) * f, float(np.sqrt(1.0 / np.sum(w))) * f
+
+
+def correct_clipped(
+    lin: np.ndarray,
+    det: MarkerDetection,
+    dictionary: cv2.aruco.Dictionary,
+    K: np.ndarray | None,
+    dist: np.ndarray | None,
+    *,
+    min_samples: int = 2,
+) -> MarkerDetection:
+    """The corners of an overexposed marker, freed of the clipping bias.
+
+    A clipped white flattens the top of every black/white edge profile, so each fitted
+    edge moves into the black by some δ that depends on the blur's shape and on how far
+    the white overshoots the clip, not on anything a single edge can tell. But all
+    the marker's edges are the same black-to-clipped-white step, so the black border
+    looks thin by 2δ, exactly as for a tone-curve error: δ is measured on the border
+    (`border_samples`), the four sides are moved out by it and the corners are
+    intersected again, with δ's variance added to their covariance (a common size
+    error). On exact renders this leaves ≤ 0.09 % of size at 40 px and ≤ 0.02 % from
+    60 px, at 1.3–2.2× overexposure, where the plain fit is 0.16–2.2 % small. Markers whose cells are too small for the
+    border to be measured (< MIN_CELL_PX) are returned as they are, with a note.
+    """
+    from reconstruct.detect import _corners_from_lines, _distort
+
+    samples = border_samples(lin, det, dictionary, K, dist)
+    if len(samples) < min_samples or det.side_lines is None:
+        why = "white clipped (overexposed) and the border too small to correct the corners"
+        return replace(det, notes=(*det.notes, why))
+    delta, sigma = shift_per_blur(samples, int(dictionary.markerSize))
+    lines = det.side_lines.copy()
+    lines[:, 2] += delta  # n outward: the sides move out of the black by δ
+    q = np.concatenate([[np.arctan2(ln[1], ln[0]), ln[2]] for ln in lines])
+    und = _corners_from_lines(q)
+    # ∂corners/∂δ: the corners of the four sides moved out together by one pixel
+    q1 = q.copy()
+    q1[1::2] += 1.0
+    j = (_corners_from_lines(q1) - und).ravel()
+    cov8 = det.corners_cov8_px2 + sigma**2 * np.outer(j, j)
+    return replace(
+        det,
+        corners_px=_distort(und, K, dist),
+        corners_cov8_px2=cov8,
+        corners_cov_px2=np.array([cov8[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(4)]),
+        side_lines=lines,
+        side_cov_d_px2=det.side_cov_d_px2 + sigma**2,
+        clip_shift_px=float(delta),
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -214,12 +263,14 @@ def estimate_contrast(
     matrix, distortion) of photos taken with the same tone curve. Gauss–Newton
     on c from c = 0 (each run's slope by a step of 0.1), a few iterations.
     """
-    from reconstruct.detect import _linear, refine_detections
+    from reconstruct.detect import CLIPPED_FRACTION, _linear, refine_detections
 
     nb = int(dictionary.markerSize)
     chosen: list[tuple[int, MarkerDetection]] = []
     for v, (_, dets, _, _) in enumerate(views):
         for d in dets:
+            if d.clipped > CLIPPED_FRACTION:
+                continue  # its border measures the clipping, not the curve
             c = d.corners0_px if d.corners0_px is not None else d.corners_px
             side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
             if MIN_CELL_PX <= side / (nb + 2) <= MAX_CELL_PX:

@@ -202,12 +202,12 @@ def detector_size_bias(
             continue
         K, dist = np.array(im["K"]), np.array(im["dist_opencv"], float)
         T = np.linalg.inv(np.array(im["T_site_camera"]))
-        for d in detect_markers(
-            img, dictionary, camera_matrix=K, dist_coeffs=dist, contrast=contrast
-        ):
+        dets = detect_markers(img, dictionary, camera_matrix=K, dist_coeffs=dist, contrast=contrast)
+        ids = [d.id for d in dets]
+        for d in dets:
             t = truth.get(str(d.id))
-            if t is None or not d.refined:
-                continue
+            if t is None or not d.refined or ids.count(d.id) > 1:
+                continue  # an id twice in a photo: the pipeline drops both too
             X = np.asarray(t["corners_site_m"]) @ T[:3, :3].T + T[:3, 3]
             p, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K, dist)
             p = p.reshape(4, 2)

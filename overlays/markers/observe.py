@@ -5,7 +5,10 @@ edge-refined corners (`reconstruct.detect`). What cannot be used is said, and th
 rest of the epoch goes on: an unreadable photo, an unknown camera, an id not declared
 in site.toml (reported, ignored), an id seen twice in one photo (both dropped: which
 one is the real marker?), a marker whose edges could not be fitted (partly occluded,
-at the image border: dropped, its corners would be biased), a blurred photo (warned).
+at the image border: dropped, its corners would be biased), a blurred photo (warned),
+an overexposed one (marker whites clipped: corners corrected by the border width,
+`reconstruct.tone.correct_clipped`, or dropped where the marker is too small for
+that; one line per epoch says how many).
 
 Edges are fitted in linear light. The camera's tone curve (sRGB plus its picture
 style's contrast) is measured once per camera and epoch on the markers' own borders
@@ -29,6 +32,7 @@ from fortezza.site import SiteFolder
 from overlays.markers.calibrate import CameraCalibration
 from overlays.markers.cameras import CameraResolver, exif_make_model
 from reconstruct.detect import (
+    CLIPPED_FRACTION,
     EDGE_OFFSET_FLOOR_PX,
     MarkerDetection,
     Refine,
@@ -117,11 +121,28 @@ def observe_epoch(
         _correct_tone(raws, cfg, out, tone_reference or {})
     elif refine == "edges":
         out.tone = {"*": {"contrast": tone_contrast, "sigma": 0.0, "source": "given"}}
+    clip = _ClipCount()
     for raw in raws:
-        obs = _select(raw, declared, refine, require_refined, out)
+        obs = _select(raw, declared, refine, require_refined, out, clip)
         if obs is not None:
             out.images.append(obs)
+    if clip.photos:
+        n_views = sum(len(o.detections) for o in out.images) + clip.dropped
+        many = clip.dropped or clip.corrected + clip.dropped > 0.25 * n_views
+        out.warnings.append(
+            f"{len(clip.photos)} of {len(raws)} photos overexposed (marker whites clipped): "
+            f"{clip.corrected} of {n_views} marker views corrected by their border width, "
+            f"{clip.dropped} too small to correct and ignored"
+            + ("; expose for the markers' white (−⅓ to −1 EV) next time" if many else "")
+        )
     return out
+
+
+@dataclass
+class _ClipCount:
+    photos: set[str] = field(default_factory=set)
+    corrected: int = 0
+    dropped: int = 0
 
 
 def _detect_one(
@@ -223,6 +244,7 @@ def _select(
     refine: Refine,
     require_refined: bool,
     out: EpochObservations,
+    clip: _ClipCount,
 ) -> ImageObservations | None:
     name, calib = raw.name, raw.calib
     by_id: dict[int, list[MarkerDetection]] = {}
@@ -247,6 +269,12 @@ def _select(
                 "border?; ignored in this photo"
             )
             continue
+        if d.refined and d.clipped > CLIPPED_FRACTION:
+            clip.photos.add(name)
+            if d.clip_shift_px is None:
+                clip.dropped += 1  # its corners would be biased small
+                continue
+            clip.corrected += 1
         if d.edge_rms is not None and d.edge_rms > EDGE_RMS_MAX:
             out.warnings.append(
                 f"{name}: marker {mid} edges do not fit a clean square (residual "

@@ -12,9 +12,15 @@ import cv2
 import numpy as np
 import pytest
 
-from reconstruct.detect import aruco_dictionary, detect_markers
+from reconstruct.detect import _intersect, aruco_dictionary, detect_markers
 from reconstruct.tone import estimate_contrast, linear_lut
-from tests.reconstruct.test_detect import _size_ratio, pose_homography, render_markers, true_corners
+from tests.reconstruct.test_detect import (
+    _size_ratio,
+    pose_homography,
+    render_markers,
+    scene,
+    true_corners,
+)
 
 DICT = "DICT_4X4_50"
 SIDES_PX = (26, 30, 36, 44, 52, 64, 76, 92)
@@ -101,3 +107,54 @@ def test_linear_lut() -> None:
     assert np.all(np.diff(lut1) > 0) and lut1[0] == 0 and abs(lut1[255] - 1) < 1e-6
     # undoing extra contrast darkens the light greys and lightens the dark ones
     assert lut1[200] < lut0[200] and lut1[60] > lut0[60]
+
+
+@pytest.mark.parametrize("gain", [1.3, 2.2])
+def test_clipped_whites_are_corrected_by_the_border_width(gain: float) -> None:
+    """An overexposed photo (the white 1.3× and 2.2× over the clip level): the plain
+    edge fit makes the square small; the border-width correction takes it away, and a
+    marker too small to measure its border is flagged, not silently biased."""
+    plain_enc = CURVES["srgb"]
+    sizes, plain_sizes = [], []
+    for side in (44.0, 64.0, 120.0):
+        for seed in range(3):
+            H = scene(side, seed=seed, shape=(300, 360))
+            img = render_markers(
+                (300, 360),
+                [(7, H)],
+                seed=seed,
+                jpeg_quality=92,
+                encode=lambda x: plain_enc(x * gain),
+            )
+            (d,) = detect_markers(img, DICT)
+            assert d.clipped > 0.5 and d.clip_shift_px is not None and d.clip_shift_px > 0.02
+            tc = true_corners(H)
+            sizes.append(_size_ratio(d.corners_px, tc) - 1)
+            # the same marker without the correction: its uncorrected side lines
+            lines = d.side_lines.copy()
+            lines[:, 2] -= d.clip_shift_px
+            plain = np.array([_intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
+            plain_sizes.append(_size_ratio(plain, tc) - 1)
+            # the correction's uncertainty is in the corners' covariance
+            assert np.all(np.linalg.eigvalsh(d.corners_cov8_px2) > -1e-12)
+    assert np.mean(plain_sizes) < -1.5e-3  # the square looks 0.15 %+ small
+    assert abs(np.mean(sizes)) < 0.15 * abs(np.mean(plain_sizes)), (sizes, plain_sizes)
+    assert np.max(np.abs(sizes)) < 1.5e-3
+    # 28 px: cells of 4.7 px, too small for the border to be measured
+    H = scene(28.0, seed=0, shape=(300, 360))
+    img = render_markers(
+        (300, 360), [(7, H)], jpeg_quality=92, encode=lambda x: plain_enc(x * gain)
+    )
+    (d,) = detect_markers(img, DICT)
+    assert d.clipped > 0.5 and d.clip_shift_px is None
+    assert any("clipped" in n for n in d.notes)
+
+
+def test_whites_just_under_the_clip_are_left_alone() -> None:
+    H = scene(64.0, seed=1, shape=(300, 360))
+    img = render_markers(
+        (300, 360), [(7, H)], jpeg_quality=92, encode=lambda x: CURVES["srgb"](x * 1.1)
+    )
+    (d,) = detect_markers(img, DICT)
+    assert d.clipped < 0.5 and d.clip_shift_px is None
+    assert abs(_size_ratio(d.corners_px, true_corners(H)) - 1) < 3e-4

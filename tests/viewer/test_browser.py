@@ -159,11 +159,16 @@ def test_pilot_buttons_move_the_camera(viewer_site, chromium, artifacts_dir):
             what="the camera to move to V1",
         )
         assert np.allclose(client.camera.look_at, vp.look_at, atol=0.05)
-        time.sleep(0.5)
-        settle(page)
-        after = canvas_shot(page, artifacts_dir / "viewer-pilot-v1.png")
-        diff = np.abs(after.astype(int) - before.astype(int)).max(axis=2) > 30
-        assert diff.mean() > 0.2, "the view did not change"
+
+        # The server hears the new pose before a loaded software renderer has drawn
+        # it (this once read "did not change" after 0.5 s): wait for the new frame.
+        def changed() -> bool:
+            settle(page)
+            after = canvas_shot(page, artifacts_dir / "viewer-pilot-v1.png")
+            diff = np.abs(after.astype(int) - before.astype(int)).max(axis=2) > 30
+            return diff.mean() > 0.2
+
+        wait_for(changed, timeout_s=30.0, what="the view to change")
         page.close()
     finally:
         app.stop()

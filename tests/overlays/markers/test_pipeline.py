@@ -136,3 +136,62 @@ def test_duplicates_unknown_camera_and_single_view(synthetic_site, tmp_path) -> 
     assert {m["id"] for m in data["markers"]} == {27, 20, 3}
     pair = next(p for p in data["pairs"] if p["id"] == "3-4")
     assert pair["distance_mm"] is None and "not mapped" in pair["reason"]
+
+
+def test_overexposed_epoch_is_measured_true(synthetic_site, tmp_path, monkeypatch) -> None:
+    """An epoch shot 1.6× over (the markers' white clipped in every photo): the pair
+    distances come out true, where the plain edge fit makes every square small and
+    every distance long; the epoch says how many views it corrected."""
+    import cv2
+
+    from fortezza.site import SiteFolder
+    from overlays.markers.cameras import CameraResolver
+    from overlays.markers.epoch import measure_epoch
+    from overlays.markers.observe import observe_epoch
+    from tests.overlays.markers.conftest import CENTRES, SIZE, K, T_site_marker, cameras
+    from tests.reconstruct.test_detect import pose_homography, render_markers, srgb_encode
+
+    root = tmp_path / "site"
+    root.mkdir()
+    shutil.copy(synthetic_site.site.config_path, root / "site.toml")
+    site = SiteFolder(root)
+    d = site.photos_dir / "2026-08-01"
+    d.mkdir(parents=True)
+    for i, (name, T_cam_site) in enumerate(cameras(seed=3)):
+        ms = []
+        for mid in CENTRES:
+            Tcm = T_cam_site @ T_site_marker(mid, False)
+            ms.append((mid, pose_homography(K, Tcm[:3, :3], Tcm[:3, 3], SIZE)))
+        img = render_markers(
+            (1200, 1600), ms, ss=4, seed=i, blur_px=0.7, encode=lambda x: srgb_encode(1.6 * x)
+        )
+        (d / name).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(d / name), img)
+    cfg = site.load_config()
+    truth = {
+        p.id: np.linalg.norm(
+            T_site_marker(p.markers[0], False)[:3, 3] - T_site_marker(p.markers[1], False)[:3, 3]
+        )
+        * 1000
+        for p in cfg.pairs
+    }
+
+    def distances() -> tuple[dict[str, float], list[str]]:
+        obs = observe_epoch(
+            site, cfg, "2026-08-01", resolver=CameraResolver(site, cfg), show_progress=False
+        )
+        data, _ = measure_epoch(site, cfg, obs, reference=None, is_reference=True)
+        assert data["status"] == "ok"
+        return {p["id"]: p["distance_mm"] for p in data["pairs"]}, obs.warnings
+
+    got, warnings = distances()
+    assert any("8 of 8 photos overexposed" in w and "corrected" in w for w in warnings), warnings
+    # the plain fit, for comparison (nothing counts as clipped)
+    monkeypatch.setattr("reconstruct.detect.CLIPPED_FRACTION", 2.0)
+    monkeypatch.setattr("overlays.markers.observe.CLIPPED_FRACTION", 2.0)
+    plain, _ = distances()
+    # measured: corrected +0.11 / +0.15 mm, plain +0.92 / +0.86 mm (well exposed:
+    # +0.04 / +0.01 mm)
+    for pid, true_mm in truth.items():
+        assert abs(got[pid] - true_mm) < 0.25, (pid, got[pid], true_mm)
+        assert plain[pid] - true_mm > 3 * abs(got[pid] - true_mm), (pid, plain, got)
