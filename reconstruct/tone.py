@@ -94,7 +94,7 @@ def border_samples(
     """Measure the border width of one edge-refined detection (`lin`: the image in
     the linear light the detection was fitted in). Empty when the marker is too
     small or has no white bit along the border."""
-    from reconstruct.detect import _fit_side, _undistort
+    from reconstruct.edges import fit_edge_line, undistort_px
 
     if not det.refined or det.side_lines is None or det.side_blur_px is None:
         return []
@@ -102,7 +102,7 @@ def border_samples(
     if bits is None:
         return []
     nb = bits.shape[0]
-    und = _undistort(det.corners_px, K, dist)
+    und = undistort_px(det.corners_px, K, dist)
     side_px = float(np.mean(np.linalg.norm(und - np.roll(und, -1, 0), axis=1)))
     cell_px = side_px / (nb + 2)
     if cell_px < MIN_CELL_PX:
@@ -144,7 +144,7 @@ def border_samples(
             if s1 - s0 < 1.0:
                 continue
             dark = 0.5 * (pa + pb) + n_out * cell_px  # the border lies outwards
-            res = _fit_side(
+            res = fit_edge_line(
                 lin, a, b, dark, hw, K, dist, fixed_blur=float(det.side_blur_px[k]),
                 intervals=[(s0, s1)],
             )  # fmt: skip
@@ -203,7 +203,7 @@ def correct_clipped(
     60 px, at 1.3–2.2× overexposure, where the plain fit is 0.16–2.2 % small. Markers whose cells are too small for the
     border to be measured (< MIN_CELL_PX) are returned as they are, with a note.
     """
-    from reconstruct.detect import _corners_from_lines, _distort
+    from reconstruct.edges import corners_from_lines, distort_px
 
     samples = border_samples(lin, det, dictionary, K, dist)
     if len(samples) < min_samples or det.side_lines is None:
@@ -213,15 +213,15 @@ def correct_clipped(
     lines = det.side_lines.copy()
     lines[:, 2] += delta  # n outward: the sides move out of the black by δ
     q = np.concatenate([[np.arctan2(ln[1], ln[0]), ln[2]] for ln in lines])
-    und = _corners_from_lines(q)
+    und = corners_from_lines(q)
     # ∂corners/∂δ: the corners of the four sides moved out together by one pixel
     q1 = q.copy()
     q1[1::2] += 1.0
-    j = (_corners_from_lines(q1) - und).ravel()
+    j = (corners_from_lines(q1) - und).ravel()
     cov8 = det.corners_cov8_px2 + sigma**2 * np.outer(j, j)
     return replace(
         det,
-        corners_px=_distort(und, K, dist),
+        corners_px=distort_px(und, K, dist),
         corners_cov8_px2=cov8,
         corners_cov_px2=np.array([cov8[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(4)]),
         side_lines=lines,

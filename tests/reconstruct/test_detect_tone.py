@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from reconstruct.detect import _intersect, aruco_dictionary, detect_markers
+from reconstruct.detect import aruco_dictionary, detect_markers
+from reconstruct.edges import intersect
 from reconstruct.tone import estimate_contrast, linear_lut
 from tests.reconstruct.test_detect import (
     _size_ratio,
@@ -133,7 +134,7 @@ def test_clipped_whites_are_corrected_by_the_border_width(gain: float) -> None:
             # the same marker without the correction: its uncorrected side lines
             lines = d.side_lines.copy()
             lines[:, 2] -= d.clip_shift_px
-            plain = np.array([_intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
+            plain = np.array([intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
             plain_sizes.append(_size_ratio(plain, tc) - 1)
             # the correction's uncertainty is in the corners' covariance
             assert np.all(np.linalg.eigvalsh(d.corners_cov8_px2) > -1e-12)
