@@ -128,9 +128,18 @@ def detect_in_photos(
         if (gray.shape[1], gray.shape[0]) != (cam.width, cam.height):
             logger.warning("%s: size differs from the model's camera, skipped", img.name)
             continue
-        for d in detect_markers(gray, cfg.markers.dictionary):
-            if d.id in known:
-                obs.setdefault(d.id, []).append((image_id, np.asarray(d.corners_px) + 0.5))
+        dets = detect_markers(gray, cfg.markers.dictionary)
+        seen = [d.id for d in dets]
+        for d in dets:
+            if d.id not in known:
+                continue
+            if seen.count(d.id) > 1:  # which one is the marker? (a false decode, a reflection)
+                logger.warning(
+                    "%s: marker %d appears %d times; ignored in this photo",
+                    img.name, d.id, seen.count(d.id),
+                )  # fmt: skip
+                continue
+            obs.setdefault(d.id, []).append((image_id, np.asarray(d.corners_px) + 0.5))
     return obs
 
 

@@ -246,6 +246,20 @@ class ContrastEstimate:
     """Mean edge shift left with `contrast`, pixels: ~0 when the camera's curve is
     in the family; a strong tone curve of another shape leaves some (c is then the
     member that leaves the least)."""
+    shift_per_contrast_px: float = 0.0
+    """How far the edges move per unit of c on these photos, px (the weighted mean
+    slope the Gauss–Newton used: it grows with the blur in pixels)."""
+
+    @property
+    def edge_shift_sigma_px(self) -> float | None:
+        """σ of the edge shift this curve may still leave, px: c's own σ through the
+        slope, with the shift left over, doubled for curves outside the family (None
+        when the curve was not measured)."""
+        if not np.isfinite(self.sigma) or self.shift_per_contrast_px == 0.0:
+            return None
+        return 2.0 * float(
+            np.hypot(self.sigma * self.shift_per_contrast_px, self.residual_shift_px)
+        )
 
 
 def estimate_contrast(
@@ -327,6 +341,7 @@ def estimate_contrast(
         info = float(np.sum(w * sl * sl))
         if len(d0) < min_samples or info <= 0:
             return est
+        slope = abs(float(np.sum(w * sl) / np.sum(w)))
         step = float(np.clip(-np.sum(w * sl * d0) / info, -0.3, 0.3))  # slope varies with c
         c_new = float(np.clip(c0 + step, -CONTRAST_BOUND, CONTRAST_BOUND))
         sigma = float(1.0 / np.sqrt(info))
@@ -338,13 +353,25 @@ def estimate_contrast(
         m, _ = _robust_mean(list(at0.values()))
         history.append((abs(m), c0, m))
     if sigma < max_sigma:
-        return replace(est, contrast=c0, sigma=sigma, residual_shift_px=history[-1][2])
+        return replace(
+            est,
+            contrast=c0,
+            sigma=sigma,
+            residual_shift_px=history[-1][2],
+            shift_per_contrast_px=slope,
+        )
     if abs(shift0) > 4.0 * sig0:
         # sRGB is clearly wrong but no member of the family nulls the shift (a strong
         # curve of another shape): keep the member that leaves the least
         _, c_best, m_best = min(history)
         logger.debug("tone curve outside the family: c=%.3f leaves %.4f px", c_best, m_best)
-        return replace(est, contrast=c_best, sigma=sigma, residual_shift_px=m_best)
+        return replace(
+            est,
+            contrast=c_best,
+            sigma=sigma,
+            residual_shift_px=m_best,
+            shift_per_contrast_px=slope,
+        )
     logger.debug("tone contrast not measurable (c=%.3f ± %.3f)", c0, sigma)
     return replace(est, sigma=sigma)
 

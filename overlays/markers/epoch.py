@@ -31,13 +31,23 @@ logger = logging.getLogger(__name__)
 ReferenceMap = Literal["markers", "sfm"]
 
 TONE_EDGE_SHIFT_PX = 0.006
-"""Systematic σ of every edge's position, px, left by the camera's tone curve once it
-is measured on the markers (`reconstruct.tone`): with plain sRGB a picture-style
-contrast curve shifts black/white edges by up to ~0.02 px (0.14 % size at 25 px on
-the sample site); the measured curve's own σ (~0.02 in contrast) leaves ~0.003 px,
-doubled here for curves outside the one-parameter family. It scales absolute
-distances by 2·shift/side and cancels in the changes between epochs (same camera,
-same curve, same markers), so only the absolute distances carry it."""
+"""Systematic σ of every edge's position, px, left by the camera's tone curve, where
+the curve's own allowance is not known (`tone["edge_shift_sigma_px"]` of the epoch,
+measured with the curve: c's σ through the edges' slope per unit c, with the shift
+left over, doubled for curves outside the one-parameter family): with plain sRGB a
+picture-style contrast curve shifts black/white edges by up to ~0.02 px (0.14 % size
+at 25 px on the sample site), a measured curve typically leaves ~0.003 px. The shift
+scales absolute distances by 2·shift/side and cancels in the changes between epochs
+(same camera, same curve, same markers), so only the absolute distances carry it."""
+
+
+def _edge_shift_px(tone: dict[str, dict]) -> float:
+    """The tone curve's edge-shift allowance of an epoch, px (the largest over its
+    cameras; TONE_EDGE_SHIFT_PX where one is not known)."""
+    vals = [t.get("edge_shift_sigma_px") for t in tone.values()]
+    if not vals:
+        return TONE_EDGE_SHIFT_PX
+    return max(TONE_EDGE_SHIFT_PX if v is None else float(v) for v in vals)
 
 
 def _side_px(images: list[ImageObservations], ids: tuple[int, ...]) -> float | None:
@@ -51,10 +61,12 @@ def _side_px(images: list[ImageObservations], ids: tuple[int, ...]) -> float | N
     return float(np.median(sides)) if sides else None
 
 
-def _with_tone(distance_mm: float, sigma_mm: float, side_px: float | None) -> float:
+def _with_tone(
+    distance_mm: float, sigma_mm: float, side_px: float | None, shift_px: float
+) -> float:
     if not side_px:
         return sigma_mm
-    return float(np.hypot(sigma_mm, distance_mm * 2 * TONE_EDGE_SHIFT_PX / side_px))
+    return float(np.hypot(sigma_mm, distance_mm * 2 * shift_px / side_px))
 
 
 DISTANCE_GROUP_SPREAD = 1.3
@@ -115,7 +127,11 @@ def distance_groups(values: list[tuple[float, str]]) -> list[list[tuple[float, s
 
 
 def by_distance(
-    images: list[ImageObservations], mmap: MarkerMap, pair: tuple[int, int], sizes: dict
+    images: list[ImageObservations],
+    mmap: MarkerMap,
+    pair: tuple[int, int],
+    sizes: dict,
+    shift_px: float = TONE_EDGE_SHIFT_PX,
 ) -> list[dict]:
     """The pair distance from each distance group of photos separately."""
     a, b = pair
@@ -148,7 +164,10 @@ def by_distance(
             entry |= {
                 "distance_mm": dist_mm,
                 "distance_sigma_mm": _with_tone(
-                    dist_mm, float(np.sqrt(max(Jd @ C @ Jd, 0)) * 1e3), _side_px(sub, (a, b))
+                    dist_mm,
+                    float(np.sqrt(max(Jd @ C @ Jd, 0)) * 1e3),
+                    _side_px(sub, (a, b)),
+                    shift_px,
                 ),
             }
         out.append(entry)
@@ -194,6 +213,7 @@ def measure_epoch(
     ]
     images = [im for im in images if im.detections]
     warnings = list(obs.warnings)
+    shift_px = _edge_shift_px(obs.tone)
     if single:
         warnings.append(f"markers {single} seen in one photo only: not mapped")
     stable = [m.id for m in cfg.markers.list if m.stable]
@@ -294,7 +314,7 @@ def measure_epoch(
         entry |= {
             "distance_mm": pm.distance_mm,
             "distance_sigma_mm": _with_tone(
-                pm.distance_mm, pm.distance_sigma_mm, _side_px(images, (a, b))
+                pm.distance_mm, pm.distance_sigma_mm, _side_px(images, (a, b)), shift_px
             ),
             "delta_distance_mm": None if null_delta else pm.delta_distance_mm,
             "delta_distance_sigma_mm": None if null_delta else pm.delta_distance_sigma_mm,
@@ -305,7 +325,7 @@ def measure_epoch(
             "rotation_deg": None if null_delta else pm.rotation_deg,
             "rotation_sigma_deg": None if null_delta else pm.rotation_sigma_deg,
             "crack_frame": {"opening": frame.o, "sliding": frame.s, "normal": frame.n},
-            "by_distance": by_distance(images, mmap, (a, b), sizes),
+            "by_distance": by_distance(images, mmap, (a, b), sizes, shift_px),
             "pose_cov": C,
             "reason": None if not null_delta else "reference epoch not available",
         }

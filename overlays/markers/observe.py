@@ -194,11 +194,17 @@ def _correct_tone(
             for r in mine
         ]
         est = estimate_contrast(views, d, edge_floor_px=EDGE_OFFSET_FLOOR_PX)
-        c, sigma, source = _choose_tone(est, reference.get(cam), cam, out)
+        ref = reference.get(cam)
+        c, sigma, source = _choose_tone(est, ref, cam, out)
+        if source == "reference epoch":
+            shift_sigma = ref.get("edge_shift_sigma_px") if ref else None
+        else:
+            shift_sigma = est.edge_shift_sigma_px if source == "measured" else None
         out.tone[cam] = {
             "contrast": c,
             "sigma": sigma,
             "source": source,
+            "edge_shift_sigma_px": shift_sigma,
             "measured": est.contrast if np.isfinite(est.sigma) else None,
             "measured_sigma": est.sigma if np.isfinite(est.sigma) else None,
             "n_samples": est.n_samples,

@@ -44,7 +44,7 @@ from overlays.markers.observe import observe_epoch
 
 logger = logging.getLogger(__name__)
 
-ALGORITHM_VERSION = "markers-10"
+ALGORITHM_VERSION = "markers-11"
 """Bumped when results would change for the same inputs (invalidates the cache)."""
 
 

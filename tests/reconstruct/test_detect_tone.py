@@ -90,6 +90,11 @@ def test_contrast_is_measured_and_removes_the_size_bias(curve: str) -> None:
     est = estimate_contrast(dets, aruco_dictionary(DICT), edge_floor_px=0.045)
     assert est.n_samples > 40
     before, after = _size_bias(views, 0.0), _size_bias(views, est.contrast)
+    # the edge shift the curve may still leave is reported, and honest: what is left of
+    # the size bias (markers of ~33 px) is an edge shift within it (measured: 0.0096 px
+    # allowed; 0.001, 0.0006 and 0.011 px left)
+    assert est.edge_shift_sigma_px is not None and est.edge_shift_sigma_px < 0.02, est
+    assert abs(after) * 33 / 2 < 2.5 * est.edge_shift_sigma_px, (after, est)
     if curve == "srgb":
         # nothing to correct: c stays near 0 and the corners stay unbiased
         assert abs(est.contrast) < 0.1, est

@@ -83,3 +83,40 @@ def test_umeyama_exact():
     dst = 3.7 * src @ R.T + [1.0, -2.0, 5.0]
     s, R2, t = umeyama(src, dst)
     assert s == pytest.approx(3.7) and np.allclose(R2, R) and np.allclose(t, [1, -2, 5])
+
+
+def test_an_id_seen_twice_in_a_photo_is_ignored_there(tmp_path, monkeypatch):
+    """A false decode (or a reflection) gives one id two squares in a photo: neither
+    is used there, the marker keeps its other views (it used to be rejected whole)."""
+    import cv2
+
+    from reconstruct import scale
+    from reconstruct.detect import MarkerDetection
+
+    rec = _synthetic()
+    ids = sorted(rec.reg_image_ids())
+    for i in ids:
+        cam = rec.image(i).camera
+        cv2.imwrite(str(tmp_path / rec.image(i).name), np.zeros((cam.height, cam.width), np.uint8))
+    first = rec.image(ids[0]).name
+    sq = np.array([[10.0, 10], [20, 10], [20, 20], [10, 20]])
+
+    def fake_detect(gray, dictionary):
+        # marker 3 in every photo; in the first one a second "3" far away
+        dets = [MarkerDetection(id=3, corners_px=sq)]
+        if fake_detect.calls == 0:
+            dets.append(MarkerDetection(id=3, corners_px=sq + 500))
+        fake_detect.calls += 1
+        return dets
+
+    fake_detect.calls = 0
+    monkeypatch.setattr(scale, "detect_markers", fake_detect)
+    cfg = parse_config(
+        {
+            "site": {"name": "t"},
+            "markers": {"dictionary": "DICT_4X4_50", "list": [{"id": 3, "size_m": 0.1}]},
+        }
+    )
+    obs = scale.detect_in_photos(rec, tmp_path, cfg, show_progress=False)
+    used = [rec.image(i).name for i, _ in obs[3]]
+    assert first not in used and len(used) == len(ids) - 1
