@@ -14,7 +14,7 @@ from pathlib import Path
 import typer
 
 from fortezza.errors import NotImplementedYet, UserError
-from fortezza.site import SiteFolder
+from fortezza.site import SiteFolder, writes_site
 
 logger = logging.getLogger(__name__)
 
@@ -36,6 +36,7 @@ def _load_step(target: str):
         return None
 
 
+@writes_site("process")
 def process_site(
     site: SiteFolder,
     *,

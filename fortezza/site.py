@@ -15,6 +15,7 @@ SITE/
   reports/<step>.json       each step's machine-readable report
   ground_truth/             sample sites only; read by `fortezza evaluate` alone
   .fortezza/cache.json      fingerprints of finished work (skip unchanged)
+  .fortezza/lock            held by the command writing to the site (`site_lock`)
 ```
 See docs/site-folder.md for every file's format.
 """
@@ -22,12 +23,17 @@ See docs/site-folder.md for every file's format.
 from __future__ import annotations
 
 import datetime as dt
+import fcntl
+import functools
 import logging
+import os
 import platform
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ParamSpec, TypeVar
 
 from fortezza import __version__
 from fortezza.config import SiteConfig, load_config, save_config
@@ -35,6 +41,71 @@ from fortezza.errors import UserError
 from fortezza.io import StepCache, atomic_write_json, read_json
 
 logger = logging.getLogger(__name__)
+
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+_HELD: dict[Path, int] = {}
+
+
+@contextmanager
+def site_lock(root: Path, step: str) -> Iterator[None]:
+    """Hold the site's write lock (`.fortezza/lock`, an advisory `flock`) for `step`.
+
+    Two commands writing to one site at once would interleave their outputs (a
+    reconstruct under way while `process` reads the model); the second one stops with
+    a one-line message naming the first. The lock goes with the process that holds it,
+    however it ends (no stale lock to remove), and is re-entrant within a process
+    (`process` holds it while its steps take it again). Readers (the viewer,
+    `evaluate`) do not take it.
+    """
+    root = Path(root).resolve()
+    if root in _HELD:
+        _HELD[root] += 1
+        try:
+            yield
+        finally:
+            _HELD[root] -= 1
+        return
+    if not root.is_dir():  # not a site: the step says so (nothing is created here)
+        yield
+        return
+    path = root / ".fortezza" / "lock"
+    path.parent.mkdir(exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 500, 0).decode("utf-8", "replace").strip() or "another process"
+        os.close(fd)
+        raise UserError(
+            f"{root} is being written by another fortezza command ({holder}); wait for it "
+            "to finish, or stop it (an interrupted step resumes when run again)"
+        ) from None
+    try:
+        os.ftruncate(fd, 0)
+        stamp = dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M")
+        os.pwrite(fd, f"fortezza {step}, pid {os.getpid()}, since {stamp}\n".encode(), 0)
+        _HELD[root] = 1
+        yield
+    finally:
+        _HELD.pop(root, None)
+        os.close(fd)  # releases the flock
+
+
+def writes_site(step: str) -> Callable[[Callable[_P, _R]], Callable[_P, _R]]:
+    """Decorator of a step's `run(site, ...)`: holds `site_lock` while it runs."""
+
+    def deco(fn: Callable[_P, _R]) -> Callable[_P, _R]:
+        @functools.wraps(fn)
+        def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+            site = args[0] if args else kwargs["site"]
+            with site_lock(site.root, step):  # type: ignore[union-attr]
+                return fn(*args, **kwargs)
+
+        return wrapper
+
+    return deco
+
 
 IMAGE_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"})
 

@@ -86,6 +86,14 @@ class PhotoInfo:
     def work_size(self) -> tuple[int, int]:
         return round(self.width * self.scale), round(self.height * self.scale)
 
+    @property
+    def work_scale_xy(self) -> tuple[float, float]:
+        """The working image's scale along x and y: the resize maps the whole extent,
+        and the sizes are rounded, so the two differ slightly (3456 → 1067 rows for
+        5184 → 1600 columns is 0.03 % more in y than in x)."""
+        w, h = self.work_size
+        return w / self.width, h / self.height
+
 
 @dataclass(frozen=True, kw_only=True)
 class ImagesResult:

@@ -26,19 +26,20 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pycolmap
 
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_path, atomic_write_json, fingerprint
 from fortezza.progress import bar
-from fortezza.site import SiteFolder
+from fortezza.site import SiteFolder, writes_site
 from reconstruct import dense as dense_mod
 from reconstruct import export
 from reconstruct.dense import DenseConfig
 from reconstruct.images import GpsFix, ImagesConfig, PhotoInfo, initial_intrinsics, read_photos
 from reconstruct.mesh import MeshConfig, run_mesh
-from reconstruct.scale import ScaleConfig, estimate_transform
-from reconstruct.sfm import SfmConfig, run_sfm
+from reconstruct.scale import SCALE_VERSION, ScaleConfig, estimate_transform
+from reconstruct.sfm import SFM_VERSION, SfmConfig, run_sfm
 from reconstruct.texture import TextureConfig, bake_texture, load_views
 
 logger = logging.getLogger(__name__)
@@ -95,14 +96,16 @@ def _to_full_resolution(rec: pycolmap.Reconstruction, photos: dict[str, PhotoInf
             rec.cameras[img.camera_id] = cam
             done.add(img.camera_id)
         if p.scale != 1.0:
+            sxy = np.array(p.work_scale_xy)  # as the camera's rescale: per axis
             for pt in img.points2D:
-                pt.xy = pt.xy / p.scale
+                pt.xy = pt.xy / sxy
 
 
 def _mean_reproj_px(rec: pycolmap.Reconstruction) -> float:
     return float(rec.compute_mean_reprojection_error())
 
 
+@writes_site("reconstruct")
 def run(
     site: SiteFolder,
     *,
@@ -157,6 +160,7 @@ def run(
     fp_sfm = fingerprint(
         options={
             "prev": fp_images,
+            "version": SFM_VERSION,
             "sfm": cfg.sfm,
             "K": {k: dataclasses.asdict(v) for k, v in intrinsics.items()},
         }
@@ -191,6 +195,7 @@ def run(
     fp_scale = fingerprint(
         options={
             "prev": fp_sfm,
+            "version": SCALE_VERSION,
             "scale": cfg.scale,
             "markers": site_cfg.markers,
             "origin": site_cfg.site.origin,

@@ -35,6 +35,11 @@ from reconstruct.images import PhotoInfo
 
 logger = logging.getLogger(__name__)
 
+SCALE_VERSION = "scale-2"
+"""Bumped when the scale and frame would change for the same inputs (it is part of
+the step's fingerprint, so an existing model is re-scaled): 2 = an id seen twice in
+a photo is ignored there."""
+
 #: Marker corners in the marker frame, unit side (ArUco order TL, TR, BR, BL).
 _UNIT_SQUARE = np.array([[-0.5, 0.5, 0], [0.5, 0.5, 0], [0.5, -0.5, 0], [-0.5, -0.5, 0]], float)
 
@@ -130,16 +135,15 @@ def detect_in_photos(
             continue
         dets = detect_markers(gray, cfg.markers.dictionary)
         seen = [d.id for d in dets]
+        for mid in sorted({i for i in seen if i in known and seen.count(i) > 1}):
+            # which one is the marker? (a false decode, a reflection)
+            logger.warning(
+                "%s: marker %d appears %d times; ignored in this photo",
+                img.name, mid, seen.count(mid),
+            )  # fmt: skip
         for d in dets:
-            if d.id not in known:
-                continue
-            if seen.count(d.id) > 1:  # which one is the marker? (a false decode, a reflection)
-                logger.warning(
-                    "%s: marker %d appears %d times; ignored in this photo",
-                    img.name, d.id, seen.count(d.id),
-                )  # fmt: skip
-                continue
-            obs.setdefault(d.id, []).append((image_id, np.asarray(d.corners_px) + 0.5))
+            if d.id in known and seen.count(d.id) == 1:
+                obs.setdefault(d.id, []).append((image_id, np.asarray(d.corners_px) + 0.5))
     return obs
 
 

@@ -28,6 +28,10 @@ from reconstruct.images import Intrinsics, PhotoInfo
 
 logger = logging.getLogger(__name__)
 
+SFM_VERSION = "sfm-2"
+"""Bumped when the model would change for the same photos and options (part of the
+step's fingerprint): 2 = working intrinsics scaled per axis, as the resize is."""
+
 Matching = Literal["auto", "exhaustive", "sequential", "spatial", "vocabtree"]
 
 
@@ -96,11 +100,20 @@ def _camera_groups(
     return groups
 
 
-def _work_params(k: Intrinsics, scale: float) -> list[float]:
+def _work_params(k: Intrinsics, sx: float, sy: float) -> list[float]:
+    """Full-size intrinsics (COLMAP's pixel-corner convention) for the working image,
+    scaled by sx along x and sy along y as the resize did (a one-focal model takes
+    their mean; `pipeline._to_full_resolution` undoes exactly this)."""
     cam = pycolmap.Camera.create_from_model_name(0, k.model, 1.0, 1, 1)
     params = np.array(k.params, dtype=float)
-    for i in list(cam.focal_length_idxs()) + list(cam.principal_point_idxs()):
-        params[i] *= scale
+    f_idx, c_idx = list(cam.focal_length_idxs()), list(cam.principal_point_idxs())
+    if len(f_idx) == 2:
+        params[f_idx[0]] *= sx
+        params[f_idx[1]] *= sy
+    else:
+        params[f_idx] *= 0.5 * (sx + sy)
+    params[c_idx[0]] *= sx
+    params[c_idx[1]] *= sy
     return params.tolist()
 
 
@@ -141,11 +154,12 @@ def extract(
     opts.num_threads = cfg.num_threads
     opts.sift.max_num_features = cfg.max_num_features
     opts.sift.first_octave = cfg.sift_first_octave
-    for (_, _, _, scale, model, _), members in _camera_groups(photos, intrinsics).items():
+    for (_, _, _, _, model, _), members in _camera_groups(photos, intrinsics).items():
         k = intrinsics[members[0].name]
         reader = pycolmap.ImageReaderOptions()
         reader.camera_model = model
-        reader.camera_params = ",".join(f"{v:.10g}" for v in _work_params(k, scale))
+        sx, sy = members[0].work_scale_xy
+        reader.camera_params = ",".join(f"{v:.10g}" for v in _work_params(k, sx, sy))
         pycolmap.extract_features(
             db_path,
             image_dir,

@@ -21,7 +21,7 @@ from fortezza.config import Crack, SiteConfig
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprint
 from fortezza.progress import track
-from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name
+from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name, writes_site
 from overlays.cracks.io import FORMAT_VERSION, load_record, record_path
 from overlays.cracks.measure import MeasureParams, PhotoMeasurement, draw_overlay, measure_photo
 
@@ -161,6 +161,7 @@ def _overlay_png(image: np.ndarray, m: PhotoMeasurement, limit_mm: float | None)
     return buf.tobytes()
 
 
+@writes_site("cracks")
 def run(
     site: SiteFolder,
     *,

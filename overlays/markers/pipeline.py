@@ -30,7 +30,7 @@ from pathlib import Path
 
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_json, fingerprint, read_json
-from fortezza.site import SiteFolder
+from fortezza.site import SiteFolder, writes_site
 from overlays.markers.cameras import CameraResolver
 from overlays.markers.epoch import (
     ReferenceMap,
@@ -75,6 +75,7 @@ def _json_tone(tone: dict[str, dict]) -> dict[str, dict]:
     return {cam: {k: clean(v) for k, v in t.items()} for cam, t in tone.items()}
 
 
+@writes_site("markers")
 def run(
     site: SiteFolder,
     *,

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_json, atomic_write_text, fingerprint
-from fortezza.site import SiteFolder
+from fortezza.site import SiteFolder, writes_site
 from overlays.missions.plan import FlightConfig, build_plan, viewpoints_csv
 from overlays.missions.viewpoints import NoCameraError, Viewpoint, ViewpointConfig, plan_viewpoints
 
@@ -42,6 +42,7 @@ class MissionResult:
     notes: tuple[str, ...] = field(default_factory=tuple)
 
 
+@writes_site("mission")
 def run(
     site: SiteFolder,
     *,

@@ -27,7 +27,7 @@ import numpy as np
 from fortezza.config import SiteConfig
 from fortezza.io import Timer, fingerprint
 from fortezza.progress import track
-from fortezza.site import SiteFolder
+from fortezza.site import SiteFolder, writes_site
 from overlays.monitoring.alerts import STATUS_RANK, Alert
 from overlays.monitoring.baseline import BaselineConfig, Temperature, best_thermal_lag
 from overlays.monitoring.inputs import EpochMarkers, load_crack_measurements, load_marker_epochs
@@ -235,6 +235,7 @@ def _inputs(site: SiteFolder, cfg: SiteConfig) -> list[Path]:
     return sorted(set(files))
 
 
+@writes_site("monitor")
 def run(
     site: SiteFolder,
     *,

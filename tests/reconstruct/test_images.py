@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from fortezza.config import parse_config
@@ -65,3 +66,31 @@ def test_working_scale():
     assert working_scale(2832, 2128, 1600) == pytest.approx(1600 / 2832)
     assert working_scale(1296, 864, 1600) == 1.0
     assert working_scale(5184, 3456, 0) == 1.0
+
+
+@pytest.mark.parametrize(
+    ("model", "params"),
+    [
+        ("OPENCV", (5653.582, 5655.561, 2613.254, 1717.978, -0.0862, 0.0418, 3.1e-4, -2.2e-4)),
+        ("PINHOLE", (2261.87, 2262.66, 1037.5, 691.0)),
+        ("SIMPLE_RADIAL", (5654.0, 2592.0, 1728.0, 0.01)),
+    ],
+)
+def test_working_intrinsics_round_trip(model, params):
+    """A 5184×3456 photo worked at 1600×1067 is scaled 0.03 % more in y than in x (the
+    rows are rounded): the working camera must be scaled per axis as the image was,
+    so that rescaling it back gives the photo's own intrinsics (it came back with fy
+    0.031 % short and cy 0.54 px off, and the model's scale 0.05 % off the truth)."""
+    import pycolmap
+
+    from reconstruct.images import Intrinsics
+    from reconstruct.sfm import _work_params
+
+    W, H = 5184, 3456
+    w, h = round(W * 1600 / W), round(H * 1600 / W)
+    assert (w, h) == (1600, 1067)
+    k = Intrinsics(model=model, params=params, fixed=True, source="test")
+    cam = pycolmap.Camera.create_from_model_name(1, model, 1.0, w, h)
+    cam.params = _work_params(k, w / W, h / H)
+    cam.rescale(W, H)
+    np.testing.assert_allclose(cam.params, params, rtol=1e-7, atol=1e-9)
