@@ -454,7 +454,8 @@ def main() -> None:
                 pr["minus_marker_map_mm"],
             )
     t4 = Table("Time per epoch (s)", ["method", "s / epoch", "epochs"])
-    gen = read_json(site.reports_dir / "sample_site.json") or {}
+    gen_path = site.reports_dir / "sample_site.json"
+    gen = read_json(gen_path) if gen_path.is_file() else {}
     preset = gen.get("preset", "?")
     cam = next((c for c in cfg.cameras if c.id == "canon_eos_m"), cfg.cameras[0])
     t4.add("Fortezza (detect + BA + registration + measures + per-distance)", t_ours / n_ep, n_ep)
