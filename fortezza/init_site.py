@@ -16,7 +16,7 @@ from fortezza.config import Camera, Site, SiteConfig
 from fortezza.errors import UserError
 from fortezza.io import atomic_path
 from fortezza.progress import track
-from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name
+from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name, site_lock
 
 logger = logging.getLogger(__name__)
 
@@ -74,9 +74,16 @@ def init_site(
     copied into `photos/<epoch>/`. Unreadable files are reported and skipped.
 
     The epoch defaults to the earliest EXIF date of the photos, else today.
-    Adding a new epoch to an existing site folder is allowed; replacing an
-    existing epoch is not.
+    Adding a new epoch to an existing site folder is allowed (while no other command
+    writes to it: `site_lock`); replacing an existing epoch is not.
     """
+    with site_lock(site_dir, "init"):
+        return _init_site(site_dir, photos, epoch=epoch, name=name, show_progress=show_progress)
+
+
+def _init_site(
+    site_dir: Path, photos: Path, *, epoch: str | None, name: str | None, show_progress: bool
+) -> SiteFolder:
     site = SiteFolder(site_dir)
     if not photos.is_dir():
         raise UserError(f"{photos}: not a folder of photos")
