@@ -379,7 +379,7 @@ def _write_everything(
                 sheet[shot.name] = (small, f"{date}  {shot.group}  {Path(shot.name).name}")
     with timer("closeups"):
         cfg = _closeups(
-            site, cfg, preset=preset, seed=seed, ideal=ideal, show_progress=show_progress
+            site, cfg, L, preset=preset, seed=seed, ideal=ideal, show_progress=show_progress
         )
     site.save_config(cfg)
     with timer("ground_truth"):
@@ -484,7 +484,36 @@ def _sheet_shots(shots: list[Shot]) -> list[str]:
     return names
 
 
-def _closeups(site: SiteFolder, cfg, *, preset: str, seed: int, ideal: bool, show_progress: bool):
+PANEL_FROM_CRACK_M = -1.45
+"""Where the fine-crack panel sits on the wall: this far along it from the through
+crack (on the stable block), at PANEL_Z_M."""
+PANEL_Z_M = 1.3
+
+
+def _panel_polyline(layout: Layout) -> tuple[tuple[float, float, float], ...]:
+    """The hairline crack of the fine-crack panel on the wall, site frame, so that the
+    viewer can label it and a reinspection flight can reach it."""
+    from sample_site.closeup_scene import CRACK_SEGMENTS, CRACK_X_MM
+
+    s_crack, _ = layout.crack_at(PANEL_Z_M)
+    s = float(s_crack) + PANEL_FROM_CRACK_M + CRACK_X_MM / 1000.0
+    y_mm = np.linspace(
+        min(y0 for _, y0, _ in CRACK_SEGMENTS), max(y1 for *_, y1 in CRACK_SEGMENTS), 5
+    )
+    pts = geo.surface_point(layout, np.full(len(y_mm), s), PANEL_Z_M + y_mm / 1000.0)
+    return tuple(tuple(round(float(v), 4) for v in p) for p in pts)
+
+
+def _closeups(
+    site: SiteFolder,
+    cfg,
+    layout: Layout,
+    *,
+    preset: str,
+    seed: int,
+    ideal: bool,
+    show_progress: bool,
+):
     try:
         closeups = importlib.import_module("sample_site.closeups")
     except ModuleNotFoundError as e:
@@ -499,5 +528,9 @@ def _closeups(site: SiteFolder, cfg, *, preset: str, seed: int, ideal: bool, sho
         cfg,
         cameras=cfg.cameras + tuple(add.cameras),
         markers=dataclasses.replace(cfg.markers, list=cfg.markers.list + tuple(add.markers)),
-        cracks=cfg.cracks + tuple(add.cracks),
+        cracks=cfg.cracks
+        + tuple(
+            c if c.polyline else dataclasses.replace(c, polyline=_panel_polyline(layout))
+            for c in add.cracks
+        ),
     )

@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from fortezza.site import SiteFolder
     from sample_site.generate import SceneModel
 
-GENERATOR_VERSION = "1.3"
+GENERATOR_VERSION = "1.4"
 """Bumped whenever the generated site changes; part of the idempotence manifest."""
 
 

@@ -45,6 +45,23 @@ def test_site_config_is_valid_and_complete(quick_site, gt) -> None:
     assert {s.kind for s in cfg.sensors} >= {"temperature_humidity", "crackmeter", "tiltmeter"}
     assert 3 <= len(cfg.tour) <= 5
     assert cfg.cracks[0].id == "C1" and len(cfg.cracks[0].polyline) > 10
+    # every crack is on the wall, the fine-crack panel's too (the viewer labels it, a
+    # reinspection flight reaches it): its polyline lies on the true stable block
+    import open3d as o3d
+    import trimesh
+
+    stable = trimesh.load(quick_site.ground_truth_dir / "meshes" / "stable.ply", process=False)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(stable.vertices, np.float32)),
+        o3d.core.Tensor(np.asarray(stable.faces, np.uint32)),
+    )
+    for c in cfg.cracks:
+        assert len(c.polyline) >= 2, c.id
+        if c.kind == "hairline":
+            pts = o3d.core.Tensor(np.asarray(c.polyline, np.float32))
+            dist = scene.compute_distance(pts).numpy()
+            assert dist.max() < 0.01, (c.id, dist)
     # Every epoch: >= 6 photos at each of 3, 6.5 and 9 m; the survey at the reference.
     for ep in quick_site.epochs():
         photos = quick_site.epoch_photos(ep)
