@@ -32,6 +32,7 @@ import numpy as np
 from fortezza.errors import UserError
 from reconstruct.edges import (
     EDGE_OFFSET_FLOOR_PX,
+    corner_blocks,
     corners_cov,
     distort_px,
     fit_edge_line,
@@ -288,7 +289,7 @@ def _refine_edges(
         notes.append("fitted corners far from the detected ones")
         return replace(unrefined, notes=tuple(notes))
     cov8 = corners_cov(lines, covs)
-    ccov = np.array([cov8[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(4)])
+    ccov = corner_blocks(cov8)
     corners = distort_px(und, K, dist)
     return MarkerDetection(
         id=marker_id,

@@ -249,6 +249,11 @@ def corners_from_lines(q: np.ndarray) -> np.ndarray:
     return np.array([intersect(L[(k - 1) % 4], L[k]) for k in range(4)])
 
 
+def corner_blocks(cov8: np.ndarray) -> np.ndarray:
+    """(4, 2, 2) covariance of each corner from the (8, 8) joint one."""
+    return np.array([cov8[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(4)])
+
+
 def corners_cov(lines: list[np.ndarray], covs: list[np.ndarray]) -> np.ndarray:
     """(8, 8) covariance of the 4 corners from the 4 independent line fits."""
     q = np.concatenate([[np.arctan2(l_[1], l_[0]), l_[2]] for l_ in lines])

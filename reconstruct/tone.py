@@ -200,10 +200,11 @@ def correct_clipped(
     (`border_samples`), the four sides are moved out by it and the corners are
     intersected again, with δ's variance added to their covariance (a common size
     error). On exact renders this leaves ≤ 0.09 % of size at 40 px and ≤ 0.02 % from
-    60 px, at 1.3–2.2× overexposure, where the plain fit is 0.16–2.2 % small. Markers whose cells are too small for the
-    border to be measured (< MIN_CELL_PX) are returned as they are, with a note.
+    60 px, at 1.3–2.2× overexposure, where the plain fit is 0.16–2.2 % small. Markers
+    whose cells are too small for the border to be measured (< MIN_CELL_PX) are
+    returned as they are, with a note.
     """
-    from reconstruct.edges import corners_from_lines, distort_px
+    from reconstruct.edges import corner_blocks, corners_from_lines, distort_px
 
     samples = border_samples(lin, det, dictionary, K, dist)
     if len(samples) < min_samples or det.side_lines is None:
@@ -223,7 +224,7 @@ def correct_clipped(
         det,
         corners_px=distort_px(und, K, dist),
         corners_cov8_px2=cov8,
-        corners_cov_px2=np.array([cov8[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(4)]),
+        corners_cov_px2=corner_blocks(cov8),
         side_lines=lines,
         side_cov_d_px2=det.side_cov_d_px2 + sigma**2,
         clip_shift_px=float(delta),

@@ -7,6 +7,7 @@ blur, noise, sRGB) through exact pinhole cameras, so the truth is known exactly.
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,6 +52,27 @@ def T_site_marker(mid: int, moved: bool) -> np.ndarray:
         T[:3, :3] = R_WALL @ Rn
         T[:3, 3] += MOTION_T
     return T
+
+
+def marker_homographies(
+    T_cam_site: np.ndarray, ids, *, moved: bool = False
+) -> list[tuple[int, np.ndarray]]:
+    """[(id, H)] of the markers `ids` seen by a camera, for `render_markers`."""
+    out = []
+    for mid in ids:
+        Tcm = T_cam_site @ T_site_marker(mid, moved)
+        out.append((mid, pose_homography(K, Tcm[:3, :3], Tcm[:3, 3], SIZE)))
+    return out
+
+
+def scratch_site(synthetic: SyntheticSite, root: Path, epoch: str) -> tuple[SiteFolder, Path]:
+    """A new site with the synthetic site's site.toml and an empty photos/<epoch>/."""
+    root.mkdir()
+    shutil.copy(synthetic.site.config_path, root / "site.toml")
+    site = SiteFolder(root)
+    d = site.photos_dir / epoch
+    d.mkdir(parents=True)
+    return site, d
 
 
 def _corners(mid: int) -> tuple:
@@ -132,10 +154,7 @@ def make_site(root: Path) -> SyntheticSite:
             if e == 2:  # an epoch where the camera saw no marker (wrong wall)
                 cv2.imwrite(str(path), np.full((H, W), 90, np.uint8))
                 continue
-            ms = []
-            for mid in list(CENTRES) + list(UNDECLARED):
-                Tcm = T_cam_site @ T_site_marker(mid, moved)
-                ms.append((mid, pose_homography(K, Tcm[:3, :3], Tcm[:3, 3], SIZE)))
+            ms = marker_homographies(T_cam_site, list(CENTRES) + list(UNDECLARED), moved=moved)
             img = render_markers((H, W), ms, ss=6, seed=100 * e + i, blur_px=0.7, noise=0.004)
             cv2.imwrite(str(path), img)
         (d / "notes.jpg").write_bytes(b"not an image")

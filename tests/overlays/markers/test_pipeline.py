@@ -98,25 +98,23 @@ def test_duplicates_unknown_camera_and_single_view(synthetic_site, tmp_path) -> 
     """A photo with a marker twice, one from an unknown camera, a marker seen once."""
     import cv2
 
-    from fortezza.site import SiteFolder
     from overlays.markers.cameras import CameraResolver
     from overlays.markers.epoch import measure_epoch
     from overlays.markers.observe import observe_epoch
-    from tests.overlays.markers.conftest import SIZE, K, T_site_marker, cameras
+    from tests.overlays.markers.conftest import (
+        SIZE,
+        K,
+        T_site_marker,
+        cameras,
+        marker_homographies,
+        scratch_site,
+    )
     from tests.reconstruct.test_detect import pose_homography, render_markers
 
-    root = tmp_path / "site"
-    root.mkdir()
-    shutil.copy(synthetic_site.site.config_path, root / "site.toml")
-    site = SiteFolder(root)
-    d = site.photos_dir / "2026-09-01"
-    d.mkdir(parents=True)
+    site, d = scratch_site(synthetic_site, tmp_path / "site", "2026-09-01")
     cams = cameras(seed=7)
     for i, (_, T_cam_site) in enumerate(cams[:3]):
-        ms = []
-        for mid in (27, 20, 3) if i < 2 else (27, 20, 4):
-            Tcm = T_cam_site @ T_site_marker(mid, False)
-            ms.append((mid, pose_homography(K, Tcm[:3, :3], Tcm[:3, 3], SIZE)))
+        ms = marker_homographies(T_cam_site, (27, 20, 3) if i < 2 else (27, 20, 4))
         if i == 0:  # marker 27 printed twice in the first photo
             Tcm = T_cam_site @ T_site_marker(27, False)
             Tcm[:3, 3] += Tcm[:3, :3] @ np.array([0.0, -0.2, 0.0])
@@ -144,24 +142,21 @@ def test_overexposed_epoch_is_measured_true(synthetic_site, tmp_path, monkeypatc
     every distance long; the epoch says how many views it corrected."""
     import cv2
 
-    from fortezza.site import SiteFolder
     from overlays.markers.cameras import CameraResolver
     from overlays.markers.epoch import measure_epoch
     from overlays.markers.observe import observe_epoch
-    from tests.overlays.markers.conftest import CENTRES, SIZE, K, T_site_marker, cameras
-    from tests.reconstruct.test_detect import pose_homography, render_markers, srgb_encode
+    from tests.overlays.markers.conftest import (
+        CENTRES,
+        T_site_marker,
+        cameras,
+        marker_homographies,
+        scratch_site,
+    )
+    from tests.reconstruct.test_detect import render_markers, srgb_encode
 
-    root = tmp_path / "site"
-    root.mkdir()
-    shutil.copy(synthetic_site.site.config_path, root / "site.toml")
-    site = SiteFolder(root)
-    d = site.photos_dir / "2026-08-01"
-    d.mkdir(parents=True)
+    site, d = scratch_site(synthetic_site, tmp_path / "site", "2026-08-01")
     for i, (name, T_cam_site) in enumerate(cameras(seed=3)):
-        ms = []
-        for mid in CENTRES:
-            Tcm = T_cam_site @ T_site_marker(mid, False)
-            ms.append((mid, pose_homography(K, Tcm[:3, :3], Tcm[:3, 3], SIZE)))
+        ms = marker_homographies(T_cam_site, CENTRES)
         img = render_markers(
             (1200, 1600), ms, ss=4, seed=i, blur_px=0.7, encode=lambda x: srgb_encode(1.6 * x)
         )
