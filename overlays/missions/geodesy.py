@@ -1,70 +1,49 @@
-"""Site frame (local East-North-Up, metres) ↔ WGS84, exactly (no flat-earth shortcut).
+"""Site frame (local East-North-Up, metres) ↔ WGS84, with PROJ (pyproj).
 
-The site frame is ENU at `GeodeticOrigin` (latitude, longitude, ellipsoidal altitude).
-ENU → ECEF is a rotation and a translation; ECEF → geodetic uses Bowring's
-iteration (sub-millimetre after three rounds at any altitude a drone flies).
+The site frame is ENU at `GeodeticOrigin` (latitude, longitude, ellipsoidal
+altitude). PROJ's pipeline ``cart`` (geodetic → ECEF) then ``topocentric`` (ECEF →
+ENU at the origin) is exact: no flat-earth shortcut. Altitudes here are ellipsoidal
+(WGS84); `formats` says which reference each flight file uses.
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
+from pyproj import Transformer
 
 from fortezza.config import GeodeticOrigin
 
-WGS84_A = 6378137.0
-WGS84_F = 1 / 298.257223563
-WGS84_E2 = WGS84_F * (2 - WGS84_F)
 
-
-def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
-    """(3,) ECEF metres of a WGS84 position."""
-    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
-    n = WGS84_A / math.sqrt(1 - WGS84_E2 * math.sin(lat) ** 2)
-    return np.array(
-        [
-            (n + alt_m) * math.cos(lat) * math.cos(lon),
-            (n + alt_m) * math.cos(lat) * math.sin(lon),
-            (n * (1 - WGS84_E2) + alt_m) * math.sin(lat),
-        ]
+@lru_cache(maxsize=16)
+def _enu(lat_deg: float, lon_deg: float, alt_m: float) -> Transformer:
+    # Input order (lat, lon, h) in degrees/metres; output ENU metres.
+    return Transformer.from_pipeline(
+        "+proj=pipeline +step +proj=axisswap +order=2,1 "
+        "+step +proj=unitconvert +xy_in=deg +xy_out=rad "
+        "+step +proj=cart +ellps=WGS84 "
+        f"+step +proj=topocentric +ellps=WGS84 +lat_0={lat_deg!r} +lon_0={lon_deg!r} "
+        f"+h_0={alt_m!r}"
     )
 
 
-def ecef_to_geodetic(p: np.ndarray) -> tuple[float, float, float]:
-    """(lat_deg, lon_deg, alt_m) of an ECEF point."""
-    x, y, z = (float(v) for v in p)
-    lon = math.atan2(y, x)
-    r = math.hypot(x, y)
-    lat = math.atan2(z, r * (1 - WGS84_E2))
-    for _ in range(5):
-        n = WGS84_A / math.sqrt(1 - WGS84_E2 * math.sin(lat) ** 2)
-        alt = r / math.cos(lat) - n
-        lat = math.atan2(z, r * (1 - WGS84_E2 * n / (n + alt)))
-    n = WGS84_A / math.sqrt(1 - WGS84_E2 * math.sin(lat) ** 2)
-    alt = r / math.cos(lat) - n
-    return math.degrees(lat), math.degrees(lon), alt
+def _transformer(origin: GeodeticOrigin) -> Transformer:
+    return _enu(float(origin.lat_deg), float(origin.lon_deg), float(origin.alt_m))
 
 
-def R_ecef_enu(lat_deg: float, lon_deg: float) -> np.ndarray:
-    """3×3 rotation taking ENU vectors to ECEF (columns: east, north, up)."""
-    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
-    sl, cl, sp, cp = math.sin(lon), math.cos(lon), math.sin(lat), math.cos(lat)
-    return np.array([[-sl, -sp * cl, cp * cl], [cl, -sp * sl, cp * sl], [0.0, cp, sp]])
-
-
-def site_to_wgs84(origin: GeodeticOrigin, p_site_m) -> tuple[float, float, float]:
+def site_to_wgs84(
+    origin: GeodeticOrigin, p_site_m: Sequence[float] | np.ndarray
+) -> tuple[float, float, float]:
     """(lat_deg, lon_deg, ellipsoidal alt_m) of a site-frame point (ENU metres)."""
-    o = geodetic_to_ecef(origin.lat_deg, origin.lon_deg, origin.alt_m)
-    return ecef_to_geodetic(
-        o + R_ecef_enu(origin.lat_deg, origin.lon_deg) @ np.asarray(p_site_m, float)
-    )
+    x, y, z = (float(v) for v in np.asarray(p_site_m, dtype=float))
+    lat, lon, alt = _transformer(origin).transform(x, y, z, direction="INVERSE")
+    return float(lat), float(lon), float(alt)
 
 
 def wgs84_to_site(
     origin: GeodeticOrigin, lat_deg: float, lon_deg: float, alt_m: float
 ) -> np.ndarray:
-    """(3,) site-frame ENU metres of a WGS84 position."""
-    o = geodetic_to_ecef(origin.lat_deg, origin.lon_deg, origin.alt_m)
-    d = geodetic_to_ecef(lat_deg, lon_deg, alt_m) - o
-    return R_ecef_enu(origin.lat_deg, origin.lon_deg).T @ d
+    """(3,) site-frame ENU metres of a WGS84 position (ellipsoidal altitude)."""
+    return np.array(_transformer(origin).transform(lat_deg, lon_deg, alt_m), dtype=float)

@@ -1,14 +1,22 @@
-"""`fortezza mission`: a reinspection flight over the areas on watch or in alert.
+"""`fortezza mission`: reinspection flights that re-measure, checked against the model.
 
-Reads site.toml (cameras, origin), the marker maps and the monitoring store's current
-statuses; writes, under ``missions/``:
+Reads site.toml (cameras, origin), the marker maps, the monitoring store's current
+statuses and the model (``model/mesh_full.ply``, else ``mesh.obj`` / ``mesh.glb``).
+For every subject on watch or in alert it lays out the acquisition set its measuring
+step needs (`acquisition`), checks every shot and every leg against the model
+(`safety`), orders them into flights that fit the battery (`plan`) and writes, under
+``missions/``:
 
-* ``<date>.plan`` — QGroundControl plan (needs ``site.origin`` to georeference);
+* ``<date>.plan`` — QGroundControl; ``<date>.kmz`` — DJI WPML; ``<date>.litchi.csv``
+  — Litchi (``<date>-f<N>.*`` per flight when the battery needs several);
+* ``<date>.kml`` / ``<date>.gis.kmz`` — the route and waypoints for a GIS;
 * ``<date>.csv`` — the viewpoints, one row each (site frame and WGS84);
-* ``<date>.json`` — the viewpoints with their reasons, for people and the viewer;
+* ``<date>.json`` — viewpoints, flights and notes, for people and the viewer;
 
-and ``reports/mission.json``. With nothing on watch or in alert it writes no plan and
-says so (``include_all`` plans a full inspection instead).
+and ``reports/mission.json``. Nothing is written when the plan is refused (no origin,
+a leg that cannot be routed safely, …): the error says why. With nothing on watch or
+in alert no flight is planned and the report says so (``include_all`` plans every
+subject, ``survey`` the full re-survey of the structure).
 """
 
 from __future__ import annotations
@@ -19,11 +27,29 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fortezza.config import SiteConfig
 from fortezza.errors import UserError
-from fortezza.io import Timer, atomic_write_json, atomic_write_text, fingerprint
+from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprint
 from fortezza.site import SiteFolder, writes_site
-from overlays.missions.plan import FlightConfig, build_plan, viewpoints_csv
-from overlays.missions.viewpoints import NoCameraError, Viewpoint, ViewpointConfig, plan_viewpoints
+from overlays.missions.acquisition import (
+    AcquisitionConfig,
+    check_pair_distances,
+    check_shots,
+    crack_shots,
+    pair_shots,
+    survey_shots,
+)
+from overlays.missions.formats import DjiConfig, flight_files, flight_summary
+from overlays.missions.plan import Flight, FlightConfig, plan_flights, viewpoints_csv
+from overlays.missions.safety import MESH_FILES, Clearance, load_site_mesh
+from overlays.missions.viewpoints import (
+    NoCameraError,
+    Viewpoint,
+    ViewpointConfig,
+    marker_poses,
+    pick_camera,
+    plan_viewpoints,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -31,102 +57,238 @@ STEP = "mission"
 
 
 @dataclass(frozen=True, kw_only=True)
+class MissionConfig:
+    """Options of `fortezza mission`."""
+
+    date: str | None = None
+    """ISO date naming the files; None: today (UTC)."""
+    include_all: bool = False
+    """Plan every pair, crack and sensor, not only those on watch or in alert."""
+    survey: bool = False
+    """Plan the full façade re-survey of the structure instead of the reinspection."""
+    check_model: bool = True
+    """Check shots and legs against the model (refuse to plan without one)."""
+    viewpoints: ViewpointConfig = ViewpointConfig()
+    acquisition: AcquisitionConfig = AcquisitionConfig()
+    flight: FlightConfig = FlightConfig()
+    dji: DjiConfig = DjiConfig()
+    geoid_undulation_m: float | None = None
+    """Geoid height N at the site, metres (KML altitudes AMSL = ellipsoidal − N)."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class MissionResult:
     """What `run` wrote."""
 
     skipped: bool
+    report: Path | None = None
     viewpoints: tuple[Viewpoint, ...] = ()
+    """Every shot flown, in flight order."""
+    flights: tuple[Flight, ...] = ()
+    files: tuple[Path, ...] = ()
     plan: Path | None = None
-    """The .plan file (None without anomalous areas or without site.origin)."""
+    """The (first) QGroundControl .plan, None without a flight."""
     csv: Path | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+def acquisition_set(
+    subjects: list[Viewpoint],
+    cfg: SiteConfig,
+    site: SiteFolder,
+    config: MissionConfig,
+) -> list[Viewpoint]:
+    """Each subject's viewpoint expanded into the shots its measuring step needs."""
+    camera = pick_camera(cfg, config.viewpoints.camera_id)
+    poses = marker_poses(site, cfg)
+    hairline = {c.id for c in cfg.cracks if c.kind == "hairline"}
+    shots: list[Viewpoint] = []
+    for v in subjects:
+        if v.kind == "pair":
+            got = pair_shots(
+                v,
+                cfg=cfg,
+                poses=poses,
+                camera=camera,
+                config=config.acquisition,
+                safety_distance_m=config.viewpoints.safety_distance_m,
+            )
+        elif v.kind == "crack" and v.subject_id in hairline:
+            got = crack_shots(v, cfg=cfg, poses=poses, camera=camera, config=config.acquisition)
+        else:
+            got = [dataclasses.replace(v, photos=config.acquisition.photos_per_shot)]
+        if not got:
+            logger.warning("%s: no shot of its acquisition set can be taken", v.id)
+        shots += got
+    return shots
 
 
 @writes_site("mission")
 def run(
     site: SiteFolder,
     *,
+    config: MissionConfig | None = None,
     force: bool = False,
     show_progress: bool = True,
-    date: str | None = None,
-    include_all: bool = False,
-    viewpoints: ViewpointConfig = ViewpointConfig(),
-    flight: FlightConfig = FlightConfig(),
 ) -> MissionResult:
-    """Plan viewpoints for the anomalous areas and write the mission files.
+    """Plan the reinspection (or re-survey) flights and write the mission files.
 
-    Args:
-        site: the site folder.
-        force: redo even if nothing changed.
-        date: ISO date naming the files (default: today, UTC).
-        include_all: plan every located pair/crack/sensor, not only anomalous ones.
-        viewpoints, flight: options of the viewpoints and of the flight plan.
+    Raises:
+        UserError: no geodetic origin, no model (with `check_model`), a leg that cannot
+            be routed safely, a viewpoint outside the altitude limits — nothing written.
     """
-    del show_progress  # a handful of viewpoints: nothing long enough for a bar
+    del show_progress  # seconds of work: nothing long enough for a bar
+    config = config or MissionConfig()
     timer = Timer()
     cfg = site.load_config()
-    day = date or dt.datetime.now(dt.UTC).date().isoformat()
+    day = config.date or dt.datetime.now(dt.UTC).date().isoformat()
     try:
         dt.date.fromisoformat(day)
     except ValueError:
         raise UserError(f"--date: {day!r} is not an ISO date (YYYY-MM-DD)") from None
+    check_pair_distances(config.acquisition)
     files = [site.config_path, site.report_path("monitor"), site.monitoring_db]
+    files += [site.model_dir / n for n in MESH_FILES]
     if site.markers_dir.is_dir():
         files += sorted(site.markers_dir.glob("*.json"))
     fp = fingerprint(
         files=[f for f in files if f.exists()],
-        options={
-            "day": day,
-            "all": include_all,
-            "vp": dataclasses.asdict(viewpoints),
-            "flight": dataclasses.asdict(flight),
-        },
+        options={"day": day, "cfg": dataclasses.asdict(config)},
     )
     out_json = site.missions_dir / f"{day}.json"
     if not force and site.cache.is_fresh(STEP, fp, [out_json, site.report_path(STEP)]):
         logger.info("mission: nothing changed since %s (--force to redo)", out_json)
-        return MissionResult(skipped=True)
+        return MissionResult(skipped=True, report=site.report_path(STEP))
     notes: list[str] = []
     with timer("viewpoints"):
         try:
-            vps = plan_viewpoints(site, config=viewpoints, include_all=include_all)
+            if config.survey:
+                subjects: list[Viewpoint] = []
+            else:
+                subjects = plan_viewpoints(
+                    site, config=config.viewpoints, include_all=config.include_all
+                )
             no_camera = None
         except NoCameraError as e:
-            vps, no_camera = [], str(e)
-    plan_path = csv_path = None
+            subjects, no_camera = [], str(e)
+    flights: list[Flight] = []
+    shots: list[Viewpoint] = []
     if no_camera:
         notes.append(f"{no_camera}; add the camera's sensor size and focal length to plan")
-    elif not vps:
+    elif not subjects and not config.survey:
         notes.append("no area on watch or in alert: no reinspection flight needed")
     else:
-        csv_path = site.missions_dir / f"{day}.csv"
-        with timer("write"):
-            atomic_write_text(csv_path, viewpoints_csv(vps, cfg.site.origin))
-            if cfg.site.origin is None:
-                notes.append(
-                    "site.toml has no [site.origin]: the plan cannot be georeferenced; no .plan written"
+        if cfg.site.origin is None:
+            raise UserError(
+                "site.toml has no [site.origin] (lat_deg, lon_deg, alt_m): a flight cannot be "
+                "georeferenced; add the site frame's WGS84 origin"
+            )
+        clearance = None
+        mesh = None
+        with timer("model"):
+            if config.check_model:
+                v, f, path = load_site_mesh(site)
+                mesh = (v, f)
+                clearance = Clearance(v, f)
+                logger.info("mission: checking against %s (%d triangles)", path, len(f))
+            else:
+                notes.append("not checked against the model (check_model off): review every leg")
+        with timer("acquisition"):
+            if config.survey:
+                if mesh is None:
+                    raise UserError(
+                        "a re-survey is laid out on the model: it needs the model check"
+                    )
+                camera = pick_camera(cfg, config.viewpoints.camera_id)
+                shots = survey_shots(
+                    *mesh,
+                    camera=camera,
+                    config=config.acquisition,
+                    safety_distance_m=config.viewpoints.safety_distance_m,
                 )
             else:
-                plan_path = site.missions_dir / f"{day}.plan"
-                atomic_write_json(plan_path, build_plan(vps, cfg.site.origin, config=flight))
+                shots = acquisition_set(subjects, cfg, site, config)
+            if clearance is not None:
+                camera = pick_camera(cfg, config.viewpoints.camera_id)
+                shots, why = check_shots(
+                    shots,
+                    clearance,
+                    camera=camera,
+                    safety_distance_m=config.viewpoints.safety_distance_m,
+                    max_standoff_m=config.viewpoints.max_standoff_m,
+                    cover_tol_m=config.acquisition.cover_tol_m,
+                )
+                notes += why
+                lost = {s.subject_id for s in subjects} - {s.subject_id for s in shots}
+                if lost:
+                    raise UserError(
+                        f"{', '.join(sorted(lost))}: no shot can be taken safely with a view of "
+                        "the target (" + "; ".join(why[:3]) + ")"
+                    )
+        if not shots:
+            raise UserError("no viewpoint left to fly after the checks against the model")
+        with timer("flights"):
+            flights = plan_flights(
+                shots,
+                config=config.flight,
+                clearance=clearance,
+                safety_distance_m=config.viewpoints.safety_distance_m,
+            )
+            for f in flights:
+                notes += list(f.notes)
+            if len(flights) > 1:
+                notes.append(
+                    f"{len(flights)} flights: the battery ({config.flight.battery_min:g} min, "
+                    f"{config.flight.reserve_fraction:.0%} reserve) does not hold them all"
+                )
+        with timer("formats"):
+            contents = flight_files(
+                flights,
+                cfg.site.origin,
+                stem=day,
+                config=config.flight,
+                dji=config.dji,
+                geoid_undulation_m=config.geoid_undulation_m,
+            )
+            contents[f"{day}.csv"] = viewpoints_csv(
+                [v for f in flights for v in f.viewpoints], cfg.site.origin
+            ).encode()
+    shots = [v for f in flights for v in f.viewpoints]
+    written: list[Path] = []
+    if flights:
+        for name, data in contents.items():
+            p = site.missions_dir / name
+            atomic_write_bytes(p, data)
+            written.append(p)
+    summary = flight_summary(flights)
     atomic_write_json(
         out_json,
         {
             "date": day,
-            "viewpoints": [v.to_json() for v in vps],
-            "plan": plan_path and plan_path.name,
+            "viewpoints": [v.to_json() for v in shots],
+            "flights": summary,
+            "files": [p.name for p in written],
             "notes": notes,
         },
     )
     for n in notes:
         logger.info("mission: %s", n)
-    site.write_report(
+    plan_path = next((p for p in written if p.suffix == ".plan"), None)
+    csv_path = site.missions_dir / f"{day}.csv" if flights else None
+    report = site.write_report(
         STEP,
         {
             "seconds": timer.seconds,
             "date": day,
-            "n_viewpoints": len(vps),
-            "by_status": {s: sum(v.status == s for v in vps) for s in ("alert", "watch", "normal")},
+            "n_viewpoints": len(shots),
+            "n_subjects": len({(v.kind, v.subject_id) for v in shots}),
+            "n_photos": sum(v.photos for v in shots),
+            "minutes": round(sum(f.duration_s for f in flights) / 60, 2),
+            "by_status": {
+                s: sum(v.status == s for v in shots) for s in ("alert", "watch", "normal")
+            },
+            "flights": summary,
+            "files": [str(p.relative_to(site.root)) for p in written],
             "plan": None if plan_path is None else str(plan_path.relative_to(site.root)),
             "csv": None if csv_path is None else str(csv_path.relative_to(site.root)),
             "viewpoints": [
@@ -135,18 +297,28 @@ def run(
                     for k in (
                         "id",
                         "status",
+                        "shot",
                         "standoff_m",
                         "gsd_mm_per_px",
                         "needed_gsd_mm_per_px",
+                        "in_frame",
+                        "photos",
                         "reason",
                     )
                 }
-                for v in vps
-            ],
+                for v in shots
+            ],  # fmt: skip
             "notes": notes,
         },
     )
     site.cache.store(STEP, fp)
     return MissionResult(
-        skipped=False, viewpoints=tuple(vps), plan=plan_path, csv=csv_path, notes=tuple(notes)
+        skipped=False,
+        report=report,
+        viewpoints=tuple(shots),
+        flights=tuple(flights),
+        files=tuple(written),
+        plan=plan_path,
+        csv=csv_path,
+        notes=tuple(notes),
     )

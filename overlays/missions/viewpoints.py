@@ -38,7 +38,7 @@ from overlays.monitoring.inputs import EpochMarkers, MarkerPose, load_marker_epo
 
 logger = logging.getLogger(__name__)
 
-SubjectKind = Literal["pair", "crack", "sensor"]
+SubjectKind = Literal["pair", "crack", "sensor", "survey"]
 
 
 class NoCameraError(UserError):
@@ -101,6 +101,13 @@ class Viewpoint:
     reason: str
     """Plain-language why (status, measure) and any compromise made."""
     notes: tuple[str, ...] = field(default_factory=tuple)
+    shot: str = ""
+    """Which shot of the subject's acquisition set this is (e.g. "6.5 m, az +20°"); ""
+    for the subject's own fronto-parallel viewpoint."""
+    in_frame: tuple[int, ...] = ()
+    """Markers whose four corners fall inside the image (acquisition sets)."""
+    photos: int = 1
+    """Photos to take here."""
 
     def to_json(self) -> dict:
         return {
@@ -123,6 +130,9 @@ class Viewpoint:
             "vfov_deg": self.vfov_deg,
             "reason": self.reason,
             "notes": list(self.notes),
+            "shot": self.shot,
+            "in_frame": list(self.in_frame),
+            "photos": self.photos,
         }
 
 
@@ -203,6 +213,21 @@ def viewpoint_geometry(
     return target + standoff * n, standoff, gsd_mm_per_px(camera, standoff), notes
 
 
+def look_at_axes(position: np.ndarray, look_at: np.ndarray) -> np.ndarray:
+    """R_site_cam (3, 3) of an OpenCV camera (+z forward, +y down) at `position`
+    looking at `look_at` with the site's z axis up in the image: its columns are the
+    camera's right, down and forward directions in the site frame."""
+    fwd = np.asarray(look_at, dtype=float) - np.asarray(position, dtype=float)
+    fwd /= max(np.linalg.norm(fwd), 1e-12)
+    up = np.array([0.0, 0.0, 1.0])
+    if abs(fwd @ up) > 0.99:
+        up = np.array([0.0, 1.0, 0.0])
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    down = np.cross(fwd, right)
+    return np.stack([right, down, fwd], axis=1)
+
+
 def heading_pitch_deg(position: np.ndarray, look_at: np.ndarray) -> tuple[float, float]:
     """Heading (clockwise from north = +y) and pitch (up positive) of a view, degrees."""
     d = np.asarray(look_at, float) - np.asarray(position, float)
@@ -229,6 +254,11 @@ def _surveyed_pose(cfg: SiteConfig, marker_id: int) -> MarkerPose | None:
         center_site_m=c.mean(axis=0),
         normal_site=_unit(np.cross(c[1] - c[0], c[0] - c[3])),
     )
+
+
+def marker_poses(site: SiteFolder, cfg: SiteConfig) -> dict[int, MarkerPose]:
+    """Site-frame pose of every marker: latest marker map, else surveyed corners."""
+    return _Locator(cfg, load_marker_epochs(site)).poses
 
 
 class _Locator:

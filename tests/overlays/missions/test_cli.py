@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from fortezza.cli import main
+from tests.overlays.missions.walls import write_model
 from tests.overlays.monitoring.synthetic import make_site
 
 
@@ -28,9 +29,17 @@ def test_monitor_then_mission_end_to_end(tmp_path, capsys):
     assert main(["monitor", str(site.root)]) == 0
     out = capsys.readouterr().out
     assert "Alerts" in out and truth.anomaly_epoch in out
-    assert main(["mission", str(site.root), "--date", "2026-06-01", "--home", "0,-25,0"]) == 0
+    args = ["mission", str(site.root), "--date", "2026-06-01", "--home", "0,-25,0"]
+    assert main(args) == 2  # no model yet: refused, nothing written
+    err = capsys.readouterr().err
+    assert "no model to check the flight against" in err and len(err.strip().splitlines()) == 1
+    assert not site.missions_dir.exists() or not any(site.missions_dir.iterdir())
+    write_model(site)
+    assert main(args) == 0
     out = capsys.readouterr().out
-    assert "pair-27-20" in out and (site.missions_dir / "2026-06-01.plan").exists()
+    assert "pair-27-20" in out and "flight 1:" in out
+    for suffix in (".plan", ".kmz", ".litchi.csv", ".kml"):
+        assert (site.missions_dir / f"2026-06-01{suffix}").exists()
 
 
 def test_bad_options_are_one_line_errors(tmp_path, capsys):

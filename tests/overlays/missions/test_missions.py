@@ -13,7 +13,7 @@ import pytest
 from fortezza.config import Camera, GeodeticOrigin
 from fortezza.io import read_json
 from overlays.missions import geodesy
-from overlays.missions.plan import FlightConfig, build_plan
+from overlays.missions.plan import FlightConfig, build_plan, plan_flights
 from overlays.missions.viewpoints import (
     ViewpointConfig,
     gsd_mm_per_px,
@@ -43,12 +43,15 @@ SONY = Camera(
 
 
 def test_wgs84_round_trip_and_local_scale():
+    from pyproj import Geod
+
     for p in ([0, 0, 0], [12.5, -40.0, 7.25], [300.0, 250.0, 60.0]):
         lat, lon, alt = geodesy.site_to_wgs84(LIVORNO, p)
         assert geodesy.wgs84_to_site(LIVORNO, lat, lon, alt) == pytest.approx(p, abs=1e-6)
     # 1 m north / east at the origin: the meridian and prime-vertical radii of WGS84.
+    a, f = 6378137.0, 1 / 298.257223563
+    e2 = f * (2 - f)
     phi = math.radians(LIVORNO.lat_deg)
-    e2, a = geodesy.WGS84_E2, geodesy.WGS84_A
     m = a * (1 - e2) / (1 - e2 * math.sin(phi) ** 2) ** 1.5
     n = a / math.sqrt(1 - e2 * math.sin(phi) ** 2)
     lat, _, _ = geodesy.site_to_wgs84(LIVORNO, [0, 1, 0])
@@ -57,6 +60,10 @@ def test_wgs84_round_trip_and_local_scale():
     assert math.radians(lon - LIVORNO.lon_deg) * (n + LIVORNO.alt_m) * math.cos(
         phi
     ) == pytest.approx(1.0, abs=1e-6)
+    # 100 m east, 50 m north on the ground: the geodesic distance (Karney) agrees.
+    lat, lon, _ = geodesy.site_to_wgs84(LIVORNO, [100.0, 50.0, 0.0])
+    _, _, dist = Geod(ellps="WGS84").inv(LIVORNO.lon_deg, LIVORNO.lat_deg, lon, lat)
+    assert dist == pytest.approx(math.hypot(100, 50), abs=0.01)
 
 
 def test_ground_sample_distance_of_the_reference_cameras():
@@ -126,7 +133,8 @@ def test_plan_viewpoints_locates_pairs_and_fine_cracks(site):
 
 def test_qgroundcontrol_plan_visits_every_viewpoint(site):
     vps = plan_viewpoints(site, include_all=True)
-    plan = build_plan(vps, LIVORNO, config=FlightConfig(home_site_m=(0.0, -20.0, 0.0)))
+    (flight,) = plan_flights(vps, config=FlightConfig(home_site_m=(0.0, -20.0, 0.0)))
+    plan = build_plan(flight, LIVORNO)
     assert (
         plan["fileType"] == "Plan"
         and plan["version"] == 1
@@ -139,7 +147,7 @@ def test_qgroundcontrol_plan_visits_every_viewpoint(site):
     assert all(i["type"] == "SimpleItem" for i in items)
     cmds = [i["command"] for i in items]
     assert cmds[0] == 22 and cmds[-1] == 20
-    assert cmds[1:-1] == [16, 1000, 2000] * len(vps)
+    assert cmds[1:-2] == [16, 1000, 2000] * len(vps) and cmds[-2] == 16  # back over home
     home = mission["plannedHomePosition"]
     assert geodesy.wgs84_to_site(LIVORNO, *home) == pytest.approx([0, -20, 0], abs=1e-3)
     seen = []
@@ -150,7 +158,7 @@ def test_qgroundcontrol_plan_visits_every_viewpoint(site):
             p = geodesy.wgs84_to_site(LIVORNO, lat, lon, home[2] + rel)
             seen.append(p)
     want = sorted(tuple(v.position) for v in vps)
-    got = sorted(tuple(p) for p in seen)
+    got = sorted(tuple(p) for p in seen[:-1])
     assert np.allclose(got, want, atol=0.02)  # metres: lat/lon + relative altitude round-trip
     fence = plan["geoFence"]["circles"][0]
     c = geodesy.wgs84_to_site(LIVORNO, *fence["circle"]["center"], LIVORNO.alt_m)
@@ -158,15 +166,23 @@ def test_qgroundcontrol_plan_visits_every_viewpoint(site):
     json.dumps(plan, allow_nan=False)  # strict JSON: QGroundControl rejects NaN
 
 
-def test_mission_step_writes_plan_csv_and_report(site):
-    from overlays.missions.pipeline import run
+def test_mission_step_writes_every_format_and_report(site):
+    from overlays.missions.pipeline import MissionConfig, run
     from overlays.monitoring.pipeline import run as monitor
+    from tests.overlays.missions.walls import write_model
 
+    write_model(site)
     monitor(site, show_progress=False)
-    quiet = run(site, date="2026-05-01", show_progress=False)
+    quiet = run(site, config=MissionConfig(date="2026-05-01"), show_progress=False)
     assert quiet.plan is None and "no reinspection flight needed" in quiet.notes[0]  # all normal
-    full = run(site, date="2026-05-02", include_all=True, show_progress=False)
+    assert not quiet.files
+    cfg = MissionConfig(date="2026-05-02", include_all=True)
+    full = run(site, config=cfg, show_progress=False)
     assert full.plan is not None and full.plan.exists()
+    names = sorted(p.name for p in full.files)
+    assert names == sorted(
+        f"2026-05-02{s}" for s in (".plan", ".kmz", ".litchi.csv", ".kml", ".gis.kmz", ".csv")
+    )
     rows = list(csv.DictReader(io.StringIO(full.csv.read_text())))
     assert [r["id"] for r in rows] == [v.id for v in full.viewpoints]
     assert float(rows[0]["lat_deg"]) == pytest.approx(43.5526, abs=0.001)
@@ -174,13 +190,14 @@ def test_mission_step_writes_plan_csv_and_report(site):
     assert (
         report["n_viewpoints"] == len(full.viewpoints)
         and report["plan"] == "missions/2026-05-02.plan"
+        and report["flights"][0]["min_clearance_m"] >= 3.0 - 1e-3
     )
-    assert run(site, date="2026-05-02", include_all=True, show_progress=False).skipped
+    assert run(site, config=cfg, show_progress=False).skipped
 
 
 def test_a_site_without_camera_optics_plans_nothing_and_says_why(tmp_path):
     from fortezza.site import SiteFolder
-    from overlays.missions.pipeline import run
+    from overlays.missions.pipeline import MissionConfig, run
 
     root = tmp_path / "site"
     root.mkdir()
@@ -189,5 +206,7 @@ def test_a_site_without_camera_optics_plans_nothing_and_says_why(tmp_path):
                                     '[[markers.list]]\nid = 2\nsize_m = 0.1\n')  # fmt: skip
     site = SiteFolder(root)
     assert plan_viewpoints(site) == []  # nothing anomalous: no camera needed
-    result = run(site, include_all=True, date="2026-01-01", show_progress=False)
+    result = run(
+        site, config=MissionConfig(include_all=True, date="2026-01-01"), show_progress=False
+    )
     assert result.plan is None and "no camera" in result.notes[0]
