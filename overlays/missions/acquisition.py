@@ -329,6 +329,23 @@ def crack_shots(
     return out
 
 
+def survey_camera(cfg: SiteConfig, config: AcquisitionConfig, *, max_standoff_m: float) -> Camera:
+    """The camera of site.toml that reaches the survey GSD within `max_standoff_m` with
+    the most pixels (fewest photos: a photo covers pixels × GSD whatever the lens)."""
+    usable = [
+        c
+        for c in cfg.cameras
+        if focal_px(c) is not None
+        and standoff_for_gsd(c, config.survey_gsd_mm_per_px) <= max_standoff_m
+    ]
+    if not usable:
+        raise UserError(
+            f"no camera of site.toml reaches {config.survey_gsd_mm_per_px:g} mm/px within "
+            f"{max_standoff_m:g} m (needs focal_length_mm and sensor_width_mm, or params)"
+        )
+    return max(usable, key=lambda c: c.width * c.height)
+
+
 def survey_shots(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -337,10 +354,13 @@ def survey_shots(
     config: AcquisitionConfig,
     safety_distance_m: float,
     min_face_area_m2: float = 1.0,
+    min_camera_height_m: float = 1.0,
 ) -> list[Viewpoint]:
     """A façade survey of the whole model: per face direction (8 azimuth sectors of
     the triangles' normals, weighted by area), a grid of fronto-parallel shots at
-    `survey_gsd_mm_per_px` with `survey_overlap`, rows bottom to top."""
+    `survey_gsd_mm_per_px` with `survey_overlap`, rows bottom to top (the camera no
+    lower than `min_camera_height_m` above the face's foot). The grid runs on past the
+    face's edges so that its edges are in as many photos as its middle."""
     f = focal_px(camera) or 1.0
     d = max(standoff_for_gsd(camera, config.survey_gsd_mm_per_px), safety_distance_m)
     gsd = gsd_mm_per_px(camera, d)
@@ -354,8 +374,8 @@ def survey_shots(
     sector = np.round(az / 45.0).astype(int) % 8
     wall = horiz > 0.5
     out: list[Viewpoint] = []
-    step_w = camera.width * gsd / 1000.0 * (1 - config.survey_overlap)
-    step_h = camera.height * gsd / 1000.0 * (1 - config.survey_overlap)
+    w_img, h_img = camera.width * gsd / 1000.0, camera.height * gsd / 1000.0
+    step_w, step_h = w_img * (1 - config.survey_overlap), h_img * (1 - config.survey_overlap)
     for s in range(8):
         sel = wall & (sector == s)
         if area[sel].sum() < min_face_area_m2:
@@ -369,8 +389,9 @@ def survey_shots(
         off = float(np.percentile(c @ normal, 95))
         z0, z1 = float(c[:, 2].min()), float(c[:, 2].max())
         a0, a1 = float(along.min()), float(along.max())
-        cols = np.arange(a0 + step_w / 2, a1 + step_w / 2, step_w) if a1 > a0 else [a0]
-        rows = np.arange(z0 + step_h / 2, z1 + step_h / 2, step_h) if z1 > z0 else [z0]
+        cols = _centres(a0, a1, step_w, w_img)
+        rows = _centres(z0, z1, step_h, h_img)
+        rows = np.unique(np.maximum(rows, z0 + min_camera_height_m))
         for r, z in enumerate(rows):
             for k, a in enumerate(cols if r % 2 == 0 else cols[::-1]):
                 target = a * t + off * normal
@@ -405,6 +426,16 @@ def survey_shots(
     return out
 
 
+def _centres(lo: float, hi: float, step: float, size: float) -> np.ndarray:
+    """Photo centres every `step` so that each point of [lo, hi] is in ⌊size/step⌋
+    photos of width `size`, edges included."""
+    first, last = lo + step - size / 2, hi - step + size / 2
+    if last <= first:
+        return np.array([(lo + hi) / 2])
+    n = int(np.ceil((last - first) / step - 1e-9))
+    return first + (last - first) * np.arange(n + 1) / max(n, 1)
+
+
 # --- against the model -----------------------------------------------------------------
 
 
@@ -424,7 +455,9 @@ def check_shots(
     notes: list[str] = []
     for s in shots:
         target = np.asarray(s.look_at, float)
-        if float(clearance.distance(np.asarray(s.target)[None])[0]) > cover_tol_m:
+        # survey grids run past the faces' edges on purpose: only subjects must be on it
+        covered = float(clearance.distance(np.asarray(s.target)[None])[0]) <= cover_tol_m
+        if s.kind != "survey" and not covered:
             notes.append(f"{s.id}: the model does not cover its target: left out")
             continue
         pos = np.asarray(s.position, float)
@@ -439,7 +472,7 @@ def check_shots(
         if float(clearance.distance(pos[None])[0]) < floor:
             notes.append(f"{s.id}: no position on its line of sight keeps the safety distance")
             continue
-        if not clearance.sees(pos, target):
+        if covered and not clearance.sees(pos, target):
             notes.append(f"{s.id}: the structure hides its target from there: left out")
             continue
         if moved:

@@ -37,6 +37,7 @@ from overlays.missions.acquisition import (
     check_shots,
     crack_shots,
     pair_shots,
+    survey_camera,
     survey_shots,
 )
 from overlays.missions.formats import DjiConfig, flight_files, flight_summary
@@ -199,7 +200,13 @@ def run(
                     raise UserError(
                         "a re-survey is laid out on the model: it needs the model check"
                     )
-                camera = pick_camera(cfg, config.viewpoints.camera_id)
+                camera = (
+                    pick_camera(cfg, config.viewpoints.camera_id)
+                    if config.viewpoints.camera_id
+                    else survey_camera(
+                        cfg, config.acquisition, max_standoff_m=config.viewpoints.max_standoff_m
+                    )
+                )
                 shots = survey_shots(
                     *mesh,
                     camera=camera,
@@ -209,7 +216,8 @@ def run(
             else:
                 shots = acquisition_set(subjects, cfg, site, config)
             if clearance is not None:
-                camera = pick_camera(cfg, config.viewpoints.camera_id)
+                if not config.survey:
+                    camera = pick_camera(cfg, config.viewpoints.camera_id)
                 shots, why = check_shots(
                     shots,
                     clearance,

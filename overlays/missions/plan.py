@@ -139,14 +139,21 @@ class Flight:
 
 
 def default_home(viewpoints: Sequence[Viewpoint], config: FlightConfig) -> np.ndarray:
-    """Home in the site frame: given, or out from the wall in front of the viewpoints."""
+    """Home in the site frame: given, or on the ground out from the wall in front of
+    the viewpoints (for viewpoints all round, an orbit, beyond the farthest of them in
+    front of the first)."""
     if config.home_site_m is not None:
         return np.asarray(config.home_site_m, dtype=float)
     pos = np.array([v.position for v in viewpoints], dtype=float)
-    n = np.sum([v.normal for v in viewpoints], axis=0)
+    centre = pos.mean(axis=0)
+    n = np.sum([v.normal for v in viewpoints], axis=0) / len(viewpoints)
     n[2] = 0.0
+    offset = config.home_offset_m
+    if np.linalg.norm(n) < 0.5:
+        n = np.array([viewpoints[0].normal[0], viewpoints[0].normal[1], 0.0])
+        offset += float(np.max(np.linalg.norm(pos[:, :2] - centre[:2], axis=1)))
     n = n / (np.linalg.norm(n) or 1.0)
-    home = pos.mean(axis=0) + config.home_offset_m * n
+    home = centre + offset * n
     home[2] = 0.0
     return home
 
