@@ -265,14 +265,18 @@ class ViewerApp:
         for ov in self._labelled_overlays:
             ov.install(server)
         if self.mode == "pilot":
-            vps = plan(self.site, data)
-            fov, aspect = fov_of(vps)
+            pp = plan(self.site, data, self.model.mesh)
+            fov, aspect = fov_of(pp.viewpoints)
             crack_pts = {cid: ov.polyline_site_m for cid, ov in self.cracks.items()}
             self.pilot = PilotOverlay(
-                areas=areas_of(vps, crack_pts),
-                viewpoints=vps,
+                areas=areas_of(pp.viewpoints, crack_pts),
+                viewpoints=pp.viewpoints,
                 fov_vertical_rad=fov,
                 aspect=aspect,
+                flights=pp.flights,
+                safety_m=pp.safety_m,
+                downloads=pp.files,
+                notes=pp.notes,
             )
 
     @property

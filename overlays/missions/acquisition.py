@@ -73,7 +73,9 @@ class AcquisitionConfig:
     min_stable_in_frame: int = 1
     """Stable markers each pair shot must frame: the epoch's registration
     (`overlays.markers.register`) fits one rigid motion to the stable markers'
-    corners, which one marker's four corners already fix; raise it for redundancy."""
+    corners, which one marker's four corners already fix; raise it for redundancy.
+    Without declared stable markers, markers of other pairs count (register.py's
+    consensus)."""
     crack_azimuths_deg: tuple[float, ...] = (-10.0, 0.0, 10.0)
     """Azimuths of the fine-crack shots at the needed GSD, degrees."""
     photos_per_shot: int = 2
@@ -203,7 +205,11 @@ def pair_shots(
     pair = next(p for p in cfg.pairs if p.id == vp.subject_id)
     size = {m.id: m.size_m for m in cfg.markers.list}
     corners = {m: marker_corners(poses[m], size[m]) for m in poses if m in size}
-    stable = [m.id for m in cfg.markers.list if m.stable and m.id in corners]
+    # Declared stable markers register the epoch; without any, register.py takes the
+    # largest set that moved rigidly together (consensus): other markers stand in.
+    stable = [m.id for m in cfg.markers.list if m.stable and m.id in corners] or [
+        m for m in corners if m not in pair.markers
+    ]
     target = np.asarray(vp.target, float)
     stable.sort(key=lambda m: float(np.linalg.norm(poses[m].center_site_m - target)))
     out: list[Viewpoint] = []

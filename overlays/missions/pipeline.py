@@ -24,8 +24,11 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from fortezza.config import SiteConfig
 from fortezza.errors import UserError
@@ -51,6 +54,7 @@ from overlays.missions.viewpoints import (
     pick_camera,
     plan_viewpoints,
 )
+from overlays.monitoring.alerts import Status
 
 logger = logging.getLogger(__name__)
 
@@ -124,6 +128,134 @@ def acquisition_set(
     return shots
 
 
+@dataclass(frozen=True, kw_only=True)
+class MissionPlan:
+    """Flights planned in memory (nothing written)."""
+
+    flights: tuple[Flight, ...] = ()
+    notes: tuple[str, ...] = ()
+
+    @property
+    def viewpoints(self) -> list[Viewpoint]:
+        return [v for f in self.flights for v in f.viewpoints]
+
+
+def plan_mission(
+    site: SiteFolder,
+    *,
+    config: MissionConfig,
+    statuses: Mapping[tuple[str, str], Status | tuple[Status, str]] | None = None,
+    mesh: tuple[np.ndarray, np.ndarray] | None = None,
+    timer: Timer | None = None,
+    need_origin: bool = True,
+) -> MissionPlan:
+    """Subjects → acquisition sets → checks against the model → flights.
+
+    statuses: as `plan_viewpoints` takes them (None: the monitoring store's).
+    mesh: (vertices, faces) of the model, site frame (None: read from model/).
+    need_origin: refuse without a geodetic origin (the flight files need one; the
+        viewer draws the route without).
+
+    Raises:
+        UserError: no geodetic origin, no model (with `check_model`), a subject with no
+            safe shot, a leg that cannot be routed safely, a viewpoint outside the
+            altitude limits.
+    """
+    timer = timer or Timer()
+    cfg = site.load_config()
+    check_pair_distances(config.acquisition)
+    notes: list[str] = []
+    with timer("viewpoints"):
+        try:
+            if config.survey:
+                subjects: list[Viewpoint] = []
+            else:
+                subjects = plan_viewpoints(
+                    site,
+                    config=config.viewpoints,
+                    include_all=config.include_all,
+                    statuses=statuses,
+                )
+            no_camera = None
+        except NoCameraError as e:
+            subjects, no_camera = [], str(e)
+    if no_camera:
+        return MissionPlan(
+            notes=(f"{no_camera}; add the camera's sensor size and focal length to plan",)
+        )
+    if not subjects and not config.survey:
+        return MissionPlan(notes=("no area on watch or in alert: no reinspection flight needed",))
+    if cfg.site.origin is None and need_origin:
+        raise UserError(
+            "site.toml has no [site.origin] (lat_deg, lon_deg, alt_m): a flight cannot be "
+            "georeferenced; add the site frame's WGS84 origin"
+        )
+    clearance = None
+    with timer("model"):
+        if config.check_model:
+            if mesh is None:
+                v, f, path = load_site_mesh(site)
+                mesh = (v, f)
+                logger.info("mission: checking against %s (%d triangles)", path, len(f))
+            clearance = Clearance(*mesh)
+        else:
+            mesh = None
+            notes.append("not checked against the model (check_model off): review every leg")
+    with timer("acquisition"):
+        if config.survey:
+            if mesh is None:
+                raise UserError("a re-survey is laid out on the model: it needs the model check")
+            camera = (
+                pick_camera(cfg, config.viewpoints.camera_id)
+                if config.viewpoints.camera_id
+                else survey_camera(
+                    cfg, config.acquisition, max_standoff_m=config.viewpoints.max_standoff_m
+                )
+            )
+            shots = survey_shots(
+                *mesh,
+                camera=camera,
+                config=config.acquisition,
+                safety_distance_m=config.viewpoints.safety_distance_m,
+            )
+        else:
+            camera = pick_camera(cfg, config.viewpoints.camera_id)
+            shots = acquisition_set(subjects, cfg, site, config)
+        if clearance is not None:
+            shots, why = check_shots(
+                shots,
+                clearance,
+                camera=camera,
+                safety_distance_m=config.viewpoints.safety_distance_m,
+                max_standoff_m=config.viewpoints.max_standoff_m,
+                cover_tol_m=config.acquisition.cover_tol_m,
+            )
+            notes += why
+            lost = {s.subject_id for s in subjects} - {s.subject_id for s in shots}
+            if lost:
+                raise UserError(
+                    f"{', '.join(sorted(lost))}: no shot can be taken safely with a view of "
+                    "the target (" + "; ".join(why[:3]) + ")"
+                )
+    if not shots:
+        raise UserError("no viewpoint left to fly after the checks against the model")
+    with timer("flights"):
+        flights = plan_flights(
+            shots,
+            config=config.flight,
+            clearance=clearance,
+            safety_distance_m=config.viewpoints.safety_distance_m,
+        )
+    for f in flights:
+        notes += list(f.notes)
+    if len(flights) > 1:
+        notes.append(
+            f"{len(flights)} flights: the battery ({config.flight.battery_min:g} min, "
+            f"{config.flight.reserve_fraction:.0%} reserve) does not hold them all"
+        )
+    return MissionPlan(flights=tuple(flights), notes=tuple(notes))
+
+
 @writes_site("mission")
 def run(
     site: SiteFolder,
@@ -147,7 +279,6 @@ def run(
         dt.date.fromisoformat(day)
     except ValueError:
         raise UserError(f"--date: {day!r} is not an ISO date (YYYY-MM-DD)") from None
-    check_pair_distances(config.acquisition)
     files = [site.config_path, site.report_path("monitor"), site.monitoring_db]
     files += [site.model_dir / n for n in MESH_FILES]
     if site.markers_dir.is_dir():
@@ -160,95 +291,11 @@ def run(
     if not force and site.cache.is_fresh(STEP, fp, [out_json, site.report_path(STEP)]):
         logger.info("mission: nothing changed since %s (--force to redo)", out_json)
         return MissionResult(skipped=True, report=site.report_path(STEP))
-    notes: list[str] = []
-    with timer("viewpoints"):
-        try:
-            if config.survey:
-                subjects: list[Viewpoint] = []
-            else:
-                subjects = plan_viewpoints(
-                    site, config=config.viewpoints, include_all=config.include_all
-                )
-            no_camera = None
-        except NoCameraError as e:
-            subjects, no_camera = [], str(e)
-    flights: list[Flight] = []
-    shots: list[Viewpoint] = []
-    if no_camera:
-        notes.append(f"{no_camera}; add the camera's sensor size and focal length to plan")
-    elif not subjects and not config.survey:
-        notes.append("no area on watch or in alert: no reinspection flight needed")
-    else:
-        if cfg.site.origin is None:
-            raise UserError(
-                "site.toml has no [site.origin] (lat_deg, lon_deg, alt_m): a flight cannot be "
-                "georeferenced; add the site frame's WGS84 origin"
-            )
-        clearance = None
-        mesh = None
-        with timer("model"):
-            if config.check_model:
-                v, f, path = load_site_mesh(site)
-                mesh = (v, f)
-                clearance = Clearance(v, f)
-                logger.info("mission: checking against %s (%d triangles)", path, len(f))
-            else:
-                notes.append("not checked against the model (check_model off): review every leg")
-        with timer("acquisition"):
-            if config.survey:
-                if mesh is None:
-                    raise UserError(
-                        "a re-survey is laid out on the model: it needs the model check"
-                    )
-                camera = (
-                    pick_camera(cfg, config.viewpoints.camera_id)
-                    if config.viewpoints.camera_id
-                    else survey_camera(
-                        cfg, config.acquisition, max_standoff_m=config.viewpoints.max_standoff_m
-                    )
-                )
-                shots = survey_shots(
-                    *mesh,
-                    camera=camera,
-                    config=config.acquisition,
-                    safety_distance_m=config.viewpoints.safety_distance_m,
-                )
-            else:
-                shots = acquisition_set(subjects, cfg, site, config)
-            if clearance is not None:
-                if not config.survey:
-                    camera = pick_camera(cfg, config.viewpoints.camera_id)
-                shots, why = check_shots(
-                    shots,
-                    clearance,
-                    camera=camera,
-                    safety_distance_m=config.viewpoints.safety_distance_m,
-                    max_standoff_m=config.viewpoints.max_standoff_m,
-                    cover_tol_m=config.acquisition.cover_tol_m,
-                )
-                notes += why
-                lost = {s.subject_id for s in subjects} - {s.subject_id for s in shots}
-                if lost:
-                    raise UserError(
-                        f"{', '.join(sorted(lost))}: no shot can be taken safely with a view of "
-                        "the target (" + "; ".join(why[:3]) + ")"
-                    )
-        if not shots:
-            raise UserError("no viewpoint left to fly after the checks against the model")
-        with timer("flights"):
-            flights = plan_flights(
-                shots,
-                config=config.flight,
-                clearance=clearance,
-                safety_distance_m=config.viewpoints.safety_distance_m,
-            )
-            for f in flights:
-                notes += list(f.notes)
-            if len(flights) > 1:
-                notes.append(
-                    f"{len(flights)} flights: the battery ({config.flight.battery_min:g} min, "
-                    f"{config.flight.reserve_fraction:.0%} reserve) does not hold them all"
-                )
+    plan = plan_mission(site, config=config, timer=timer)
+    flights, notes = list(plan.flights), list(plan.notes)
+    contents: dict[str, bytes] = {}
+    if flights:
+        assert cfg.site.origin is not None  # plan_mission refuses without one
         with timer("formats"):
             contents = flight_files(
                 flights,

@@ -39,7 +39,7 @@ from fortezza.config import GeodeticOrigin
 from fortezza.errors import UserError
 from overlays.missions.geodesy import site_to_wgs84
 from overlays.missions.safety import TOL_M, Clearance, Route
-from overlays.missions.viewpoints import Viewpoint
+from overlays.missions.viewpoints import Viewpoint, heading_pitch_deg
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -172,6 +172,12 @@ def order_viewpoints(viewpoints: Sequence[Viewpoint], home: np.ndarray) -> list[
     return out
 
 
+def _raised(v: Viewpoint, z: float) -> Viewpoint:
+    pos = (v.position[0], v.position[1], float(z))
+    heading, pitch = heading_pitch_deg(np.asarray(pos), np.asarray(v.look_at))
+    return dataclasses.replace(v, position=pos, heading_deg=heading, pitch_deg=pitch)
+
+
 def _stop_s(v: Viewpoint, config: FlightConfig) -> float:
     return config.hold_s + v.photos * config.photo_interval_s
 
@@ -283,13 +289,30 @@ def plan_flights(
     if not viewpoints:
         raise UserError("no viewpoints to fly")
     home = default_home(viewpoints, config)
+    raised: list[str] = []
+    kept: list[Viewpoint] = []
     for v in viewpoints:
         rel = v.position[2] - home[2]
-        if not config.min_altitude_m <= rel <= config.max_altitude_m:
+        if rel > config.max_altitude_m:
             raise UserError(
-                f"viewpoint {v.id}: {rel:.1f} m above take-off, outside the site's limits "
-                f"{config.min_altitude_m:g}–{config.max_altitude_m:g} m"
+                f"viewpoint {v.id}: {rel:.1f} m above take-off, over the site's limit "
+                f"{config.max_altitude_m:g} m"
             )
+        if rel < config.min_altitude_m:
+            # lower than the drone may hover: up to the limit, looking down at the target
+            v = _raised(v, home[2] + config.min_altitude_m)
+            if clearance is not None and (
+                float(clearance.distance(np.asarray(v.position)[None])[0])
+                < safety_distance_m - TOL_M
+                or not clearance.sees(np.asarray(v.position), np.asarray(v.look_at))
+            ):
+                raise UserError(
+                    f"viewpoint {v.id}: {rel:.1f} m above take-off, below the site's limit "
+                    f"{config.min_altitude_m:g} m, and no safe view from higher up"
+                )
+            raised.append(v.id)
+        kept.append(v)
+    viewpoints = kept
     if (
         clearance is not None
         and float(clearance.distance(home[None])[0]) < safety_distance_m - TOL_M
@@ -334,6 +357,12 @@ def plan_flights(
         flights.append(
             _build(len(flights) + 1, batch, home, transit, clearance, config, safety_distance_m)
         )
+    if raised:
+        msg = (
+            f"raised to {config.min_altitude_m:g} m above take-off (the lowest allowed), "
+            f"looking down: {', '.join(raised)}"
+        )
+        flights[0] = dataclasses.replace(flights[0], notes=flights[0].notes + (msg,))
     for i, f in enumerate(flights):
         if f.duration_s > budget_s:  # detours made it longer than the straight estimate
             notes = (

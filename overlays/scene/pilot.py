@@ -1,19 +1,21 @@
-"""`PilotOverlay`: the anomalous areas highlighted, a suggested drone viewpoint per
-area, and a button per viewpoint that moves the browser camera to what the drone's
-camera would see there.
+"""`PilotOverlay`: the anomalous areas highlighted, the planned drone viewpoints,
+the route with numbered waypoints coloured by their clearance from the model, the
+flight time, a button per viewpoint that moves the browser camera to what the
+drone's camera would see there, and a download button per flight file.
 
-Scene nodes: ``/overlays/pilot/areas/<id>`` (translucent disc on the wall) and
-``/overlays/pilot/viewpoints/<n>/frustum`` + ``.../label``. GUI: a "Drone
-viewpoints" folder. Viewpoints come from `overlays.missions` (any object with
-`position`, `look_at`, `standoff_m`, `gsd_mm_per_px`, `reason`); full flight planning
-and exports plug in there, this overlay only draws them.
+Scene nodes: ``/overlays/pilot/areas/<id>`` (translucent disc on the wall),
+``/overlays/pilot/viewpoints/<n>/frustum`` + ``.../label``,
+``/overlays/pilot/route/<flight>/line`` and ``.../wp/<n>``. GUI: a "Drone
+viewpoints" folder (flights, warnings, downloads, viewpoints). Viewpoints and flights
+come from `overlays.missions` (any objects with the attributes of the protocols
+below); this overlay only draws them.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -35,6 +37,38 @@ class ViewpointLike(Protocol):
     standoff_m: float
     gsd_mm_per_px: float
     reason: str
+
+
+class WaypointLike(Protocol):
+    position: Any
+    clearance_m: float
+
+
+class FlightLike(Protocol):
+    number: int
+    duration_s: float
+    waypoints: Sequence[Any]
+
+    @property
+    def n_photos(self) -> int: ...
+
+    def path(self) -> np.ndarray: ...
+
+
+CLEARANCE_RGB = {
+    "ok": (40, 160, 70),
+    "near": (230, 160, 20),
+    "too close": (210, 40, 40),
+}
+"""Route colours: clear by more than the warning margin, within it, inside the
+safety distance."""
+
+
+def clearance_class(clearance_m: float, safety_m: float, warn_margin_m: float) -> str:
+    """ "ok", "near" (within `warn_margin_m` of the safety distance) or "too close"."""
+    if clearance_m < safety_m - 1e-3:
+        return "too close"
+    return "near" if clearance_m < safety_m + warn_margin_m else "ok"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -82,8 +116,18 @@ class PilotOverlay:
     """Vertical field of view of the drone camera."""
     aspect: float = 1.5
     """Image width / height of the drone camera."""
+    flights: Sequence[FlightLike] = ()
+    safety_m: float = 3.0
+    """Safety distance from the model, metres."""
+    warn_margin_m: float = 1.0
+    """Waypoints within this of the safety distance are drawn as a warning."""
+    downloads: Mapping[str, bytes] = field(default_factory=dict)
+    """{file name: content} offered as download buttons."""
+    notes: Sequence[str] = ()
+    """What the planner changed, left out or refused."""
     handles: dict[str, Any] = field(default_factory=dict, repr=False)
     buttons: list[Any] = field(default_factory=list, repr=False)
+    download_buttons: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def install(self, server: Any, *, gui: bool = True) -> None:
         """Add highlights and frustums; with `gui`, a button per viewpoint."""
@@ -118,20 +162,84 @@ class PilotOverlay:
                 position=tuple(pos + np.array([0.0, 0.0, 0.1])),
                 anchor="bottom-center",
             )
+        for f in self.flights:
+            self._install_route(server, f)
         if gui:
             self._install_gui(server)
+
+    def waypoint_classes(self, flight: FlightLike) -> list[str]:
+        """Clearance class of each waypoint of `flight` (`clearance_class`)."""
+        return [
+            clearance_class(float(w.clearance_m), self.safety_m, self.warn_margin_m)
+            for w in flight.waypoints
+        ]
+
+    def _install_route(self, server: Any, flight: FlightLike) -> None:
+        root = f"/overlays/pilot/route/{flight.number}"
+        path = np.asarray(flight.path(), dtype=float)
+        classes = ["ok", *self.waypoint_classes(flight), "ok"]  # over home, …, over home
+        # segment i ends at path point i + 1; take-off and landing are at home
+        seg_cls = (
+            ["ok"]
+            + [
+                max(a, b, key=list(CLEARANCE_RGB).index)
+                for a, b in zip(classes[:-1], classes[1:], strict=True)
+            ]
+            + ["ok"]
+        )
+        points = np.stack([path[:-1], path[1:]], axis=1).astype(np.float32)
+        colors = np.array([[CLEARANCE_RGB[c]] * 2 for c in seg_cls], dtype=np.uint8)
+        self.handles[f"route/{flight.number}"] = server.scene.add_line_segments(
+            f"{root}/line", points=points, colors=colors, thickness=3.0, thickness_units="screen"
+        )
+        for n, (w, c) in enumerate(zip(flight.waypoints, classes[1:-1], strict=True), start=1):
+            self.handles[f"route/{flight.number}/wp/{n}"] = server.scene.add_label(
+                f"{root}/wp/{n}",
+                f"{n}" if c == "ok" else f"{n} ⚠ {float(w.clearance_m):.1f} m",
+                position=tuple(np.asarray(w.position, dtype=float) + [0.0, 0.0, 0.15]),
+                anchor="bottom-center",
+            )
+
+    def flights_markdown(self) -> str:
+        """Flight time, photos and clearance warnings, one line per flight."""
+        lines = []
+        for f in self.flights:
+            classes = self.waypoint_classes(f)
+            warn = [i for i, c in enumerate(classes, start=1) if c != "ok"]
+            lines.append(
+                f"- **Flight {f.number}**: {f.duration_s / 60:.1f} min, {f.n_photos} photos, "
+                f"{len(f.waypoints)} waypoints"
+                + (f"; ⚠ waypoints {', '.join(map(str, warn))} within "
+                   f"{self.safety_m + self.warn_margin_m:g} m of the model" if warn else "")
+            )  # fmt: skip
+        return "\n".join(lines)
 
     def _install_gui(self, server: Any) -> None:
         with server.gui.add_folder("Drone viewpoints"):
             if not self.viewpoints:
-                server.gui.add_markdown("Nothing exceeds its limits: no reinspection needed.")
+                server.gui.add_markdown(
+                    "\n".join(self.notes) or "Nothing exceeds its limits: no reinspection needed."
+                )
                 return
+            if self.flights:
+                server.gui.add_markdown(self.flights_markdown())
+            if self.notes:
+                server.gui.add_markdown("\n".join(f"- {n}" for n in self.notes))
+            for name, data in self.downloads.items():
+                b = server.gui.add_button(f"Download {name}", icon=viser.Icon.DOWNLOAD)
+                b.on_click(self._download_callback(name, data))
+                self.download_buttons[name] = b
             server.gui.add_markdown(
                 "Each button shows what the drone's camera would see from that viewpoint."
             )
             for i, vp in enumerate(self.viewpoints, start=1):
                 subject = getattr(vp, "subject_id", None)
-                title = f"{subject} ({getattr(vp, 'status', '')})" if subject else vp.reason
+                shot = getattr(vp, "shot", "")
+                title = (
+                    f"{subject} ({getattr(vp, 'status', '')})" + (f" {shot}" if shot else "")
+                    if subject
+                    else vp.reason
+                )
                 btn = server.gui.add_button(
                     f"V{i}: {title}"[:60],
                     hint=f"{vp.standoff_m:.1f} m stand-off, {vp.gsd_mm_per_px:.2f} mm/px. {vp.reason}",
@@ -139,6 +247,13 @@ class PilotOverlay:
                 )
                 btn.on_click(self._go_callback(vp))
                 self.buttons.append(btn)
+
+    def _download_callback(self, name: str, data: bytes):
+        def download(event: Any) -> None:
+            if event.client is not None:
+                event.client.send_file_download(name, data)
+
+        return download
 
     def _go_callback(self, vp: ViewpointLike):
         def go(event: Any) -> None:

@@ -85,8 +85,16 @@ def test_a_leg_that_cannot_be_routed_is_refused_with_the_reason(world):
             vps, config=FlightConfig(home_site_m=(3.0, -12.0, 0.0), max_altitude_m=8.0),
             clearance=clearance, safety_distance_m=3.0,
         )  # fmt: skip
-    with pytest.raises(UserError, match="outside the site's limits"):
-        plan_flights([shot("Low", (0, 0, 0.2), (0, -4, 0.2))], clearance=clearance)
+    with pytest.raises(UserError, match="over the site's limit 20 m"):
+        plan_flights(
+            [shot("High", (2, 0, 5.0), (2, -4, 25.0))],
+            config=FlightConfig(max_altitude_m=20.0),
+            clearance=clearance,
+        )
+    # a viewpoint below the lowest hover height goes up to it, looking down
+    (low,) = plan_flights([shot("Low", (4, 0, 0.2), (4, -4, 0.2))], clearance=clearance)
+    (w,) = low.waypoints
+    assert w.position[2] == pytest.approx(1.0) and w.pitch_deg < 0 and "raised" in low.notes[0]
     with pytest.raises(UserError, match="closer than 3 m to the structure"):
         plan_flights(
             vps[:1], config=FlightConfig(home_site_m=(0.0, -1.0, 0.0)), clearance=clearance
