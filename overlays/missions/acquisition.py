@@ -478,7 +478,7 @@ def check_shots(
         if float(clearance.distance(pos[None])[0]) < floor:
             notes.append(f"{s.id}: no position on its line of sight keeps the safety distance")
             continue
-        if covered and not clearance.sees(pos, target):
+        if covered and not clearance.sees(pos, target, tol_m=cover_tol_m / 2):
             notes.append(f"{s.id}: the structure hides its target from there: left out")
             continue
         if moved:

@@ -231,11 +231,14 @@ def plan_mission(
                 cover_tol_m=config.acquisition.cover_tol_m,
             )
             notes += why
-            lost = {s.subject_id for s in subjects} - {s.subject_id for s in shots}
+            lost = {(s.kind, s.subject_id) for s in subjects} - {
+                (s.kind, s.subject_id) for s in shots
+            }
             if lost:
+                about = [n for n in why if any(n.startswith(f"{k}-{i}") for k, i in lost)]
                 raise UserError(
-                    f"{', '.join(sorted(lost))}: no shot can be taken safely with a view of "
-                    "the target (" + "; ".join(why[:3]) + ")"
+                    f"{', '.join(sorted(i for _, i in lost))}: no shot can be taken safely "
+                    "with a view of the target (" + "; ".join(about[:3]) + ")"
                 )
     if not shots:
         raise UserError("no viewpoint left to fly after the checks against the model")

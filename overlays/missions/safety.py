@@ -29,8 +29,11 @@ TOL_M = 0.001
 """Tolerance of the clearance checks, metres: the float32 precision of open3d's
 distances and the sampling bound's refinement limit."""
 
-MESH_FILES = ("mesh_full.ply", "mesh.obj", "mesh.glb")
-"""Model files tried, finest first (model/ of the site folder, site frame)."""
+MESH_FILES = ("mesh.glb", "mesh.obj", "mesh_full.ply")
+"""Model files tried (model/ of the site folder, site frame): the web-budget mesh the
+viewer shows first (100 k triangles: its distance queries take milliseconds, and its
+decimation error is millimetres against a safety distance of metres), the full mesh
+last (millions of triangles: tens of seconds to index)."""
 
 
 def load_site_mesh(site: SiteFolder) -> tuple[np.ndarray, np.ndarray, Path]:
@@ -144,13 +147,17 @@ class Clearance:
         return self.path_clearance(np.vstack([a, b]), floor_m=floor_m)
 
     def sees(self, position: np.ndarray, target: np.ndarray, *, tol_m: float = 0.05) -> bool:
-        """True when nothing of the mesh lies between `position` and `target`."""
+        """True when the first surface the ray from `position` towards `target` meets
+        is within `tol_m` of the target (or nothing is met before it): a sensor box
+        or a marker plate standing proud of the wall counts as the target."""
         p, t = np.asarray(position, float), np.asarray(target, float)
         d = t - p
         dist = float(np.linalg.norm(d))
         ray = np.concatenate([p, d / max(dist, 1e-12)]).astype(np.float32)
         hit = float(self.scene.cast_rays(self._o3d.core.Tensor(ray[None]))["t_hit"].numpy()[0])
-        return not np.isfinite(hit) or hit >= dist - tol_m
+        if not np.isfinite(hit) or hit >= dist - tol_m:
+            return True
+        return float(np.linalg.norm(p + hit * d / dist - t)) <= tol_m
 
     def route(
         self,

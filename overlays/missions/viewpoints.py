@@ -354,7 +354,7 @@ def _polyline_midpoint(pts: np.ndarray) -> np.ndarray:
 # --- the plan --------------------------------------------------------------------------
 
 
-def _statuses_from_store(site: SiteFolder) -> dict[tuple[str, str], tuple[Status, str]]:
+def statuses_from_store(site: SiteFolder) -> dict[tuple[str, str], tuple[Status, str]]:
     from overlays.monitoring.store import open_store
 
     out: dict[tuple[str, str], tuple[Status, str]] = {}
@@ -395,7 +395,7 @@ def plan_viewpoints(
     """
     cfg = site.load_config()
     if statuses is None:
-        known = _statuses_from_store(site)
+        known = statuses_from_store(site)
     else:
         known = {k: v if isinstance(v, tuple) else (v, "") for k, v in statuses.items()}
     if not include_all and not any(v[0] in config.statuses for v in known.values()):
