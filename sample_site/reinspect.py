@@ -176,9 +176,15 @@ def run_loop(
     chosen = sorted({v.subject_id for v in pair_shots})
     t = time.perf_counter()
     render_pairs(
-        site, pair_shots, epoch_dir=site.photos_dir / new_epoch, preset=man["preset"], seed=man["seed"]
+        site,
+        pair_shots,
+        epoch_dir=site.photos_dir / new_epoch,
+        preset=man["preset"],
+        seed=man["seed"],
     )
-    truths = render_cracks(site, crack_shots, epoch=new_epoch, seed=man["seed"]) if crack_shots else {}
+    truths = (
+        render_cracks(site, crack_shots, epoch=new_epoch, seed=man["seed"]) if crack_shots else {}
+    )
     render_s = time.perf_counter() - t
     t = time.perf_counter()
     markers_run(site, show_progress=show_progress)
@@ -237,3 +243,41 @@ def run_loop(
 
 
 __all__ = ["OPENING_TOL_MM", "WIDTH_TOL_PCT", "plan", "run_loop"]
+
+
+def main(
+    site: Path,
+    pairs: str | None = None,
+    crack: bool = True,
+) -> None:
+    """Plan, render, re-measure and compare on a processed, monitored sample site
+    (run it on a copy: it adds an epoch). Prints the table of docs/missions.md."""
+    from rich.console import Console
+    from rich.table import Table
+
+    report = run_loop(
+        SiteFolder(site), pairs=pairs.split(",") if pairs else None, crack=crack, show_progress=True
+    )
+    table = Table(title=f"opening change vs truth (epoch in alert {report['alert_epoch']})")
+    for col in ("photos", "pair", "photos used", "true opening mm", "error mm"):
+        table.add_column(col)
+    for r in report["opening"]:
+        table.add_row(
+            r["photos"], r["pair"], str(r["n_images"]), f"{r['true_opening_mm']:+.3f}",
+            f"{r['opening_error_mm']:+.3f}",
+        )  # fmt: skip
+    console = Console()
+    console.print(table)
+    for r in report["crack"]:
+        console.print(
+            f"crack {r['photo']}: {r['distance_m']:.2f} m, tilt {r['tilt_deg']:.0f}°, true "
+            f"{r['width_mm']:.3f} mm ({r['width_px']:.1f} px), ours {r['estimate_mm']:.3f} mm "
+            f"({r['error_pct']:+.1f} %)"
+        )
+    console.print(f"seconds: {report['seconds']}")
+
+
+if __name__ == "__main__":
+    import typer
+
+    typer.run(main)
