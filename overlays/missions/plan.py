@@ -227,25 +227,20 @@ def _build(
     top = home + [0.0, 0.0, transit]
     pts = [top, *[np.asarray(v.position, float) for v in vps], top]
     legs = _legs(pts, clearance, safety_m=safety_m, max_z=home[2] + config.max_altitude_m)
+
+    def clear(p: Sequence[float]) -> float:
+        return math.inf if clearance is None else float(clearance.distance(np.asarray(p)[None])[0])
+
     wps: list[Waypoint] = []
     for i, leg in enumerate(legs):
+        # a detour's via points face along the leg (the next stop's heading when climbing)
         for via in leg.points[1:-1]:
-            nxt = np.asarray(leg.points[-1])
-            d = nxt - np.asarray(via)
-            heading = (
-                math.degrees(math.atan2(d[0], d[1])) % 360
-                if np.hypot(d[0], d[1]) > 0.1
-                else (vps[i].heading_deg if i < len(vps) else 0.0)
-            )
-            wps.append(
-                Waypoint(
-                    position=via,
-                    heading_deg=heading,
-                    clearance_m=float(clearance.distance(np.asarray(via)[None])[0])
-                    if clearance
-                    else math.inf,
-                )
-            )
+            d = np.asarray(leg.points[-1]) - np.asarray(via)
+            level = np.hypot(d[0], d[1]) > 0.1
+            heading = math.degrees(math.atan2(d[0], d[1])) % 360 if level else (
+                vps[i].heading_deg if i < len(vps) else 0.0
+            )  # fmt: skip
+            wps.append(Waypoint(position=via, heading_deg=heading, clearance_m=clear(via)))
         if i < len(vps):
             v = vps[i]
             wps.append(
@@ -255,9 +250,7 @@ def _build(
                     pitch_deg=v.pitch_deg,
                     photos=v.photos,
                     viewpoint=v,
-                    clearance_m=float(clearance.distance(np.asarray(v.position)[None])[0])
-                    if clearance
-                    else math.inf,
+                    clearance_m=clear(v.position),
                 )
             )
     stops = sum(_stop_s(v, config) for v in vps)
