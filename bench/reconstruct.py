@@ -18,6 +18,7 @@ from __future__ import annotations
 import open3d  # noqa: F401  (before pycolmap/cv2, see reconstruct/pipeline.py)
 
 # isort: on
+import dataclasses
 import shutil
 import sys
 import tempfile
@@ -206,7 +207,7 @@ def bench_sample_site() -> list[Table]:
         )
         s = SiteFolder(dst)
         t0 = time.perf_counter()
-        r = run(s, show_progress=False).report
+        r = dataclasses.asdict(run(s, show_progress=False).summary)
         total = time.perf_counter() - t0
         t1 = time.perf_counter()
         run(s, show_progress=False)

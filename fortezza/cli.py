@@ -81,31 +81,27 @@ _register_all()
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: runs the app, turning user errors into one-line messages."""
+    """Entry point; returns the exit status.
+
+    Usage errors (unknown command or option, a bad value) are click's: the usage, the
+    "did you mean", status 2. A `UserError` from a step is one line, status 2; Ctrl-C
+    (which typer turns into status 130) says what was kept; anything else is a bug.
+    """
     try:
-        app(args=argv, standalone_mode=False)
+        app(args=argv, standalone_mode=True)
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else 0 if e.code is None else 1
+        if code == 130:
+            _err.print("[yellow]interrupted[/]: finished outputs are kept; run again to resume.")
+        return code
     except UserError as e:
         _err.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
         return 2
-    except KeyboardInterrupt:
-        _err.print("[yellow]interrupted[/]: finished outputs are kept; run again to resume.")
-        return 130
-    except SystemExit as e:  # typer.Exit inside commands
-        return int(e.code or 0)
-    except Exception as e:  # click usage errors and the like
-        import click
-
-        if isinstance(e, click.exceptions.Abort):
-            return 130
-        if isinstance(e, click.ClickException):
-            e.show()
-            return e.exit_code
-        if isinstance(e, click.exceptions.Exit):
-            return e.exit_code
+    except Exception as e:
         if os.environ.get("FORTEZZA_DEBUG"):
             raise
         _err.print(
-            f"[bold red]internal error:[/] {type(e).__name__}: {e}\n"
+            f"[bold red]internal error:[/] {type(e).__name__}: {escape(str(e))}\n"
             "This is a bug in Fortezza; set FORTEZZA_DEBUG=1 for the traceback and report it."
         )
         return 1

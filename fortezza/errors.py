@@ -7,7 +7,3 @@ class UserError(Exception):
     The CLI prints ``error: <message>`` and exits with status 2, no traceback.
     Library code raises it with a message that says what happened and what to do.
     """
-
-
-class NotImplementedYet(UserError):
-    """A subcommand whose feature has not been built yet."""

@@ -1,39 +1,66 @@
 """`fortezza process` (every step on a site folder) and `fortezza demo`.
 
-Each step is a function ``run(site: SiteFolder, *, force: bool, show_progress: bool)``
-in its package; this module only chains them, in the order their inputs need.
+Each step is a function ``run(site, *, config=None, force=False, show_progress=True)``
+returning a result with ``report: Path`` (``reports/<step>.json``); this module only
+chains them, in the order their inputs need. A step with nothing to do (no markers
+declared, no close-ups, no measures) says so in one line and the chain goes on.
 """
 
 from __future__ import annotations
 
-import importlib
 import logging
 import time
+from enum import StrEnum
 from pathlib import Path
+from typing import Protocol
 
 import typer
 
-from fortezza.errors import NotImplementedYet, UserError
 from fortezza.site import SiteFolder, writes_site
+from sample_site.choices import Preset
 
 logger = logging.getLogger(__name__)
 
-#: (step name, "module:function"), in dependency order.
-STEPS: tuple[tuple[str, str], ...] = (
-    ("reconstruct", "reconstruct.pipeline:run"),
-    ("markers", "overlays.markers.pipeline:run"),
-    ("cracks", "overlays.cracks.pipeline:run"),
-    ("monitor", "overlays.monitoring.pipeline:run"),
-    ("mission", "overlays.missions.pipeline:run"),
-)
+
+class StepName(StrEnum):
+    """The steps, in dependency order (a StrEnum: typer takes lists of these)."""
+
+    reconstruct = "reconstruct"
+    markers = "markers"
+    cracks = "cracks"
+    monitor = "monitor"
+    mission = "mission"
 
 
-def _load_step(target: str):
-    module, func = target.split(":")
-    try:
-        return getattr(importlib.import_module(module), func)
-    except (ModuleNotFoundError, AttributeError):
-        return None
+class StepResult(Protocol):
+    @property
+    def report(self) -> Path: ...
+
+
+class Step(Protocol):
+    def __call__(self, site: SiteFolder, *, force: bool, show_progress: bool) -> StepResult: ...
+
+
+def steps() -> dict[StepName, Step]:
+    """Every step's `run`, in dependency order.
+
+    Imported here rather than at the top: the steps pull in pycolmap, Open3D and
+    OpenCV (seconds), which `fortezza --help` does not need. A missing dependency
+    fails here, loudly.
+    """
+    from overlays.cracks.pipeline import run as cracks
+    from overlays.markers.pipeline import run as markers
+    from overlays.missions.pipeline import run as mission
+    from overlays.monitoring.pipeline import run as monitor
+    from reconstruct.pipeline import run as reconstruct
+
+    return {
+        StepName.reconstruct: reconstruct,
+        StepName.markers: markers,
+        StepName.cracks: cracks,
+        StepName.monitor: monitor,
+        StepName.mission: mission,
+    }
 
 
 @writes_site("process")
@@ -42,54 +69,49 @@ def process_site(
     *,
     force: bool = False,
     show_progress: bool = True,
-    only: list[str] | None = None,
-) -> dict[str, str]:
-    """Run every available step; returns {step: "done" | "not built yet" | "skipped"}."""
+    only: list[StepName] | None = None,
+) -> dict[StepName, Path]:
+    """Run every step (or those in `only`), each with its default config.
+
+    Returns {step: its report} of the steps run.
+    """
     site.load_config()  # fail early on a bad folder
-    outcome: dict[str, str] = {}
-    for name, target in STEPS:
+    reports: dict[StepName, Path] = {}
+    for name, step in steps().items():
         if only and name not in only:
-            outcome[name] = "skipped"
-            continue
-        step = _load_step(target)
-        if step is None:
-            logger.warning("step %s: not built yet, skipped", name)
-            outcome[name] = "not built yet"
             continue
         t0 = time.perf_counter()
         logger.info("step %s ...", name)
-        try:
-            step(site, force=force, show_progress=show_progress)
-        except NotImplementedYet as e:
-            logger.warning("step %s: %s", name, e)
-            outcome[name] = "not built yet"
-            continue
-        outcome[name] = "done"
+        reports[name] = step(site, force=force, show_progress=show_progress).report
         logger.info("step %s done in %.1f s", name, time.perf_counter() - t0)
-    return outcome
+    return reports
 
 
 def process(
     site: Path = typer.Argument(..., help="Site folder."),
     force: bool = typer.Option(False, "--force", help="Redo every step even if unchanged."),
-    only: list[str] = typer.Option(
-        [], "--only", help="Run only these steps (repeatable): " + ", ".join(n for n, _ in STEPS)
+    only: list[StepName] = typer.Option(
+        [], "--only", help="Run only these steps (repeatable).", show_default=False
     ),
 ) -> None:
     """Run every step on a site folder: reconstruct → markers → cracks → monitor → mission.
 
     Unchanged work is skipped, so running it again after adding an epoch only
-    processes the new photos.
+    processes the new photos. A step with nothing to do (a site of plain photos has no
+    markers, close-ups or sensors yet) says so and the run goes on.
+
+    Examples:
+
+        fortezza process mysite
+        fortezza process mysite --only markers --only monitor   # after adding an epoch
+        fortezza process mysite --force                         # redo everything
     """
-    unknown = set(only) - {n for n, _ in STEPS}
-    if unknown:
-        raise UserError(f"--only: unknown step(s) {sorted(unknown)}")
     process_site(SiteFolder(site), force=force, only=only or None)
 
 
 def demo(
     site: Path = typer.Option(Path("demo-site"), "--site", help="Where to build the sample site."),
-    preset: str = typer.Option("quick", help="Sample-site preset: quick or full."),
+    preset: Preset = typer.Option("quick", help="Sample-site preset."),
     host: str = typer.Option("127.0.0.1", help="Address the viewer binds to."),
     port: int = typer.Option(8080, help="Viewer port."),
     serve: bool = typer.Option(
@@ -99,18 +121,19 @@ def demo(
     """Build the sample site, process it and serve the viewer (prints the URL).
 
     A second run reuses everything already built and serves within seconds.
+
+    Examples:
+
+        fortezza demo
+        fortezza demo --site /tmp/full-site --preset full --no-serve
     """
-    sample_site_run = _load_step("sample_site.generate:generate_site")
-    if sample_site_run is None:
-        raise NotImplementedYet("`fortezza demo` needs the sample site (issue #3), not built yet.")
-    folder = SiteFolder(site)
-    sample_site_run(folder.root, preset=preset, seed=0, show_progress=True)
+    from sample_site.generate import generate_site
+    from viewer.app import serve as serve_viewer
+
+    folder = generate_site(site, preset=preset, seed=0, show_progress=True)
     process_site(folder)
     if serve:
-        serve_fn = _load_step("viewer.app:serve")
-        if serve_fn is None:
-            raise NotImplementedYet("`fortezza demo` needs the viewer (issue #7), not built yet.")
-        serve_fn(folder, host=host, port=port)
+        serve_viewer(folder, host=host, port=port)
 
 
 def register(app: typer.Typer) -> None:

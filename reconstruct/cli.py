@@ -7,27 +7,44 @@ from pathlib import Path
 
 import typer
 
+from reconstruct.choices import Mapper, Matching
+
 
 def reconstruct(
     site: Path = typer.Argument(..., help="Site folder (see docs/site-folder.md)."),
     force: bool = typer.Option(
         False, "--force", help="Redo every sub-step even if its inputs are unchanged."
     ),
-    working_size: int = typer.Option(
-        1600,
+    working_size: int | None = typer.Option(
+        None,
         "--working-size",
-        help="Long side (px) of the images SfM works on; 0 = full resolution.",
+        help="Long side (px) of the images SfM works on; 0 = full resolution "
+        "[default: ImagesConfig.max_size_px, 1600].",
+        show_default=False,
     ),
-    dense_size: int = typer.Option(
-        1000, "--dense-size", help="Long side (px) of the images depth maps are computed on."
+    dense_size: int | None = typer.Option(
+        None,
+        "--dense-size",
+        help="Long side (px) of the images depth maps are computed on "
+        "[default: DenseConfig.max_size_px, 1000].",
+        show_default=False,
     ),
-    faces: int = typer.Option(100_000, "--faces", help="Face budget of the web mesh (mesh.glb)."),
-    matching: str = typer.Option(
-        "auto",
+    faces: int | None = typer.Option(
+        None,
+        "--faces",
+        help="Face budget of the web mesh, mesh.glb [default: MeshConfig.web_faces, 100000].",
+        show_default=False,
+    ),
+    matching: Matching | None = typer.Option(
+        None,
         "--matching",
-        help="auto | exhaustive | sequential | spatial (GPS) | vocabtree.",
+        help="Pairs to match: every pair, neighbours in file order, neighbours by GPS, or a "
+        "vocabulary tree [default: auto, chosen by the number of photos and their GPS].",
+        show_default=False,
     ),
-    mapper: str = typer.Option("incremental", "--mapper", help="incremental | global."),
+    mapper: Mapper | None = typer.Option(
+        None, "--mapper", help="pycolmap's mapper [default: incremental].", show_default=False
+    ),
 ) -> None:
     """Build the metric, textured 3D model from the reference epoch's photos.
 
@@ -49,30 +66,31 @@ def reconstruct(
     error, timings). A second run with nothing changed takes seconds; after an
     interruption, run it again to resume.
 
-    Example: `fortezza reconstruct demo-site` then `fortezza view demo-site`.
+    Examples:
+
+        fortezza reconstruct demo-site && fortezza view demo-site
+        fortezza reconstruct mysite --working-size 2400 --faces 300000
+        fortezza reconstruct mysite --matching sequential   # a video-like walk along a wall
     """
+    from fortezza.options import override
     from fortezza.site import SiteFolder
     from reconstruct.pipeline import ReconstructConfig, run
 
     cfg = ReconstructConfig()
     cfg = dataclasses.replace(
         cfg,
-        images=dataclasses.replace(cfg.images, max_size_px=working_size),
-        sfm=dataclasses.replace(cfg.sfm, matching=matching, mapper=mapper),  # type: ignore[arg-type]
-        dense=dataclasses.replace(cfg.dense, max_size_px=dense_size),
-        mesh=dataclasses.replace(cfg.mesh, web_faces=faces),
+        images=override(cfg.images, max_size_px=working_size),
+        sfm=override(cfg.sfm, matching=matching, mapper=mapper),
+        dense=override(cfg.dense, max_size_px=dense_size),
+        mesh=override(cfg.mesh, web_faces=faces),
     )
-    if matching not in ("auto", "exhaustive", "sequential", "spatial", "vocabtree"):
-        raise typer.BadParameter(f"unknown matching {matching!r}", param_hint="--matching")
-    if mapper not in ("incremental", "global"):
-        raise typer.BadParameter(f"unknown mapper {mapper!r}", param_hint="--mapper")
-    result = run(SiteFolder(site), force=force, config=cfg)
-    r = result.report
+    result = run(SiteFolder(site), config=cfg, force=force)
+    r = result.summary
+    mean_px = "n.a." if r.mean_reprojection_px is None else f"{r.mean_reprojection_px:.2f}"
     typer.echo(
-        f"{r['images_registered']}/{r['images_total']} photos registered, "
-        f"reprojection {r['mean_reprojection_px']:.2f} px, {r['mesh_faces']} faces, "
-        f"scale from {r['scale_source']}"
-        + (f" (±{r['scale_error_pct']:.3f} %)" if r.get("scale_error_pct") is not None else "")
+        f"{r.images_registered}/{r.images_total} photos registered, "
+        f"reprojection {mean_px} px, {r.mesh_faces} faces, scale from {r.scale_source}"
+        + (f" (±{r.scale_error_pct:.3f} %)" if r.scale_error_pct is not None else "")
         + f" → {result.model_dir}"
     )
 

@@ -15,6 +15,8 @@ writing atomically, so an interrupted or failed run keeps what was finished):
 and `reports/reconstruct.json`.
 """
 
+from __future__ import annotations
+
 # isort: off
 import open3d  # noqa: F401  (first: loaded after pycolmap + cv2 it corrupts the heap)
 
@@ -25,6 +27,7 @@ import logging
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pycolmap
@@ -58,9 +61,56 @@ class ReconstructConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ReconstructReport:
+    """The body of `reports/reconstruct.json` (after the header of `SiteFolder.write_report`)."""
+
+    epoch: str
+    images_total: int
+    images_readable: int
+    images_registered: int
+    images_skipped: list[dict[str, str]]
+    """[{"name", "reason"}] of the files that could not be read."""
+    images_unregistered: list[str]
+    working_size_px: int
+    matching: str
+    mapper: str
+    n_models: int
+    intrinsics_source: list[str]
+    mean_reprojection_px: float | None
+    """Full-size pixels, model/sparse."""
+    points: int
+    dense_method: str
+    voxel_m: float
+    mesh_faces_full: int
+    mesh_faces: int
+    texture_px: list[int]
+    """[width, height]."""
+    texture_charts: int
+    textured_fraction: float
+    scale_source: str
+    scale_error_pct: float | None
+    scale_markers: list[int]
+    notes: list[str]
+    ran: list[str]
+    """Sub-steps redone by the run that wrote the report."""
+    seconds: dict[str, float]
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ReconstructReport | None:
+        """The report read back; None when it lacks a field (written by an older version)."""
+        names = [f.name for f in dataclasses.fields(cls)]
+        if any(n not in data for n in names):
+            return None
+        return cls(**{n: data[n] for n in names})
+
+
+@dataclass(frozen=True, kw_only=True)
 class ReconstructResult:
     model_dir: Path
-    report: dict
+    report: Path
+    """reports/reconstruct.json."""
+    summary: ReconstructReport
+    """What the report holds."""
     skipped: bool
     """True when nothing had to be redone."""
 
@@ -109,9 +159,9 @@ def _mean_reproj_px(rec: pycolmap.Reconstruction) -> float:
 def run(
     site: SiteFolder,
     *,
+    config: ReconstructConfig | None = None,
     force: bool = False,
     show_progress: bool = True,
-    config: ReconstructConfig | None = None,
 ) -> ReconstructResult:
     """Build model/ from the reference epoch's photos; see the module docstring."""
     cfg = config or ReconstructConfig()
@@ -281,9 +331,15 @@ def run(
         ran.append("texture")
     tex_info = json.loads(tex_meta.read_text())
 
-    if not ran and prev:
+    prev_summary = ReconstructReport.from_json(prev) if prev else None
+    if not ran and prev_summary is not None:
         logger.info("reconstruct: nothing changed, model/ is up to date")
-        return ReconstructResult(model_dir=model, report=prev, skipped=True)
+        return ReconstructResult(
+            model_dir=model,
+            report=site.report_path("reconstruct"),
+            summary=prev_summary,
+            skipped=True,
+        )
 
     seconds = dict(prev.get("seconds", {}))
     seconds.update({k: round(v, 2) for k, v in timer.seconds.items()})
@@ -291,42 +347,44 @@ def run(
     mesh_stats = export.ply_counts(full_ply)
     web_stats = export.ply_counts(web_ply)
     rec = pycolmap.Reconstruction(sparse_dir)
-    report = {
-        "epoch": epoch,
-        "images_total": len(files),
-        "images_readable": len(photos),
-        "images_registered": rec.num_reg_images(),
-        "images_skipped": [{"name": n, "reason": r} for n, r in skipped],
-        "images_unregistered": sfm_info["unregistered"],
-        "working_size_px": max(max(p.work_size) for p in photos),
-        "matching": sfm_info["matching"],
-        "mapper": cfg.sfm.mapper,
-        "n_models": sfm_info["n_models"],
-        "intrinsics_source": sorted({k.source for k in intrinsics.values()}),
-        "mean_reprojection_px": transform.get("mean_reprojection_px"),
-        "points": rec.num_points3D(),
-        "dense_method": dense_info["method"],
-        "voxel_m": dense_info["voxel_m"],
-        "mesh_faces_full": mesh_stats[1],
-        "mesh_faces": web_stats[1],
-        "texture_px": tex_info["texture_px"],
-        "texture_charts": tex_info["n_charts"],
-        "textured_fraction": tex_info["textured_fraction"],
-        "scale_source": transform["source"],
-        "scale_error_pct": transform["scale_error_pct"],
-        "scale_markers": [m["id"] for m in transform["markers"]],
-        "notes": transform["notes"],
-        "ran": ran,
-        "seconds": seconds,
-    }
-    site.write_report("reconstruct", report)
+    summary = ReconstructReport(
+        **{
+            "epoch": epoch,
+            "images_total": len(files),
+            "images_readable": len(photos),
+            "images_registered": rec.num_reg_images(),
+            "images_skipped": [{"name": n, "reason": r} for n, r in skipped],
+            "images_unregistered": sfm_info["unregistered"],
+            "working_size_px": max(max(p.work_size) for p in photos),
+            "matching": sfm_info["matching"],
+            "mapper": cfg.sfm.mapper,
+            "n_models": sfm_info["n_models"],
+            "intrinsics_source": sorted({k.source for k in intrinsics.values()}),
+            "mean_reprojection_px": transform.get("mean_reprojection_px"),
+            "points": rec.num_points3D(),
+            "dense_method": dense_info["method"],
+            "voxel_m": dense_info["voxel_m"],
+            "mesh_faces_full": mesh_stats[1],
+            "mesh_faces": web_stats[1],
+            "texture_px": tex_info["texture_px"],
+            "texture_charts": tex_info["n_charts"],
+            "textured_fraction": tex_info["textured_fraction"],
+            "scale_source": transform["source"],
+            "scale_error_pct": transform["scale_error_pct"],
+            "scale_markers": [m["id"] for m in transform["markers"]],
+            "notes": transform["notes"],
+            "ran": ran,
+            "seconds": seconds,
+        }
+    )
+    report = site.write_report("reconstruct", dataclasses.asdict(summary))
     logger.info(
         "reconstruct: %d/%d photos registered, %.2f px, %d points, %d faces, scale from %s",
-        report["images_registered"],
+        summary.images_registered,
         len(files),
-        report["mean_reprojection_px"] or float("nan"),
-        report["points"],
-        report["mesh_faces"],
-        report["scale_source"],
+        summary.mean_reprojection_px or float("nan"),
+        summary.points,
+        summary.mesh_faces,
+        summary.scale_source,
     )
-    return ReconstructResult(model_dir=model, report=report, skipped=False)
+    return ReconstructResult(model_dir=model, report=report, summary=summary, skipped=False)

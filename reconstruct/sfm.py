@@ -17,13 +17,13 @@ import shutil
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import pycolmap
 
 from fortezza.errors import UserError
 from fortezza.progress import bar
+from reconstruct.choices import Mapper, Matching
 from reconstruct.images import Intrinsics, PhotoInfo
 
 logger = logging.getLogger(__name__)
@@ -32,14 +32,12 @@ SFM_VERSION = "sfm-2"
 """Bumped when the model would change for the same photos and options (part of the
 step's fingerprint): 2 = working intrinsics scaled per axis, as the resize is."""
 
-Matching = Literal["auto", "exhaustive", "sequential", "spatial", "vocabtree"]
-
 
 @dataclass(frozen=True, kw_only=True)
 class SfmConfig:
     """Options of the sparse step. pycolmap's own option objects stay pycolmap's."""
 
-    mapper: Literal["incremental", "global"] = "incremental"
+    mapper: Mapper = "incremental"
     """Incremental mapping (robust, default) or global mapping (GLOMAP; faster on
     large sets, needs good matches)."""
     matching: Matching = "auto"

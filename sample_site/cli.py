@@ -6,12 +6,14 @@ from pathlib import Path
 
 import typer
 
+from sample_site.choices import Preset
+
 
 def sample_site(
     out: Path = typer.Argument(
         ..., help="Folder to write the site into (new, empty, or an older sample site)."
     ),
-    preset: str = typer.Option(
+    preset: Preset = typer.Option(
         "quick",
         help="quick: reduced resolution (same field of view), 3 epochs, ~3 min on 2 cores (tests, demo). "
         "full: the study's 5184x3456 photos and 12 monthly epochs (benchmarks).",
@@ -40,9 +42,7 @@ def sample_site(
     """
     from sample_site.generate import generate_site
 
-    if preset not in ("quick", "full"):
-        raise typer.BadParameter("use quick or full", param_hint="--preset")
-    site = generate_site(out, preset=preset, seed=seed, ideal=ideal, show_progress=True)  # type: ignore[arg-type]
+    site = generate_site(out, preset=preset, seed=seed, ideal=ideal, show_progress=True)
     typer.echo(str(site.root))
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as dt
-import importlib
 import logging
 import math
 import os
@@ -27,6 +26,7 @@ import cv2
 import numpy as np
 
 from fortezza import __version__
+from fortezza.config import SiteConfig
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_path, atomic_write_bytes, read_json
 from fortezza.progress import track
@@ -34,6 +34,7 @@ from fortezza.site import SiteFolder
 from sample_site import geometry as geo
 from sample_site import truth
 from sample_site.camera import Intrinsics, Shot, plan_shots
+from sample_site.closeups import write_closeups
 from sample_site.layout import (
     ORIGIN_ALT_M,
     ORIGIN_LAT_DEG,
@@ -506,24 +507,16 @@ def _panel_polyline(layout: Layout) -> tuple[tuple[float, float, float], ...]:
 
 def _closeups(
     site: SiteFolder,
-    cfg,
+    cfg: SiteConfig,
     layout: Layout,
     *,
-    preset: str,
+    preset: Preset,
     seed: int,
     ideal: bool,
     show_progress: bool,
-):
-    try:
-        closeups = importlib.import_module("sample_site.closeups")
-    except ModuleNotFoundError as e:
-        if e.name != "sample_site.closeups":
-            raise
-        logger.info("sample_site.closeups is not built yet: no close-ups of the fine crack")
-        return cfg
-    add = closeups.write_closeups(
-        site, preset=preset, seed=seed, ideal=ideal, show_progress=show_progress
-    )
+) -> SiteConfig:
+    """`cfg` with the close-ups' cameras, reference markers and hairline crack added."""
+    add = write_closeups(site, preset=preset, seed=seed, ideal=ideal, show_progress=show_progress)
     return dataclasses.replace(
         cfg,
         cameras=cfg.cameras + tuple(add.cameras),

@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-Preset = Literal["quick", "full"]
+from sample_site.choices import Preset
 
 #: Marker pairs of the reference study: (stable id, moving id, side length m).
 PAIRS: tuple[tuple[int, int, float], ...] = (

@@ -22,7 +22,6 @@ import socket
 import sys
 import time
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import viser
@@ -35,6 +34,7 @@ from overlays.scene.markers import MarkerPairOverlay, pair_label
 from overlays.scene.pilot import PilotOverlay
 from overlays.scene.sensors import SensorOverlay
 from viewer import describe
+from viewer.choices import MODES, Mode
 from viewer.data import SiteData, load_site_data
 from viewer.labels import Callout, layout_labels
 from viewer.panels import DetailsPanels, Kind
@@ -44,9 +44,6 @@ from viewer.tour import Tour
 from viewer.viewpoints import areas_of, fov_of, plan
 
 logger = logging.getLogger(__name__)
-
-Mode = Literal["public", "engineer", "pilot"]
-MODES: tuple[Mode, ...] = ("public", "engineer", "pilot")
 
 
 def check_port_free(host: str, port: int) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from fortezza.errors import UserError
+from viewer.choices import Mode
 
 
 def view(
@@ -15,7 +15,7 @@ def view(
         "127.0.0.1", help="Address to bind; 0.0.0.0 exposes the viewer on your network."
     ),
     port: int = typer.Option(8080, help="Port to serve on."),
-    mode: str = typer.Option(
+    mode: Mode = typer.Option(
         "engineer",
         help="public: plain-language text and the guided tour; engineer: marker pairs, "
         "epoch slider, measure, section plane, light; pilot: areas beyond their limits "
@@ -32,11 +32,9 @@ def view(
     Example: `fortezza view demo-site --mode public --port 8081`
     """
     from fortezza.site import SiteFolder
-    from viewer.app import MODES, serve
+    from viewer.app import serve
 
-    if mode not in MODES:
-        raise UserError(f"--mode: {mode!r} is not one of {', '.join(MODES)}")
-    serve(SiteFolder(site), host=host, port=port, mode=mode)  # type: ignore[arg-type]
+    serve(SiteFolder(site), host=host, port=port, mode=mode)
 
 
 def export_static(

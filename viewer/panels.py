@@ -15,12 +15,12 @@ from typing import Any, Literal
 import viser
 
 from viewer import describe
+from viewer.choices import Mode
 from viewer.data import SiteData
 
 logger = logging.getLogger(__name__)
 
 Kind = Literal["crack", "pair", "sensor"]
-Mode = Literal["public", "engineer", "pilot"]
 
 
 @dataclass(kw_only=True)

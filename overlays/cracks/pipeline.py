@@ -10,7 +10,7 @@ oblique, saturated, no crack) gets a "failed" record with the reason and no widt
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,17 @@ OVERLAY_MAX_PX = 2000
 
 
 @dataclass(frozen=True, kw_only=True)
+class CracksConfig:
+    """Options of the step (the cracks and their limits are declared in site.toml)."""
+
+    measure: MeasureParams = field(default_factory=MeasureParams)
+    """How each close-up is measured (segmentation, width fit)."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class CracksResult:
+    report: Path
+    """reports/cracks.json."""
     n_photos: int
     n_ok: int
     n_failed: int
@@ -165,19 +175,21 @@ def _overlay_png(image: np.ndarray, m: PhotoMeasurement, limit_mm: float | None)
 def run(
     site: SiteFolder,
     *,
+    config: CracksConfig | None = None,
     force: bool = False,
     show_progress: bool = True,
-    params: MeasureParams | None = None,
 ) -> CracksResult:
     """Measure every close-up of the site (see the module docstring)."""
-    params = params or MeasureParams()
+    params = (config or CracksConfig()).measure
     cfg = site.load_config()
     timer = Timer()
     photos = closeup_photos(site)
     if not photos:
-        logger.info("cracks: no close-ups under %s", site.closeups_dir)
-        site.write_report("cracks", {"status": "no close-ups", "seconds": {}, "n_photos": 0})
-        return CracksResult(n_photos=0, n_ok=0, n_failed=0, n_skipped=0, records=())
+        logger.info("cracks: no close-ups under %s: nothing to measure", site.closeups_dir)
+        report = site.write_report(
+            "cracks", {"status": "no close-ups", "seconds": {}, "n_photos": 0}
+        )
+        return CracksResult(report=report, n_photos=0, n_ok=0, n_failed=0, n_skipped=0, records=())
     cache = site.cache
     items = [(e, p) for e, ps in photos.items() for p in ps]
     n_ok = n_failed = n_skipped = 0
@@ -235,7 +247,7 @@ def run(
             n_ok += 1
         summary.append({"photo": rel, "status": rec["status"], "max_width_mm": rec["max_width_mm"],
                         "reason": reason})  # fmt: skip
-    site.write_report(
+    report = site.write_report(
         "cracks",
         {
             "status": "ok",
@@ -247,5 +259,11 @@ def run(
             "photos": summary,
         },
     )
-    return CracksResult(n_photos=len(items), n_ok=n_ok, n_failed=n_failed, n_skipped=n_skipped,
-                        records=tuple(written))  # fmt: skip
+    return CracksResult(
+        report=report,
+        n_photos=len(items),
+        n_ok=n_ok,
+        n_failed=n_failed,
+        n_skipped=n_skipped,
+        records=tuple(written),
+    )

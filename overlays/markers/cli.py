@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from overlays.markers.choices import ReferenceMap
+
 logger = logging.getLogger(__name__)
 
 
@@ -66,10 +68,12 @@ def calibrate(
 def markers(
     site: Path = typer.Argument(..., help="Site folder."),
     force: bool = typer.Option(False, "--force", help="Redo every epoch, even unchanged ones."),
-    reference_map: str = typer.Option(
-        "markers",
+    reference_map: ReferenceMap | None = typer.Option(
+        None,
         help="Reference epoch's map: 'markers' (marker-only bundle adjustment, as every "
-        "later epoch) or 'sfm' (triangulated from the SfM poses of model/sparse).",
+        "later epoch) or 'sfm' (triangulated from the SfM poses of model/sparse) "
+        "[default: markers].",
+        show_default=False,
     ),
 ) -> None:
     """Marker map of every epoch, pair distances, crack opening and rotation.
@@ -87,18 +91,23 @@ def markers(
     Writes SITE/markers/EPOCH.json and SITE/reports/markers.json; epochs whose
     inputs did not change are skipped.
 
-    Example: fortezza markers demo-site
+    Examples:
+
+        fortezza markers demo-site
+        fortezza markers mysite --force --reference-map sfm   # cross-check the reference map
     """
-    from fortezza.errors import UserError
+    from fortezza.options import override
     from fortezza.progress import _console
     from fortezza.site import SiteFolder
     from overlays.markers.io import load_all
-    from overlays.markers.pipeline import run
+    from overlays.markers.pipeline import MarkersConfig, run
 
-    if reference_map not in ("markers", "sfm"):
-        raise UserError(f"--reference-map must be 'markers' or 'sfm', not {reference_map!r}")
     folder = SiteFolder(site)
-    result = run(folder, force=force, reference_map=reference_map)  # type: ignore[arg-type]
+    config = override(MarkersConfig(), reference_map=reference_map)
+    result = run(folder, config=config, force=force)
+    if result.nothing_to_do:
+        _console.print(f"markers: {result.nothing_to_do}")
+        return
     for e in load_all(folder):
         if e.epoch not in result.epochs:
             continue

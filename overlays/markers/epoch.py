@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
 from fortezza.config import SiteConfig
 from fortezza.site import SiteFolder
+from overlays.markers.choices import ReferenceMap
 from overlays.markers.io import FORMAT_VERSION
 from overlays.markers.maps import MarkerMap, build_map
 from overlays.markers.measures import crack_frame, pair_measure, registered_pair_measure
@@ -27,8 +27,6 @@ from overlays.markers.register import (
 from overlays.markers.sfm_map import compare_maps, sfm_cameras, triangulate_map
 
 logger = logging.getLogger(__name__)
-
-ReferenceMap = Literal["markers", "sfm"]
 
 TONE_EDGE_SHIFT_PX = 0.006
 """Systematic σ of every edge's position, px, left by the camera's tone curve, where

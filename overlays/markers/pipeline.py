@@ -32,8 +32,8 @@ from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_json, fingerprint, read_json
 from fortezza.site import SiteFolder, writes_site
 from overlays.markers.cameras import CameraResolver
+from overlays.markers.choices import ReferenceMap
 from overlays.markers.epoch import (
-    ReferenceMap,
     SiteMap,
     measure_epoch,
     na_epoch,
@@ -49,11 +49,25 @@ ALGORITHM_VERSION = "markers-11"
 
 
 @dataclass(frozen=True, kw_only=True)
+class MarkersConfig:
+    """Options of the step (the markers themselves are declared in site.toml)."""
+
+    reference_map: ReferenceMap = "markers"
+    """How the reference epoch is mapped: "markers" (marker-only map, as every later
+    epoch) or "sfm" (triangulated from the SfM poses of model/sparse); see
+    `epoch.measure_epoch` and the module docstring."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class MarkersResult:
+    report: Path
+    """reports/markers.json."""
     epochs: dict[str, str] = field(default_factory=dict)
     """Epoch → "ok" | "n.a." | "unchanged"."""
     outputs: tuple[Path, ...] = ()
-    report: Path | None = None
+    """markers/<epoch>.json of every epoch measured or unchanged."""
+    nothing_to_do: str | None = None
+    """Why the step had nothing to measure (no marker declared, no epoch), else None."""
 
 
 def _inputs(site: SiteFolder, epoch: str, is_reference: bool) -> list[Path]:
@@ -79,28 +93,33 @@ def _json_tone(tone: dict[str, dict]) -> dict[str, dict]:
 def run(
     site: SiteFolder,
     *,
+    config: MarkersConfig | None = None,
     force: bool = False,
     show_progress: bool = True,
-    reference_map: ReferenceMap = "markers",
 ) -> MarkersResult:
-    """Marker maps and pair measures of every epoch of `site`.
+    """Marker maps and pair measures of every epoch of `site` (see the module docstring).
 
-    reference_map: how the reference epoch is mapped — "markers" (marker-only map,
-    default) or "sfm" (triangulated from the SfM poses of model/sparse); see
-    `epoch.measure_epoch`.
+    A site without declared markers (or without epochs) has nothing to measure: the
+    report says so and the step returns, so that `fortezza process` goes on.
     """
-    site = SiteFolder(site.root if isinstance(site, SiteFolder) else Path(site))
+    reference_map = (config or MarkersConfig()).reference_map
     cfg = site.load_config()
     epochs = site.epochs()
     timer = Timer()
-    if not cfg.markers.list:
-        raise UserError(
-            f"{site.config_path}: no [[markers.list]] declared — nothing to measure "
-            "(declare each marker's id and size_m)"
+    nothing = (
+        f"no [[markers.list]] in {site.config_path.name}: nothing to measure "
+        "(declare each marker's id and size_m to measure pairs)"
+        if not cfg.markers.list
+        else "no epoch folders under photos/"
+        if not epochs
+        else None
+    )
+    if nothing is not None:
+        logger.info("markers: %s", nothing)
+        report = site.write_report(
+            "markers", {"seconds": {}, "epochs": {}, "status": "nothing to do", "note": nothing}
         )
-    if not epochs:
-        site.write_report("markers", {"seconds": {}, "epochs": {}, "note": "no epoch folders"})
-        return MarkersResult()
+        return MarkersResult(report=report, nothing_to_do=nothing)
     try:
         ref = site.reference_epoch(cfg)
     except UserError:
@@ -206,4 +225,4 @@ def run(
             **headline,
         },
     )
-    return MarkersResult(epochs=results, outputs=tuple(outputs), report=report)
+    return MarkersResult(report=report, epochs=results, outputs=tuple(outputs))

@@ -6,33 +6,53 @@ from pathlib import Path
 
 import typer
 
+from overlays.missions.choices import Firmware
+
 
 def mission(
     site: Path = typer.Argument(..., help="Site folder."),
-    date: str = typer.Option(
-        None, "--date", help="ISO date naming the files (default: today, UTC)."
+    date: str | None = typer.Option(
+        None, "--date", help="ISO date naming the files [default: today, UTC].", show_default=False
     ),
-    include_all: bool = typer.Option(
-        False,
+    include_all: bool | None = typer.Option(
+        None,
         "--all",
         help="Plan every pair, crack and crackmeter, not only those on watch or in alert.",
+        show_default=False,
     ),
-    camera: str = typer.Option(
-        None, "--camera", help="Camera id of site.toml (default: the finest GSD)."
+    camera: str | None = typer.Option(
+        None,
+        "--camera",
+        help="Camera id of site.toml [default: the finest GSD].",
+        show_default=False,
     ),
-    min_width_mm: float = typer.Option(
-        0.2, "--min-width-mm", help="Finest crack width to resolve, mm."
+    min_width_mm: float | None = typer.Option(
+        None,
+        "--min-width-mm",
+        help="Finest crack width to resolve, mm [default: 0.2].",
+        show_default=False,
     ),
-    px_across: float = typer.Option(
-        2.0, "--px-across", help="Pixels across that width (GSD = width / px)."
+    px_across: float | None = typer.Option(
+        None,
+        "--px-across",
+        help="Pixels across that width (GSD = width / px) [default: 2].",
+        show_default=False,
     ),
-    safety_m: float = typer.Option(3.0, "--safety-m", help="Closest approach to the wall, metres."),
-    home: str = typer.Option(
+    safety_m: float | None = typer.Option(
+        None,
+        "--safety-m",
+        help="Closest approach to the wall, metres [default: 3].",
+        show_default=False,
+    ),
+    home: str | None = typer.Option(
         None,
         "--home",
-        help="Take-off point 'x,y,z' in the site frame, metres (default: 15 m out from the wall).",
+        help="Take-off point 'x,y,z' in the site frame, metres [default: 15 m out from the wall].",
+        show_default=False,
     ),
-    firmware: str = typer.Option("px4", "--firmware", help="px4, ardupilot or generic."),
+    firmware: Firmware | None = typer.Option(
+        None, "--firmware", help="The autopilot [default: px4].", show_default=False
+    ),
     force: bool = typer.Option(False, "--force", help="Redo even if nothing changed."),
 ) -> None:
     """Plan a reinspection flight over the anomalous areas (QGroundControl .plan).
@@ -54,35 +74,25 @@ def mission(
     from rich.console import Console
     from rich.table import Table
 
-    from fortezza.errors import UserError
+    from fortezza.options import override
     from fortezza.site import SiteFolder
-    from overlays.missions.pipeline import run
-    from overlays.missions.plan import FIRMWARE, FlightConfig
-    from overlays.missions.viewpoints import ViewpointConfig
+    from overlays.missions.pipeline import MissionConfig, run
 
-    if firmware not in FIRMWARE:
-        raise UserError(f"--firmware: {firmware!r} is not one of {sorted(FIRMWARE)}")
-    home_xyz = None
-    if home:
-        try:
-            home_xyz = tuple(float(v) for v in home.split(","))
-        except ValueError:
-            home_xyz = ()
-        if len(home_xyz) != 3:
-            raise UserError(f"--home: {home!r} is not 'x,y,z' (metres, site frame)")
-    result = run(
-        SiteFolder(site),
-        force=force,
+    cfg = MissionConfig()
+    config = override(
+        cfg,
         date=date,
         include_all=include_all,
-        viewpoints=ViewpointConfig(
+        viewpoints=override(
+            cfg.viewpoints,
             camera_id=camera,
             min_crack_width_mm=min_width_mm,
             px_across_width=px_across,
             safety_distance_m=safety_m,
         ),
-        flight=FlightConfig(home_site_m=home_xyz, firmware=firmware),  # type: ignore[arg-type]
+        flight=override(cfg.flight, home_site_m=_xyz(home), firmware=firmware),
     )
+    result = run(SiteFolder(site), config=config, force=force)
     console = Console()
     if result.skipped:
         console.print("Nothing changed since the last plan (use --force to redo).")
@@ -106,6 +116,18 @@ def mission(
     for p in (result.plan, result.csv):
         if p is not None:
             console.print(f"wrote {p}")
+
+
+def _xyz(home: str | None) -> tuple[float, float, float] | None:
+    if home is None:
+        return None
+    try:
+        x, y, z = (float(v) for v in home.split(","))
+    except ValueError:
+        raise typer.BadParameter(
+            f"{home!r} is not 'x,y,z' (metres, site frame)", param_hint="--home"
+        ) from None
+    return x, y, z
 
 
 def register(app: typer.Typer) -> None:

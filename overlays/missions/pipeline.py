@@ -31,9 +31,25 @@ STEP = "mission"
 
 
 @dataclass(frozen=True, kw_only=True)
+class MissionConfig:
+    """Options of the step."""
+
+    date: str | None = None
+    """ISO date naming the files; None: today, UTC."""
+    include_all: bool = False
+    """Plan every located pair/crack/sensor, not only those on watch or in alert."""
+    viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
+    """How the viewpoints are chosen."""
+    flight: FlightConfig = field(default_factory=FlightConfig)
+    """The flight plan's parameters."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class MissionResult:
     """What `run` wrote."""
 
+    report: Path
+    """reports/mission.json."""
     skipped: bool
     viewpoints: tuple[Viewpoint, ...] = ()
     plan: Path | None = None
@@ -46,22 +62,21 @@ class MissionResult:
 def run(
     site: SiteFolder,
     *,
+    config: MissionConfig | None = None,
     force: bool = False,
     show_progress: bool = True,
-    date: str | None = None,
-    include_all: bool = False,
-    viewpoints: ViewpointConfig = ViewpointConfig(),
-    flight: FlightConfig = FlightConfig(),
 ) -> MissionResult:
     """Plan viewpoints for the anomalous areas and write the mission files.
 
     Args:
         site: the site folder.
+        config: the date naming the files, which areas, the viewpoints' and the
+            flight's options (`MissionConfig`).
         force: redo even if nothing changed.
-        date: ISO date naming the files (default: today, UTC).
-        include_all: plan every located pair/crack/sensor, not only anomalous ones.
-        viewpoints, flight: options of the viewpoints and of the flight plan.
     """
+    config = config or MissionConfig()
+    date, include_all = config.date, config.include_all
+    viewpoints, flight = config.viewpoints, config.flight
     del show_progress  # a handful of viewpoints: nothing long enough for a bar
     timer = Timer()
     cfg = site.load_config()
@@ -85,7 +100,7 @@ def run(
     out_json = site.missions_dir / f"{day}.json"
     if not force and site.cache.is_fresh(STEP, fp, [out_json, site.report_path(STEP)]):
         logger.info("mission: nothing changed since %s (--force to redo)", out_json)
-        return MissionResult(skipped=True)
+        return MissionResult(report=site.report_path(STEP), skipped=True)
     notes: list[str] = []
     with timer("viewpoints"):
         try:
@@ -120,7 +135,7 @@ def run(
     )
     for n in notes:
         logger.info("mission: %s", n)
-    site.write_report(
+    report = site.write_report(
         STEP,
         {
             "seconds": timer.seconds,
@@ -148,5 +163,10 @@ def run(
     )
     site.cache.store(STEP, fp)
     return MissionResult(
-        skipped=False, viewpoints=tuple(vps), plan=plan_path, csv=csv_path, notes=tuple(notes)
+        report=report,
+        skipped=False,
+        viewpoints=tuple(vps),
+        plan=plan_path,
+        csv=csv_path,
+        notes=tuple(notes),
     )

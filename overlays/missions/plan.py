@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fortezza.config import GeodeticOrigin
+from overlays.missions.choices import Firmware
 from overlays.missions.geodesy import site_to_wgs84
 from overlays.missions.viewpoints import Viewpoint
 
@@ -63,8 +64,8 @@ class FlightConfig:
     hover_speed_m_s: float = 2.0
     fence_margin_m: float = 20.0
     """Geofence circle radius beyond the farthest point of the plan, metres."""
-    firmware: str = "px4"
-    """"px4", "ardupilot" or "generic" (QGroundControl's firmwareType)."""
+    firmware: Firmware = "px4"
+    """QGroundControl's firmwareType."""
 
 
 def default_home(viewpoints: Sequence[Viewpoint], config: FlightConfig) -> np.ndarray:

@@ -10,14 +10,14 @@ import typer
 def monitor(
     site: Path = typer.Argument(..., help="Site folder."),
     force: bool = typer.Option(False, "--force", help="Redo even if no input changed."),
-    store: str = typer.Option(
+    store: str | None = typer.Option(
         None,
         "--store",
         help="SQLAlchemy URL of the store, e.g. postgresql+psycopg://user@host/db "
         "(default: $FORTEZZA_STORE_URL, else SITE/monitoring.sqlite).",
     ),
-    skip_bad_rows: bool = typer.Option(
-        False,
+    skip_bad_rows: bool | None = typer.Option(
+        None,
         "--skip-bad-rows",
         help="Skip malformed sensor CSV rows (listed in the report) instead of stopping.",
     ),
@@ -42,12 +42,18 @@ def monitor(
     from rich.console import Console
     from rich.table import Table
 
+    from fortezza.options import override
     from fortezza.site import SiteFolder
-    from overlays.monitoring.pipeline import run
+    from overlays.monitoring.pipeline import MonitorConfig, run
     from overlays.monitoring.store import open_store
 
     folder = SiteFolder(site)
-    result = run(folder, force=force, store_url=store, strict=not skip_bad_rows)
+    config = override(
+        MonitorConfig(),
+        store_url=store,
+        strict=None if skip_bad_rows is None else not skip_bad_rows,
+    )
+    result = run(folder, config=config, force=force)
     console = Console()
     cfg = folder.load_config()
     with open_store(store or folder, site_key=cfg.site.name) as st:

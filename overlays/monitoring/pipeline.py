@@ -53,9 +53,24 @@ SENSOR_ASSESSED = {"crackmeter": ("opening",), "tiltmeter": ("tilt_x", "tilt_y")
 
 
 @dataclass(frozen=True, kw_only=True)
+class MonitorConfig:
+    """Options of the step (thresholds and limits are declared in site.toml)."""
+
+    store_url: str | None = None
+    """SQLAlchemy URL of the store; None: ``$FORTEZZA_STORE_URL``, else
+    ``SITE/monitoring.sqlite``."""
+    strict: bool = True
+    """A malformed sensor row is an error (False: skipped and listed in the report)."""
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    """Seasonal-model options."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class MonitorResult:
     """What `run` did."""
 
+    report: Path
+    """reports/monitor.json."""
     skipped: bool
     """True when nothing changed since the last run (and not forced)."""
     store_url: str
@@ -63,7 +78,6 @@ class MonitorResult:
     n_alerts: int = 0
     statuses: dict[str, dict[str, str]] = field(default_factory=dict)
     """{"pair": {"27-20": "alert"}, "crack": {...}, "sensor": {...}}."""
-    report: Path | None = None
 
 
 def _num(x: Any) -> float | None:
@@ -239,24 +253,22 @@ def _inputs(site: SiteFolder, cfg: SiteConfig) -> list[Path]:
 def run(
     site: SiteFolder,
     *,
+    config: MonitorConfig | None = None,
     force: bool = False,
     show_progress: bool = True,
-    store_url: str | None = None,
-    strict: bool = True,
-    baseline: BaselineConfig = BaselineConfig(),
 ) -> MonitorResult:
     """Load measures into the store, assess them, write ``reports/monitor.json``.
 
     Args:
         site: the site folder.
+        config: where the store is, how strict the sensor files are read, the
+            seasonal model (`MonitorConfig`).
         force: redo even if no input changed.
-        store_url: SQLAlchemy URL of the store (default ``$FORTEZZA_STORE_URL`` or
-            ``SITE/monitoring.sqlite``).
-        strict: a malformed sensor row is an error (False: skipped and reported).
-        baseline: seasonal-model options.
     """
     import os
 
+    config = config or MonitorConfig()
+    store_url, strict, baseline = config.store_url, config.strict, config.baseline
     timer = Timer()
     cfg = site.load_config()
     target = store_url or site

@@ -21,15 +21,16 @@ from tests.reconstruct.conftest import SCEAUX_TOML, make_photo_site
 
 def test_sceaux_all_registered_and_outputs_written(sceaux_site_small):
     site, result = sceaux_site_small
-    r = result.report
-    assert r["images_total"] == 11 and r["images_registered"] == 11
-    assert r["images_unregistered"] == []
-    assert r["mean_reprojection_px"] < 1.0
-    assert r["intrinsics_source"] == ["site.toml calibration"]
-    assert r["scale_source"] == "local"  # no markers, no GPS
-    assert r["points"] > 1000 and r["mesh_faces"] > 10_000
+    r = result.summary
+    assert result.report == site.report_path("reconstruct")
+    assert r.images_total == 11 and r.images_registered == 11
+    assert r.images_unregistered == []
+    assert r.mean_reprojection_px < 1.0
+    assert r.intrinsics_source == ["site.toml calibration"]
+    assert r.scale_source == "local"  # no markers, no GPS
+    assert r.points > 1000 and r.mesh_faces > 10_000
     for sub in ("images", "sfm", "scale", "dense", "mesh", "texture"):
-        assert sub in r["seconds"]
+        assert sub in r.seconds
     m = site.model_dir
     for f in ("mesh.glb", "mesh_full.ply", "mesh.obj", "mesh.mtl", "texture.png", "transform.json"):
         assert (m / f).is_file(), f
@@ -40,7 +41,7 @@ def test_sceaux_all_registered_and_outputs_written(sceaux_site_small):
     assert (cam.width, cam.height) == (2832, 2128)  # full resolution in model/sparse
     assert cam.params[0] == pytest.approx(2905.88)  # calibration held fixed
     glb = trimesh.load(m / "mesh.glb", force="mesh")
-    assert len(glb.faces) == r["mesh_faces"] or len(glb.faces) >= r["mesh_faces"]
+    assert len(glb.faces) == r.mesh_faces or len(glb.faces) >= r.mesh_faces
     assert glb.visual.uv is not None
     t = json.loads((m / "transform.json").read_text())
     assert np.allclose(np.array(t["R"]) @ np.array(t["R"]).T, np.eye(3), atol=1e-9)

@@ -159,13 +159,13 @@ def test_qgroundcontrol_plan_visits_every_viewpoint(site):
 
 
 def test_mission_step_writes_plan_csv_and_report(site):
-    from overlays.missions.pipeline import run
+    from overlays.missions.pipeline import MissionConfig, run
     from overlays.monitoring.pipeline import run as monitor
 
     monitor(site, show_progress=False)
-    quiet = run(site, date="2026-05-01", show_progress=False)
+    quiet = run(site, config=MissionConfig(date="2026-05-01"), show_progress=False)
     assert quiet.plan is None and "no reinspection flight needed" in quiet.notes[0]  # all normal
-    full = run(site, date="2026-05-02", include_all=True, show_progress=False)
+    full = run(site, config=MissionConfig(date="2026-05-02", include_all=True), show_progress=False)
     assert full.plan is not None and full.plan.exists()
     rows = list(csv.DictReader(io.StringIO(full.csv.read_text())))
     assert [r["id"] for r in rows] == [v.id for v in full.viewpoints]
@@ -175,12 +175,14 @@ def test_mission_step_writes_plan_csv_and_report(site):
         report["n_viewpoints"] == len(full.viewpoints)
         and report["plan"] == "missions/2026-05-02.plan"
     )
-    assert run(site, date="2026-05-02", include_all=True, show_progress=False).skipped
+    assert run(
+        site, config=MissionConfig(date="2026-05-02", include_all=True), show_progress=False
+    ).skipped
 
 
 def test_a_site_without_camera_optics_plans_nothing_and_says_why(tmp_path):
     from fortezza.site import SiteFolder
-    from overlays.missions.pipeline import run
+    from overlays.missions.pipeline import MissionConfig, run
 
     root = tmp_path / "site"
     root.mkdir()
@@ -189,5 +191,7 @@ def test_a_site_without_camera_optics_plans_nothing_and_says_why(tmp_path):
                                     '[[markers.list]]\nid = 2\nsize_m = 0.1\n')  # fmt: skip
     site = SiteFolder(root)
     assert plan_viewpoints(site) == []  # nothing anomalous: no camera needed
-    result = run(site, include_all=True, date="2026-01-01", show_progress=False)
+    result = run(
+        site, config=MissionConfig(date="2026-01-01", include_all=True), show_progress=False
+    )
     assert result.plan is None and "no camera" in result.notes[0]

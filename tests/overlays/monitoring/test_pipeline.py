@@ -10,7 +10,7 @@ import pytest
 
 from fortezza.errors import UserError
 from fortezza.io import read_json
-from overlays.monitoring.pipeline import run
+from overlays.monitoring.pipeline import MonitorConfig, run
 from overlays.monitoring.store import open_store
 from tests.overlays.monitoring.synthetic import make_site
 
@@ -94,7 +94,7 @@ def test_malformed_csv_stops_with_file_and_line_and_keeps_the_store(tmp_path):
         run(site, show_progress=False)
     with open_store(site) as store:
         assert store.counts() == before
-    lenient = run(site, show_progress=False, strict=False)
+    lenient = run(site, config=MonitorConfig(strict=False), show_progress=False)
     assert lenient.counts["measurements"] == before["measurements"]
     assert any("CM1.csv" in w for w in read_json(site.report_path("monitor"))["warnings"])
 
@@ -127,7 +127,7 @@ def test_empty_site_gives_an_empty_store(tmp_path):
 
 def test_the_same_pipeline_on_each_backend(store_url, tmp_path):
     site, truth = make_site(tmp_path / "site", n_epochs=12, sensor_hours=12, with_cracks=False)
-    result = run(site, show_progress=False, store_url=store_url)
+    result = run(site, config=MonitorConfig(store_url=store_url), show_progress=False)
     assert result.store_url.split("://")[0] == store_url.split("://")[0]
     with open_store(store_url, site_key="Synthetic bastion") as store:
         pairs = [a for a in store.alerts() if a.kind == "pair"]
