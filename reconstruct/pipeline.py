@@ -25,9 +25,11 @@ import dataclasses
 import json
 import logging
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pycolmap
@@ -39,13 +41,22 @@ from fortezza.site import SiteFolder, writes_site
 from reconstruct import dense as dense_mod
 from reconstruct import export
 from reconstruct.dense import DenseConfig
-from reconstruct.images import GpsFix, ImagesConfig, PhotoInfo, initial_intrinsics, read_photos
+from reconstruct.images import (
+    GpsFix,
+    ImagesConfig,
+    Intrinsics,
+    PhotoInfo,
+    initial_intrinsics,
+    read_photos,
+)
 from reconstruct.mesh import MeshConfig, run_mesh
 from reconstruct.scale import SCALE_VERSION, ScaleConfig, estimate_transform
 from reconstruct.sfm import SFM_VERSION, SfmConfig, run_sfm
 from reconstruct.texture import TextureConfig, bake_texture, load_views
 
 logger = logging.getLogger(__name__)
+
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -115,24 +126,84 @@ class ReconstructResult:
     """True when nothing had to be redone."""
 
 
-SUBSTEPS = ("images", "sfm", "scale", "dense", "mesh", "texture")
+# --- what the sub-steps write beside their outputs, read back by the next ones -------
 
 
-def _photos_json(photos: tuple[PhotoInfo, ...], skipped) -> dict:
-    return {
-        "photos": [dataclasses.asdict(p) for p in photos],
-        "skipped": [{"name": n, "reason": r} for n, r in skipped],
-    }
+@dataclass(frozen=True, kw_only=True)
+class PhotoSet:
+    """model/work/images.json: the readable photos of the epoch and those skipped."""
+
+    photos: tuple[PhotoInfo, ...]
+    skipped: tuple[tuple[str, str], ...]
+    """(name, reason) of the files that could not be read."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "photos": [dataclasses.asdict(p) for p in self.photos],
+            "skipped": [{"name": n, "reason": r} for n, r in self.skipped],
+        }
+
+    @classmethod
+    def load(cls, path: Path) -> PhotoSet:
+        data = json.loads(path.read_text())
+        photos = []
+        for p in data["photos"]:
+            gps = GpsFix(**p.pop("gps")) if p.get("gps") else None
+            p.pop("gps", None)
+            photos.append(PhotoInfo(**p, gps=gps))
+        return cls(
+            photos=tuple(photos), skipped=tuple((s["name"], s["reason"]) for s in data["skipped"])
+        )
 
 
-def _load_photos(path: Path) -> tuple[tuple[PhotoInfo, ...], tuple[tuple[str, str], ...]]:
+@dataclass(frozen=True, kw_only=True)
+class SfmInfo:
+    """model/work/sfm.json."""
+
+    matching: str
+    n_models: int
+    unregistered: list[str]
+    seconds: dict[str, float]
+    mean_reprojection_px_work: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScaleInfo:
+    """The fields of model/transform.json the report needs (the Sim3 itself is
+    `scale.SiteTransform.to_json`)."""
+
+    source: str
+    scale_error_pct: float | None
+    markers: list[dict[str, Any]]
+    notes: list[str]
+    mean_reprojection_px: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class DenseInfo:
+    """model/dense/dense.json."""
+
+    voxel_m: float
+    n_pairs: int
+    n_depth_px: int
+    method: str
+    raw_faces: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class TextureInfo:
+    """model/work/texture.json."""
+
+    n_charts: int
+    texture_px: list[int]
+    """[width, height]."""
+    textured_fraction: float
+    faces: int
+
+
+def _load(cls: type[_T], path: Path) -> _T:
     data = json.loads(path.read_text())
-    photos = []
-    for p in data["photos"]:
-        gps = GpsFix(**p.pop("gps")) if p.get("gps") else None
-        p.pop("gps", None)
-        photos.append(PhotoInfo(**p, gps=gps))
-    return tuple(photos), tuple((s["name"], s["reason"]) for s in data["skipped"])
+    return cls(**{f.name: data.get(f.name) for f in dataclasses.fields(cls)})  # type: ignore[arg-type]
 
 
 def _to_full_resolution(rec: pycolmap.Reconstruction, photos: dict[str, PhotoInfo]) -> None:
@@ -155,6 +226,264 @@ def _mean_reproj_px(rec: pycolmap.Reconstruction) -> float:
     return float(rec.compute_mean_reprojection_error())
 
 
+# --- one run: the inputs, the paths, and what finished sub-steps wrote ----------------
+
+
+class _Job:
+    """What every sub-step reads. The read-backs are cached properties, read first
+    by the sub-step after the one that writes them (the table runs in order)."""
+
+    def __init__(self, site: SiteFolder, cfg: ReconstructConfig, show_progress: bool) -> None:
+        self.site = site
+        self.cfg = cfg
+        self.show_progress = show_progress
+        self.site_cfg = site.load_config()
+        self.epoch = site.reference_epoch(self.site_cfg)
+        self.photo_dir = site.photos_dir / self.epoch
+        self.files = site.epoch_photos(self.epoch)
+        if not self.files:
+            raise UserError(
+                f"{self.photo_dir}: no photos (expected .jpg/.png/.tif files); copy the "
+                "survey's photos there or set site.reference_epoch"
+            )
+        self.model = site.model_dir
+        self.work = self.model / "work"
+        self.images_dir = self.work / "images"
+        self.images_json = self.work / "images.json"
+        self.sfm_dir = self.work / "sparse_sfm"
+        self.sfm_json = self.work / "sfm.json"
+        self.sparse_dir = self.model / "sparse"
+        self.transform_json = self.model / "transform.json"
+        self.fused_ply = self.model / "dense" / "fused.ply"
+        self.dense_json = self.model / "dense" / "dense.json"
+        self.full_ply = self.model / "mesh_full.ply"
+        self.web_ply = self.work / "web.ply"
+        self.textured = [
+            self.model / "mesh.glb",
+            self.model / "mesh.obj",
+            self.model / "texture.png",
+        ]
+        self.texture_json = self.work / "texture.json"
+
+    @cached_property
+    def photos(self) -> PhotoSet:
+        photos = PhotoSet.load(self.images_json)
+        if not photos.photos:
+            raise UserError(
+                f"{self.photo_dir}: none of the {len(self.files)} image files could be read: "
+                + "; ".join(f"{n}: {r}" for n, r in photos.skipped[:5])
+            )
+        return photos
+
+    @cached_property
+    def intrinsics(self) -> dict[str, Intrinsics]:
+        return {p.name: initial_intrinsics(self.site_cfg, p) for p in self.photos.photos}
+
+    @cached_property
+    def sfm(self) -> SfmInfo:
+        return _load(SfmInfo, self.sfm_json)
+
+    @cached_property
+    def scale(self) -> ScaleInfo:
+        return _load(ScaleInfo, self.transform_json)
+
+    @cached_property
+    def dense(self) -> DenseInfo:
+        return _load(DenseInfo, self.dense_json)
+
+    @cached_property
+    def texture(self) -> TextureInfo:
+        return _load(TextureInfo, self.texture_json)
+
+
+# --- the sub-steps: each writes its outputs (atomically) and its JSON sidecar ---------
+
+
+def _build_images(job: _Job) -> None:
+    res = read_photos(
+        job.files, job.photo_dir, job.images_dir, job.cfg.images, show_progress=job.show_progress
+    )
+    atomic_write_json(job.images_json, PhotoSet(photos=res.photos, skipped=res.skipped).to_json())
+
+
+def _build_sfm(job: _Job) -> None:
+    photos = job.photos.photos
+    r = run_sfm(
+        job.work,
+        job.images_dir,
+        photos,
+        job.intrinsics,
+        job.cfg.sfm,
+        show_progress=job.show_progress,
+    )
+    with atomic_path(job.sfm_dir) as tmp:
+        tmp.mkdir()
+        r.reconstruction.write(tmp)
+    info = SfmInfo(
+        matching=r.matching,
+        n_models=r.n_models,
+        unregistered=list(r.unregistered),
+        seconds=r.seconds,
+        mean_reprojection_px_work=_mean_reproj_px(r.reconstruction),
+    )
+    atomic_write_json(job.sfm_json, info)
+    shutil.rmtree(job.work / "sparse_sfm_models", ignore_errors=True)
+
+
+def _build_scale(job: _Job) -> None:
+    rec = pycolmap.Reconstruction(job.sfm_dir)
+    _to_full_resolution(rec, {p.name: p for p in job.photos.photos})
+    T = estimate_transform(
+        rec, job.photo_dir, job.photos.photos, job.site_cfg, job.cfg.scale,
+        show_progress=job.show_progress,
+    )  # fmt: skip
+    rec.transform(T.sim3d())
+    with atomic_path(job.sparse_dir) as tmp:
+        tmp.mkdir()
+        rec.write(tmp)
+    atomic_write_json(
+        job.transform_json,
+        {"T": "site_from_sfm", **T.to_json(), "mean_reprojection_px": _mean_reproj_px(rec)},
+    )
+
+
+def _build_dense(job: _Job) -> None:
+    rec = pycolmap.Reconstruction(job.sparse_dir)
+    d = dense_mod.run_dense(
+        rec, job.images_dir, job.cfg.dense, show_progress=job.show_progress, work_dir=job.work
+    )
+    export.write_ply(job.fused_ply, d.vertices, d.faces, d.colors, comment=f"voxel_m {d.voxel_m}")
+    info = DenseInfo(
+        voxel_m=d.voxel_m,
+        n_pairs=d.n_pairs,
+        n_depth_px=d.n_depth_px,
+        method=d.method,
+        raw_faces=len(d.faces),
+    )
+    atomic_write_json(job.dense_json, info)
+
+
+def _build_mesh(job: _Job) -> None:
+    V, F, C = export.read_ply(job.fused_ply)
+    with bar("cleaning + decimating the mesh", total=None, show=job.show_progress):
+        m = run_mesh(V, F, C, job.dense.voxel_m, job.cfg.mesh)
+    export.write_ply(job.full_ply, m.full_vertices, m.full_faces, m.full_colors)
+    export.write_ply(job.web_ply, m.web_vertices, m.web_faces, m.web_colors)
+
+
+def _build_texture(job: _Job) -> None:
+    V, F, _ = export.read_ply(job.web_ply)
+    views = load_views(pycolmap.Reconstruction(job.sparse_dir), job.images_dir)
+    tm = bake_texture(V, F, views, job.cfg.texture, show_progress=job.show_progress)
+    export.write_textured(job.model, tm)
+    info = TextureInfo(
+        n_charts=tm.n_charts,
+        texture_px=[tm.atlas.shape[1], tm.atlas.shape[0]],
+        textured_fraction=tm.textured_fraction,
+        faces=len(tm.faces),
+    )
+    atomic_write_json(job.texture_json, info)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SubStep:
+    """One row of the pipeline."""
+
+    name: str
+    options: Callable[[_Job], dict[str, Any]]
+    """What, with the previous row's fingerprint (and `files`), decides whether the
+    row is redone."""
+    outputs: Callable[[_Job], list[Path]]
+    """Files that must exist for the row to be skipped."""
+    build: Callable[[_Job], None]
+    files: Callable[[_Job], list[Path]] = lambda job: []
+    """Input files fingerprinted by size and mtime."""
+
+
+SUBSTEPS: tuple[SubStep, ...] = (
+    SubStep(
+        name="images",
+        files=lambda j: list(j.files),
+        options=lambda j: {"images": j.cfg.images, "epoch": j.epoch},
+        outputs=lambda j: [j.images_json],
+        build=_build_images,
+    ),
+    SubStep(
+        name="sfm",
+        options=lambda j: {
+            "version": SFM_VERSION,
+            "sfm": j.cfg.sfm,
+            "K": {k: dataclasses.asdict(v) for k, v in j.intrinsics.items()},
+        },
+        outputs=lambda j: [j.sfm_dir / "images.bin", j.sfm_json],
+        build=_build_sfm,
+    ),
+    SubStep(
+        name="scale",
+        options=lambda j: {
+            "version": SCALE_VERSION,
+            "scale": j.cfg.scale,
+            "markers": j.site_cfg.markers,
+            "origin": j.site_cfg.site.origin,
+        },
+        outputs=lambda j: [j.sparse_dir / "images.bin", j.transform_json],
+        build=_build_scale,
+    ),
+    SubStep(
+        name="dense",
+        options=lambda j: {"dense": j.cfg.dense},
+        outputs=lambda j: [j.fused_ply],
+        build=_build_dense,
+    ),
+    SubStep(
+        name="mesh",
+        options=lambda j: {"mesh": j.cfg.mesh},
+        outputs=lambda j: [j.full_ply, j.web_ply],
+        build=_build_mesh,
+    ),
+    SubStep(
+        name="texture",
+        options=lambda j: {"texture": j.cfg.texture},
+        outputs=lambda j: [*j.textured, j.texture_json],
+        build=_build_texture,
+    ),
+)
+"""The sub-steps in order; each row's fingerprint chains the previous row's."""
+
+
+def _summary(job: _Job, ran: list[str], seconds: dict[str, float]) -> ReconstructReport:
+    rec = pycolmap.Reconstruction(job.sparse_dir)
+    photos, sfm, scale, dense, tex = job.photos, job.sfm, job.scale, job.dense, job.texture
+    return ReconstructReport(
+        epoch=job.epoch,
+        images_total=len(job.files),
+        images_readable=len(photos.photos),
+        images_registered=rec.num_reg_images(),
+        images_skipped=[{"name": n, "reason": r} for n, r in photos.skipped],
+        images_unregistered=sfm.unregistered,
+        working_size_px=max(max(p.work_size) for p in photos.photos),
+        matching=sfm.matching,
+        mapper=job.cfg.sfm.mapper,
+        n_models=sfm.n_models,
+        intrinsics_source=sorted({k.source for k in job.intrinsics.values()}),
+        mean_reprojection_px=scale.mean_reprojection_px,
+        points=rec.num_points3D(),
+        dense_method=dense.method,
+        voxel_m=dense.voxel_m,
+        mesh_faces_full=export.ply_counts(job.full_ply)[1],
+        mesh_faces=export.ply_counts(job.web_ply)[1],
+        texture_px=tex.texture_px,
+        texture_charts=tex.n_charts,
+        textured_fraction=tex.textured_fraction,
+        scale_source=scale.source,
+        scale_error_pct=scale.scale_error_pct,
+        scale_markers=[m["id"] for m in scale.markers],
+        notes=scale.notes,
+        ran=ran,
+        seconds=seconds,
+    )
+
+
 @writes_site("reconstruct")
 def run(
     site: SiteFolder,
@@ -164,227 +493,44 @@ def run(
     show_progress: bool = True,
 ) -> ReconstructResult:
     """Build model/ from the reference epoch's photos; see the module docstring."""
-    cfg = config or ReconstructConfig()
-    site_cfg = site.load_config()
-    epoch = site.reference_epoch(site_cfg)
-    photo_dir = site.photos_dir / epoch
-    files = site.epoch_photos(epoch)
-    if not files:
-        raise UserError(
-            f"{photo_dir}: no photos (expected .jpg/.png/.tif files); copy the survey's "
-            "photos there or set site.reference_epoch"
-        )
-    model = site.model_dir
-    work = model / "work"
-    work.mkdir(parents=True, exist_ok=True)
+    job = _Job(site, config or ReconstructConfig(), show_progress)
+    job.work.mkdir(parents=True, exist_ok=True)
     cache = site.cache
     timer = Timer()
     ran: list[str] = []
-    prev = site.read_report("reconstruct") or {}
-
-    def fresh(key: str, fp: str, outputs: list[Path]) -> bool:
-        return not force and cache.is_fresh(f"reconstruct/{key}", fp, outputs)
-
-    # --- images ---------------------------------------------------------------
-    images_json = work / "images.json"
-    fp_images = fingerprint(files=files, options={"images": cfg.images, "epoch": epoch})
-    if not fresh("images", fp_images, [images_json]):
-        with timer("images"):
-            res = read_photos(
-                files, photo_dir, work / "images", cfg.images, show_progress=show_progress
-            )
-            atomic_write_json(images_json, _photos_json(res.photos, res.skipped))
-        cache.store("reconstruct/images", fp_images)
-        ran.append("images")
-    photos, skipped = _load_photos(images_json)
-    if not photos:
-        raise UserError(
-            f"{photo_dir}: none of the {len(files)} image files could be read: "
-            + "; ".join(f"{n}: {r}" for n, r in skipped[:5])
+    fp: str | None = None
+    for step in SUBSTEPS:
+        options = step.options(job)
+        fp = fingerprint(
+            files=step.files(job), options=options if fp is None else {"prev": fp, **options}
         )
-    by_name = {p.name: p for p in photos}
-    intrinsics = {p.name: initial_intrinsics(site_cfg, p) for p in photos}
+        key = f"reconstruct/{step.name}"
+        if force or not cache.is_fresh(key, fp, step.outputs(job)):
+            with timer(step.name):
+                step.build(job)
+            cache.store(key, fp)
+            ran.append(step.name)
 
-    # --- sfm ------------------------------------------------------------------
-    sfm_dir = work / "sparse_sfm"
-    fp_sfm = fingerprint(
-        options={
-            "prev": fp_images,
-            "version": SFM_VERSION,
-            "sfm": cfg.sfm,
-            "K": {k: dataclasses.asdict(v) for k, v in intrinsics.items()},
-        }
-    )
-    sfm_meta = work / "sfm.json"
-    if not fresh("sfm", fp_sfm, [sfm_dir / "images.bin", sfm_meta]):
-        with timer("sfm"):
-            r = run_sfm(
-                work, work / "images", photos, intrinsics, cfg.sfm, show_progress=show_progress
-            )
-            with atomic_path(sfm_dir) as tmp:
-                tmp.mkdir()
-                r.reconstruction.write(tmp)
-            atomic_write_json(
-                sfm_meta,
-                {
-                    "matching": r.matching,
-                    "n_models": r.n_models,
-                    "unregistered": list(r.unregistered),
-                    "seconds": r.seconds,
-                    "mean_reprojection_px_work": _mean_reproj_px(r.reconstruction),
-                },
-            )
-            shutil.rmtree(work / "sparse_sfm_models", ignore_errors=True)
-        cache.store("reconstruct/sfm", fp_sfm)
-        ran.append("sfm")
-    sfm_info = json.loads(sfm_meta.read_text())
-
-    # --- scale + site frame ---------------------------------------------------
-    sparse_dir = model / "sparse"
-    transform_json = model / "transform.json"
-    fp_scale = fingerprint(
-        options={
-            "prev": fp_sfm,
-            "version": SCALE_VERSION,
-            "scale": cfg.scale,
-            "markers": site_cfg.markers,
-            "origin": site_cfg.site.origin,
-        }
-    )
-    if not fresh("scale", fp_scale, [sparse_dir / "images.bin", transform_json]):
-        with timer("scale"):
-            rec = pycolmap.Reconstruction(sfm_dir)
-            _to_full_resolution(rec, by_name)
-            T = estimate_transform(
-                rec, photo_dir, photos, site_cfg, cfg.scale, show_progress=show_progress
-            )
-            rec.transform(T.sim3d())
-            with atomic_path(sparse_dir) as tmp:
-                tmp.mkdir()
-                rec.write(tmp)
-            atomic_write_json(
-                transform_json,
-                {"T": "site_from_sfm", **T.to_json(), "mean_reprojection_px": _mean_reproj_px(rec)},
-            )
-        cache.store("reconstruct/scale", fp_scale)
-        ran.append("scale")
-    transform = json.loads(transform_json.read_text())
-
-    # --- dense ----------------------------------------------------------------
-    fused = model / "dense" / "fused.ply"
-    fp_dense = fingerprint(options={"prev": fp_scale, "dense": cfg.dense})
-    if not fresh("dense", fp_dense, [fused]):
-        with timer("dense"):
-            rec = pycolmap.Reconstruction(sparse_dir)
-            d = dense_mod.run_dense(
-                rec, work / "images", cfg.dense, show_progress=show_progress, work_dir=work
-            )
-            export.write_ply(fused, d.vertices, d.faces, d.colors, comment=f"voxel_m {d.voxel_m}")
-            atomic_write_json(
-                model / "dense" / "dense.json",
-                {
-                    "voxel_m": d.voxel_m,
-                    "n_pairs": d.n_pairs,
-                    "n_depth_px": d.n_depth_px,
-                    "method": d.method,
-                    "raw_faces": len(d.faces),
-                },
-            )
-        cache.store("reconstruct/dense", fp_dense)
-        ran.append("dense")
-    dense_info = json.loads((model / "dense" / "dense.json").read_text())
-
-    # --- mesh -----------------------------------------------------------------
-    full_ply, web_ply = model / "mesh_full.ply", work / "web.ply"
-    fp_mesh = fingerprint(options={"prev": fp_dense, "mesh": cfg.mesh})
-    if not fresh("mesh", fp_mesh, [full_ply, web_ply]):
-        with timer("mesh"):
-            V, F, C = export.read_ply(fused)
-            with bar("cleaning + decimating the mesh", total=None, show=show_progress):
-                m = run_mesh(V, F, C, dense_info["voxel_m"], cfg.mesh)
-            export.write_ply(full_ply, m.full_vertices, m.full_faces, m.full_colors)
-            export.write_ply(web_ply, m.web_vertices, m.web_faces, m.web_colors)
-        cache.store("reconstruct/mesh", fp_mesh)
-        ran.append("mesh")
-
-    # --- texture --------------------------------------------------------------
-    outs = [model / "mesh.glb", model / "mesh.obj", model / "texture.png"]
-    fp_tex = fingerprint(options={"prev": fp_mesh, "texture": cfg.texture})
-    tex_meta = work / "texture.json"
-    if not fresh("texture", fp_tex, [*outs, tex_meta]):
-        with timer("texture"):
-            V, F, _ = export.read_ply(web_ply)
-            rec = pycolmap.Reconstruction(sparse_dir)
-            views = load_views(rec, work / "images")
-            tm = bake_texture(V, F, views, cfg.texture, show_progress=show_progress)
-            export.write_textured(model, tm)
-            atomic_write_json(
-                tex_meta,
-                {
-                    "n_charts": tm.n_charts,
-                    "texture_px": [tm.atlas.shape[1], tm.atlas.shape[0]],
-                    "textured_fraction": tm.textured_fraction,
-                    "faces": len(tm.faces),
-                },
-            )
-        cache.store("reconstruct/texture", fp_tex)
-        ran.append("texture")
-    tex_info = json.loads(tex_meta.read_text())
-
+    prev = site.read_report("reconstruct") or {}
     prev_summary = ReconstructReport.from_json(prev) if prev else None
+    report = site.report_path("reconstruct")
     if not ran and prev_summary is not None:
         logger.info("reconstruct: nothing changed, model/ is up to date")
         return ReconstructResult(
-            model_dir=model,
-            report=site.report_path("reconstruct"),
-            summary=prev_summary,
-            skipped=True,
+            model_dir=job.model, report=report, summary=prev_summary, skipped=True
         )
-
     seconds = dict(prev.get("seconds", {}))
     seconds.update({k: round(v, 2) for k, v in timer.seconds.items()})
-    seconds.update({f"sfm.{k}": round(v, 2) for k, v in sfm_info["seconds"].items()})
-    mesh_stats = export.ply_counts(full_ply)
-    web_stats = export.ply_counts(web_ply)
-    rec = pycolmap.Reconstruction(sparse_dir)
-    summary = ReconstructReport(
-        **{
-            "epoch": epoch,
-            "images_total": len(files),
-            "images_readable": len(photos),
-            "images_registered": rec.num_reg_images(),
-            "images_skipped": [{"name": n, "reason": r} for n, r in skipped],
-            "images_unregistered": sfm_info["unregistered"],
-            "working_size_px": max(max(p.work_size) for p in photos),
-            "matching": sfm_info["matching"],
-            "mapper": cfg.sfm.mapper,
-            "n_models": sfm_info["n_models"],
-            "intrinsics_source": sorted({k.source for k in intrinsics.values()}),
-            "mean_reprojection_px": transform.get("mean_reprojection_px"),
-            "points": rec.num_points3D(),
-            "dense_method": dense_info["method"],
-            "voxel_m": dense_info["voxel_m"],
-            "mesh_faces_full": mesh_stats[1],
-            "mesh_faces": web_stats[1],
-            "texture_px": tex_info["texture_px"],
-            "texture_charts": tex_info["n_charts"],
-            "textured_fraction": tex_info["textured_fraction"],
-            "scale_source": transform["source"],
-            "scale_error_pct": transform["scale_error_pct"],
-            "scale_markers": [m["id"] for m in transform["markers"]],
-            "notes": transform["notes"],
-            "ran": ran,
-            "seconds": seconds,
-        }
-    )
-    report = site.write_report("reconstruct", dataclasses.asdict(summary))
+    seconds.update({f"sfm.{k}": round(v, 2) for k, v in job.sfm.seconds.items()})
+    summary = _summary(job, ran, seconds)
+    site.write_report("reconstruct", dataclasses.asdict(summary))
     logger.info(
         "reconstruct: %d/%d photos registered, %.2f px, %d points, %d faces, scale from %s",
         summary.images_registered,
-        len(files),
+        summary.images_total,
         summary.mean_reprojection_px or float("nan"),
         summary.points,
         summary.mesh_faces,
         summary.scale_source,
     )
-    return ReconstructResult(model_dir=model, report=report, summary=summary, skipped=False)
+    return ReconstructResult(model_dir=job.model, report=report, summary=summary, skipped=False)
