@@ -2,52 +2,86 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import typer
 
+from overlays.missions.choices import Firmware
+
 
 def mission(
     site: Path = typer.Argument(..., help="Site folder."),
-    date: str = typer.Option(
-        None, "--date", help="ISO date naming the files (default: today, UTC)."
+    date: str | None = typer.Option(
+        None, "--date", help="ISO date naming the files [default: today, UTC].", show_default=False
     ),
-    include_all: bool = typer.Option(
-        False,
+    include_all: bool | None = typer.Option(
+        None,
         "--all",
         help="Plan every pair, crack and crackmeter, not only those on watch or in alert.",
+        show_default=False,
     ),
-    camera: str = typer.Option(
-        None, "--camera", help="Camera id of site.toml (default: the finest GSD)."
+    camera: str | None = typer.Option(
+        None,
+        "--camera",
+        help="Camera id of site.toml [default: the finest GSD].",
+        show_default=False,
     ),
-    min_width_mm: float = typer.Option(
-        0.2, "--min-width-mm", help="Finest crack width to resolve, mm."
+    min_width_mm: float | None = typer.Option(
+        None,
+        "--min-width-mm",
+        help="Finest crack width to resolve, mm [default: 0.2].",
+        show_default=False,
     ),
-    px_across: float = typer.Option(
-        2.0, "--px-across", help="Pixels across that width (GSD = width / px)."
+    px_across: float | None = typer.Option(
+        None,
+        "--px-across",
+        help="Pixels across that width (GSD = width / px) [default: 2].",
+        show_default=False,
     ),
-    safety_m: float = typer.Option(3.0, "--safety-m", help="Closest approach to the wall, metres."),
-    home: str = typer.Option(
+    safety_m: float | None = typer.Option(
+        None,
+        "--safety-m",
+        help="Closest approach to the wall, metres [default: 3].",
+        show_default=False,
+    ),
+    home: str | None = typer.Option(
         None,
         "--home",
-        help="Take-off point 'x,y,z' in the site frame, metres (default: 15 m out from the wall).",
+        help="Take-off point 'x,y,z' in the site frame, metres [default: 15 m out from the wall].",
+        show_default=False,
     ),
-    firmware: str = typer.Option("px4", "--firmware", help="px4, ardupilot or generic."),
-    survey: bool = typer.Option(
-        False, "--survey", help="Plan the full façade re-survey of the structure instead."
+    firmware: Firmware | None = typer.Option(
+        None, "--firmware", help="The autopilot [default: px4].", show_default=False
     ),
-    survey_gsd: float = typer.Option(
-        None, "--survey-gsd-mm", help="GSD of the re-survey, mm/px (default 2)."
+    survey: bool | None = typer.Option(
+        None,
+        "--survey",
+        help="Plan the full façade re-survey of the structure instead.",
+        show_default=False,
     ),
-    distances: str = typer.Option(
-        None, "--pair-distances", help="Distances of the marker-pair shots, m (default 3,6.5,9)."
+    survey_gsd: float | None = typer.Option(
+        None,
+        "--survey-gsd-mm",
+        help="GSD of the re-survey, mm/px [default: 2].",
+        show_default=False,
     ),
-    battery_min: float = typer.Option(
-        None, "--battery-min", help="Usable flight time of one battery, minutes (default 20)."
+    distances: str | None = typer.Option(
+        None,
+        "--pair-distances",
+        help="Distances of the marker-pair shots, m [default: 3,6.5,9].",
+        show_default=False,
     ),
-    geoid_m: float = typer.Option(
-        None, "--geoid-m", help="Geoid height N at the site, m: KML altitudes become AMSL."
+    battery_min: float | None = typer.Option(
+        None,
+        "--battery-min",
+        help="Usable flight time of one battery, minutes [default: 20].",
+        show_default=False,
+    ),
+    geoid_m: float | None = typer.Option(
+        None,
+        "--geoid-m",
+        help="Geoid height N at the site, m: KML altitudes become AMSL.",
+        show_default=False,
     ),
     no_model_check: bool = typer.Option(
         False, "--no-model-check", help="Do not check against the model (review every leg!)."
@@ -65,7 +99,7 @@ def mission(
     missions/: `<date>.plan` (QGroundControl), `<date>.kmz` (DJI WPML: DJI Pilot 2),
     `<date>.litchi.csv` (Litchi), `<date>.kml` (any GIS), `<date>.csv` and
     `<date>.json`. Needs [site.origin] in site.toml and the model. Altitudes are
-    relative to take-off: take off at the plan's home.
+    relative to take-off: take off at the plan's home (docs/missions.md).
 
     Example:
 
@@ -76,54 +110,35 @@ def mission(
     from rich.console import Console
     from rich.table import Table
 
-    from fortezza.errors import UserError
+    from fortezza.options import override
     from fortezza.site import SiteFolder
-    from overlays.missions.acquisition import AcquisitionConfig
     from overlays.missions.pipeline import MissionConfig, run
-    from overlays.missions.plan import FIRMWARE, FlightConfig
-    from overlays.missions.viewpoints import ViewpointConfig
 
-    if firmware not in FIRMWARE:
-        raise UserError(f"--firmware: {firmware!r} is not one of {sorted(FIRMWARE)}")
-    home_xyz = None
-    if home:
-        try:
-            home_xyz = tuple(float(v) for v in home.split(","))
-        except ValueError:
-            home_xyz = ()
-        if len(home_xyz) != 3:
-            raise UserError(f"--home: {home!r} is not 'x,y,z' (metres, site frame)")
-    vp_cfg = ViewpointConfig(
-        camera_id=camera,
-        min_crack_width_mm=min_width_mm,
-        px_across_width=px_across,
-        safety_distance_m=safety_m,
-    )
-    acq = AcquisitionConfig()
-    if distances:
-        try:
-            acq = replace(acq, pair_distances_m=tuple(float(v) for v in distances.split(",")))
-        except ValueError:
-            raise UserError(f"--pair-distances: {distances!r} is not 'd1,d2,…' (metres)") from None
-    if survey_gsd is not None:
-        acq = replace(acq, survey_gsd_mm_per_px=survey_gsd)
-    flight = FlightConfig(home_site_m=home_xyz, firmware=firmware)  # type: ignore[arg-type]
-    if battery_min is not None:
-        flight = replace(flight, battery_min=battery_min)
-    result = run(
-        SiteFolder(site),
-        force=force,
-        config=MissionConfig(
-            date=date,
-            include_all=include_all,
-            survey=survey,
-            check_model=not no_model_check,
-            viewpoints=vp_cfg,
-            acquisition=acq,
-            flight=flight,
-            geoid_undulation_m=geoid_m,
+    cfg = MissionConfig()
+    config = override(
+        cfg,
+        date=date,
+        include_all=include_all,
+        viewpoints=override(
+            cfg.viewpoints,
+            camera_id=camera,
+            min_crack_width_mm=min_width_mm,
+            px_across_width=px_across,
+            safety_distance_m=safety_m,
         ),
+        flight=override(
+            cfg.flight, home_site_m=_xyz(home), firmware=firmware, battery_min=battery_min
+        ),
+        acquisition=override(
+            cfg.acquisition,
+            pair_distances_m=_floats(distances, "--pair-distances"),
+            survey_gsd_mm_per_px=survey_gsd,
+        ),
+        survey=survey,
+        geoid_undulation_m=geoid_m,
+        check_model=False if no_model_check else None,
     )
+    result = run(SiteFolder(site), config=config, force=force)
     console = Console()
     if result.skipped:
         console.print("Nothing changed since the last plan (use --force to redo).")
@@ -151,6 +166,27 @@ def mission(
         console.print(n)
     for p in result.files:
         console.print(f"wrote {p}")
+
+
+def _floats(text: str | None, hint: str) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"{text!r} is not 'a,b,…' (metres)", param_hint=hint) from None
+
+
+def _xyz(home: str | None) -> tuple[float, float, float] | None:
+    if home is None:
+        return None
+    try:
+        x, y, z = (float(v) for v in home.split(","))
+    except ValueError:
+        raise typer.BadParameter(
+            f"{home!r} is not 'x,y,z' (metres, site frame)", param_hint="--home"
+        ) from None
+    return x, y, z
 
 
 def register(app: typer.Typer) -> None:

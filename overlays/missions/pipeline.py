@@ -73,10 +73,14 @@ class MissionConfig:
     """Plan the full façade re-survey of the structure instead of the reinspection."""
     check_model: bool = True
     """Check shots and legs against the model (refuse to plan without one)."""
-    viewpoints: ViewpointConfig = ViewpointConfig()
-    acquisition: AcquisitionConfig = AcquisitionConfig()
-    flight: FlightConfig = FlightConfig()
-    dji: DjiConfig = DjiConfig()
+    viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
+    """How each subject's viewpoint is chosen (GSD, safety distance, camera)."""
+    acquisition: AcquisitionConfig = field(default_factory=AcquisitionConfig)
+    """The shots of each subject's acquisition set."""
+    flight: FlightConfig = field(default_factory=FlightConfig)
+    """The flights' parameters (home, speeds, battery, altitude limits)."""
+    dji: DjiConfig = field(default_factory=DjiConfig)
+    """DJI WPML aircraft and camera."""
     geoid_undulation_m: float | None = None
     """Geoid height N at the site, metres (KML altitudes AMSL = ellipsoidal − N)."""
 
@@ -85,8 +89,9 @@ class MissionConfig:
 class MissionResult:
     """What `run` wrote."""
 
+    report: Path
+    """reports/mission.json."""
     skipped: bool
-    report: Path | None = None
     viewpoints: tuple[Viewpoint, ...] = ()
     """Every shot flown, in flight order."""
     flights: tuple[Flight, ...] = ()

@@ -37,6 +37,7 @@ import numpy as np
 
 from fortezza.config import GeodeticOrigin
 from fortezza.errors import UserError
+from overlays.missions.choices import Firmware
 from overlays.missions.geodesy import site_to_wgs84
 from overlays.missions.safety import TOL_M, Clearance, Route
 from overlays.missions.viewpoints import Viewpoint, heading_pitch_deg
@@ -83,8 +84,8 @@ class FlightConfig:
     """Highest waypoint above home, metres (the EU open category's 120 m)."""
     fence_margin_m: float = 20.0
     """Geofence circle radius beyond the farthest point of the plan, metres."""
-    firmware: str = "px4"
-    """"px4", "ardupilot" or "generic" (QGroundControl's firmwareType)."""
+    firmware: Firmware = "px4"
+    """QGroundControl's firmwareType."""
 
 
 @dataclass(frozen=True, kw_only=True)
