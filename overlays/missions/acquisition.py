@@ -492,7 +492,7 @@ def check_shots(
                 position=pos,
                 look_at=target,
                 camera=camera,
-                shot=s.shot,
+                shot=f"{s.shot} → {d:.2f} m" if s.shot else f"{d:.2f} m",
                 in_frame_ids=s.in_frame,
                 photos=s.photos,
                 notes=[msg],
