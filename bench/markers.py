@@ -414,7 +414,7 @@ def main() -> None:
     for kind, v in ours["coverage_95_by_kind"].items():
         t3.add(f"95 % interval coverage, {kind.replace('_', ' ')}", v, None, "≈ 0.95")
     ref_json = next((e for e in epochs if e.epoch == ref), None)
-    tone = read_json(site.markers_dir / f"{ref}.json").get("tone") or {}
+    tone = (ref_json.tone if ref_json is not None else None) or {}
     c_ref = float(next(iter(tone.values()), {}).get("contrast") or 0.0)
     t0b = Table(
         f"Detector size bias on the reference photos (detected / true perimeter − 1, %; "
@@ -435,7 +435,7 @@ def main() -> None:
             f"{100 * (r['size_bias_se'] or 0):.3f}",
         )
     t0c = tone_table()
-    sfm = read_json(site.markers_dir / f"{ref}.json").get("sfm_triangulation")
+    sfm = ref_json.sfm_triangulation if ref_json is not None else None
     t0d = Table(
         "Reference epoch: marker-only map (used) vs triangulation from the SfM poses "
         "(cross-check), pair distance error against the truth, mm",

@@ -118,6 +118,13 @@ def is_epoch_name(name: str) -> bool:
     return len(name) == 10
 
 
+def epoch_time(epoch: str | dt.date) -> dt.datetime:
+    """The time stamp of an acquisition epoch's measures: noon UTC of its date (the
+    one rule: the monitoring store, its baselines and the viewer's charts all use it)."""
+    day = dt.date.fromisoformat(epoch) if isinstance(epoch, str) else epoch
+    return dt.datetime(day.year, day.month, day.day, 12, tzinfo=dt.UTC)
+
+
 @dataclass(frozen=True)
 class SiteFolder:
     """Paths of one site folder. Cheap to make; reads nothing until asked."""

@@ -12,22 +12,20 @@ store once `fortezza monitor` has taken them in, from the sensors' CSV files bef
 
 from __future__ import annotations
 
-import csv
 import datetime as dt
-import json
 import logging
 import math
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
 from fortezza.config import SiteConfig, Thresholds
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.cracks.io import load_all as load_crack_records
 from overlays.markers.io import EpochMarkers
+from overlays.monitoring.sensors import SensorData, read_sensor_csv
 
 logger = logging.getLogger(__name__)
 
@@ -49,7 +47,7 @@ class Series:
     unit: str
     """Unit, e.g. "mm"."""
     times: tuple[dt.datetime, ...]
-    """UTC times (an epoch is its date at 00:00 UTC)."""
+    """UTC times (an epoch's measures at `fortezza.site.epoch_time`, noon UTC)."""
     values: np.ndarray
     """(N,) float; NaN where not computed."""
     sigmas: np.ndarray | None = None
@@ -204,28 +202,13 @@ class SiteData:
         return "watch" if change >= th.opening_watch_mm else "normal"
 
 
-def epoch_time(epoch: str) -> dt.datetime:
-    return dt.datetime.fromisoformat(epoch).replace(tzinfo=dt.UTC)
-
-
 def epoch_end(epoch: str) -> dt.datetime:
-    return epoch_time(epoch) + dt.timedelta(days=1) - dt.timedelta(microseconds=1)
+    """The last instant of the epoch's UTC day."""
+    day = dt.date.fromisoformat(epoch) + dt.timedelta(days=1)
+    return dt.datetime(day.year, day.month, day.day, tzinfo=dt.UTC) - dt.timedelta(microseconds=1)
 
 
 # --- readers ----------------------------------------------------------------------------
-
-
-def _f(v: Any) -> float | None:
-    return None if v is None else float(v)
-
-
-def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as e:
-        logger.warning("%s: unreadable (%s), skipped", path.name, e)
-        return None
-    return data if isinstance(data, dict) else None
 
 
 def pairs_from_maps(maps: list[EpochMarkers]) -> dict[str, list[PairEpoch]]:
@@ -312,28 +295,20 @@ def read_store(
 
 
 def read_widths(site: SiteFolder) -> dict[str, list[WidthEpoch]]:
-    """{crack id: widths per close-up, oldest epoch first} from cracks/<epoch>/*.json."""
+    """{crack id: widths per close-up, oldest epoch first} from cracks/<epoch>/*.json
+    (read by `overlays.cracks.io`; records that name no crack are left out)."""
     out: dict[str, list[WidthEpoch]] = {}
-    if not site.cracks_dir.is_dir():
-        return out
-    for path in sorted(site.cracks_dir.glob("*/*.json")):
-        data = _read_json(path)
-        if data is None or "crack" not in data:
+    for rec in load_crack_records(site):
+        if rec.crack is None:
             continue
-        profile = data.get("width_profile") or []
-        max_w = _f(data.get("max_width_mm"))
-        sigma = None
-        if profile and max_w is not None:
-            at_max = max(profile, key=lambda r: r.get("width_mm") or -1.0)
-            sigma = _f(at_max.get("sigma_mm"))
-        out.setdefault(str(data["crack"]), []).append(
+        out.setdefault(rec.crack, []).append(
             WidthEpoch(
-                epoch=str(data.get("epoch", path.parent.name)),
-                photo=str(data.get("photo", path.stem)),
-                max_width_mm=max_w if data.get("status", "ok") == "ok" else None,
-                mean_width_mm=_f(data.get("mean_width_mm")),
-                sigma_mm=sigma,
-                status=str(data.get("status", "ok")),
+                epoch=rec.epoch,
+                photo=rec.photo,
+                max_width_mm=rec.max_width_mm if rec.status == "ok" else None,
+                mean_width_mm=rec.mean_width_mm,
+                sigma_mm=rec.max_sigma_mm,
+                status=rec.status,
             )
         )
     for rows in out.values():
@@ -341,46 +316,13 @@ def read_widths(site: SiteFolder) -> dict[str, list[WidthEpoch]]:
     return out
 
 
-_HEADER = re.compile(r"^\s*(?P<name>[^\[]+?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
-
-
-def _parse_time(text: str) -> dt.datetime:
-    t = dt.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
-    return t.replace(tzinfo=dt.UTC) if t.tzinfo is None else t.astimezone(dt.UTC)
-
-
-def read_sensor_csv(path: Path) -> list[Series]:
-    """One `Series` per quantity column of a sensor CSV (`time,opening [mm],...`).
-
-    Raises `UserError` naming the line of a malformed row.
-    """
-    try:
-        with path.open(encoding="utf-8", newline="") as f:
-            rows = list(csv.reader(f))
-    except OSError as e:
-        raise UserError(f"{path.name}: cannot read sensor file ({e.strerror})") from None
-    if not rows or rows[0][0].strip().lower() != "time":
-        raise UserError(f"{path.name}: first column must be `time` (header: time,<name> [unit])")
-    columns = []
-    for h in rows[0][1:]:
-        m = _HEADER.match(h)
-        columns.append(((m.group("name") if m else h).strip(), (m and m.group("unit")) or ""))
-    times: list[dt.datetime] = []
-    values: list[list[float]] = []
-    for line_no, row in enumerate(rows[1:], start=2):
-        if not row or not "".join(row).strip():
-            continue
-        try:
-            times.append(_parse_time(row[0]))
-            values.append([float(v) if v.strip() else math.nan for v in row[1 : 1 + len(columns)]])
-        except (ValueError, IndexError):
-            raise UserError(f"{path.name}: line {line_no}: malformed row {row!r}") from None
-    arr = np.asarray(values, dtype=float).reshape(len(times), len(columns))
-    order = np.argsort(np.asarray([t.timestamp() for t in times]), kind="stable")
-    ts = tuple(times[i] for i in order)
+def sensor_series(data: SensorData) -> list[Series]:
+    """One `Series` per quantity of a sensor file, in its column order (the file read
+    by `overlays.monitoring.sensors.read_sensor_csv`: the names and canonical units
+    the monitoring store gives them too)."""
     return [
-        Series(name=name, unit=unit, times=ts, values=arr[order, j])
-        for j, (name, unit) in enumerate(columns)
+        Series(name=c.quantity, unit=c.unit, times=data.times, values=data.values[:, j])
+        for j, c in enumerate(data.columns)
     ]
 
 
@@ -401,7 +343,7 @@ def load_site_data(site: SiteFolder, cfg: SiteConfig | None = None) -> SiteData:
             data.notes.append(f"Sensor {sensor.id}: no readings yet.")
             continue
         try:
-            data.sensors[sensor.id] = read_sensor_csv(path)
+            data.sensors[sensor.id] = sensor_series(read_sensor_csv(path, sensor_id=sensor.id))
         except UserError as e:
             logger.warning("sensor %s: %s", sensor.id, e)
             data.notes.append(f"Sensor {sensor.id}: readings could not be read.")

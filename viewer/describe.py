@@ -9,10 +9,11 @@ import datetime as dt
 import numpy as np
 import plotly.graph_objects as go
 
+from fortezza.site import epoch_time
 from overlays.charts import Limit, Trace, history_chart
 from overlays.scene.cracks import crack_label
 from overlays.scene.sensors import sensor_label
-from viewer.data import SiteData, epoch_end, epoch_time
+from viewer.data import SiteData, epoch_end
 
 _PLAIN_STATUS = {
     "normal": "within its limits",

@@ -78,10 +78,13 @@ def _measure_one(
     limit_mm: float,
     out: Path | None,
 ) -> None:
+    import dataclasses
+
     import cv2
 
-    from fortezza.io import atomic_write_bytes, atomic_write_json
+    from fortezza.io import atomic_write_bytes
     from fortezza.progress import _console
+    from overlays.cracks.io import write_record
     from overlays.cracks.measure import measure_photo
     from overlays.cracks.pipeline import _overlay_png, record
 
@@ -97,16 +100,17 @@ def _measure_one(
     rec = record(m, photo=str(photo), epoch="", crack=None, limit_mm=limit_mm, overlay=None)
     if out is not None:
         png = out / f"{photo.stem}.png"
-        rec["overlay"] = str(png)
+        rec = dataclasses.replace(rec, overlay=str(png))
         atomic_write_bytes(png, _overlay_png(image, m, limit_mm))
-        atomic_write_json(out / f"{photo.stem}.json", rec)
-    flag = "EXCEEDS" if rec["exceeds_limit"] else "within"
+        write_record(out / f"{photo.stem}.json", rec)
+    mx = m.max_station()
+    flag = "EXCEEDS" if rec.exceeds_limit else "within"
     _console.print(
-        f"{photo}: GSD {rec['gsd_mm_per_px']:.4f} mm/px ({m.reference.kind}, "
-        f"{m.reference.obliquity_deg:.0f}° oblique), crack {rec['crack_length_mm']:.1f} mm long, "
-        f"{len(m.stations)} stations\nmax width {rec['max_width_mm']:.3f} ± {rec['max_sigma_mm']:.3f} mm "
-        f"at px ({rec['max_at_px'][0]:.0f}, {rec['max_at_px'][1]:.0f}), mean "
-        f"{rec['mean_width_mm']:.3f} mm: {flag} the {limit_mm:g} mm limit",
+        f"{photo}: GSD {m.gsd_mm_per_px:.4f} mm/px ({m.reference.kind}, "
+        f"{m.reference.obliquity_deg:.0f}° oblique), crack {m.stations[-1].s_mm:.1f} mm long, "
+        f"{len(m.stations)} stations\nmax width {mx.width_mm:.3f} ± {mx.sigma_mm:.3f} mm "
+        f"at px ({mx.x_px:.0f}, {mx.y_px:.0f}), mean "
+        f"{rec.mean_width_mm:.3f} mm: {flag} the {limit_mm:g} mm limit",
         highlight=False,
     )
 

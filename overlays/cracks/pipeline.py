@@ -19,10 +19,18 @@ import numpy as np
 
 from fortezza.config import Crack, SiteConfig
 from fortezza.errors import UserError
-from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprint
+from fortezza.io import Timer, atomic_write_bytes, fingerprint
 from fortezza.progress import track
 from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name, writes_site
-from overlays.cracks.io import FORMAT_VERSION, load_record, record_path
+from overlays.cracks.io import (
+    FORMAT_VERSION,
+    CrackMeasurement,
+    ReferenceEntry,
+    WidthSample,
+    load_record,
+    record_path,
+    write_record,
+)
 from overlays.cracks.measure import MeasureParams, PhotoMeasurement, draw_overlay, measure_photo
 
 logger = logging.getLogger(__name__)
@@ -98,58 +106,54 @@ def record(
     limit_mm: float | None,
     overlay: str | None,
     reason: str = "",
-) -> dict[str, Any]:
-    """The JSON record of one close-up (failed when `m` is None)."""
-    base: dict[str, Any] = {
-        "format_version": FORMAT_VERSION,
-        "photo": photo,
-        "epoch": epoch,
-        "crack": crack,
-    }
+) -> CrackMeasurement:
+    """The record of one close-up (failed when `m` is None)."""
     if m is None:
-        return {
-            **base, "status": "failed", "reason": reason, "gsd_mm_per_px": None, "width_profile": [],
-            "max_width_mm": None, "max_at_px": None, "mean_width_mm": None, "exceeds_limit": None,
-            "limit_mm": limit_mm, "overlay": None,
-        }  # fmt: skip
+        return CrackMeasurement(
+            photo=photo, epoch=epoch, crack=crack, status="failed", reason=reason,
+            gsd_mm_per_px=None, width_profile=(), max_width_mm=None, max_at_px=None,
+            mean_width_mm=None, exceeds_limit=None, limit_mm=limit_mm, overlay=None,
+        )  # fmt: skip
     mx = m.max_station()
     ref = m.reference
-    return {
-        **base,
-        "status": "ok",
-        "reason": "",
-        "gsd_mm_per_px": m.gsd_mm_per_px,
-        "width_profile": [
-            {
-                "s_mm": s.s_mm,
-                "width_mm": s.width_mm,
-                "sigma_mm": s.sigma_mm,
-                "x_px": s.x_px,
-                "y_px": s.y_px,
-                "width_px": s.width_px,
-            }
+    return CrackMeasurement(
+        photo=photo,
+        epoch=epoch,
+        crack=crack,
+        status="ok",
+        reason="",
+        gsd_mm_per_px=m.gsd_mm_per_px,
+        width_profile=tuple(
+            WidthSample(
+                s_mm=s.s_mm,
+                width_mm=s.width_mm,
+                sigma_mm=s.sigma_mm,
+                x_px=s.x_px,
+                y_px=s.y_px,
+                width_px=s.width_px,
+            )
             for s in m.stations
-        ],  # fmt: skip
-        "max_width_mm": mx.width_mm,
-        "max_sigma_mm": mx.sigma_mm,
-        "max_at_px": [mx.x_px, mx.y_px],
-        "mean_width_mm": float(np.mean(m.widths_mm)),
-        "exceeds_limit": bool(limit_mm is not None and mx.width_mm > limit_mm),
-        "limit_mm": limit_mm,
-        "overlay": overlay,
-        "marker": {
-            "kind": ref.kind,
-            "id": ref.marker_id,
-            "corners_px": ref.corners_px,
-            "side_px": ref.side_px,
-            "obliquity_deg": ref.obliquity_deg,
-            "H_plane_px": ref.H_plane_px,
-        },  # fmt: skip
-        "floor": m.floor,
-        "floor_from": m.floor_from,
-        "blur_px": m.blur_px,
-        "crack_length_mm": float(m.stations[-1].s_mm),
-    }
+        ),  # fmt: skip
+        max_width_mm=mx.width_mm,
+        max_sigma_mm=mx.sigma_mm,
+        max_at_px=(mx.x_px, mx.y_px),
+        mean_width_mm=float(np.mean(m.widths_mm)),
+        exceeds_limit=bool(limit_mm is not None and mx.width_mm > limit_mm),
+        limit_mm=limit_mm,
+        overlay=overlay,
+        marker=ReferenceEntry(
+            kind=ref.kind,
+            id=ref.marker_id,
+            corners_px=ref.corners_px,
+            side_px=ref.side_px,
+            obliquity_deg=ref.obliquity_deg,
+            H_plane_px=ref.H_plane_px,
+        ),  # fmt: skip
+        floor=m.floor,
+        floor_from=m.floor_from,
+        blur_px=m.blur_px,
+        crack_length_mm=float(m.stations[-1].s_mm),
+    )
 
 
 def _overlay_png(image: np.ndarray, m: PhotoMeasurement, limit_mm: float | None) -> bytes:
@@ -225,7 +229,7 @@ def run(
         with timer("write"):
             if m is not None:
                 atomic_write_bytes(out_png, _overlay_png(image, m, limit))
-            atomic_write_json(out_json, rec)
+            write_record(out_json, rec)
         cache.store(key, fp)
         written.append(out_json)
         if m is None:
@@ -233,7 +237,7 @@ def run(
             logger.warning("cracks: %s: %s", rel, reason)
         else:
             n_ok += 1
-        summary.append({"photo": rel, "status": rec["status"], "max_width_mm": rec["max_width_mm"],
+        summary.append({"photo": rel, "status": rec.status, "max_width_mm": rec.max_width_mm,
                         "reason": reason})  # fmt: skip
     site.write_report(
         "cracks",

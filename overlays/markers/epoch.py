@@ -1,26 +1,35 @@
-"""One epoch: observations → marker map → site frame → pair measures → JSON object.
+"""One epoch: observations → marker map → site frame → pair measures → `EpochMarkers`.
 
 `measure_epoch` never raises for bad data: an epoch without usable photos or markers
-comes back as an "n.a." object whose `reason` says why.
+comes back as an "n.a." record whose `reason` says why. The record is written by
+`io.write_epoch` (markers/<epoch>.json).
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 
 from fortezza.config import SiteConfig
 from fortezza.site import SiteFolder
-from overlays.markers.io import FORMAT_VERSION
+from overlays.markers.io import (
+    ByDistance,
+    CrackFrameAxes,
+    EpochMarkers,
+    MarkerEntry,
+    PairEntry,
+    PoseCovariance,
+    RegistrationEntry,
+    RelativeTo,
+)
 from overlays.markers.maps import MarkerMap, build_map
 from overlays.markers.measures import crack_frame, pair_measure, registered_pair_measure
 from overlays.markers.observe import EpochObservations, ImageObservations
 from overlays.markers.register import (
     Registration,
-    marker_corners,
     register_epoch,
     register_reference,
 )
@@ -100,21 +109,15 @@ def _rotate_cov(cov: np.ndarray, R: np.ndarray) -> np.ndarray:
     return G @ cov @ G.T
 
 
-def na_epoch(epoch: str, obs: EpochObservations | None, reason: str, n_images: int) -> dict:
-    return {
-        "format_version": FORMAT_VERSION,
-        "epoch": epoch,
-        "status": "n.a.",
-        "reason": reason,
-        "n_images": n_images,
-        "n_images_used": 0,
-        "markers": [],
-        "pairs": [],
-        "unknown_ids": sorted(obs.unknown_ids) if obs else [],
-        "single_view_ids": [],
-        "warnings": list(obs.warnings) if obs else [],
-        "registration": {},
-    }
+def na_epoch(obs: EpochObservations, reason: str) -> EpochMarkers:
+    """An epoch where nothing could be measured (the photos' warnings kept)."""
+    return EpochMarkers.not_available(
+        obs.epoch,
+        reason,
+        n_images=obs.n_images,
+        unknown_ids=sorted(obs.unknown_ids),
+        warnings=obs.warnings,
+    )
 
 
 def distance_groups(values: list[tuple[float, str]]) -> list[list[tuple[float, str]]]:
@@ -130,9 +133,9 @@ def by_distance(
     images: list[ImageObservations],
     mmap: MarkerMap,
     pair: tuple[int, int],
-    sizes: dict,
+    sizes: dict[int, float],
     shift_px: float = TONE_EDGE_SHIFT_PX,
-) -> list[dict]:
+) -> tuple[ByDistance, ...]:
     """The pair distance from each distance group of photos separately."""
     a, b = pair
     per_image = [
@@ -152,26 +155,65 @@ def by_distance(
             for _, n in g
         ]
         m = build_map(sub, sizes, gauge_preference=[a], min_images=1, init=mmap, sigma0=mmap.sigma0)
-        entry = {"distance_m": round(float(np.median([d for d, _ in g])), 2), "n_images": len(g)}
-        if m is None or a not in m.T_map_marker or b not in m.T_map_marker:
-            entry |= {"distance_mm": None, "distance_sigma_mm": None}
-        else:
+        distance_mm = sigma_mm = None
+        if m is not None and a in m.T_map_marker and b in m.T_map_marker:
             ca, cb = m.T_map_marker[a][:3, 3], m.T_map_marker[b][:3, 3]
             u = (cb - ca) / np.linalg.norm(cb - ca)
             C = m.marker_cov([a, b])
             Jd = np.r_[np.zeros(3), -u, np.zeros(3), u]
-            dist_mm = float(np.linalg.norm(cb - ca) * 1e3)
-            entry |= {
-                "distance_mm": dist_mm,
-                "distance_sigma_mm": _with_tone(
-                    dist_mm,
-                    float(np.sqrt(max(Jd @ C @ Jd, 0)) * 1e3),
-                    _side_px(sub, (a, b)),
-                    shift_px,
-                ),
-            }
-        out.append(entry)
-    return out
+            distance_mm = float(np.linalg.norm(cb - ca) * 1e3)
+            sigma_mm = _with_tone(
+                distance_mm,
+                float(np.sqrt(max(Jd @ C @ Jd, 0)) * 1e3),
+                _side_px(sub, (a, b)),
+                shift_px,
+            )
+        out.append(
+            ByDistance(
+                distance_m=round(float(np.median([d for d, _ in g])), 2),
+                n_images=len(g),
+                distance_mm=distance_mm,
+                distance_sigma_mm=sigma_mm,
+            )
+        )
+    return tuple(out)
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Mapped:
+    """An epoch's marker map in the site frame: what its pairs are measured from."""
+
+    mmap: MarkerMap
+    reg: Registration
+    T_site: dict[int, np.ndarray]
+    """Marker poses, site frame."""
+    sizes: dict[int, float]
+    images: list[ImageObservations]
+    """The photos of the map (detections of markers seen twice or more)."""
+    shift_px: float
+    """The tone curve's edge-shift allowance (`_edge_shift_px`)."""
+
+    def cov(self, ids: list[int]) -> np.ndarray:
+        """Joint pose covariance of `ids`, translations in site axes."""
+        return _rotate_cov(self.mmap.marker_cov(ids), self.reg.T_site_map[:3, :3])
+
+
+def _multi_view(obs: EpochObservations) -> tuple[list[ImageObservations], list[int]]:
+    """The photos with their detections of markers seen in two photos or more, and the
+    markers seen in one photo only."""
+    counts: dict[int, int] = {}
+    for im in obs.images:
+        for mid in im.detections:
+            counts[mid] = counts.get(mid, 0) + 1
+    images = [
+        ImageObservations(
+            name=im.name,
+            calib=im.calib,
+            detections={k: d for k, d in im.detections.items() if counts[k] >= 2},
+        )
+        for im in obs.images
+    ]
+    return [im for im in images if im.detections], sorted(m for m, c in counts.items() if c == 1)
 
 
 def measure_epoch(
@@ -183,8 +225,8 @@ def measure_epoch(
     is_reference: bool,
     ref_source: str | None = None,
     reference_map: ReferenceMap = "markers",
-) -> tuple[dict, SiteMap | None]:
-    """JSON object of markers/<epoch>.json, and the site-frame map (None if n.a.).
+) -> tuple[EpochMarkers, SiteMap | None]:
+    """The record of markers/<epoch>.json, and the site-frame map (None if n.a.).
 
     reference_map: for the reference epoch, "markers" uses the marker-only map (the
     same estimator as every later epoch) and "sfm" the triangulation from the SfM
@@ -192,37 +234,20 @@ def measure_epoch(
     model/sparse the other one is computed too and written as a cross-check
     ("sfm_triangulation"). docs/markers.md has the measurements behind the default.
     """
-    epoch = obs.epoch
     if obs.n_images == 0:
-        return na_epoch(epoch, obs, "no photos in this epoch", 0), None
+        return na_epoch(obs, "no photos in this epoch"), None
     if not obs.images:
-        return na_epoch(epoch, obs, "no usable photo shows a declared marker", obs.n_images), None
+        return na_epoch(obs, "no usable photo shows a declared marker"), None
     sizes = {m.id: m.size_m for m in cfg.markers.list}
-    counts: dict[int, int] = {}
-    for im in obs.images:
-        for mid in im.detections:
-            counts[mid] = counts.get(mid, 0) + 1
-    single = sorted(m for m, c in counts.items() if c == 1)
-    images = [
-        ImageObservations(
-            name=im.name,
-            calib=im.calib,
-            detections={k: d for k, d in im.detections.items() if counts[k] >= 2},
-        )
-        for im in obs.images
-    ]
-    images = [im for im in images if im.detections]
+    images, single = _multi_view(obs)
     warnings = list(obs.warnings)
-    shift_px = _edge_shift_px(obs.tone)
     if single:
         warnings.append(f"markers {single} seen in one photo only: not mapped")
     stable = [m.id for m in cfg.markers.list if m.stable]
     mmap = build_map(images, sizes, gauge_preference=stable)
     if mmap is None or len(mmap.T_map_marker) < 1:
-        out = na_epoch(epoch, obs, "no marker seen in two or more photos", obs.n_images)
-        out["single_view_ids"] = single
-        out["warnings"] = warnings
-        return out, None
+        na = na_epoch(obs, "no marker seen in two or more photos")
+        return replace(na, single_view_ids=tuple(single), warnings=tuple(warnings)), None
     warnings += mmap.dropped
     sfm_check = None
     if is_reference:
@@ -230,133 +255,163 @@ def measure_epoch(
         if sfm_check is not None and reference_map == "sfm" and not sfm_check["used"]:
             warnings.append("no photo registered in model/sparse: marker-only map used")
     if is_reference or reference is None:
-        reg = register_reference(site, cfg, mmap, epoch)
+        reg = register_reference(site, cfg, mmap, obs.epoch)
     else:
         reg = register_epoch(mmap, reference.T_site_marker, sizes, set(stable))
     warnings += reg.warnings
-    R = reg.T_site_map[:3, :3]
-    T_site = {m: reg.T_site_map @ T for m, T in mmap.T_map_marker.items()}
-    all_ids = sorted(T_site)
-    C_all = _rotate_cov(mmap.marker_cov(all_ids), R)
-    markers_json = []
-    for mid in sorted(T_site):
-        T = T_site[mid]
-        C = _rotate_cov(mmap.marker_cov([mid]), R)
-        markers_json.append(
-            {
-                "id": mid,
-                "size_m": sizes[mid],
-                "corners_site_m": marker_corners(T, sizes[mid]),
-                "center_site_m": T[:3, 3],
-                "T_site_marker": T,
-                "center_cov_mm2": C[3:, 3:] * 1e6,
-                "n_images": mmap.n_images.get(mid, 0),
-                "reproj_px": mmap.reproj_px.get(mid),
-            }
+    m = _Mapped(
+        mmap=mmap,
+        reg=reg,
+        T_site={i: reg.T_site_map @ T for i, T in mmap.T_map_marker.items()},
+        sizes=sizes,
+        images=images,
+        shift_px=_edge_shift_px(obs.tone),
+    )
+    # the polylines are in the site frame: meaningless when the map is not in it
+    site_frame_known = (ref_source or reg.source) != "none"
+    polylines = {c.id: c.polyline for c in cfg.cracks} if site_frame_known else {}
+    measured = [
+        _measure_pair(
+            p.id,
+            p.crack,
+            p.markers,
+            m,
+            reference,
+            is_reference=is_reference,
+            polyline=polylines.get(p.crack, ()),
         )
-    pairs_json, cov_site = [], {}
-    for p in cfg.pairs:
-        a, b = p.markers
-        entry: dict = {"id": p.id, "crack": p.crack, "markers": [a, b]}
-        if a not in T_site or b not in T_site:
-            missing = [m for m in (a, b) if m not in T_site]
-            pairs_json.append(_null_pair(entry, f"marker(s) {missing} not mapped in this epoch"))
-            continue
-        C = _rotate_cov(mmap.marker_cov([a, b]), R)
-        cov_site[(a, b)] = C
-        have_ref = (
-            reference is not None
-            and not is_reference
-            and a in reference.T_site_marker
-            and b in reference.T_site_marker
-            and (a, b) in reference.cov_site
-        )
-        T0a = reference.T_site_marker[a] if have_ref else T_site[a]
-        T0b = reference.T_site_marker[b] if have_ref else T_site[b]
-        crack = next((c for c in cfg.cracks if c.id == p.crack), None)
-        # the polyline is in the site frame: meaningless when the map is not in it
-        site_frame_known = (ref_source or reg.source) != "none"
-        frame = crack_frame(T0a, T0b, crack.polyline if crack and site_frame_known else ())
-        stable_used = []
-        if (
-            have_ref
-            and reg.source in ("stable markers", "consensus")
-            and reference.cov_all is not None
-        ):
-            stable_used = [m for m in reg.markers if m in reference.cov_all_ids]
-        if a in stable_used:
-            ids = sorted(set(stable_used) | {a, b})
-            idx = np.concatenate([np.arange(6) + 6 * reference.cov_all_ids.index(m) for m in ids])
-            pm = registered_pair_measure(
-                (a, b),
-                stable_used,
-                sizes,
-                mmap.T_map_marker,
-                mmap.marker_cov(ids),
-                reference.T_site_marker,
-                reference.cov_all[np.ix_(idx, idx)],
-                frame,
-            )
-            entry["relative_to"] = "stable block"
-        else:
-            pm = pair_measure(
-                T_site[a],
-                T_site[b],
-                C,
-                T0a,
-                T0b,
-                reference.cov_site[(a, b)] if have_ref else None,
-                frame,
-                T0a,
-            )
-            entry["relative_to"] = "reference marker"
-        null_delta = not (have_ref or is_reference)
-        entry |= {
-            "distance_mm": pm.distance_mm,
-            "distance_sigma_mm": _with_tone(
-                pm.distance_mm, pm.distance_sigma_mm, _side_px(images, (a, b)), shift_px
-            ),
-            "delta_distance_mm": None if null_delta else pm.delta_distance_mm,
-            "delta_distance_sigma_mm": None if null_delta else pm.delta_distance_sigma_mm,
-            "opening_mm": None if null_delta else float(pm.displacement_mm[0]),
-            "sliding_mm": None if null_delta else float(pm.displacement_mm[1]),
-            "out_of_plane_mm": None if null_delta else float(pm.displacement_mm[2]),
-            "displacement_sigma_mm": None if null_delta else pm.displacement_sigma_mm,
-            "rotation_deg": None if null_delta else pm.rotation_deg,
-            "rotation_sigma_deg": None if null_delta else pm.rotation_sigma_deg,
-            "crack_frame": {"opening": frame.o, "sliding": frame.s, "normal": frame.n},
-            "by_distance": by_distance(images, mmap, (a, b), sizes, shift_px),
-            "pose_cov": C,
-            "reason": None if not null_delta else "reference epoch not available",
-        }
-        pairs_json.append(entry)
-    out = {
-        "format_version": FORMAT_VERSION,
-        "epoch": epoch,
-        "status": "ok",
-        "reason": None,
-        "n_images": obs.n_images,
-        "n_images_used": len(mmap.T_cam_map),
-        "markers": markers_json,
-        "pairs": pairs_json,
-        "unknown_ids": sorted(obs.unknown_ids),
-        "single_view_ids": single,
-        "warnings": warnings,
-        "registration": _reg_json(reg),
-        "sigma0": mmap.sigma0,
-        "gauge_marker": mmap.gauge_id,
-        "camera_sources": sorted({im.calib.source for im in images}),
-        "pose_cov_all": {"ids": all_ids, "cov": C_all},
-    }
-    if sfm_check is not None:
-        out["sfm_triangulation"] = sfm_check
-    return out, SiteMap(
-        T_site_marker=T_site,
-        cov_site=cov_site,
+        for p in cfg.pairs
+    ]
+    all_ids = sorted(m.T_site)
+    C_all = m.cov(all_ids)
+    record = EpochMarkers(
+        epoch=obs.epoch,
+        status="ok",
+        reason=None,
+        n_images=obs.n_images,
+        n_images_used=len(mmap.T_cam_map),
+        markers=tuple(_marker_entry(m, mid) for mid in all_ids),
+        pairs=tuple(entry for entry, _ in measured),
+        unknown_ids=tuple(sorted(obs.unknown_ids)),
+        single_view_ids=tuple(single),
+        warnings=tuple(warnings),
+        registration=RegistrationEntry(
+            source=reg.source,
+            markers=tuple(reg.markers),
+            residual_mm=reg.residual_mm,
+            scale_ratio=reg.scale_ratio,
+            T_site_map=reg.T_site_map,
+        ),
+        sigma0=mmap.sigma0,
+        gauge_marker=mmap.gauge_id,
+        camera_sources=tuple(sorted({im.calib.source for im in images})),
+        pose_cov_all=PoseCovariance(ids=tuple(all_ids), cov=C_all),
+        sfm_triangulation=sfm_check,
+    )
+    return record, SiteMap(
+        T_site_marker=m.T_site,
+        cov_site={entry.markers: C for entry, C in measured if C is not None},
         source=reg.source,
         cov_all=C_all,
         cov_all_ids=all_ids,
     )
+
+
+def _marker_entry(m: _Mapped, mid: int) -> MarkerEntry:
+    return MarkerEntry.from_pose(
+        id=mid,
+        size_m=m.sizes[mid],
+        T_site_marker=m.T_site[mid],
+        center_cov_mm2=m.cov([mid])[3:, 3:] * 1e6,
+        n_images=m.mmap.n_images.get(mid, 0),
+        reproj_px=m.mmap.reproj_px.get(mid),
+    )
+
+
+def _measure_pair(
+    pair_id: str,
+    crack: str,
+    markers: tuple[int, int],
+    m: _Mapped,
+    reference: SiteMap | None,
+    *,
+    is_reference: bool,
+    polyline: tuple[tuple[float, float, float], ...] | list,
+) -> tuple[PairEntry, np.ndarray | None]:
+    """One pair's entry, and its (12, 12) joint pose covariance in site axes (None
+    when one of its markers is not mapped)."""
+    a, b = markers
+    missing = [i for i in (a, b) if i not in m.T_site]
+    if missing:
+        reason = f"marker(s) {missing} not mapped in this epoch"
+        return PairEntry.unmeasured(id=pair_id, crack=crack, markers=(a, b), reason=reason), None
+    C = m.cov([a, b])
+    ref = reference if reference is not None and not is_reference else None
+    have_ref = (
+        ref is not None
+        and a in ref.T_site_marker
+        and b in ref.T_site_marker
+        and (a, b) in ref.cov_site
+    )
+    T0a = ref.T_site_marker[a] if ref is not None and have_ref else m.T_site[a]
+    T0b = ref.T_site_marker[b] if ref is not None and have_ref else m.T_site[b]
+    frame = crack_frame(T0a, T0b, polyline)
+    stable_used: list[int] = []
+    if (
+        ref is not None
+        and have_ref
+        and m.reg.source in ("stable markers", "consensus")
+        and ref.cov_all is not None
+    ):
+        stable_used = [i for i in m.reg.markers if i in ref.cov_all_ids]
+    relative_to: RelativeTo
+    if ref is not None and ref.cov_all is not None and a in stable_used:
+        ids = sorted(set(stable_used) | {a, b})
+        idx = np.concatenate([np.arange(6) + 6 * ref.cov_all_ids.index(i) for i in ids])
+        pm = registered_pair_measure(
+            (a, b),
+            stable_used,
+            m.sizes,
+            m.mmap.T_map_marker,
+            m.mmap.marker_cov(ids),
+            ref.T_site_marker,
+            ref.cov_all[np.ix_(idx, idx)],
+            frame,
+        )
+        relative_to = "stable block"
+    else:
+        cov0 = ref.cov_site[(a, b)] if ref is not None and have_ref else None
+        pm = pair_measure(m.T_site[a], m.T_site[b], C, T0a, T0b, cov0, frame, T0a)
+        relative_to = "reference marker"
+    known = have_ref or is_reference
+    entry = PairEntry(
+        id=pair_id,
+        crack=crack,
+        markers=(a, b),
+        relative_to=relative_to,
+        distance_mm=pm.distance_mm,
+        distance_sigma_mm=_with_tone(
+            pm.distance_mm, pm.distance_sigma_mm, _side_px(m.images, (a, b)), m.shift_px
+        ),
+        delta_distance_mm=pm.delta_distance_mm if known else None,
+        delta_distance_sigma_mm=pm.delta_distance_sigma_mm if known else None,
+        opening_mm=float(pm.displacement_mm[0]) if known else None,
+        sliding_mm=float(pm.displacement_mm[1]) if known else None,
+        out_of_plane_mm=float(pm.displacement_mm[2]) if known else None,
+        displacement_sigma_mm=_vec3(pm.displacement_sigma_mm) if known else None,
+        rotation_deg=_vec3(pm.rotation_deg) if known else None,
+        rotation_sigma_deg=_vec3(pm.rotation_sigma_deg) if known else None,
+        crack_frame=CrackFrameAxes(opening=frame.o, sliding=frame.s, normal=frame.n),
+        by_distance=by_distance(m.images, m.mmap, (a, b), m.sizes, m.shift_px),
+        pose_cov=C,
+        reason=None if known else "reference epoch not available",
+    )
+    return entry, C
+
+
+def _vec3(v: np.ndarray) -> tuple[float, float, float]:
+    x, y, z = (float(c) for c in v)
+    return (x, y, z)
 
 
 def _reference_map(
@@ -379,47 +434,15 @@ def _reference_map(
     return (sfm if method == "sfm" else mmap), check
 
 
-def _null_pair(entry: dict, reason: str) -> dict:
-    keys = [
-        "distance_mm",
-        "distance_sigma_mm",
-        "delta_distance_mm",
-        "delta_distance_sigma_mm",
-        "opening_mm",
-        "sliding_mm",
-        "out_of_plane_mm",
-        "displacement_sigma_mm",
-        "rotation_deg",
-        "rotation_sigma_deg",
-    ]
-    return entry | dict.fromkeys(keys) | {"by_distance": [], "reason": reason}
-
-
-def _reg_json(reg: Registration) -> dict:
-    return {
-        "source": reg.source,
-        "markers": reg.markers,
-        "residual_mm": reg.residual_mm,
-        "scale_ratio": reg.scale_ratio,
-        "T_site_map": reg.T_site_map,
-    }
-
-
-def site_map_from_json(data: dict) -> SiteMap | None:
-    """The reference epoch's SiteMap back from its JSON (when it was not recomputed)."""
-    if data.get("status") != "ok":
+def site_map_from_record(e: EpochMarkers) -> SiteMap | None:
+    """The reference epoch's SiteMap back from its record (when it was not recomputed)."""
+    if e.status != "ok":
         return None
-    T = {int(m["id"]): np.asarray(m["T_site_marker"], float) for m in data["markers"]}
-    cov = {
-        (int(p["markers"][0]), int(p["markers"][1])): np.asarray(p["pose_cov"], float)
-        for p in data["pairs"]
-        if p.get("pose_cov") is not None
-    }
-    allc = data.get("pose_cov_all") or {}
+    allc = e.pose_cov_all
     return SiteMap(
-        T_site_marker=T,
-        cov_site=cov,
-        source=(data.get("registration") or {}).get("source", "none"),
-        cov_all=np.asarray(allc["cov"], float) if allc.get("cov") is not None else None,
-        cov_all_ids=[int(i) for i in allc.get("ids", [])],
+        T_site_marker={m.id: m.T_site_marker for m in e.markers},
+        cov_site={p.markers: p.pose_cov for p in e.pairs if p.pose_cov is not None},
+        source=e.registration.source if e.registration is not None else "none",
+        cov_all=None if allc is None else allc.cov,
+        cov_all_ids=[] if allc is None else list(allc.ids),
     )

@@ -23,23 +23,22 @@ others.
 from __future__ import annotations
 
 import logging
-import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from fortezza.errors import UserError
-from fortezza.io import Timer, atomic_write_json, fingerprint, read_json
+from fortezza.formats import FormatError
+from fortezza.io import Timer, fingerprint
 from fortezza.site import SiteFolder, writes_site
 from overlays.markers.cameras import CameraResolver
 from overlays.markers.epoch import (
     ReferenceMap,
     SiteMap,
     measure_epoch,
-    na_epoch,
-    site_map_from_json,
+    site_map_from_record,
 )
-from overlays.markers.io import epoch_path
+from overlays.markers.io import EpochMarkers, epoch_path, read_epoch, tone_entries, write_epoch
 from overlays.markers.observe import observe_epoch
 
 logger = logging.getLogger(__name__)
@@ -66,13 +65,6 @@ def _inputs(site: SiteFolder, epoch: str, is_reference: bool) -> list[Path]:
     if is_reference and sparse.is_dir():
         files += sorted(p for p in sparse.rglob("*") if p.is_file())
     return files
-
-
-def _json_tone(tone: dict[str, dict]) -> dict[str, dict]:
-    def clean(v):
-        return None if isinstance(v, float) and not math.isfinite(v) else v
-
-    return {cam: {k: clean(v) for k, v in t.items()} for cam, t in tone.items()}
 
 
 @writes_site("markers")
@@ -109,7 +101,7 @@ def run(
     resolver = CameraResolver(site, cfg)
     cache = site.cache
     results: dict[str, str] = {}
-    summary: dict[str, dict] = {}
+    records: dict[str, EpochMarkers] = {}
     reference: SiteMap | None = None
     ref_fp = ""
     ref_tone: dict[str, dict] = {}
@@ -128,73 +120,45 @@ def run(
             },
         )
         key = f"markers/{epoch}"
+        rec = None
         if not force and cache.is_fresh(key, fp, [out_path]):
-            data = read_json(out_path)
-            results[epoch] = "unchanged"
-        else:
-            t0 = time.perf_counter()
-            with timer(f"epoch {epoch}"):
-                try:
-                    with timer("detection"):
-                        obs = observe_epoch(
-                            site,
-                            cfg,
-                            epoch,
-                            resolver=resolver,
-                            show_progress=show_progress,
-                            tone_reference=ref_tone,
-                        )
-                    with timer("maps and measures"):
-                        data, _ = measure_epoch(
-                            site,
-                            cfg,
-                            obs,
-                            reference=reference,
-                            is_reference=is_ref,
-                            ref_source=None if reference is None else reference.source,
-                            reference_map=reference_map,
-                        )
-                except UserError:
-                    raise
-                except Exception as e:  # one epoch's failure must not stop the others
-                    logger.exception("epoch %s failed", epoch)
-                    data = na_epoch(epoch, None, f"failed: {type(e).__name__}: {e}", 0)
-                else:
-                    data["tone"] = _json_tone(obs.tone)
-            data["seconds"] = round(time.perf_counter() - t0, 2)
-            atomic_write_json(out_path, data)
+            try:
+                rec = read_epoch(out_path)
+                results[epoch] = "unchanged"
+            except FormatError as e:
+                logger.warning("%s: measuring the epoch again", e)
+        if rec is None:
+            rec = _measure(
+                site,
+                cfg,
+                epoch,
+                resolver=resolver,
+                timer=timer,
+                reference=reference,
+                is_reference=is_ref,
+                tone_reference=ref_tone,
+                reference_map=reference_map,
+                show_progress=show_progress,
+            )
+            write_epoch(site, rec)
             cache.store(key, fp)
-            results[epoch] = data["status"]
-        for w in data.get("warnings", []):
+            results[epoch] = rec.status
+        for w in rec.warnings:
             logger.warning("%s: %s", epoch, w)
-        if data["status"] != "ok":
-            logger.warning("epoch %s: n.a. (%s)", epoch, data.get("reason"))
+        if rec.status != "ok":
+            logger.warning("epoch %s: n.a. (%s)", epoch, rec.reason)
         if is_ref:
-            reference = site_map_from_json(data)
+            reference = site_map_from_record(rec)
             ref_fp = fp
-            ref_tone = data.get("tone") or {}
+            ref_tone = rec.tone or {}
         outputs.append(out_path)
-        summary[epoch] = {
-            "status": data["status"],
-            "reason": data.get("reason"),
-            "n_images": data.get("n_images"),
-            "n_images_used": data.get("n_images_used"),
-            "n_markers": len(data.get("markers", [])),
-            "registration": (data.get("registration") or {}).get("source"),
-            "registration_residual_mm": (data.get("registration") or {}).get("residual_mm"),
-            "sigma0": data.get("sigma0"),
-            "seconds": data.get("seconds"),
-            "n_warnings": len(data.get("warnings", [])),
-        }
-    latest = next(
-        (read_json(epoch_path(site, e)) for e in reversed(epochs) if summary[e]["status"] == "ok"),
-        None,
-    )
+        records[epoch] = rec
+    latest = next((records[e] for e in reversed(epochs) if records[e].status == "ok"), None)
     headline = {}
     if latest is not None:
-        ops = [p["opening_mm"] for p in latest["pairs"] if p.get("opening_mm") is not None]
+        ops = [p.opening_mm for p in latest.pairs if p.opening_mm is not None]
         headline = {
-            "latest_epoch": latest["epoch"],
+            "latest_epoch": latest.epoch,
             "max_abs_opening_mm": max((abs(o) for o in ops), default=None),
         }
     report = site.write_report(
@@ -202,8 +166,72 @@ def run(
         {
             "seconds": {k: round(v, 2) for k, v in timer.seconds.items()},
             "reference_epoch": ref,
-            "epochs": {e: summary[e] for e in epochs},
+            "epochs": {e: _summary(records[e]) for e in epochs},
             **headline,
         },
     )
     return MarkersResult(epochs=results, outputs=tuple(outputs), report=report)
+
+
+def _measure(
+    site: SiteFolder,
+    cfg,
+    epoch: str,
+    *,
+    resolver: CameraResolver,
+    timer: Timer,
+    reference: SiteMap | None,
+    is_reference: bool,
+    tone_reference: dict[str, dict],
+    reference_map: ReferenceMap,
+    show_progress: bool,
+) -> EpochMarkers:
+    """One epoch measured; an unexpected failure gives an "n.a." record (one epoch's
+    failure must not stop the others)."""
+    t0 = time.perf_counter()
+    with timer(f"epoch {epoch}"):
+        try:
+            with timer("detection"):
+                obs = observe_epoch(
+                    site,
+                    cfg,
+                    epoch,
+                    resolver=resolver,
+                    show_progress=show_progress,
+                    tone_reference=tone_reference,
+                )
+            with timer("maps and measures"):
+                rec, _ = measure_epoch(
+                    site,
+                    cfg,
+                    obs,
+                    reference=reference,
+                    is_reference=is_reference,
+                    ref_source=None if reference is None else reference.source,
+                    reference_map=reference_map,
+                )
+        except UserError:
+            raise
+        except Exception as e:  # one epoch's failure must not stop the others
+            logger.exception("epoch %s failed", epoch)
+            rec = EpochMarkers.not_available(epoch, f"failed: {type(e).__name__}: {e}")
+        else:
+            rec = replace(rec, tone=tone_entries(obs.tone))
+    return replace(rec, seconds=round(time.perf_counter() - t0, 2))
+
+
+def _summary(e: EpochMarkers) -> dict:
+    """An epoch's line of reports/markers.json."""
+    reg = e.registration
+    return {
+        "status": e.status,
+        "reason": e.reason,
+        "n_images": e.n_images,
+        "n_images_used": e.n_images_used,
+        "n_markers": len(e.markers),
+        "registration": None if reg is None else reg.source,
+        "registration_residual_mm": None if reg is None else reg.residual_mm,
+        "sigma0": e.sigma0,
+        "seconds": e.seconds,
+        "n_warnings": len(e.warnings),
+    }

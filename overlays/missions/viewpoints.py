@@ -33,8 +33,9 @@ import numpy as np
 from fortezza.config import Camera, SiteConfig
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.markers.io import EpochMarkers, MarkerPose
+from overlays.markers.io import load_all as load_marker_epochs
 from overlays.monitoring.alerts import STATUS_RANK, Status
-from overlays.monitoring.inputs import EpochMarkers, MarkerPose, load_marker_epochs
 
 logger = logging.getLogger(__name__)
 
@@ -238,7 +239,7 @@ class _Locator:
         self.cfg = cfg
         self.poses: dict[int, MarkerPose] = {}
         for em in epochs:  # oldest first: the latest map of each marker wins
-            self.poses.update(em.markers)
+            self.poses.update(em.poses)
         for m in cfg.markers.list:
             if m.id not in self.poses:
                 p = _surveyed_pose(cfg, m.id)

@@ -28,9 +28,12 @@ from fortezza.config import SiteConfig
 from fortezza.io import Timer, fingerprint
 from fortezza.progress import track
 from fortezza.site import SiteFolder, writes_site
+from overlays.cracks.io import CrackMeasurement
+from overlays.cracks.io import load_all as load_crack_measurements
+from overlays.markers.io import EpochMarkers, PairEntry
+from overlays.markers.io import load_all as load_marker_epochs
 from overlays.monitoring.alerts import STATUS_RANK, Alert
 from overlays.monitoring.baseline import BaselineConfig, Temperature, best_thermal_lag
-from overlays.monitoring.inputs import EpochMarkers, load_crack_measurements, load_marker_epochs
 from overlays.monitoring.sensors import SensorData, check_kind, read_sensor_csv
 from overlays.monitoring.store import STORE_URL_ENV, NewMeasurement, Store, epoch_time, open_store
 from overlays.monitoring.verdicts import assess, limits_for
@@ -39,14 +42,6 @@ logger = logging.getLogger(__name__)
 
 STEP = "monitor"
 
-#: Pair fields of markers/<epoch>.json stored as series: field -> (sigma field, index).
-PAIR_FIELDS: dict[str, tuple[str, int | None]] = {
-    "distance_mm": ("distance_sigma_mm", None),
-    "delta_distance_mm": ("delta_distance_sigma_mm", None),
-    "opening_mm": ("displacement_sigma_mm", 0),
-    "sliding_mm": ("displacement_sigma_mm", 1),
-    "out_of_plane_mm": ("displacement_sigma_mm", 2),
-}
 ROTATION_AXES = ("x", "y", "z")
 #: Sensor quantities judged (daily means): kind -> quantities.
 SENSOR_ASSESSED = {"crackmeter": ("opening",), "tiltmeter": ("tilt_x", "tilt_y")}
@@ -76,13 +71,46 @@ def _num(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _component(rec: dict[str, Any], key: str, index: int | None) -> float | None:
-    v = rec.get(key)
-    if index is None:
-        return _num(v)
-    if isinstance(v, list | tuple) and len(v) > index:
-        return _num(v[index])
-    return None
+def _pair_values(p: PairEntry) -> dict[str, tuple[float | None, float | None]]:
+    """Quantity → (value, σ) of a pair's scalar measures, None where not computed."""
+    d_sigma = p.displacement_sigma_mm or (None, None, None)
+    delta_sigma = _num(p.delta_distance_sigma_mm)
+    return {
+        "distance_mm": (p.distance_mm, p.distance_sigma_mm),
+        "delta_distance_mm": (
+            p.delta_distance_mm,
+            p.distance_sigma_mm if delta_sigma is None else delta_sigma,
+        ),
+        "opening_mm": (p.opening_mm, d_sigma[0]),
+        "sliding_mm": (p.sliding_mm, d_sigma[1]),
+        "out_of_plane_mm": (p.out_of_plane_mm, d_sigma[2]),
+    }
+
+
+def _rotation_rows(p: PairEntry, t: dt.datetime, epoch: str) -> dict[str, NewMeasurement]:
+    """Quantity → value of the rotation about each crack axis and of its magnitude."""
+    if p.rotation_deg is None or any(_num(x) is None for x in p.rotation_deg):
+        return {}
+    r = np.array(p.rotation_deg)
+    s = (
+        None
+        if p.rotation_sigma_deg is None
+        else np.array([_num(x) or 0.0 for x in p.rotation_sigma_deg])
+    )
+    out = {
+        f"rotation_{ax}_deg": NewMeasurement(
+            time=t, value=float(r[k]), sigma=None if s is None else float(s[k]), epoch=epoch
+        )
+        for k, ax in enumerate(ROTATION_AXES)
+    }
+    norm = float(np.linalg.norm(r))
+    sn = None
+    if s is not None:
+        sn = (
+            float(np.sqrt(np.sum((r / norm) ** 2 * s**2))) if norm > 0 else float(np.linalg.norm(s))
+        )
+    out["rotation_deg"] = NewMeasurement(time=t, value=norm, sigma=sn, epoch=epoch)
+    return out
 
 
 def _pair_rows(epochs: list[EpochMarkers]) -> dict[tuple[str, str], list[NewMeasurement]]:
@@ -92,48 +120,13 @@ def _pair_rows(epochs: list[EpochMarkers]) -> dict[tuple[str, str], list[NewMeas
         if em.status != "ok":
             continue
         t = epoch_time(dt.date.fromisoformat(em.epoch))
-        for rec in em.pairs:
-            pid = str(rec["id"])
-            for q, (sig_key, idx) in PAIR_FIELDS.items():
-                v = _num(rec.get(q))
-                if v is not None:
-                    sig = _component(rec, sig_key, idx)
-                    if sig is None and q == "delta_distance_mm":
-                        sig = _num(rec.get("distance_sigma_mm"))
-                    out[(pid, q)].append(NewMeasurement(time=t, value=v, sigma=sig, epoch=em.epoch))
-            rot = rec.get("rotation_deg")
-            if (
-                isinstance(rot, list | tuple)
-                and len(rot) == 3
-                and all(_num(r) is not None for r in rot)
-            ):
-                r = np.array([float(x) for x in rot])
-                rs = rec.get("rotation_sigma_deg")
-                s = (
-                    np.array([_num(x) or 0.0 for x in rs])
-                    if isinstance(rs, list | tuple) and len(rs) == 3
-                    else None
-                )
-                for k, ax in enumerate(ROTATION_AXES):
-                    out[(pid, f"rotation_{ax}_deg")].append(
-                        NewMeasurement(
-                            time=t,
-                            value=float(r[k]),
-                            sigma=None if s is None else float(s[k]),
-                            epoch=em.epoch,
-                        )
-                    )
-                norm = float(np.linalg.norm(r))
-                sn = None
-                if s is not None:
-                    sn = (
-                        float(np.sqrt(np.sum((r / norm) ** 2 * s**2)))
-                        if norm > 0
-                        else float(np.linalg.norm(s))
-                    )
-                out[(pid, "rotation_deg")].append(
-                    NewMeasurement(time=t, value=norm, sigma=sn, epoch=em.epoch)
-                )
+        for p in em.pairs:
+            for q, (value, sigma) in _pair_values(p).items():
+                if (v := _num(value)) is not None:
+                    m = NewMeasurement(time=t, value=v, sigma=_num(sigma), epoch=em.epoch)
+                    out[(p.id, q)].append(m)
+            for q, m in _rotation_rows(p, t, em.epoch).items():
+                out[(p.id, q)].append(m)
     return out
 
 
@@ -143,44 +136,44 @@ def _marker_rows(epochs: list[EpochMarkers]) -> dict[tuple[str, str], list[NewMe
         if em.status != "ok":
             continue
         t = epoch_time(dt.date.fromisoformat(em.epoch))
-        for mid, pose in em.markers.items():
-            cov = pose.center_cov_mm2
+        for m in em.markers:
             for k, ax in enumerate(("x", "y", "z")):
-                sig = None if cov is None else float(math.sqrt(max(cov[k, k], 0.0))) / 1000.0
-                out[(str(mid), f"{ax}_m")].append(
+                sig = float(math.sqrt(max(m.center_cov_mm2[k, k], 0.0))) / 1000.0
+                out[(str(m.id), f"{ax}_m")].append(
                     NewMeasurement(
-                        time=t, value=float(pose.center_site_m[k]), sigma=sig, epoch=em.epoch
+                        time=t, value=float(m.center_site_m[k]), sigma=sig, epoch=em.epoch
                     )
                 )
     return out
 
 
 def _crack_rows(
-    records: list[dict[str, Any]],
+    records: list[CrackMeasurement],
 ) -> tuple[dict[tuple[str, str], list[NewMeasurement]], int]:
     """Widths per crack and epoch: the max (and its σ) and the mean over close-ups."""
-    grouped: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    grouped: dict[tuple[str, str], list[CrackMeasurement]] = defaultdict(list)
     failed = 0
     for rec in records:
-        if rec.get("status", "ok") != "ok" or _num(rec.get("max_width_mm")) is None:
+        if not rec.crack:
+            logger.warning("%s: no crack id, skipped", rec.path)
+            continue
+        if rec.status != "ok" or _num(rec.max_width_mm) is None:
             failed += 1
             continue
-        grouped[(str(rec["crack"]), str(rec["epoch"]))].append(rec)
+        grouped[(rec.crack, rec.epoch)].append(rec)
     out: dict[tuple[str, str], list[NewMeasurement]] = defaultdict(list)
     for (crack, epoch), recs in sorted(grouped.items(), key=lambda kv: kv[0][1]):
         t = epoch_time(dt.date.fromisoformat(epoch))
-        best = max(recs, key=lambda r: float(r["max_width_mm"]))
-        wmax = float(best["max_width_mm"])
-        sigma = None
-        prof = [p for p in best.get("width_profile") or [] if _num(p.get("width_mm")) is not None]
-        if prof:
-            at = min(prof, key=lambda p: abs(float(p["width_mm"]) - wmax))
-            sigma = _num(at.get("sigma_mm"))
+        best = max(recs, key=lambda r: float(r.max_width_mm or 0.0))
         out[(crack, "max_width_mm")].append(
-            NewMeasurement(time=t, value=wmax, sigma=sigma, epoch=epoch)
+            NewMeasurement(
+                time=t,
+                value=float(best.max_width_mm or 0.0),
+                sigma=_num(best.max_sigma_mm),
+                epoch=epoch,
+            )
         )
-        means = [_num(r.get("mean_width_mm")) for r in recs]
-        means = [m for m in means if m is not None]
+        means = [m for r in recs if (m := _num(r.mean_width_mm)) is not None]
         if means:
             out[(crack, "mean_width_mm")].append(
                 NewMeasurement(time=t, value=float(np.mean(means)), sigma=None, epoch=epoch)

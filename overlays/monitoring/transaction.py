@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 from sqlalchemy import Connection, delete, select
 
+from fortezza.site import epoch_time
 from overlays.monitoring.alerts import Alert
 from overlays.monitoring.models import (
     SUBJECT_KINDS,
@@ -133,7 +134,7 @@ class Transaction:
         return self._subjects[key]
 
     def epoch(self, name: str, *, status: str = "ok") -> int:
-        """Create or update an epoch (ISO date); its time is noon UTC of that date."""
+        """Create or update an epoch (ISO date); its time is `fortezza.site.epoch_time`."""
         day = dt.date.fromisoformat(name)
         row = {
             "site_id": self.site_id,
@@ -220,8 +221,3 @@ class Transaction:
         ]
         if rows:
             self.conn.execute(table.insert(), rows)
-
-
-def epoch_time(day: dt.date) -> dt.datetime:
-    """The time stamp given to an epoch's measures: noon UTC of its date."""
-    return dt.datetime(day.year, day.month, day.day, 12, tzinfo=dt.UTC)

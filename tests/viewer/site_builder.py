@@ -9,7 +9,6 @@ viewer reads it exactly as it reads a processed site.
 from __future__ import annotations
 
 import datetime as dt
-import json
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,8 @@ import trimesh
 from PIL import Image
 
 from fortezza.site import SiteFolder
+from overlays.cracks.io import CrackMeasurement, WidthSample, write_record
+from overlays.markers.io import EpochMarkers, MarkerEntry, PairEntry, write_epoch
 
 WALL_X_M = (-3.0, 3.0)
 WALL_Y_M = (-0.4, 0.4)
@@ -136,60 +137,49 @@ def _T_marker(x: float, z: float, dx_mm: float = 0.0) -> list[list[float]]:
     return T.tolist()
 
 
-def marker_map(epoch_index: int) -> dict:
+def marker_map(epoch_index: int) -> EpochMarkers:
     epoch = EPOCHS[epoch_index]
     moving = {20: OPENING_MM["27-20"][epoch_index], 12: OPENING_MM["11-12"][epoch_index]}
-    markers = []
-    for mid, (x, z) in MARKERS.items():
-        T = _T_marker(x, z, moving.get(mid, 0.0))
-        c = np.asarray(T)[:3, 3]
-        markers.append(
-            {
-                "id": mid,
-                "size_m": 0.1,
-                "corners_site_m": [
-                    (c + np.array(d) * 0.05).tolist()
-                    for d in ((-1, 0, 1), (1, 0, 1), (1, 0, -1), (-1, 0, -1))
-                ],
-                "center_site_m": c.tolist(),
-                "T_site_marker": T,
-                "center_cov_mm2": (np.eye(3) * 0.04).tolist(),
-                "n_images": 6,
-                "reproj_px": 0.3,
-            }
+    markers = tuple(
+        MarkerEntry.from_pose(
+            id=mid,
+            size_m=0.1,
+            T_site_marker=np.asarray(_T_marker(x, z, moving.get(mid, 0.0))),
+            center_cov_mm2=np.eye(3) * 0.04,
+            n_images=6,
+            reproj_px=0.3,
         )
+        for mid, (x, z) in MARKERS.items()
+    )
     pairs = []
     for pid, (ref, mov) in PAIRS.items():
         opening = OPENING_MM[pid][epoch_index]
         pairs.append(
-            {
-                "id": pid,
-                "crack": "C1",
-                "markers": [ref, mov],
-                "distance_mm": 500.0 + opening,
-                "distance_sigma_mm": 0.3,
-                "delta_distance_mm": opening,
-                "opening_mm": opening,
-                "sliding_mm": 0.02 * epoch_index,
-                "out_of_plane_mm": -0.01 * epoch_index,
-                "displacement_sigma_mm": [0.3, 0.3, 0.5],
-                "rotation_deg": [0.0, 0.0, 0.01 * epoch_index],
-                "rotation_sigma_deg": [0.02, 0.02, 0.02],
-                "by_distance": [],
-            }
+            PairEntry(
+                id=pid,
+                crack="C1",
+                markers=(ref, mov),
+                distance_mm=500.0 + opening,
+                distance_sigma_mm=0.3,
+                delta_distance_mm=opening,
+                delta_distance_sigma_mm=None,
+                opening_mm=opening,
+                sliding_mm=0.02 * epoch_index,
+                out_of_plane_mm=-0.01 * epoch_index,
+                displacement_sigma_mm=(0.3, 0.3, 0.5),
+                rotation_deg=(0.0, 0.0, 0.01 * epoch_index),
+                rotation_sigma_deg=(0.02, 0.02, 0.02),
+            )
         )
-    return {
-        "epoch": epoch,
-        "status": "ok",
-        "reason": "",
-        "n_images": 8,
-        "n_images_used": 8,
-        "markers": markers,
-        "pairs": pairs,
-        "unknown_ids": [],
-        "single_view_ids": [],
-        "warnings": [],
-    }
+    return EpochMarkers(
+        epoch=epoch,
+        status="ok",
+        reason="",
+        n_images=8,
+        n_images_used=8,
+        markers=markers,
+        pairs=tuple(pairs),
+    )
 
 
 def _write_sensors(root: Path) -> None:
@@ -230,34 +220,32 @@ def build_site(
     if monitoring:
         (root / "markers").mkdir(exist_ok=True)
         for i, e in enumerate(EPOCHS):
-            (root / "markers" / f"{e}.json").write_text(json.dumps(marker_map(i)), "utf-8")
+            write_epoch(SiteFolder(root), marker_map(i))
             d = root / "cracks" / e
             d.mkdir(parents=True, exist_ok=True)
             w = WIDTH_MM[i]
-            profile = [
-                {
-                    "s_mm": s,
-                    "width_mm": w * (0.6 + 0.4 * s / 20),
-                    "sigma_mm": 0.02,
-                    "x_px": 0,
-                    "y_px": 0,
-                }
+            profile = tuple(
+                WidthSample(
+                    s_mm=s, width_mm=w * (0.6 + 0.4 * s / 20), sigma_mm=0.02, x_px=0, y_px=0
+                )
                 for s in range(0, 21, 5)
-            ]
-            rec = {
-                "photo": f"closeups/{e}/c2.jpg",
-                "epoch": e,
-                "crack": "C2",
-                "status": "ok",
-                "reason": "",
-                "gsd_mm_per_px": 0.03,
-                "width_profile": profile,
-                "max_width_mm": w,
-                "max_at_px": [10, 10],
-                "mean_width_mm": float(np.mean([p["width_mm"] for p in profile])),
-                "exceeds_limit": w > 0.3,
-                "overlay": f"cracks/{e}/c2.png",
-            }
-            (d / "c2.json").write_text(json.dumps(rec), "utf-8")
+            )
+            rec = CrackMeasurement(
+                photo=f"closeups/{e}/c2.jpg",
+                epoch=e,
+                crack="C2",
+                status="ok",
+                reason="",
+                gsd_mm_per_px=0.03,
+                width_profile=profile,
+                max_width_mm=w,
+                max_sigma_mm=0.02,
+                max_at_px=(10, 10),
+                mean_width_mm=float(np.mean([p.width_mm for p in profile])),
+                exceeds_limit=w > 0.3,
+                limit_mm=None,
+                overlay=f"cracks/{e}/c2.png",
+            )
+            write_record(d / "c2.json", rec)
         _write_sensors(root)
     return SiteFolder(root)

@@ -11,6 +11,7 @@ import pytest
 import trimesh
 
 from fortezza.errors import UserError
+from overlays.monitoring.sensors import read_sensor_csv
 from tests.viewer import site_builder as sb
 
 
@@ -49,12 +50,15 @@ def test_statuses_follow_the_limits_of_site_toml(viewer_site):
 
 
 def test_malformed_sensor_csv_names_the_line(tmp_path):
-    from viewer.data import read_sensor_csv
+    from viewer.data import load_site_data
 
-    p = tmp_path / "x.csv"
+    site = sb.build_site(tmp_path / "s", model=False)
+    p = site.root / "sensors" / "CM1.csv"
     p.write_text("time,opening [mm]\n2026-01-01T00:00,1.0\nyesterday,2\n", encoding="utf-8")
-    with pytest.raises(UserError, match="line 3"):
+    with pytest.raises(UserError, match="CM1.csv:3: 'yesterday' is not an ISO 8601 time"):
         read_sensor_csv(p)
+    d = load_site_data(site)
+    assert "CM1" not in d.sensors and "Sensor CM1: readings could not be read." in d.notes
 
 
 def test_overlays_are_built_without_a_server_then_installed(app):
@@ -263,11 +267,11 @@ def test_sensor_readings_from_the_monitoring_store(tmp_path):
     from the store: the same values, in the CSV's column order, even with the CSV
     gone (a PostgreSQL store need not sit beside the files)."""
     from overlays.monitoring.pipeline import run as monitor
-    from viewer.data import load_site_data, read_sensor_csv
+    from viewer.data import load_site_data, sensor_series
 
     site = sb.build_site(tmp_path / "s")
     monitor(site, show_progress=False)
-    csv_th = read_sensor_csv(site.root / "sensors" / "TH1.csv")
+    csv_th = sensor_series(read_sensor_csv(site.root / "sensors" / "TH1.csv"))
     (site.root / "sensors" / "TH1.csv").unlink()
     d = load_site_data(site)
     got = d.sensors["TH1"]

@@ -27,7 +27,7 @@ def test_epochs_and_bad_input(processed) -> None:
     assert e0.status == "ok" and e0.n_images == 9 and e0.n_images_used == 8
     assert e0.unknown_ids == (11,)
     assert any("notes.jpg" in w for w in e0.warnings)
-    assert e0.registration["source"] == "surveyed markers"
+    assert e0.registration.source == "surveyed markers"
     na = load_epoch(syn.site, EPOCHS[2])
     assert na.status == "n.a." and "marker" in na.reason and na.pairs == ()
     report = json.loads(syn.site.report_path("markers").read_text())
@@ -91,7 +91,7 @@ def test_unchanged_epochs_are_skipped_and_failures_isolated(processed, tmp_path)
     assert (site.markers_dir / f"{EPOCHS[0]}.json").read_text() == before
     (site.markers_dir / f"{EPOCHS[2]}.json").write_text("{broken")
     loaded = {e.epoch: e for e in load_all(site)}
-    assert loaded[EPOCHS[2]].status == "n.a." and "unreadable" in loaded[EPOCHS[2]].reason
+    assert loaded[EPOCHS[2]].status == "n.a." and "not valid JSON" in loaded[EPOCHS[2]].reason
 
 
 def test_duplicates_unknown_camera_and_single_view(synthetic_site, tmp_path) -> None:
@@ -129,11 +129,11 @@ def test_duplicates_unknown_camera_and_single_view(synthetic_site, tmp_path) -> 
     assert "marker 27 appears 2 times" in text
     assert "small.png: photo size 500×300 does not match" in text
     data, _ = measure_epoch(site, cfg, obs, reference=None, is_reference=True)
-    assert data["status"] == "ok"
-    assert 4 in data["single_view_ids"] and 3 not in data["single_view_ids"]
-    assert {m["id"] for m in data["markers"]} == {27, 20, 3}
-    pair = next(p for p in data["pairs"] if p["id"] == "3-4")
-    assert pair["distance_mm"] is None and "not mapped" in pair["reason"]
+    assert data.status == "ok"
+    assert 4 in data.single_view_ids and 3 not in data.single_view_ids
+    assert {m.id for m in data.markers} == {27, 20, 3}
+    pair = data.pair("3-4")
+    assert pair is not None and pair.distance_mm is None and "not mapped" in (pair.reason or "")
 
 
 def test_overexposed_epoch_is_measured_true(synthetic_site, tmp_path, monkeypatch) -> None:
@@ -176,8 +176,8 @@ def test_overexposed_epoch_is_measured_true(synthetic_site, tmp_path, monkeypatc
             site, cfg, "2026-08-01", resolver=CameraResolver(site, cfg), show_progress=False
         )
         data, _ = measure_epoch(site, cfg, obs, reference=None, is_reference=True)
-        assert data["status"] == "ok"
-        return {p["id"]: p["distance_mm"] for p in data["pairs"]}, obs.warnings
+        assert data.status == "ok"
+        return {p.id: p.distance_mm for p in data.pairs}, obs.warnings
 
     got, warnings = distances()
     assert any("8 of 8 photos overexposed" in w and "corrected" in w for w in warnings), warnings

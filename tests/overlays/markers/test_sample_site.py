@@ -20,10 +20,10 @@ def test_every_epoch_measured(processed_site) -> None:
     ok = [e for e in epochs if e.status == "ok"]
     assert len(ok) == len(epochs)
     ref = ok[0]
-    assert ref.registration["source"] in ("surveyed markers", "model/sparse")
+    assert ref.registration.source in ("surveyed markers", "model/sparse")
     for e in ok[1:]:
-        assert e.registration["source"] == "stable markers"
-        assert e.registration["residual_mm"] < 1.0
+        assert e.registration.source == "stable markers"
+        assert e.registration.residual_mm < 1.0
     cfg = processed_site.load_config()
     assert {p.id for p in ref.pairs} == {p.id for p in cfg.pairs}
     assert all(p.distance_mm is not None for e in ok for p in e.pairs)
@@ -66,16 +66,18 @@ def rotation_z(site, accuracy) -> np.ndarray:
 
 
 def test_tone_curve_and_sfm_cross_check(processed_site) -> None:
-    from fortezza.io import read_json
+    from overlays.markers.io import load_epoch
 
     cfg = processed_site.load_config()
-    ref = read_json(processed_site.markers_dir / f"{processed_site.reference_epoch(cfg)}.json")
-    (tone,) = ref["tone"].values()
+    ref = load_epoch(processed_site, processed_site.reference_epoch(cfg))
+    later = load_epoch(processed_site, processed_site.epochs()[-1])
+    assert ref is not None and ref.tone and later is not None and later.tone
+    (tone,) = ref.tone.values()
     assert tone["source"] == "measured" and tone["sigma"] < 0.05, tone
-    later = read_json(processed_site.markers_dir / f"{processed_site.epochs()[-1]}.json")
-    assert next(iter(later["tone"].values()))["source"] == "reference epoch"
-    sfm = ref["sfm_triangulation"]
-    assert not sfm["used"] and sfm["n_images"] >= 10 and sfm["n_markers"] == len(ref["markers"])
+    assert next(iter(later.tone.values()))["source"] == "reference epoch"
+    sfm = ref.sfm_triangulation
+    assert sfm is not None
+    assert not sfm["used"] and sfm["n_images"] >= 10 and sfm["n_markers"] == len(ref.markers)
     # the two reference maps agree to a fraction of a millimetre on every pair
     assert sfm["median_abs_difference_mm"] < 0.3
     assert all(abs(p["minus_marker_map_mm"]) < 0.6 for p in sfm["pairs"])

@@ -9,7 +9,6 @@ can check the alerts against the truth returned by `make_site`.
 from __future__ import annotations
 
 import datetime as dt
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from fortezza.site import SiteFolder
+from overlays.cracks.io import CrackMeasurement, WidthSample, write_record
+from overlays.markers.io import EpochMarkers, MarkerEntry, PairEntry, write_epoch
 
 SITE_TOML = """
 [site]
@@ -192,66 +193,60 @@ def make_site(
             for mid, dx in ((ref, 0.0), (mov, meas / 1000.0)):
                 x, z = MARKER_XZ[mid]
                 markers.append(
-                    {
-                        "id": mid,
-                        "size_m": 0.1,
-                        "center_site_m": [float(x + dx), 0.0, z],
-                        "T_site_marker": _T(float(x + dx), z),
-                        "center_cov_mm2": (np.eye(3) * (sigma_mm / math.sqrt(2)) ** 2).tolist(),
-                        "n_images": 12,
-                        "reproj_px": 0.2,
-                    }
+                    MarkerEntry.from_pose(
+                        id=mid,
+                        size_m=0.1,
+                        T_site_marker=np.asarray(_T(float(x + dx), z)),
+                        center_cov_mm2=np.eye(3) * (sigma_mm / math.sqrt(2)) ** 2,
+                        n_images=12,
+                        reproj_px=0.2,
+                    )
                 )
             rot_z = 0.002 * (truth_open[pid][i] if i else 0.0) + (
                 rng.normal(0, 0.005) if i else 0.0
             )
             pairs.append(
-                {
-                    "id": pid,
-                    "crack": "C1",
-                    "markers": [ref, mov],
-                    "distance_mm": float(400.0 + meas),
-                    "distance_sigma_mm": sigma_mm,
-                    "delta_distance_mm": float(meas),
-                    "opening_mm": float(meas),
-                    "sliding_mm": float(rng.normal(0, sigma_mm)) if i else 0.0,
-                    "out_of_plane_mm": float(rng.normal(0, sigma_mm)) if i else 0.0,
-                    "displacement_sigma_mm": [sigma_mm] * 3,
-                    "rotation_deg": [0.0, 0.0, float(rot_z)],
-                    "rotation_sigma_deg": [0.005] * 3,
-                    "by_distance": [],
-                }
+                PairEntry(
+                    id=pid,
+                    crack="C1",
+                    markers=(ref, mov),
+                    distance_mm=float(400.0 + meas),
+                    distance_sigma_mm=sigma_mm,
+                    delta_distance_mm=float(meas),
+                    delta_distance_sigma_mm=None,
+                    opening_mm=float(meas),
+                    sliding_mm=float(rng.normal(0, sigma_mm)) if i else 0.0,
+                    out_of_plane_mm=float(rng.normal(0, sigma_mm)) if i else 0.0,
+                    displacement_sigma_mm=(sigma_mm,) * 3,
+                    rotation_deg=(0.0, 0.0, float(rot_z)),
+                    rotation_sigma_deg=(0.005,) * 3,
+                )
             )
-        (root / "markers" / f"{d.isoformat()}.json").write_text(
-            json.dumps(
-                {
-                    "epoch": d.isoformat(),
-                    "status": "ok",
-                    "reason": None,
-                    "markers": markers,
-                    "pairs": pairs,
-                    "unknown_ids": [],
-                    "single_view_ids": [],
-                    "warnings": [],
-                }
+        write_epoch(
+            sd,
+            EpochMarkers(
+                epoch=d.isoformat(),
+                status="ok",
+                reason=None,
+                n_images=12,
+                n_images_used=12,
+                markers=tuple(markers),
+                pairs=tuple(pairs),
             ),
-            encoding="utf-8",
         )
         if with_cracks:
             cdir = root / "cracks" / d.isoformat()
             cdir.mkdir(parents=True, exist_ok=True)
             w = 0.2 + 0.002 * (eff_ep[0] - eff_ep[i]) + rng.normal(0, 0.01)
-            (cdir / "IMG_0001.json").write_text(
-                json.dumps(
-                    {
-                        "photo": f"closeups/{d.isoformat()}/IMG_0001.jpg", "epoch": d.isoformat(), "crack": "C2",
-                        "status": "ok", "reason": None, "gsd_mm_per_px": 0.05,
-                        "width_profile": [{"s_mm": 0.0, "width_mm": float(w), "sigma_mm": 0.01, "x_px": 10, "y_px": 10}],
-                        "max_width_mm": float(w), "max_at_px": [10, 10], "mean_width_mm": float(w * 0.8),
-                        "exceeds_limit": bool(w > 0.3), "overlay": None,
-                    }
+            write_record(
+                cdir / "IMG_0001.json",
+                CrackMeasurement(
+                    photo=f"closeups/{d.isoformat()}/IMG_0001.jpg", epoch=d.isoformat(), crack="C2",
+                    status="ok", reason="", gsd_mm_per_px=0.05,
+                    width_profile=(WidthSample(s_mm=0.0, width_mm=float(w), sigma_mm=0.01, x_px=10, y_px=10),),
+                    max_width_mm=float(w), max_sigma_mm=0.01, max_at_px=(10, 10), mean_width_mm=float(w * 0.8),
+                    exceeds_limit=bool(w > 0.3), limit_mm=None, overlay=None,
                 ),
-                encoding="utf-8",
             )  # fmt: skip
     if with_sensors:
         (root / "sensors").mkdir(exist_ok=True)

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
-import json
 import shutil
 
 import pytest
 
 from fortezza.errors import UserError
 from fortezza.io import read_json
+from overlays.markers.io import epoch_path, read_epoch, write_epoch
 from overlays.monitoring.pipeline import run
 from overlays.monitoring.store import open_store
 from tests.overlays.monitoring.synthetic import make_site
@@ -65,10 +66,9 @@ def test_rerun_is_idempotent_and_new_epochs_append(synthetic, tmp_path):
     assert again.counts["new_measurements"] == 0
     n0 = again.counts["measurements"]
     # A new epoch arrives: only its values are added.
-    last = json.loads((root / "markers" / f"{truth.epochs[-1]}.json").read_text())
+    last = read_epoch(epoch_path(site, truth.epochs[-1]))
     new_day = (dt.date.fromisoformat(truth.epochs[-1]) + dt.timedelta(days=30)).isoformat()
-    last["epoch"] = new_day
-    (root / "markers" / f"{new_day}.json").write_text(json.dumps(last))
+    write_epoch(site, dataclasses.replace(last, epoch=new_day))
     third = run(site, show_progress=False)
     assert not third.skipped
     with open_store(site) as store:

@@ -9,7 +9,6 @@ slow test runs the whole chain on `processed_site`.
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import pytest
 
 from fortezza.io import read_json
 from fortezza.site import SiteFolder
+from overlays.markers.io import EpochMarkers, PairEntry, write_epoch
 from overlays.monitoring.pipeline import run
 
 MARKER_NOISE_MM = 0.1
@@ -41,21 +41,31 @@ def monitor_with_truth_maps(src: SiteFolder, dst: Path, *, seed: int = 0) -> Sit
         (dst / "photos" / epoch).mkdir(parents=True)
         out = []
         for r in recs:
-            noisy = dict(r)
-            for k in ("opening_mm", "sliding_mm", "out_of_plane_mm", "delta_distance_mm"):
-                noisy[k] = float(r[k]) + (float(rng.normal(0, MARKER_NOISE_MM)) if i else 0.0)
-            rot = np.asarray(r["rotation_deg"], float)
-            noisy["rotation_deg"] = (
-                rot + (rng.normal(0, ROTATION_NOISE_DEG, 3) if i else 0.0)
-            ).tolist()
-            noisy["distance_sigma_mm"] = MARKER_NOISE_MM
-            noisy["displacement_sigma_mm"] = [MARKER_NOISE_MM] * 3
-            noisy["rotation_sigma_deg"] = [ROTATION_NOISE_DEG] * 3
-            out.append(noisy)
-        (dst / "markers" / f"{epoch}.json").write_text(
-            json.dumps({"epoch": epoch, "status": "ok", "markers": [], "pairs": out}),
-            encoding="utf-8",
+            noisy = {
+                k: float(r[k]) + (float(rng.normal(0, MARKER_NOISE_MM)) if i else 0.0)
+                for k in ("opening_mm", "sliding_mm", "out_of_plane_mm", "delta_distance_mm")
+            }
+            rot = np.asarray(r["rotation_deg"], float) + (
+                rng.normal(0, ROTATION_NOISE_DEG, 3) if i else 0.0
+            )
+            out.append(
+                PairEntry(
+                    id=r["id"],
+                    crack=r["crack"],
+                    markers=tuple(r["markers"]),
+                    distance_mm=float(r["distance_mm"]),
+                    distance_sigma_mm=MARKER_NOISE_MM,
+                    delta_distance_sigma_mm=None,
+                    displacement_sigma_mm=(MARKER_NOISE_MM,) * 3,
+                    rotation_deg=(float(rot[0]), float(rot[1]), float(rot[2])),
+                    rotation_sigma_deg=(ROTATION_NOISE_DEG,) * 3,
+                    **noisy,
+                )
+            )
+        rec = EpochMarkers(
+            epoch=epoch, status="ok", reason=None, n_images=0, n_images_used=0, pairs=tuple(out)
         )
+        write_epoch(SiteFolder(dst), rec)
     site = SiteFolder(dst)
     run(site, show_progress=False)
     return site
