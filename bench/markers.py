@@ -27,7 +27,6 @@ import cv2
 import numpy as np
 
 from bench.harness import Table, main_guard, write_tables
-from fortezza.io import read_json
 from fortezza.site import SiteFolder
 from overlays.markers.cameras import CameraResolver
 from overlays.markers.epoch import distance_groups
@@ -454,8 +453,7 @@ def main() -> None:
                 pr["minus_marker_map_mm"],
             )
     t4 = Table("Time per epoch (s)", ["method", "s / epoch", "epochs"])
-    gen_path = site.reports_dir / "sample_site.json"
-    gen = read_json(gen_path) if gen_path.is_file() else {}
+    gen = site.read_report("sample_site") or {}
     preset = gen.get("preset", "?")
     cam = next((c for c in cfg.cameras if c.id == "canon_eos_m"), cfg.cameras[0])
     t4.add("Fortezza (detect + BA + registration + measures + per-distance)", t_ours / n_ep, n_ep)

@@ -27,6 +27,7 @@ import numpy as np
 
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.cracks.io import CrackMeasurement, load_record
 
 logger = logging.getLogger(__name__)
 
@@ -65,17 +66,17 @@ def baseline_roi(seg: dict[str, Any]) -> tuple[int, int, int, int]:
 
 
 def score_image(
-    image: np.ndarray, truth: dict[str, Any], record: dict[str, Any] | None
+    image: np.ndarray, truth: dict[str, Any], record: CrackMeasurement | None
 ) -> list[dict[str, Any]]:
     """One row per crack segment: truth, our estimate, the baseline's, errors (%)."""
     from overlays.cracks.baseline import kye_gsd, kye_width
 
     gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     gsd_kye = kye_gsd(gray, square_mm=truth["chessboard"]["square_mm"])
-    ok = record is not None and record.get("status") == "ok"
-    prof = record.get("width_profile", []) if ok else []
-    xy = np.array([[p["x_px"], p["y_px"]] for p in prof]).reshape(-1, 2)
-    w = np.array([p["width_mm"] for p in prof])
+    ok = record is not None and record.status == "ok"
+    prof = record.width_profile if record is not None and ok else ()
+    xy = np.array([[p.x_px, p.y_px] for p in prof]).reshape(-1, 2)
+    w = np.array([p.width_mm for p in prof])
     rows = []
     for seg in truth["segments"]:
         est, n = segment_estimate(seg, xy, w) if ok else (float("nan"), 0)
@@ -92,14 +93,14 @@ def score_image(
                 "estimate_mm": est,
                 "n_stations": n,
                 "error_pct": 100.0 * (est / true - 1.0) if np.isfinite(est) else float("nan"),
-                "gsd_ours_mm_per_px": record.get("gsd_mm_per_px") if ok else None,
+                "gsd_ours_mm_per_px": record.gsd_mm_per_px if record is not None and ok else None,
                 "baseline_gsd_mm_per_px": kye.gsd_mm_per_px,
                 "baseline_px": kye.width_px,
                 "baseline_mm": kye.width_mm,
                 "baseline_error_pct": 100.0 * (kye.width_mm / true - 1.0)
                 if kye.ok
                 else float("nan"),
-                "status": record.get("status") if record else "missing",
+                "status": record.status if record is not None else "missing",
             }
         )
     return rows
@@ -171,8 +172,8 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
     for rel, truth in gt["images"].items():
         photo = site.root / rel
         rec_path = site.cracks_dir / truth["epoch"] / f"{photo.stem}.json"
-        record = json.loads(rec_path.read_text(encoding="utf-8")) if rec_path.is_file() else None
-        if record is None or record.get("status") != "ok":
+        record = load_record(rec_path)
+        if record is None or record.status != "ok":
             n_failed += 1
         image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
         if image is None:

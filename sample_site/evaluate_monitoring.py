@@ -143,7 +143,7 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
         }
     out["false_sensor_alerts"] = n_false_sensor
     out["sensors"] = sensor_rows
-    report = read_json(site.report_path("monitor"))
+    report = site.read_report("monitor") or {}
     scene = read_json(gt / "scene.json") if (gt / "scene.json").exists() else {}
     out["thermal_lag_days"] = report.get("models", {}).get("thermal_lag_days")
     out["true_thermal_tau_days"] = scene.get("motion", {}).get("thermal_tau_days")

@@ -15,18 +15,7 @@ import numpy as np
 
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
-
-
-def _umeyama(src: np.ndarray, dst: np.ndarray):
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
-    D = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        D[2, 2] = -1
-    R = U @ D @ Vt
-    s = float(np.trace(np.diag(S) @ D) / (a**2).sum(1).mean())
-    return s, R, mu_d - s * R @ mu_s
+from reconstruct.scale import umeyama
 
 
 def _sample_surface(V: np.ndarray, F: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -71,10 +60,10 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
     if len(est) < 3:
         raise UserError("fewer than 3 registered photos match the ground truth")
     err = np.linalg.norm(est - tru, axis=1)
-    s, R, t = _umeyama(est, tru)
+    s, R, t = umeyama(est, tru)
     err_aligned = np.linalg.norm(s * est @ R.T + t - tru, axis=1)
-    # marker sides as the model measured them, against their true size
-    transform = json.loads((site.model_dir / "transform.json").read_text())
+    # the scale's source and claimed error, as the reconstruct step reported them
+    report = site.read_report("reconstruct") or {}
     # surface error: our mesh sampled, distance to the true surface
     rng = np.random.default_rng(0)
     scene = o3d.t.geometry.RaycastingScene()
@@ -94,8 +83,8 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
         "camera_position_error_p95_m": float(np.percentile(err, 95)),
         "camera_position_error_aligned_median_m": float(np.median(err_aligned)),
         "scale_error_pct": float(100 * abs(1 / s - 1)),
-        "scale_source": transform.get("source"),
-        "scale_error_claimed_pct": transform.get("scale_error_pct"),
+        "scale_source": report.get("scale_source"),
+        "scale_error_claimed_pct": report.get("scale_error_pct"),
     }
     for key, fname in (("mesh_full", "mesh_full.ply"), ("mesh", "mesh.glb")):
         path = site.model_dir / fname

@@ -103,7 +103,7 @@ def write_sensor_csvs(
     """Hourly CSVs from the reference epoch to 2026-12-14; returns sensor truth
     (noise-free series parameters) for the ground truth. `anchors` are the site
     positions of the crackmeter's moving anchor and of the tiltmeter."""
-    from fortezza.io import atomic_write_text
+    from overlays.monitoring.sensors import write_sensor_csv
 
     rng = np.random.default_rng([layout.seed, 1234])
     ref = layout.epochs[0].start
@@ -116,12 +116,12 @@ def write_sensor_csvs(
     stamp = [t.strftime("%Y-%m-%dT%H:%M:%SZ") for t in times]
     truth: dict[str, dict] = {}
     # TH1: air temperature and humidity, 0.1 °C / 1 % resolution.
-    rows = ["time,temperature [°C],humidity [%]"]
-    rows += [
-        f"{s},{weather.air_c[i]:.1f},{weather.humidity_pct[i]:.0f}"
-        for s, i in zip(stamp, idx, strict=True)
-    ]
-    atomic_write_text(sensors_dir / "TH1.csv", "\n".join(rows) + "\n")
+    write_sensor_csv(
+        sensors_dir / "TH1.csv",
+        times,
+        [("temperature", "°C", ".1f"), ("humidity", "%", ".0f")],
+        np.column_stack([weather.air_c[idx], weather.humidity_pct[idx]]),
+    )
     truth["TH1"] = {
         "kind": "temperature_humidity",
         "noise": {"temperature_c": 0.15, "humidity_pct": 3.0},
@@ -141,8 +141,7 @@ def write_sensor_csvs(
     open_true = np.array(open_true)
     tilt_true = np.array(tilt_true)
     cm = open_true + rng.normal(0, 0.005, len(times))
-    rows = ["time,opening [mm]"] + [f"{s},{v:.3f}" for s, v in zip(stamp, cm, strict=True)]
-    atomic_write_text(sensors_dir / "CM1.csv", "\n".join(rows) + "\n")
+    write_sensor_csv(sensors_dir / "CM1.csv", times, [("opening", "mm", ".3f")], cm[:, None])
     truth["CM1"] = {
         "kind": "crackmeter",
         "axis_site": x_axis,
@@ -151,9 +150,12 @@ def write_sensor_csvs(
     }
     # TL1: biaxial tilt of the moving block about site x and y, 0.001° noise.
     tl_noisy = tilt_true + rng.normal(0, 0.001, tilt_true.shape)
-    rows = ["time,tilt_x [deg],tilt_y [deg]"]
-    rows += [f"{s},{a:.4f},{b:.4f}" for s, (a, b) in zip(stamp, tl_noisy, strict=True)]
-    atomic_write_text(sensors_dir / "TL1.csv", "\n".join(rows) + "\n")
+    write_sensor_csv(
+        sensors_dir / "TL1.csv",
+        times,
+        [("tilt_x", "deg", ".4f"), ("tilt_y", "deg", ".4f")],
+        tl_noisy,
+    )
     truth["TL1"] = {
         "kind": "tiltmeter",
         "position_site_m": tl,

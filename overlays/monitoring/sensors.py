@@ -1,4 +1,5 @@
-"""Sensor CSV files: parsing with line-numbered errors, units from the header.
+"""Sensor CSV files: `read_sensor_csv` (the one reader: monitoring and viewer) and
+`write_sensor_csv`; parsing with line-numbered errors, units from the header.
 
 Format (docs/site-folder.md): UTF-8, comma-separated, one header row; first column
 ``time`` (ISO 8601; UTC when it has no offset), then one column per quantity with
@@ -16,7 +17,7 @@ import csv
 import datetime as dt
 import logging
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -250,6 +251,32 @@ def read_sensor_csv(path: Path, *, sensor_id: str = "", strict: bool = True) -> 
         values=values,
         skipped=tuple(skipped),
     )
+
+
+def write_sensor_csv(
+    path: Path,
+    times: Sequence[dt.datetime],
+    columns: Sequence[tuple[str, str, str]],
+    values: np.ndarray,
+) -> None:
+    """Write a sensor file in the format `read_sensor_csv` reads (atomically).
+
+    Args:
+        times: the rows' times (naive ones are UTC).
+        columns: (quantity, unit, format spec of the values, e.g. ".3f") per column.
+        values: (len(times), len(columns)) readings; NaN is written as an empty cell.
+    """
+    from fortezza.io import atomic_write_text
+
+    values = np.asarray(values, dtype=float).reshape(len(times), len(columns))
+    rows = [",".join(["time"] + [f"{q} [{u}]" for q, u, _ in columns])]
+    for t, row in zip(times, values, strict=True):
+        stamp = (t if t.tzinfo is None else t.astimezone(dt.UTC)).strftime("%Y-%m-%dT%H:%M:%SZ")
+        cells = [
+            "" if v != v else format(v, fmt) for v, (_, _, fmt) in zip(row, columns, strict=True)
+        ]
+        rows.append(",".join([stamp, *cells]))
+    atomic_write_text(path, "\n".join(rows) + "\n")
 
 
 def check_kind(sensor: Sensor, data: SensorData) -> list[str]:

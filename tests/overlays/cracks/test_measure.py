@@ -32,8 +32,8 @@ def test_fronto_closeup_widths_within_targets(closeup_2m, artifacts_dir) -> None
     assert m.gsd_mm_per_px == pytest.approx(truth["gsd_mm_per_px"], rel=0.005)
     assert m.floor_from == "resolved stations"
     rec = record(m, photo="x.jpg", epoch="", crack="H1", limit_mm=0.3, overlay=None)
-    assert rec["max_width_mm"] == pytest.approx(1.0, rel=0.05)  # the 1 mm segment
-    assert rec["exceeds_limit"] is True
+    assert rec.max_width_mm == pytest.approx(1.0, rel=0.05)  # the 1 mm segment
+    assert rec.exceeds_limit is True
     rows = score_image(image, truth, rec)
     assert _check_targets(rows) >= 6
     # The baseline, on the same photo, is much worse below 3 px.
