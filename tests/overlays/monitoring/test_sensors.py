@@ -89,3 +89,26 @@ def test_missing_and_empty_files(tmp_path):
         read_sensor_csv(tmp_path / "absent.csv", sensor_id="TH9")
     with pytest.raises(UserError, match="empty file"):
         read_sensor_csv(_write(tmp_path, ""))
+
+
+def test_write_then_read_a_sensor_file(tmp_path) -> None:
+    import datetime as dt
+
+    import numpy as np
+
+    from overlays.monitoring.sensors import write_sensor_csv
+
+    t0 = dt.datetime(2026, 3, 1, tzinfo=dt.UTC)
+    times = [t0 + dt.timedelta(hours=h) for h in range(5)]
+    values = np.array([[12.3, 55.0], [12.1, np.nan], [11.8, 57.0], [11.5, 58.0], [11.9, 60.0]])
+    p = tmp_path / "TH1.csv"
+    write_sensor_csv(p, times, [("temperature", "°C", ".1f"), ("humidity", "%", ".0f")], values)
+    assert p.read_text(encoding="utf-8").splitlines()[:3] == [
+        "time,temperature [°C],humidity [%]",
+        "2026-03-01T00:00:00Z,12.3,55",
+        "2026-03-01T01:00:00Z,12.1,",
+    ]
+    d = read_sensor_csv(p, sensor_id="TH1")
+    assert d.times == tuple(times)
+    assert [(c.quantity, c.unit) for c in d.columns] == [("temperature", "°C"), ("humidity", "%")]
+    np.testing.assert_array_equal(d.values, values)
