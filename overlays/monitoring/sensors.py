@@ -228,7 +228,6 @@ def read_sensor_csv(path: Path, *, sensor_id: str = "", strict: bool = True) -> 
             try:
                 v = float(cell)
             except ValueError:
-                vals.append(None)
                 bad(line, f"column {col.header!r}: {cell!r} is not a number")
                 break
             vals.append(float(conv(v)))
