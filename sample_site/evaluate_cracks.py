@@ -27,7 +27,7 @@ import numpy as np
 
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
-from overlays.cracks.io import CrackMeasurement, load_record
+from overlays.cracks.io import CrackMeasurement, load_record, record_path
 
 logger = logging.getLogger(__name__)
 
@@ -171,8 +171,7 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
     n_failed = 0
     for rel, truth in gt["images"].items():
         photo = site.root / rel
-        rec_path = site.cracks_dir / truth["epoch"] / f"{photo.stem}.json"
-        record = load_record(rec_path)
+        record = load_record(record_path(site, truth["epoch"], photo))
         if record is None or record.status != "ok":
             n_failed += 1
         image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
