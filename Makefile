@@ -8,9 +8,10 @@ PYTEST_ARGS ?=
 demo: setup  ## Build the sample site, process it, serve the viewer (prints the URL)
 	$(BIN)/fortezza demo
 
-test: setup-test  ## Lint + default test suite (no GPU; browser and PostgreSQL tests included)
+test: setup-test  ## Lint, type check + default test suite (no GPU; browser and PostgreSQL tests included)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 	@set -e; PG=$$(scripts/test-postgres.sh 2>/dev/null || true); \
 	if [ -n "$$PG" ]; then export FORTEZZA_TEST_POSTGRES_URL="$${PG#* }"; fi; \
 	status=0; $(BIN)/python -m pytest -m "not slow and not gpu" $(PYTEST_ARGS) || status=$$?; \
@@ -28,8 +29,8 @@ setup:
 setup-test:
 	@scripts/setup.sh --test
 
-lint:
-	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+lint:  ## ruff and mypy (configured in pyproject.toml)
+	$(BIN)/ruff check . && $(BIN)/ruff format --check . && $(BIN)/mypy
 
 format:
 	$(BIN)/ruff format . && $(BIN)/ruff check --fix .
@@ -38,4 +39,4 @@ lock:  ## Refresh constraints.txt from the current environment
 	$(BIN)/python -m pip freeze --exclude-editable | grep -v '^-e' > constraints.txt
 
 clean:
-	rm -rf $(VENV) demo-site .pytest_cache
+	rm -rf $(VENV) demo-site .pytest_cache .mypy_cache

@@ -8,12 +8,11 @@ which is what SfM and dense stereo read.
 
 Why a working resolution: SIFT + matching cost grows with the pixel count while
 the pose accuracy of SfM barely improves past ~1500 px on the long side for
-photos taken a few metres from a wall. Measured (docs/bench/reconstruct.md): on
-the Sceaux photos (2832 px), the sparse step at 1600 px registers the same 11
-photos as COLMAP's defaults at full resolution, with 0.49 px mean reprojection
-error in full-resolution pixels (COLMAP: 0.61 px), in 0.17× the time. The
-full-resolution geometry is restored afterwards: ``model/sparse`` holds cameras
-at the photos' own size.
+photos taken a few metres from a wall; the table of registered photos, reprojection
+error and time against COLMAP's defaults at full resolution, per working size, is in
+docs/bench/reconstruct.md (`python -m bench.reconstruct`). The full-resolution
+geometry is restored afterwards: ``model/sparse`` holds cameras at the photos' own
+size.
 """
 
 from __future__ import annotations

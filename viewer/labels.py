@@ -22,7 +22,7 @@ from typing import Literal
 
 import numpy as np
 
-from overlays.scene.pilot import look_at_axes
+from overlays.scene.geometry import look_at_axes
 from viewer.scene import CameraPose
 
 Anchor = Literal["bottom-center", "top-center", "center-center"]

@@ -18,7 +18,7 @@ import trimesh
 
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
-from overlays.scene.pilot import look_at_axes
+from overlays.scene.geometry import look_at_axes
 
 logger = logging.getLogger(__name__)
 

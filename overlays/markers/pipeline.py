@@ -7,12 +7,12 @@ the site frame (`register.py`) and measure every pair (`measures.py`), writing
 
 Why a marker-only map at every epoch, the reference one included, by default: the
 reference epoch is also triangulated from the SfM poses of model/sparse
-(`sfm_map.py`, written as a cross-check, or used with reference_map="sfm"), but
-measured on the sample site the SfM cameras (~0.3 px) disagree with the edge-fitted
-corners (~0.03 px) by σ0 ≈ 2, and a reference made by another estimator than the
-later epochs' does not cancel its systematic effects in the changes (opening-change
-RMSE 0.106 mm vs 0.017 mm). The SfM model puts the reference map into the site
-frame when no marker is surveyed. docs/markers.md has the measurements.
+(`sfm_map.py`, written as a cross-check, or used with reference_map="sfm"), but the
+SfM cameras are less precise than the edge-fitted marker corners, and a reference
+made by another estimator than the later epochs' does not cancel its systematic
+effects in the changes; the table comparing the two is in docs/markers.md
+("Reference map from the SfM poses"). The SfM model puts the reference map into the
+site frame when no marker is surveyed.
 
 Unchanged epochs are skipped (StepCache keyed on the photos, site.toml, the
 calibration files, model/sparse for the reference, and the reference epoch's result

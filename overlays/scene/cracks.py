@@ -8,101 +8,16 @@ Scene nodes: ``/overlays/cracks/<id>/line`` (clickable tube mesh) and
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from overlays.charts import STATUS_RGB
+from overlays.scene.element import SceneElement
+from overlays.scene.geometry import tube_mesh
 
 logger = logging.getLogger(__name__)
-
-ClickCallback = Callable[[str, Any], None]
-"""Called with (object id, viser client handle) when the object is clicked."""
-
-
-def bind_click(handle: Any, on_click: ClickCallback | None, object_id: str) -> None:
-    """Forward clicks on the scene node `handle` to ``on_click(object_id, client)``."""
-    if on_click is None:
-        return
-
-    @handle.on_click
-    def _(event: Any) -> None:
-        on_click(object_id, event.client)
-
-
-LEADER_RGB = (60, 60, 60)
-
-
-def add_label(
-    server: Any,
-    root: str,
-    text: str,
-    *,
-    position_site_m: np.ndarray,
-    anchor: str,
-    moved_to_site_m: np.ndarray | None,
-    leader_from_site_m: np.ndarray | None = None,
-    handles: dict[str, Any],
-) -> None:
-    """``root/label`` at its position, or where the label layout moved it with a thin
-    ``root/leader`` line back to what it names (from `leader_from_site_m`, default
-    the label's own position)."""
-    at = position_site_m if moved_to_site_m is None else moved_to_site_m
-    handles["label"] = server.scene.add_label(
-        f"{root}/label", text, position=tuple(np.asarray(at, dtype=float)), anchor=anchor
-    )
-    if moved_to_site_m is not None:
-        handles["leader"] = server.scene.add_line_segments(
-            f"{root}/leader",
-            points=np.stack(
-                [
-                    position_site_m if leader_from_site_m is None else leader_from_site_m,
-                    moved_to_site_m,
-                ]
-            )[None].astype(np.float32),
-            colors=LEADER_RGB,
-            thickness=1.5,
-            thickness_units="screen",
-        )
-
-
-def tube_mesh(
-    points_m: np.ndarray, *, radius_m: float, sides: int = 8
-) -> tuple[np.ndarray, np.ndarray]:
-    """A closed-ring tube around a polyline.
-
-    points_m: (N, 3) float, N >= 2, site frame. Returns (vertices (N*sides, 3) float32,
-    faces (M, 3) uint32); rings are perpendicular to the local tangent.
-    """
-    pts = np.asarray(points_m, dtype=float)
-    if len(pts) < 2:
-        raise ValueError("tube_mesh: need at least two points")
-    tangents = np.gradient(pts, axis=0)
-    tangents /= np.maximum(np.linalg.norm(tangents, axis=1, keepdims=True), 1e-12)
-    # A reference direction not parallel to the tangent, carried along the curve.
-    ref = np.array([0.0, 0.0, 1.0])
-    if abs(tangents[0] @ ref) > 0.9:
-        ref = np.array([1.0, 0.0, 0.0])
-    angles = np.linspace(0, 2 * np.pi, sides, endpoint=False)
-    rings = []
-    for p, t in zip(pts, tangents, strict=True):
-        u = np.cross(t, ref)
-        if np.linalg.norm(u) < 1e-9:
-            u = np.cross(t, [0.0, 1.0, 0.0])
-        u /= np.linalg.norm(u)
-        v = np.cross(t, u)
-        ref = u  # parallel transport keeps the rings from twisting
-        rings.append(p + radius_m * (np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v))
-    verts = np.concatenate(rings).astype(np.float32)
-    faces = []
-    for i in range(len(pts) - 1):
-        for k in range(sides):
-            a, b = i * sides + k, i * sides + (k + 1) % sides
-            c, d = a + sides, b + sides
-            faces += [(a, b, d), (a, d, c)]
-    return verts, np.asarray(faces, dtype=np.uint32)
 
 
 def crack_label(
@@ -120,7 +35,7 @@ def crack_label(
 
 
 @dataclass(kw_only=True)
-class CrackOverlay:
+class CrackOverlay(SceneElement):
     """A crack under watch, drawn on the surface."""
 
     crack_id: str
@@ -129,15 +44,11 @@ class CrackOverlay:
     normal_site: np.ndarray
     """(3,) unit outward normal of the wall near the crack (labels sit in front of it)."""
     status: str = "unknown"
-    label: str = ""
     tube_radius_m: float = 0.015
-    label_moved_to_site_m: np.ndarray | None = None
-    """(3,) where the label layout put the label, or None to leave it at `label_position`."""
-    label_leader_from_site_m: np.ndarray | None = None
-    """(3,) start of the leader line to a moved label (default `label_position`)."""
-    label_anchor: str = "bottom-center"
-    on_click: ClickCallback | None = None
-    handles: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def object_id(self) -> str:
+        return self.crack_id
 
     @property
     def root(self) -> str:
@@ -165,27 +76,13 @@ class CrackOverlay:
             cast_shadow=False,
             receive_shadow=False,
         )
-        bind_click(line, self.on_click, self.crack_id)
-
+        self.bind_click(line)
         self.handles["line"] = line
-        add_label(
-            server,
-            self.root,
-            self.label or self.crack_id,
-            position_site_m=self.label_position,
-            anchor=self.label_anchor,
-            moved_to_site_m=self.label_moved_to_site_m,
-            leader_from_site_m=self.label_leader_from_site_m,
-            handles=self.handles,
-        )
+        self.add_label(server)
 
     def update(self, *, status: str, label: str) -> None:
         """Show another epoch's state (colour and label) on the installed nodes."""
-        self.status, self.label = status, label
+        self.status = status
+        self.set_label(label)
         if "line" in self.handles:
             self.handles["line"].color = STATUS_RGB.get(status, STATUS_RGB["unknown"])
-            self.handles["label"].text = label or self.crack_id
-
-    def set_visible(self, visible: bool) -> None:
-        for h in self.handles.values():
-            h.visible = visible

@@ -8,14 +8,15 @@ x along the top edge, y up, z out of the wall), ``.../link`` (clickable tube) an
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import viser.transforms as vtf
 
 from overlays.charts import STATUS_RGB
-from overlays.scene.cracks import ClickCallback, add_label, bind_click, tube_mesh
+from overlays.scene.element import SceneElement
+from overlays.scene.geometry import tube_mesh
 
 
 def pair_label(pair_id: str, *, distance_mm: float | None, sigma_mm: float | None) -> str:
@@ -37,7 +38,7 @@ def _wxyz(T: np.ndarray) -> tuple[float, ...]:
 
 
 @dataclass(kw_only=True)
-class MarkerPairOverlay:
+class MarkerPairOverlay(SceneElement):
     """A pair of markers glued across a crack."""
 
     pair_id: str
@@ -47,14 +48,11 @@ class MarkerPairOverlay:
     """(4, 4) pose of the moving marker, site frame."""
     marker_size_m: float = 0.1
     status: str = "unknown"
-    label: str = ""
-    label_moved_to_site_m: np.ndarray | None = None
-    """(3,) where the label layout put the label, or None to leave it at `label_position`."""
-    label_leader_from_site_m: np.ndarray | None = None
-    """(3,) start of the leader line to a moved label (default `label_position`)."""
     label_anchor: str = "top-center"
-    on_click: ClickCallback | None = None
-    handles: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def object_id(self) -> str:
+        return self.pair_id
 
     @property
     def root(self) -> str:
@@ -91,19 +89,9 @@ class MarkerPairOverlay:
             cast_shadow=False,
             receive_shadow=False,
         )
-        bind_click(link, self.on_click, self.pair_id)
-
+        self.bind_click(link)
         self.handles["link"] = link
-        add_label(
-            server,
-            self.root,
-            self.label or self.pair_id,
-            position_site_m=self.label_position,
-            anchor=self.label_anchor,
-            moved_to_site_m=self.label_moved_to_site_m,
-            leader_from_site_m=self.label_leader_from_site_m,
-            handles=self.handles,
-        )
+        self.add_label(server)
 
     def update(
         self,
@@ -114,7 +102,8 @@ class MarkerPairOverlay:
         T_site_moving: np.ndarray | None = None,
     ) -> None:
         """Show another epoch: colour, label and (when given) the markers' poses."""
-        self.status, self.label = status, label
+        self.status = status
+        self.set_label(label)
         if T_site_ref is not None:
             self.T_site_ref = T_site_ref
         if T_site_moving is not None:
@@ -127,8 +116,3 @@ class MarkerPairOverlay:
         verts, _ = self._link()
         self.handles["link"].vertices = verts
         self.handles["link"].color = STATUS_RGB.get(status, STATUS_RGB["unknown"])
-        self.handles["label"].text = label or self.pair_id
-
-    def set_visible(self, visible: bool) -> None:
-        for h in self.handles.values():
-            h.visible = visible

@@ -22,6 +22,7 @@ import viser
 import viser.transforms as vtf
 
 from overlays.charts import STATUS_RGB
+from overlays.scene.geometry import look_at_axes
 
 logger = logging.getLogger(__name__)
 
@@ -62,21 +63,6 @@ def disc_mesh(
     verts = np.vstack([centre, rim]).astype(np.float32)
     faces = [(0, 1 + i, 1 + (i + 1) % segments) for i in range(segments)]
     return verts, np.asarray(faces, dtype=np.uint32)
-
-
-def look_at_axes(position: np.ndarray, look_at: np.ndarray) -> np.ndarray:
-    """R_site_cam (3, 3) of an OpenCV camera (+z forward, +y down) at `position`
-    looking at `look_at` with the site's z axis up in the image: its columns are the
-    camera's right, down and forward directions in the site frame."""
-    fwd = np.asarray(look_at, dtype=float) - np.asarray(position, dtype=float)
-    fwd /= max(np.linalg.norm(fwd), 1e-12)
-    up = np.array([0.0, 0.0, 1.0])
-    if abs(fwd @ up) > 0.99:
-        up = np.array([0.0, 1.0, 0.0])
-    right = np.cross(fwd, up)
-    right /= np.linalg.norm(right)
-    down = np.cross(fwd, right)
-    return np.stack([right, down, fwd], axis=1)
 
 
 def look_at_wxyz(position: np.ndarray, look_at: np.ndarray) -> tuple[float, ...]:

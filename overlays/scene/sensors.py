@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import datetime as dt
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from overlays.charts import STATUS_RGB
-from overlays.scene.cracks import ClickCallback, add_label, bind_click
+from overlays.scene.element import SceneElement
 
 _KIND_RGB = {
     "temperature_humidity": (40, 120, 220),
@@ -37,23 +37,19 @@ def sensor_label(
 
 
 @dataclass(kw_only=True)
-class SensorOverlay:
+class SensorOverlay(SceneElement):
     """A sensor fixed on the structure."""
 
     sensor_id: str
     kind: str
     position_site_m: np.ndarray
     """(3,) metres, site frame."""
-    label: str = ""
     status: str = "normal"
     size_m: float = 0.08
-    label_moved_to_site_m: np.ndarray | None = None
-    """(3,) where the label layout put the label, or None to leave it at `label_position`."""
-    label_leader_from_site_m: np.ndarray | None = None
-    """(3,) start of the leader line to a moved label (default `label_position`)."""
-    label_anchor: str = "bottom-center"
-    on_click: ClickCallback | None = None
-    handles: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def object_id(self) -> str:
+        return self.sensor_id
 
     @property
     def root(self) -> str:
@@ -85,26 +81,12 @@ class SensorOverlay:
             icon = server.scene.add_icosphere(
                 name, radius=s / 2, color=self._colour(), position=pos, subdivisions=2
             )
-        bind_click(icon, self.on_click, self.sensor_id)
-
+        self.bind_click(icon)
         self.handles["icon"] = icon
-        add_label(
-            server,
-            self.root,
-            self.label or self.sensor_id,
-            position_site_m=self.label_position,
-            anchor=self.label_anchor,
-            moved_to_site_m=self.label_moved_to_site_m,
-            leader_from_site_m=self.label_leader_from_site_m,
-            handles=self.handles,
-        )
+        self.add_label(server)
 
     def update(self, *, label: str, status: str) -> None:
-        self.label, self.status = label, status
-        if self.handles:
-            self.handles["label"].text = label or self.sensor_id
+        self.status = status
+        self.set_label(label)
+        if "icon" in self.handles:
             self.handles["icon"].color = self._colour()
-
-    def set_visible(self, visible: bool) -> None:
-        for h in self.handles.values():
-            h.visible = visible

@@ -80,3 +80,23 @@ def test_init_rejects_folder_without_images(
     assert main(["init", str(tmp_path / "s"), "--photos", str(tmp_path / "in")]) == 2
     assert "no readable photos" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["export-tiles", "a", "b"], "Did you mean 'export-static'?"),
+        (["view", "--port", "abc", "x"], "Invalid value for '--port'"),
+        (["process", "x", "--only", "meshes"], "Invalid value for '--only'"),
+        (["reconstruct", "x", "--matching", "bogus"], "Invalid value for '--matching'"),
+        (["mission", "x", "--home", "1,2"], "Invalid value for --home"),
+        (["markers"], "Missing argument"),
+    ],
+)
+def test_usage_errors_show_usage_and_exit_2(
+    argv: list[str], says: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(argv) == 2
+    err = " ".join(capsys.readouterr().err.split())  # rich wraps long lines
+    assert "Usage:" in err and says in err
+    assert "internal error" not in err and "Traceback" not in err

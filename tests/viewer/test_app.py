@@ -58,7 +58,8 @@ def test_malformed_sensor_csv_names_the_line(tmp_path):
 
 
 def test_overlays_are_built_without_a_server_then_installed(app):
-    from overlays.scene.cracks import CrackOverlay, tube_mesh
+    from overlays.scene.cracks import CrackOverlay
+    from overlays.scene.geometry import tube_mesh
 
     pts = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.0, 2.0]])
     v, f = tube_mesh(pts, radius_m=0.02, sides=8)
