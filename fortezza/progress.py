@@ -7,7 +7,7 @@ drawn on stderr with rich, so that stdout stays clean for URLs and tables.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sized
 from typing import TypeVar
 
 from rich.console import Console
@@ -47,8 +47,8 @@ def track(
     if not show:
         yield from items
         return
-    if total is None and hasattr(items, "__len__"):
-        total = len(items)  # type: ignore[arg-type]
+    if total is None and isinstance(items, Sized):
+        total = len(items)
     with _progress() as p:
         task = p.add_task(description, total=total)
         for item in items:

@@ -99,7 +99,9 @@ def writes_site(step: str) -> Callable[[Callable[_P, _R]], Callable[_P, _R]]:
         @functools.wraps(fn)
         def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _R:
             site = args[0] if args else kwargs["site"]
-            with site_lock(site.root, step):  # type: ignore[union-attr]
+            if not isinstance(site, SiteFolder):
+                raise TypeError(f"{fn.__name__}: the site must be a SiteFolder, not {site!r}")
+            with site_lock(site.root, step):
                 return fn(*args, **kwargs)
 
         return wrapper

@@ -22,6 +22,7 @@ import open3d  # noqa: F401  (first: loaded after pycolmap + cv2 it corrupts the
 
 # isort: on
 import dataclasses
+import inspect
 import json
 import logging
 import shutil
@@ -201,9 +202,10 @@ class TextureInfo:
     faces: int
 
 
-def _load(cls: type[_T], path: Path) -> _T:
+def _load(record: Callable[..., _T], path: Path) -> _T:
+    """The `record` dataclass from the JSON sidecar at `path` (its fields by name)."""
     data = json.loads(path.read_text())
-    return cls(**{f.name: data.get(f.name) for f in dataclasses.fields(cls)})  # type: ignore[arg-type]
+    return record(**{name: data.get(name) for name in inspect.signature(record).parameters})
 
 
 def _to_full_resolution(rec: pycolmap.Reconstruction, photos: dict[str, PhotoInfo]) -> None:

@@ -329,7 +329,7 @@ def _write_everything(
     site: SiteFolder,
     timer: CpuTimer,
     *,
-    preset: str,
+    preset: Preset,
     seed: int,
     ideal: bool,
     show_progress: bool,
@@ -409,10 +409,10 @@ _MODEL: SceneModel | None = None
 _SCENE: tuple[int, EpochScene] | None = None
 
 
-def _init_worker(preset: str, seed: int, atlas_dir: str) -> None:
+def _init_worker(preset: Preset, seed: int, atlas_dir: str) -> None:
     """Render worker (spawned): the same scene, the parent's atlas memory-mapped."""
     global _MODEL, _SCENE
-    _MODEL = build_scene(preset, seed, wall_atlas=load_atlas(Path(atlas_dir)))  # type: ignore[arg-type]
+    _MODEL = build_scene(preset, seed, wall_atlas=load_atlas(Path(atlas_dir)))
     _SCENE = None
 
 

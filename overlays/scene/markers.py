@@ -67,7 +67,7 @@ class MarkerPairOverlay(SceneElement):
     def _link(self) -> tuple[np.ndarray, np.ndarray]:
         a, b = self.T_site_ref[:3, 3], self.T_site_moving[:3, 3]
         n = self.T_site_ref[:3, 2]
-        lift = 0.01 * n / max(np.linalg.norm(n), 1e-9)
+        lift = 0.01 * n / max(float(np.linalg.norm(n)), 1e-9)
         return tube_mesh(np.stack([a + lift, b + lift]), radius_m=0.004 + self.marker_size_m / 40)
 
     def install(self, server: Any) -> None:
