@@ -27,7 +27,6 @@ import cv2
 import numpy as np
 
 from bench.harness import Table, main_guard, write_tables
-from fortezza.io import read_json
 from fortezza.site import SiteFolder
 from overlays.markers.cameras import CameraResolver
 from overlays.markers.epoch import distance_groups
@@ -414,7 +413,7 @@ def main() -> None:
     for kind, v in ours["coverage_95_by_kind"].items():
         t3.add(f"95 % interval coverage, {kind.replace('_', ' ')}", v, None, "≈ 0.95")
     ref_json = next((e for e in epochs if e.epoch == ref), None)
-    tone = read_json(site.markers_dir / f"{ref}.json").get("tone") or {}
+    tone = (ref_json.tone if ref_json is not None else None) or {}
     c_ref = float(next(iter(tone.values()), {}).get("contrast") or 0.0)
     t0b = Table(
         f"Detector size bias on the reference photos (detected / true perimeter − 1, %; "
@@ -435,7 +434,7 @@ def main() -> None:
             f"{100 * (r['size_bias_se'] or 0):.3f}",
         )
     t0c = tone_table()
-    sfm = read_json(site.markers_dir / f"{ref}.json").get("sfm_triangulation")
+    sfm = ref_json.sfm_triangulation if ref_json is not None else None
     t0d = Table(
         "Reference epoch: marker-only map (used) vs triangulation from the SfM poses "
         "(cross-check), pair distance error against the truth, mm",
@@ -454,8 +453,7 @@ def main() -> None:
                 pr["minus_marker_map_mm"],
             )
     t4 = Table("Time per epoch (s)", ["method", "s / epoch", "epochs"])
-    gen_path = site.reports_dir / "sample_site.json"
-    gen = read_json(gen_path) if gen_path.is_file() else {}
+    gen = site.read_report("sample_site") or {}
     preset = gen.get("preset", "?")
     cam = next((c for c in cfg.cameras if c.id == "canon_eos_m"), cfg.cameras[0])
     t4.add("Fortezza (detect + BA + registration + measures + per-distance)", t_ours / n_ep, n_ep)

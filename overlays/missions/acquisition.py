@@ -37,6 +37,7 @@ from fortezza.config import Camera, SiteConfig
 from fortezza.errors import UserError
 from overlays.cracks.reference import find_reference
 from overlays.markers.epoch import DISTANCE_GROUP_SPREAD
+from overlays.markers.io import MarkerPose
 from overlays.markers.maps import build_map
 from overlays.missions.safety import TOL_M, Clearance
 from overlays.missions.viewpoints import (
@@ -44,10 +45,9 @@ from overlays.missions.viewpoints import (
     focal_px,
     gsd_mm_per_px,
     heading_pitch_deg,
-    look_at_axes,
     standoff_for_gsd,
 )
-from overlays.monitoring.inputs import MarkerPose
+from overlays.scene.geometry import look_at_axes
 
 logger = logging.getLogger(__name__)
 

@@ -33,8 +33,9 @@ import numpy as np
 from fortezza.config import Camera, SiteConfig
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.markers.io import EpochMarkers, MarkerPose
+from overlays.markers.io import load_all as load_marker_epochs
 from overlays.monitoring.alerts import STATUS_RANK, Status
-from overlays.monitoring.inputs import EpochMarkers, MarkerPose, load_marker_epochs
 
 logger = logging.getLogger(__name__)
 
@@ -213,21 +214,6 @@ def viewpoint_geometry(
     return target + standoff * n, standoff, gsd_mm_per_px(camera, standoff), notes
 
 
-def look_at_axes(position: np.ndarray, look_at: np.ndarray) -> np.ndarray:
-    """R_site_cam (3, 3) of an OpenCV camera (+z forward, +y down) at `position`
-    looking at `look_at` with the site's z axis up in the image: its columns are the
-    camera's right, down and forward directions in the site frame."""
-    fwd = np.asarray(look_at, dtype=float) - np.asarray(position, dtype=float)
-    fwd /= max(np.linalg.norm(fwd), 1e-12)
-    up = np.array([0.0, 0.0, 1.0])
-    if abs(fwd @ up) > 0.99:
-        up = np.array([0.0, 1.0, 0.0])
-    right = np.cross(fwd, up)
-    right /= np.linalg.norm(right)
-    down = np.cross(fwd, right)
-    return np.stack([right, down, fwd], axis=1)
-
-
 def heading_pitch_deg(position: np.ndarray, look_at: np.ndarray) -> tuple[float, float]:
     """Heading (clockwise from north = +y) and pitch (up positive) of a view, degrees."""
     d = np.asarray(look_at, float) - np.asarray(position, float)
@@ -268,7 +254,7 @@ class _Locator:
         self.cfg = cfg
         self.poses: dict[int, MarkerPose] = {}
         for em in epochs:  # oldest first: the latest map of each marker wins
-            self.poses.update(em.markers)
+            self.poses.update(em.poses)
         for m in cfg.markers.list:
             if m.id not in self.poses:
                 p = _surveyed_pose(cfg, m.id)

@@ -24,9 +24,7 @@ import viser
 import viser.transforms as vtf
 
 from overlays.charts import STATUS_RGB
-from overlays.missions.viewpoints import look_at_axes
-
-__all__ = ["Area", "PilotOverlay", "disc_mesh", "look_at_axes", "look_at_wxyz"]
+from overlays.scene.geometry import look_at_axes
 
 logger = logging.getLogger(__name__)
 
