@@ -217,6 +217,8 @@ def run_loop(
         rec_path = site.cracks_dir / new_epoch / f"{photo.stem}.json"
         rec = json.loads(rec_path.read_text()) if rec_path.is_file() else None
         image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
+        if image is None:
+            raise UserError(f"{photo}: close-up missing or unreadable")
         for r in score_image(image, tr, rec):
             crack_rows.append({"photo": rel, **r})
     report = {

@@ -46,6 +46,7 @@ from overlays.missions.viewpoints import (
     gsd_mm_per_px,
     heading_pitch_deg,
     standoff_for_gsd,
+    xyz,
 )
 from overlays.scene.geometry import look_at_axes
 
@@ -173,8 +174,8 @@ def _shot(
     return replace(
         base,
         id=shot_id or f"{base.id}/" + shot.replace(" ", "").replace("°", ""),
-        position=tuple(float(x) for x in position),
-        look_at=tuple(float(x) for x in look_at),
+        position=xyz(position),
+        look_at=xyz(look_at),
         standoff_m=d,
         gsd_mm_per_px=gsd,
         heading_deg=heading,
@@ -410,10 +411,10 @@ def survey_shots(
                         kind="survey",
                         subject_id=f"face {s * 45:03d}°",
                         status="normal",
-                        target=tuple(float(x) for x in target),
-                        normal=tuple(float(x) for x in normal),
-                        position=tuple(float(x) for x in pos),
-                        look_at=tuple(float(x) for x in target),
+                        target=xyz(target),
+                        normal=xyz(normal),
+                        position=xyz(pos),
+                        look_at=xyz(target),
                         standoff_m=d,
                         gsd_mm_per_px=gsd,
                         needed_gsd_mm_per_px=config.survey_gsd_mm_per_px,

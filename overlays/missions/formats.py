@@ -167,8 +167,8 @@ def _actions(pm: ET.Element, index: int, wp: Waypoint, config: FlightConfig) -> 
         _sub(a, "wpml:actionId", i)
         _sub(a, "wpml:actionActuatorFunc", func)
         p = _sub(a, "wpml:actionActuatorFuncParam")
-        for k, v in params.items():
-            _sub(p, f"wpml:{k}", v)
+        for key, value in params.items():
+            _sub(p, f"wpml:{key}", value)
 
 
 def _placemark(

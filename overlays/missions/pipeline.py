@@ -199,9 +199,9 @@ def plan_mission(
     with timer("model"):
         if config.check_model:
             if mesh is None:
-                v, f, path = load_site_mesh(site)
-                mesh = (v, f)
-                logger.info("mission: checking against %s (%d triangles)", path, len(f))
+                verts, faces, path = load_site_mesh(site)
+                mesh = (verts, faces)
+                logger.info("mission: checking against %s (%d triangles)", path, len(faces))
             clearance = Clearance(*mesh)
         else:
             mesh = None

@@ -40,7 +40,7 @@ from fortezza.errors import UserError
 from overlays.missions.choices import Firmware
 from overlays.missions.geodesy import site_to_wgs84
 from overlays.missions.safety import TOL_M, Clearance, Route
-from overlays.missions.viewpoints import Viewpoint, heading_pitch_deg
+from overlays.missions.viewpoints import Viewpoint, heading_pitch_deg, xyz
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -258,7 +258,7 @@ def _build(
     dist = sum(r.length_m for r in legs) + 2 * transit
     return Flight(
         number=number,
-        home=tuple(float(x) for x in home),
+        home=xyz(home),
         transit_altitude_m=transit,
         waypoints=tuple(wps),
         legs=tuple(legs),

@@ -48,7 +48,7 @@ def load_site_mesh(site: SiteFolder) -> tuple[np.ndarray, np.ndarray, Path]:
         path = site.model_dir / name
         if path.is_file():
             mesh = trimesh.load(path, process=False, force="mesh")
-            if len(mesh.faces):
+            if isinstance(mesh, trimesh.Trimesh) and len(mesh.faces):
                 return np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64), path
     raise UserError(
         f"{site.model_dir}: no model to check the flight against (mesh_full.ply, mesh.obj "
@@ -83,8 +83,8 @@ class Clearance:
         self._o3d = o3d
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(
-            o3d.core.Tensor(np.asarray(vertices, dtype=np.float32)),
-            o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, dtype=np.float32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(faces, dtype=np.uint32)),
         )
         self.step_m = step_m
         v = np.asarray(vertices, float)
@@ -92,12 +92,14 @@ class Clearance:
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) unsigned distance of each point to the mesh, metres."""
-        q = self._o3d.core.Tensor(np.atleast_2d(np.asarray(points, dtype=np.float32)))
+        q = self._o3d.core.Tensor.from_numpy(
+            np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=np.float32)))
+        )
         return self.scene.compute_distance(q).numpy().astype(float)
 
     def away(self, point: np.ndarray) -> np.ndarray:
         """(3,) horizontal unit vector from the nearest surface point towards `point`."""
-        q = self._o3d.core.Tensor(np.asarray(point, dtype=np.float32)[None])
+        q = self._o3d.core.Tensor.from_numpy(np.ascontiguousarray(point, dtype=np.float32)[None])
         c = self.scene.compute_closest_points(q)["points"].numpy()[0].astype(float)
         d = np.asarray(point, float) - c
         d[2] = 0.0
@@ -154,7 +156,11 @@ class Clearance:
         d = t - p
         dist = float(np.linalg.norm(d))
         ray = np.concatenate([p, d / max(dist, 1e-12)]).astype(np.float32)
-        hit = float(self.scene.cast_rays(self._o3d.core.Tensor(ray[None]))["t_hit"].numpy()[0])
+        hit = float(
+            self.scene.cast_rays(self._o3d.core.Tensor.from_numpy(ray[None].copy()))[
+                "t_hit"
+            ].numpy()[0]
+        )
         if not np.isfinite(hit) or hit >= dist - tol_m:
             return True
         return float(np.linalg.norm(p + hit * d / dist - t)) <= tol_m

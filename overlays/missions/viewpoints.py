@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -212,6 +212,12 @@ def viewpoint_geometry(
         notes.append(f"stand-off capped at {config.max_standoff_m:g} m")
     n = normal / np.linalg.norm(normal)
     return target + standoff * n, standoff, gsd_mm_per_px(camera, standoff), notes
+
+
+def xyz(v: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    """(x, y, z) floats of a 3-vector (for the records' tuple fields)."""
+    x, y, z = (float(c) for c in np.asarray(v, dtype=float).reshape(3))
+    return x, y, z
 
 
 def heading_pitch_deg(position: np.ndarray, look_at: np.ndarray) -> tuple[float, float]:
