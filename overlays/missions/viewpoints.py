@@ -279,8 +279,8 @@ class _Locator:
         pair = next((p for p in self.cfg.pairs if p.id == pair_id), None)
         if pair is None:
             return None
-        poses = [self.poses.get(m) for m in pair.markers]
-        if all(p is not None for p in poses):
+        poses = [self.poses[m] for m in pair.markers if m in self.poses]
+        if len(poses) == len(pair.markers):
             target = np.mean([p.center_site_m for p in poses], axis=0)
             return target, _unit(np.sum([p.normal_site for p in poses], axis=0))
         return self.crack(pair.crack, use_pairs=False)
@@ -296,8 +296,11 @@ class _Locator:
             pts = np.asarray(crack.polyline, dtype=float)
             target = _polyline_midpoint(pts)
         if use_pairs:
-            located = [self.pair(p.id) for p in self.cfg.pairs if p.crack == crack_id]
-            located = [x for x in located if x is not None]
+            located = [
+                x
+                for x in (self.pair(p.id) for p in self.cfg.pairs if p.crack == crack_id)
+                if x is not None
+            ]
             if located:
                 if target is None:
                     target = np.mean([t for t, _ in located], axis=0)
@@ -443,10 +446,10 @@ def plan_viewpoints(
                 kind=kind,
                 subject_id=sid,
                 status=status,
-                target=tuple(float(x) for x in target),
-                normal=tuple(float(x) for x in normal),
-                position=tuple(float(x) for x in position),
-                look_at=tuple(float(x) for x in target),
+                target=xyz(target),
+                normal=xyz(normal),
+                position=xyz(position),
+                look_at=xyz(target),
                 standoff_m=float(standoff),
                 gsd_mm_per_px=float(gsd),
                 needed_gsd_mm_per_px=float(needed),
