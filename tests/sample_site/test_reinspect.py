@@ -10,7 +10,7 @@ import pytest
 
 from overlays.missions.acquisition import marker_corners, project
 from overlays.missions.viewpoints import marker_poses
-from sample_site.reinspect import OPENING_TOL_MM, plan
+from sample_site.reinspect import OPENING_TOL_MM, WIDTH_TOL_PCT, plan
 
 
 def test_a_planned_shot_sees_what_the_plan_says(processed_site):
@@ -66,3 +66,9 @@ def test_the_planned_reinspection_re_measures_the_alerted_pair(processed_site, t
     assert {r["pair"] for r in planned} == set(report["pairs"])
     for r in planned:
         assert abs(r["opening_error_mm"]) <= OPENING_TOL_MM, r
+    # the hairline crack's width: its widest segment, in every planned shot
+    assert report["crack"]
+    for photo in {r["photo"] for r in report["crack"]}:
+        rows = [r for r in report["crack"] if r["photo"] == photo]
+        widest = max(rows, key=lambda r: r["width_mm"])
+        assert abs(widest["error_pct"]) <= WIDTH_TOL_PCT, widest
