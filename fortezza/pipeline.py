@@ -87,8 +87,40 @@ def process_site(
     return reports
 
 
+def process_sites(
+    sites: list[SiteFolder],
+    *,
+    scheduler: str | None = None,
+    force: bool = False,
+    show_progress: bool = True,
+    only: list[StepName] | None = None,
+) -> dict[Path, dict[StepName, Path]]:
+    """`process_site` of every site, one after another; with `scheduler` (a Dask
+    address, else $FORTEZZA_SCHEDULER) the steps' independent tasks (the markers
+    epochs) run on that cluster, checked before any work starts (fortezza.engine).
+
+    Returns {site root: its reports}.
+    """
+    from fortezza.engine import connect, scheduler_address
+
+    for s in sites:
+        s.load_config()  # every site checked before any work starts
+    with connect(scheduler_address(scheduler), [s.root for s in sites]):
+        return {
+            s.root: process_site(s, force=force, show_progress=show_progress, only=only)
+            for s in sites
+        }
+
+
 def process(
-    site: Path = typer.Argument(..., help="Site folder."),
+    sites: list[Path] = typer.Argument(..., help="Site folders."),
+    scheduler: str | None = typer.Option(
+        None,
+        "--scheduler",
+        help="Dask scheduler (tcp://HOST:8786) to run the tasks on "
+        "(default: $FORTEZZA_SCHEDULER, else here).",
+        show_default=False,
+    ),
     force: bool = typer.Option(False, "--force", help="Redo every step even if unchanged."),
     only: list[StepName] = typer.Option(
         [], "--only", help="Run only these steps (repeatable).", show_default=False
@@ -105,8 +137,11 @@ def process(
         fortezza process mysite
         fortezza process mysite --only markers --only monitor   # after adding an epoch
         fortezza process mysite --force                         # redo everything
+        fortezza process site1 site2 --scheduler tcp://head:8786  # on a Dask cluster
     """
-    process_site(SiteFolder(site), force=force, only=only or None)
+    process_sites(
+        [SiteFolder(s) for s in sites], scheduler=scheduler, force=force, only=only or None
+    )
 
 
 def demo(

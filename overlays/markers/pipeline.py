@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from fortezza.config import SiteConfig
+from fortezza.engine import map_tasks
 from fortezza.errors import UserError
 from fortezza.formats import FormatError
 from fortezza.io import Timer, fingerprint
@@ -126,53 +127,63 @@ def run(
     ref_fp = ""
     ref_tone: dict[str, dict] = {}
     outputs = []
-    for epoch in order:
-        is_ref = epoch == ref
-        out_path = epoch_path(site, epoch)
-        fp = fingerprint(
-            files=_inputs(site, epoch, is_ref),
-            options={
-                "v": ALGORITHM_VERSION,
-                "epoch": epoch,
-                "ref": ref,
-                "ref_fp": ref_fp,
-                "reference_map": reference_map,
-            },
-        )
-        key = f"markers/{epoch}"
-        rec = None
-        if not force and cache.is_fresh(key, fp, [out_path]):
-            try:
-                rec = read_epoch(out_path)
-                results[epoch] = "unchanged"
-            except FormatError as e:
-                logger.warning("%s: measuring the epoch again", e)
-        if rec is None:
-            rec = _measure(
-                site,
-                cfg,
-                epoch,
-                resolver=resolver,
-                timer=timer,
-                reference=reference,
-                is_reference=is_ref,
-                tone_reference=ref_tone,
-                reference_map=reference_map,
-                show_progress=show_progress,
+    fps: dict[str, str] = {}
+    # the reference first, then every other epoch: independent tasks given the
+    # reference (fortezza.engine: here, or on a Dask cluster); results come back and
+    # are written here, atomically, as each finishes
+    for group in ([ref], order[1:]):
+        jobs = []
+        for epoch in group:
+            is_ref = epoch == ref
+            out_path = epoch_path(site, epoch)
+            fps[epoch] = fingerprint(
+                files=_inputs(site, epoch, is_ref),
+                options={
+                    "v": ALGORITHM_VERSION,
+                    "epoch": epoch,
+                    "ref": ref,
+                    "ref_fp": ref_fp,
+                    "reference_map": reference_map,
+                },
             )
+            if not force and cache.is_fresh(f"markers/{epoch}", fps[epoch], [out_path]):
+                try:
+                    records[epoch] = read_epoch(out_path)
+                    results[epoch] = "unchanged"
+                    continue
+                except FormatError as e:
+                    logger.warning("%s: measuring the epoch again", e)
+            jobs.append(
+                _EpochJob(
+                    site=site,
+                    cfg=cfg,
+                    epoch=epoch,
+                    resolver=resolver,
+                    reference=reference,
+                    is_reference=is_ref,
+                    tone_reference=ref_tone,
+                    reference_map=reference_map,
+                    show_progress=show_progress,
+                )
+            )
+        for job, (rec, seconds) in map_tasks(_run_job, jobs):
+            for name, sec in seconds.items():
+                timer.seconds[name] = timer.seconds.get(name, 0.0) + sec
             write_epoch(site, rec)
-            cache.store(key, fp)
-            results[epoch] = rec.status
-        for w in rec.warnings:
-            logger.warning("%s: %s", epoch, w)
-        if rec.status != "ok":
-            logger.warning("epoch %s: n.a. (%s)", epoch, rec.reason)
-        if is_ref:
-            reference = site_map_from_record(rec)
-            ref_fp = fp
-            ref_tone = rec.tone or {}
-        outputs.append(out_path)
-        records[epoch] = rec
+            cache.store(f"markers/{job.epoch}", fps[job.epoch])
+            results[job.epoch] = rec.status
+            records[job.epoch] = rec
+        for epoch in group:
+            rec = records[epoch]
+            for w in rec.warnings:
+                logger.warning("%s: %s", epoch, w)
+            if rec.status != "ok":
+                logger.warning("epoch %s: n.a. (%s)", epoch, rec.reason)
+            if epoch == ref:
+                reference = site_map_from_record(rec)
+                ref_fp = fps[epoch]
+                ref_tone = rec.tone or {}
+            outputs.append(epoch_path(site, epoch))
     latest = next((records[e] for e in reversed(epochs) if records[e].status == "ok"), None)
     headline = {}
     if latest is not None:
@@ -191,6 +202,39 @@ def run(
         },
     )
     return MarkersResult(report=report, epochs=results, outputs=tuple(outputs))
+
+
+@dataclass(frozen=True, kw_only=True)
+class _EpochJob:
+    """One epoch to measure: a task of `fortezza.engine.map_tasks` (it pickles)."""
+
+    site: SiteFolder
+    cfg: SiteConfig
+    epoch: str
+    resolver: CameraResolver
+    reference: SiteMap | None
+    is_reference: bool
+    tone_reference: dict[str, dict]
+    reference_map: ReferenceMap
+    show_progress: bool
+
+
+def _run_job(job: _EpochJob) -> tuple[EpochMarkers, dict[str, float]]:
+    """`_measure` of one job, with its own timer: (the record, its timings)."""
+    timer = Timer()
+    rec = _measure(
+        job.site,
+        job.cfg,
+        job.epoch,
+        resolver=job.resolver,
+        timer=timer,
+        reference=job.reference,
+        is_reference=job.is_reference,
+        tone_reference=job.tone_reference,
+        reference_map=job.reference_map,
+        show_progress=job.show_progress,
+    )
+    return rec, timer.seconds
 
 
 def _measure(

@@ -1,0 +1,270 @@
+"""fortezza.engine on a real Dask engine: the markers step on worker processes writes
+the same JSON as a local run; bad clusters are refused before any work starts; a
+killed worker costs only its tasks.
+
+The site: a copy of the processed quick site whose later epochs keep only their
+d3m photos (6 each), so that the markers step has little to do; the reference epoch
+stays unchanged (cached) and the later epochs are the tasks.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from fortezza.engine import check_workers, connect, map_tasks  # noqa: E402
+from fortezza.errors import UserError  # noqa: E402
+from fortezza.io import read_json  # noqa: E402
+from fortezza.site import SiteFolder  # noqa: E402
+from overlays.markers.pipeline import run as markers  # noqa: E402
+
+TIMING_KEYS = {"seconds", "finished_at", "host"}
+"""The only keys allowed to differ between runs: wall-clock timings and when/where."""
+
+
+def _small_site(processed: SiteFolder, dst: Path, epochs: list[str]) -> SiteFolder:
+    """Copy of `processed` keeping the reference epoch and `epochs` (their d3m photos)."""
+    shutil.copytree(processed.root, dst, symlinks=True)
+    site = SiteFolder(dst)
+    ref = site.epochs()[0]
+    for e in site.epochs():
+        if e == ref:
+            continue
+        if e not in epochs:
+            shutil.rmtree(dst / "photos" / e)
+            (dst / "markers" / f"{e}.json").unlink(missing_ok=True)
+            continue
+        for d in (dst / "photos" / e).iterdir():
+            if d.name != "d3m":
+                shutil.rmtree(d)
+    return site
+
+
+def _without_timings(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _without_timings(x) for k, x in v.items() if k not in TIMING_KEYS}
+    if isinstance(v, list):
+        return [_without_timings(x) for x in v]
+    return v
+
+
+def _outputs(site: SiteFolder) -> dict[str, Any]:
+    files = sorted((site.root / "markers").glob("*.json")) + [site.reports_dir / "markers.json"]
+    return {f.name: _without_timings(read_json(f)) for f in files}
+
+
+def _copy(site: SiteFolder, dst: Path) -> SiteFolder:
+    shutil.copytree(site.root, dst, symlinks=True)
+    return SiteFolder(dst)
+
+
+@pytest.fixture(scope="module")
+def one_epoch(processed_site: SiteFolder, tmp_path_factory: pytest.TempPathFactory):
+    """(a small site before its markers step, its outputs after a local run)."""
+    later = processed_site.epochs()[-1]
+    site = _small_site(processed_site, tmp_path_factory.mktemp("engine") / "site", [later])
+    local = _copy(site, site.root.parent / "local")
+    result = markers(local, show_progress=False)
+    assert result.epochs[later] == "ok"
+    assert list(result.epochs.values()).count("unchanged") == 1  # the reference
+    return site, _outputs(local)
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[Any]:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as c:
+        yield c
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_map_tasks_in_process_keeps_the_order() -> None:
+    assert list(map_tasks(_square, [3, 1, 2])) == [(3, 9), (1, 1), (2, 4)]
+
+
+def test_markers_on_worker_processes_match_the_local_run(one_epoch, cluster, tmp_path) -> None:
+    site, local = one_epoch
+    remote = _copy(site, tmp_path / "remote")
+    with connect(cluster.scheduler_address, [remote.root]) as client:
+        assert client is not None
+        result = markers(remote, show_progress=False)
+    assert _outputs(remote) == local
+    assert "ok" in result.epochs.values()
+
+
+def test_unreachable_scheduler_is_one_clear_message(tmp_path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed once the block ends: nobody listens
+    with (
+        pytest.raises(UserError, match="cannot reach the Dask scheduler"),
+        connect(f"tcp://127.0.0.1:{port}"),
+    ):
+        pytest.fail("connected to nothing")
+
+
+def test_workers_that_cannot_see_the_site_are_refused(cluster, tmp_path) -> None:
+    with distributed.Client(cluster.scheduler_address) as client:
+        assert check_workers(client, [tmp_path]) == 2
+        with pytest.raises(UserError, match="does not see"):
+            check_workers(client, [tmp_path / "nowhere"])
+
+
+def test_workers_with_another_fortezza_are_refused(tmp_path) -> None:
+    """A worker importing another Fortezza (here: one whose version says 0.0.0)."""
+    other = tmp_path / "other"
+    shutil.copytree(Path(__file__).parents[2] / "fortezza", other / "fortezza")
+    init = other / "fortezza" / "__init__.py"
+    init.write_text(init.read_text().replace('__version__ = "', '__version__ = "0.0.0+'))
+    env = {**os.environ, "PYTHONPATH": f"{other}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    with (
+        _dask_cli_cluster(n_workers=1, env=env) as address,
+        distributed.Client(address) as c,
+        pytest.raises(UserError, match=r"runs Fortezza 0\.0\.0"),
+    ):
+        check_workers(c, [tmp_path])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _dask_cli_cluster:  # noqa: N801 (used as a context manager)
+    """`dask scheduler` and `dask worker` started as separate commands, stopped after."""
+
+    def __init__(self, n_workers: int, env: dict[str, str] | None = None) -> None:
+        self.n_workers = n_workers
+        self.env = env or dict(os.environ)
+        self.procs: list[subprocess.Popen[bytes]] = []
+
+    def __enter__(self) -> str:
+        port = _free_port()
+        address = f"tcp://127.0.0.1:{port}"
+        common = {"env": self.env, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+        self.procs.append(
+            subprocess.Popen(
+                [
+                    *_dask_cmd(),
+                    "scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    str(port),
+                    "--dashboard-address",
+                    ":0",
+                ],  # fmt: skip
+                **common,  # type: ignore[arg-type]
+            )
+        )
+        for _ in range(self.n_workers):
+            self.procs.append(
+                subprocess.Popen(
+                    [
+                        *_dask_cmd(),
+                        "worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--no-dashboard",
+                        "--host",
+                        "127.0.0.1",
+                    ],  # fmt: skip
+                    **common,  # type: ignore[arg-type]
+                )
+            )
+        with distributed.Client(address, timeout=60) as c:
+            c.wait_for_workers(self.n_workers, timeout=120)
+        return address
+
+    def __exit__(self, *exc: object) -> None:
+        for p in reversed(self.procs):
+            p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _dask_cmd() -> list[str]:
+    dask = Path(sys.executable).with_name("dask")
+    assert dask.exists(), f"{dask}: the `dask` command is not installed"
+    return [str(dask)]
+
+
+@pytest.mark.slow
+def test_separate_dask_commands_match_the_local_run(processed_site, tmp_path) -> None:
+    """`fortezza process --only markers --scheduler` through `dask scheduler` + 2 workers."""
+    later = processed_site.epochs()[1:]
+    site = _small_site(processed_site, tmp_path / "site", later)
+    local = _copy(site, tmp_path / "local")
+    markers(local, show_progress=False)
+    with _dask_cli_cluster(n_workers=2) as address:
+        cli = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "fortezza.cli",
+                "process",
+                str(site.root),
+                "--only",
+                "markers",
+                "--scheduler",
+                address,
+            ],  # fmt: skip
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+    assert cli.returncode == 0, cli.stderr[-2000:]
+    assert _outputs(site) == _outputs(local)
+
+
+@pytest.mark.slow
+def test_a_killed_worker_costs_only_its_tasks(processed_site, cluster, tmp_path) -> None:
+    later = processed_site.epochs()[1:]
+    site = _small_site(processed_site, tmp_path / "site", later)
+    local = _copy(site, tmp_path / "local")
+    markers(local, show_progress=False)
+    killed: list[int] = []
+
+    def kill_one_busy_worker() -> None:
+        with distributed.Client(cluster.scheduler_address) as c:
+            for _ in range(600):
+                busy = [w for w, tasks in c.processing().items() if tasks]
+                if busy:
+                    pid = c.run(os.getpid, workers=[busy[0]])[busy[0]]
+                    time.sleep(2.0)  # mid-task
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                    return
+                time.sleep(0.2)
+
+    killer = threading.Thread(target=kill_one_busy_worker)
+    with connect(cluster.scheduler_address, [site.root]):
+        killer.start()
+        markers(site, show_progress=False)
+    killer.join()
+    assert killed, "no worker was busy: nothing was killed"
+    assert _outputs(site) == _outputs(local)
+    assert not list(site.root.rglob("*.tmp*")), "half-written files left"
