@@ -3,6 +3,7 @@ segmentation F1 on real crack images vs the Otsu baseline.
 
     python -m bench.cracks            # the study's grid (f = 50/100/135 mm, 0.3–2 m)
     python -m bench.cracks --quick    # f = 50 mm only (a few minutes)
+    python -m bench.cracks --profiles # single real profiles only (docs/bench/cracks_profiles.md)
 
 Both methods run on the same photos in the same process. Close-ups come from
 `sample_site.closeups.render_closeup` (analytic pixel coverage, lens PSF, noise,
@@ -157,6 +158,91 @@ def summary_tables(rows: list[dict], times: list[float]) -> list[Table]:
     return [t, w, o]
 
 
+# --- widths on real single profiles --------------------------------------------------
+
+
+def _area_deficit_px(values: np.ndarray) -> float:
+    """The area-deficit baseline: deficit below a line through the outer quarters,
+    divided by the depth of a floor assumed at 10 % of the background."""
+    n = values.size
+    x = np.arange(n, dtype=float)
+    k = max(2, n // 4)
+    b1, b0 = np.polyfit(np.r_[x[:k], x[-k:]], np.r_[values[:k], values[-k:]], 1)
+    deficit = b0 + b1 * x - values
+    c = k + int(np.argmax(deficit[k : n - k]))
+    return float(np.sum(deficit[k : n - k]) / (0.9 * (b0 + b1 * c)))
+
+
+def real_profile_tables() -> list[Table]:
+    """The calibrated single-profile model vs the current `bar_width` and the
+    area-deficit baseline on the real profiles, held-out split (and development)."""
+    from overlays.cracks.calibrate_profiles import is_development, load_profiles
+    from overlays.cracks.profile import bar_width
+    from overlays.cracks.single import crack_width, load_calibration
+    from overlays.cracks.train import default_data_dir
+
+    root = default_data_dir() / "crack_width_profiles"
+    if not root.is_dir():
+        print(f"skip real profiles: {root} is absent")
+        return []
+    profiles = load_profiles(root)
+    cal = load_calibration()
+    t = Table("Crack width on single real profiles (gauge widths, Benz & Rodehorst 2021 data)",
+              ["split", "method", "profiles", "answered %", "MAE px", "MAE mm", "within 0.1 mm %",
+               "median error px", "±2σ covers gauge %", "ms/profile"])  # fmt: skip
+    bands = Table("Calibrated model on the held-out split, by gauge width",
+                  ["gauge px", "profiles", "answered %", "MAE px", "median error px", "within 0.1 mm %",
+                   "±2σ covers %"])  # fmt: skip
+
+    def stats(est: np.ndarray, sig: np.ndarray, truth: np.ndarray, mmpx: np.ndarray) -> list[float]:
+        ok = np.isfinite(est)
+        e = (est - truth)[ok]
+        cover = (
+            float(np.mean(np.abs(e) <= 2 * sig[ok]) * 100)
+            if np.isfinite(sig[ok]).any()
+            else float("nan")
+        )
+        return [100 * ok.mean(), np.mean(np.abs(e)), np.mean(np.abs(e) * mmpx[ok]),
+                100 * np.mean(np.abs(e) * mmpx[ok] <= 0.1), np.median(e), cover]  # fmt: skip
+
+    for split_name, dev in (("held-out", False), ("development", True)):
+        sel = [p for p in profiles if is_development(p.name) == dev]
+        truth = np.array([p.width_px for p in sel])
+        mmpx = np.array([p.mm_per_px for p in sel])
+        methods = {
+            "Fortezza calibrated (crack_width)": lambda v: crack_width(v, calibration=cal),
+            "current bar_width (floor fitted)": lambda v: bar_width(v),
+        }
+        for label, fn in methods.items():
+            t0 = time.perf_counter()
+            res = [fn(p.values) for p in sel]
+            ms = 1000 * (time.perf_counter() - t0) / len(sel)
+            est = np.array([r.width_px if r.ok else np.nan for r in res])
+            sig = np.array([r.sigma_px if r.ok else np.nan for r in res])
+            a, mae, mae_mm, within, med, cover = stats(est, sig, truth, mmpx)
+            t.add(split_name, label, len(sel), a, mae, mae_mm, within, med, cover, ms)
+            if dev or not label.startswith("Fortezza"):
+                continue
+            for lo, hi in ((0, 0.5), (0.5, 1), (1, 2), (2, 4), (4, 99)):
+                m = (truth >= lo) & (truth < hi)
+                a, mae, _, within, med, cover = stats(est[m], sig[m], truth[m], mmpx[m])
+                bands.add(
+                    f"{lo}–{hi}" if hi < 99 else f"≥ {lo}", int(m.sum()), a, mae, med, within, cover
+                )
+        t0 = time.perf_counter()
+        est = np.array([_area_deficit_px(p.values) for p in sel])
+        ms = 1000 * (time.perf_counter() - t0) / len(sel)
+        a, mae, mae_mm, within, med, _ = stats(est, np.full(len(sel), np.nan), truth, mmpx)
+        t.add(split_name, "area deficit, floor at 10 % (baseline)", len(sel), a, mae, mae_mm, within, med,
+              "n.a.", ms)  # fmt: skip
+    t.note = (
+        "split: development when the first byte of SHA-1('<folder>/<file>') is < 128 "
+        "(overlays/cracks/calibrate_profiles.py fits the model's priors on those only); "
+        f"calibration: {cal.source}; MAE over the answered profiles; σ is the reported 1-σ uncertainty"
+    )
+    return [t, bands]
+
+
 # --- segmentation on real images ----------------------------------------------------
 
 
@@ -200,6 +286,10 @@ def segmentation_table(limit: int | None = None) -> Table | None:
 
 def main() -> None:
     main_guard("cracks")
+    if "--profiles" in sys.argv:
+        write_tables("cracks_profiles", real_profile_tables(), command="python -m bench.cracks --profiles",
+                     intro="Crack widths on single real grey-value profiles (crack_width_profiles).")  # fmt: skip
+        return
     quick = "--quick" in sys.argv
     grid = {50.0: GRID[50.0]} if quick else GRID
     seg = segmentation_table()

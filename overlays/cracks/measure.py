@@ -28,9 +28,10 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from fortezza.errors import UserError
-from overlays.cracks.profile import bar_width
+from overlays.cracks.profile import BarWidth, bar_width
 from overlays.cracks.reference import MarkerReference, find_reference
 from overlays.cracks.segment import SegmentParams, crack_paths, segment_cracks
+from overlays.cracks.single import crack_width, load_calibration
 
 logger = logging.getLogger(__name__)
 
@@ -91,9 +92,11 @@ class PhotoMeasurement:
     work_scale: float
     """Full-resolution pixels per working pixel."""
     floor: float
-    """Linear intensity of the crack's gap (from resolved stations)."""
+    """Intensity of the crack's gap: linear light from resolved stations, or the
+    8-bit median of the single-profile fits."""
     floor_from: str
-    """"resolved stations" or "assumed" (no station was resolved)."""
+    """"resolved stations", or "calibrated contrast (...)" where no station was
+    resolved and each was measured by `single.crack_width`."""
     blur_px: float
     gsd_mm_per_px: float
     """GSD at the crack (median over stations)."""
@@ -240,8 +243,61 @@ def measure_photo(
         marker_id=marker_id,
     )
     gray8 = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    h, w = gray8.shape
-    # Working resolution for segmentation.
+    seg_mask, scale, path = _find_crack(image, gray8, ref, p, dictionary)
+    _check_saturation(image, gray8, path, p)
+    st = _stations(ref, path, p)
+    # Profile half-length from the segmentation's local width.
+    dist = cv2.distanceTransform(seg_mask.astype(np.uint8), cv2.DIST_L2, 3)
+    iy = np.clip(
+        np.round((st.centers[:, 1] - (scale - 1) / 2) / scale).astype(int), 0, dist.shape[0] - 1
+    )
+    ix = np.clip(
+        np.round((st.centers[:, 0] - (scale - 1) / 2) / scale).astype(int), 0, dist.shape[1] - 1
+    )
+    half_len = np.clip(2.5 * 2.0 * dist[iy, ix] * scale + 8.0, 8.0, 200.0)
+    lin = srgb_to_linear(image)
+    profiles = _profiles(lin, st.centers, st.normals, st.tangents, half_len, p.average_px)
+    fits, floor, floor_from, blur = _fit_profiles(profiles, gray8, st, half_len, p)
+    stations = []
+    for i, r in fits:
+        c_img = st.centers[i] + (r.center_px - int(half_len[i])) * st.normals[i]
+        j = ref.jacobian(c_img[None])[0]
+        det = abs(np.linalg.det(j))
+        along = np.linalg.norm(j @ st.tangents[i])
+        mm_per_px = det / max(along, 1e-12)
+        stations.append(
+            Station(
+                s_mm=float(st.s_mm[i]),
+                width_mm=float(r.width_px * mm_per_px),
+                sigma_mm=float(r.sigma_px * mm_per_px),
+                x_px=float(c_img[0]),
+                y_px=float(c_img[1]),
+                width_px=float(r.width_px),
+                gsd_mm_per_px=float(np.sqrt(det)),
+            )
+        )
+    if len(stations) < 3:
+        raise UserError(
+            "the crack was found but its width could not be fitted (too faint or too noisy)"
+        )
+    return PhotoMeasurement(
+        reference=ref,
+        stations=tuple(stations),
+        path_px=path,
+        mask_work=seg_mask,
+        work_scale=scale,
+        floor=floor,
+        floor_from=floor_from,
+        blur_px=float(blur) if blur is not None else float("nan"),
+        gsd_mm_per_px=float(np.median([s.gsd_mm_per_px for s in stations])),
+    )
+
+
+def _find_crack(
+    image: np.ndarray, gray8: np.ndarray, ref: MarkerReference, p: MeasureParams, dictionary: str
+) -> tuple[np.ndarray, float, tuple[np.ndarray, ...]]:
+    """(crack mask at the working resolution, full px per working px, the ordered
+    smoothed centre line in full-resolution pixels)."""
     scale = 1.0
     work = gray8
     while max(work.shape) > p.work_max_px:
@@ -269,8 +325,13 @@ def measure_photo(
             f"{p.min_crack_mm:g} mm long): check focus and framing"
         )
     path = _join_paths([_smooth_path(q * scale + (scale - 1) / 2.0, sigma=3.0) for q in paths])
-    lin = srgb_to_linear(image)
-    # Saturation around the crack: clipped pixels make the area deficit meaningless.
+    return seg.mask, scale, path
+
+
+def _check_saturation(
+    image: np.ndarray, gray8: np.ndarray, path: tuple[np.ndarray, ...], p: MeasureParams
+) -> None:
+    """Clipped pixels around the crack make the area deficit meaningless: refuse."""
     band = np.zeros_like(gray8, np.uint8)
     for q in path:
         cv2.polylines(band, [np.round(q).astype(np.int32)], False, 1, thickness=15)
@@ -280,7 +341,21 @@ def measure_photo(
             "the photo is saturated around the crack (clipped highlights): retake it with "
             "less exposure"
         )
-    # Stations every step_mm on the wall, along each piece of the crack in turn.
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Stations:
+    centers: np.ndarray
+    """(N, 2) full-resolution pixels."""
+    tangents: np.ndarray
+    """(N, 2) unit directions along the crack."""
+    normals: np.ndarray
+    s_mm: np.ndarray
+    """(N,) distance along the crack, mm on the wall."""
+
+
+def _stations(ref: MarkerReference, path: tuple[np.ndarray, ...], p: MeasureParams) -> _Stations:
+    """Stations every `step_mm` on the wall, along each piece of the crack in turn."""
     centers_l, tang_l, st_l = [], [], []
     s_off = 0.0
     for q in path:
@@ -305,22 +380,32 @@ def measure_photo(
         s_off += s_mm[-1]
     if s_off < p.min_crack_mm or not centers_l:
         raise UserError(f"the crack found is only {s_off:.1f} mm long: nothing to measure")
-    centers = np.vstack(centers_l)
     tang = np.vstack(tang_l)
-    st = np.concatenate(st_l)
-    cx, cy = centers[:, 0], centers[:, 1]
-    normals = np.column_stack([-tang[:, 1], tang[:, 0]])
-    # Profile half-length from the segmentation's local width.
-    dist = cv2.distanceTransform((seg.mask).astype(np.uint8), cv2.DIST_L2, 3)
-    iy = np.clip(np.round((cy - (scale - 1) / 2) / scale).astype(int), 0, dist.shape[0] - 1)
-    ix = np.clip(np.round((cx - (scale - 1) / 2) / scale).astype(int), 0, dist.shape[1] - 1)
-    w_est = 2.0 * dist[iy, ix] * scale
-    half_len = np.clip(2.5 * w_est + 8.0, 8.0, 200.0)
-    profiles = _profiles(lin, centers, normals, tang, half_len, p.average_px)
-    # Pass 1: free fits (depth and blur from each profile). The marker's edge blur
-    # is not used: the profile's σ also holds the interpolation and the pixel's
-    # area, and a σ too small would be paid for by a wider bar.
-    blur: float | None = None
+    return _Stations(
+        centers=np.vstack(centers_l),
+        tangents=tang,
+        normals=np.column_stack([-tang[:, 1], tang[:, 0]]),
+        s_mm=np.concatenate(st_l),
+    )
+
+
+def _fit_profiles(
+    profiles: list[np.ndarray],
+    gray8: np.ndarray,
+    st: _Stations,
+    half_len: np.ndarray,
+    p: MeasureParams,
+) -> tuple[list[tuple[int, BarWidth]], float, str, float | None]:
+    """Widths at the stations: ([(station index, fit)], floor, floor_from, blur σ).
+
+    Pass 1 fits each linear-light profile freely (depth and blur). The marker's
+    edge blur is not used: the profile's σ also holds the interpolation and the
+    pixel's area, and a σ too small would be paid for by a wider bar. Where ≥ 5
+    stations are resolved they give the floor and the blur, and pass 2 refits every
+    station with them. Where none is, each station is measured on its own by the
+    single-profile model calibrated on real profiles (`single.crack_width`, on the
+    8-bit values), and the record says so.
+    """
     first = [bar_width(pr) if np.all(np.isfinite(pr)) else None for pr in profiles]
     resolved = [
         f for f in first if f is not None and f.ok and f.width_px > max(3.0, 2.5 * f.blur_px)
@@ -329,57 +414,33 @@ def measure_photo(
         floors = np.array([f.floor for f in resolved])
         floor = float(np.median(floors))
         floor_sigma = float(1.4826 * np.median(np.abs(floors - floor)) / np.sqrt(len(floors)))
-        floor_from = "resolved stations"
         blur = float(np.median([f.blur_px for f in resolved]))
-    else:
-        # No resolved station: assume a dark gap (10 % of the background) with a
-        # generous uncertainty, and say so in the output.
-        bgs = np.array([f.background for f in first if f is not None and f.ok])
-        if bgs.size == 0:
-            raise UserError(
-                "no width could be fitted along the crack (no dark line across the profiles)"
-            )
-        floor = float(0.1 * np.median(bgs))
-        floor_sigma = 0.5 * floor
-        floor_from = "assumed"
-    stations = []
-    for i, pr in enumerate(profiles):
-        if first[i] is None:
-            continue
-        r = bar_width(pr, blur_sigma_px=blur, floor=floor, floor_sigma=floor_sigma)
-        if not r.ok:
-            continue
-        c_img = centers[i] + (r.center_px - int(half_len[i])) * normals[i]
-        j = ref.jacobian(c_img[None])[0]
-        det = abs(np.linalg.det(j))
-        along = np.linalg.norm(j @ tang[i])
-        mm_per_px = det / max(along, 1e-12)
-        stations.append(
-            Station(
-                s_mm=float(st[i]),
-                width_mm=float(r.width_px * mm_per_px),
-                sigma_mm=float(r.sigma_px * mm_per_px),
-                x_px=float(c_img[0]),
-                y_px=float(c_img[1]),
-                width_px=float(r.width_px),
-                gsd_mm_per_px=float(np.sqrt(det)),
-            )
-        )
-    if len(stations) < 3:
-        raise UserError(
-            "the crack was found but its width could not be fitted (too faint or too noisy)"
-        )
-    return PhotoMeasurement(
-        reference=ref,
-        stations=tuple(stations),
-        path_px=path,
-        mask_work=seg.mask,
-        work_scale=scale,
-        floor=floor,
-        floor_from=floor_from,
-        blur_px=float(blur) if blur is not None else float("nan"),
-        gsd_mm_per_px=float(np.median([s.gsd_mm_per_px for s in stations])),
+        fits = [
+            (i, bar_width(pr, blur_sigma_px=blur, floor=floor, floor_sigma=floor_sigma))
+            for i, pr in enumerate(profiles)
+            if first[i] is not None
+        ]
+        return [(i, r) for i, r in fits if r.ok], floor, "resolved stations", blur
+    logger.info(
+        "no resolved station along the crack: widths from the calibrated single-profile model"
     )
+    cal = load_calibration()
+    gray_profiles = _profiles(
+        gray8.astype(np.float32), st.centers, st.normals, st.tangents, half_len, p.average_px
+    )
+    fits = [
+        (i, crack_width(pr, calibration=cal))
+        for i, pr in enumerate(gray_profiles)
+        if np.all(np.isfinite(pr))
+    ]
+    fits = [(i, r) for i, r in fits if r.ok]
+    if not fits:
+        raise UserError(
+            "no width could be fitted along the crack (no dark line across the profiles)"
+        )
+    floor = float(np.median([r.floor for _, r in fits]))
+    blur = float(np.median([r.blur_px for _, r in fits]))
+    return fits, floor, "calibrated contrast (single-profile model, 8-bit values)", blur
 
 
 def draw_overlay(image: np.ndarray, m: PhotoMeasurement, *, limit_mm: float | None) -> np.ndarray:

@@ -24,6 +24,7 @@ from fortezza.progress import track
 from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name, writes_site
 from overlays.cracks.io import FORMAT_VERSION, load_record, record_path
 from overlays.cracks.measure import MeasureParams, PhotoMeasurement, draw_overlay, measure_photo
+from overlays.markers.cameras import CameraResolver
 
 logger = logging.getLogger(__name__)
 
@@ -89,6 +90,27 @@ def measure_with_site_marker(
     )
 
 
+def undistort_closeup(
+    image: np.ndarray, photo: Path, resolver: CameraResolver
+) -> tuple[np.ndarray, bool, str]:
+    """(image, undistorted, note): the close-up with its lens distortion removed when
+    its camera has a calibration with distortion (site.toml `calibration`/`params`,
+    or the SfM model's camera), else the photo as it is and why. The camera matrix is
+    kept, so pixels keep their scale and the marker's homography holds."""
+    h, w = image.shape[:2]
+    cal = resolver.resolve(photo, w, h)
+    if isinstance(cal, str):
+        return image, False, f"not undistorted: {cal}"
+    if not np.any(cal.dist_coeffs):
+        return image, False, f"not undistorted: no lens calibration ({cal.source})"
+    K = cal.camera_matrix
+    return (
+        cv2.undistort(image, K, cal.dist_coeffs, newCameraMatrix=K),
+        True,
+        f"undistorted ({cal.source})",
+    )
+
+
 def record(
     m: PhotoMeasurement | None,
     *,
@@ -98,6 +120,7 @@ def record(
     limit_mm: float | None,
     overlay: str | None,
     reason: str = "",
+    undistortion: str = "",
 ) -> dict[str, Any]:
     """The JSON record of one close-up (failed when `m` is None)."""
     base: dict[str, Any] = {
@@ -105,6 +128,7 @@ def record(
         "photo": photo,
         "epoch": epoch,
         "crack": crack,
+        "undistortion": undistortion,
     }
     if m is None:
         return {
@@ -179,6 +203,8 @@ def run(
         site.write_report("cracks", {"status": "no close-ups", "seconds": {}, "n_photos": 0})
         return CracksResult(n_photos=0, n_ok=0, n_failed=0, n_skipped=0, records=())
     cache = site.cache
+    resolver = CameraResolver(site, cfg)
+    not_undistorted: dict[str, str] = {}
     items = [(e, p) for e, ps in photos.items() for p in ps]
     n_ok = n_failed = n_skipped = 0
     written: list[Path] = []
@@ -199,6 +225,7 @@ def run(
                 "crack": crack,
                 "limit": limit,
                 "v": FORMAT_VERSION,
+                "cameras": cfg.cameras,
             },
         )
         key = f"cracks:{rel}"
@@ -212,16 +239,20 @@ def run(
             continue
         with timer("measure"):
             image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
+            note = ""
             try:
                 if image is None:
                     raise UserError(f"{rel}: not a readable image")
+                image, done, note = undistort_closeup(image, photo, resolver)
+                if not done:
+                    not_undistorted[rel] = note
                 m = measure_with_site_marker(image, cfg, params)
                 reason = ""
             except UserError as e:
                 m, reason = None, str(e)
         overlay_rel = out_png.relative_to(site.root).as_posix() if m is not None else None
         rec = record(m, photo=rel, epoch=epoch, crack=crack.id if crack else None, limit_mm=limit,
-                     overlay=overlay_rel, reason=reason)  # fmt: skip
+                     overlay=overlay_rel, reason=reason, undistortion=note)  # fmt: skip
         with timer("write"):
             if m is not None:
                 atomic_write_bytes(out_png, _overlay_png(image, m, limit))
@@ -245,6 +276,7 @@ def run(
             "n_failed": n_failed,
             "n_skipped": n_skipped,
             "photos": summary,
+            "not_undistorted": not_undistorted,
         },
     )
     return CracksResult(n_photos=len(items), n_ok=n_ok, n_failed=n_failed, n_skipped=n_skipped,

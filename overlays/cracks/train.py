@@ -2,14 +2,16 @@
 
     python -m overlays.cracks.train [--data DIR] [--out PATH]
 
-Data: masonry_cracks (240 brick/stone patches, 224×224) and crackforest (118
-concrete images with masks, 480×320) from the shared data folder (``--data``, else
+Data: masonry_cracks (240 brick/stone patches, 224×224), crackforest (118
+concrete images with masks, 480×320) and uav75 (60 drone photos 512×512 of
+concrete with formwork joints; its planking label is sampled as non-crack) from the
+shared data folder (``--data``, else
 ``$FORTEZZA_SHARED_DATA``, else ``../shared/data`` beside the repository).
 
 **Split, by image, deterministic**: an image is for training when the first byte of
 the SHA-1 of its file name (e.g. ``a_0_10.png``, ``001.png``) is below 128, else it
-is held out (`is_training`). About half of each set trains; the other half is used
-only for evaluation (`bench/cracks.py`, `tests/overlays/cracks/test_learned.py`).
+is held out (`is_training`); uav75 keeps its own train_/val_ split. About half of
+each set trains (50 of uav75's 60); the rest is used only for evaluation (`bench/cracks.py`, `tests/overlays/cracks/test_learned.py`).
 
 Training: per training image, every crack pixel (up to a cap) and as many non-crack
 pixels — half drawn at random, half among the classical method's false positives
@@ -35,11 +37,13 @@ import cv2
 import numpy as np
 from skimage.filters import apply_hysteresis_threshold
 
+from fortezza.errors import UserError
 from overlays.cracks.learned import MODEL_PATH, CrackMLP, LearnedParams, features, segment_learned
 
 logger = logging.getLogger(__name__)
 
 TOL_PX = 2
+DISTRACTOR_LABEL = 204  # uav75: planking pattern
 SAMPLES_PER_IMAGE = 600
 
 
@@ -65,16 +69,41 @@ def real_sets(data: Path | None = None) -> dict[str, list[tuple[Path, Path]]]:
     if c.is_dir():
         masks = sorted((c / "masks_png_derived").glob("*.png"))
         out["crackforest"] = [(c / "image" / f"{p.stem}.jpg", p) for p in masks]
+    u = data / "uav75"
+    if u.is_dir():
+        out["uav75"] = [
+            (p, u / f"{part}_lab" / f"{p.stem}.png")
+            for part in ("train", "val")
+            for p in sorted((u / f"{part}_img").glob("*.jpg"))
+        ]
     return out
 
 
+def _pair_is_training(image: Path) -> bool:
+    """uav75 keeps its own split (train_img/ trains, val_img/ is held out); the other
+    sets are split by `is_training` on the file name."""
+    if image.parent.name in ("train_img", "val_img"):
+        return image.parent.name == "train_img"
+    return is_training(image.name)
+
+
 def split(pairs: list[tuple[Path, Path]], *, training: bool) -> list[tuple[Path, Path]]:
-    return [(a, b) for a, b in pairs if is_training(a.name) == training]
+    return [(a, b) for a, b in pairs if _pair_is_training(a) == training]
+
+
+def load_labels(pair: tuple[Path, Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(BGR image, crack mask, distractor mask): uav75's label 204 (formwork
+    planking) is a distractor, not a crack; the other sets have none."""
+    img = cv2.imread(str(pair[0]), cv2.IMREAD_COLOR)
+    lab = cv2.imread(str(pair[1]), cv2.IMREAD_GRAYSCALE)
+    if img is None or lab is None:
+        raise UserError(f"unreadable training pair {pair[0]} / {pair[1]}")
+    distractor = lab == DISTRACTOR_LABEL
+    return img, (lab > 127) & ~distractor, distractor
 
 
 def load_pair(pair: tuple[Path, Path]) -> tuple[np.ndarray, np.ndarray]:
-    img = cv2.imread(str(pair[0]), cv2.IMREAD_COLOR)
-    gt = cv2.imread(str(pair[1]), cv2.IMREAD_GRAYSCALE) > 127
+    img, gt, _ = load_labels(pair)
     return img, gt
 
 
@@ -94,19 +123,26 @@ def f1_tolerant(preds, gts, tol_px: int = TOL_PX) -> tuple[float, float, float]:
     return prec, rec, 2 * prec * rec / max(prec + rec, 1e-12)
 
 
-def sample_image(img, gt, rng, params: LearnedParams):
+def sample_image(img, gt, rng, params: LearnedParams, distractor: np.ndarray | None = None):
+    """Features of up to SAMPLES_PER_IMAGE/2 crack pixels and as many non-crack ones:
+    a third (half when there is no distractor label) among the classical method's
+    false positives, a third on the distractor (e.g. formwork joints), the rest at
+    random."""
     f, seg = features(img, params)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * TOL_PX + 1, 2 * TOL_PX + 1))
     band = cv2.dilate(gt.astype(np.uint8), k) > 0
     pos = np.flatnonzero(gt)
     neg_all = np.flatnonzero(~band)
     hard = np.flatnonzero(seg.mask & ~band)
+    dis = np.flatnonzero(distractor & ~band) if distractor is not None else hard[:0]
     n = SAMPLES_PER_IMAGE // 2
     pos = rng.choice(pos, min(n, len(pos)), replace=False) if len(pos) else pos
-    n_hard = min(n // 2, len(hard))
+    n_dis = min(n // 3, len(dis))
+    n_hard = min(n // 3 if n_dis else n // 2, len(hard))
     neg = np.concatenate([
         rng.choice(hard, n_hard, replace=False) if n_hard else hard[:0],
-        rng.choice(neg_all, n - n_hard, replace=False),
+        rng.choice(dis, n_dis, replace=False) if n_dis else dis[:0],
+        rng.choice(neg_all, n - n_hard - n_dis, replace=False),
     ])  # fmt: skip
     idx = np.concatenate([pos, neg])
     y = np.concatenate([np.ones(len(pos)), np.zeros(len(neg))])
@@ -204,8 +240,8 @@ def train(data: Path | None = None, out: Path = MODEL_PATH, *, seed: int = 0) ->
         n0 = sum(len(v) for v in ys)
         imgs, gts = [], []
         for pair in tr:
-            img, gt = load_pair(pair)
-            x, y = sample_image(img, gt, rng, params)
+            img, gt, dis = load_labels(pair)
+            x, y = sample_image(img, gt, rng, params, dis)
             xs.append(x)
             ys.append(y)
             imgs.append(img)
