@@ -4,6 +4,7 @@ segmentation F1 on real crack images vs the Otsu baseline.
     python -m bench.cracks            # the study's grid (f = 50/100/135 mm, 0.3–2 m)
     python -m bench.cracks --quick    # f = 50 mm only (a few minutes)
     python -m bench.cracks --profiles # single real profiles only (docs/bench/cracks_profiles.md)
+    python -m bench.cracks --segmentation  # real-image segmentation only (docs/bench/cracks_segmentation.md)
 
 Both methods run on the same photos in the same process. Close-ups come from
 `sample_site.closeups.render_closeup` (analytic pixel coverage, lens PSF, noise,
@@ -18,7 +19,10 @@ import time
 import numpy as np
 
 from bench.harness import Table, main_guard, write_tables
+from overlays.cracks.learned import MODEL_PATH
 from overlays.cracks.train import f1_tolerant, real_sets
+
+PREVIOUS_MODEL = MODEL_PATH.with_name("crack_mlp_2026-12-15.npz")
 
 #: The study's distances (Kye et al.: 0.2–2 m), from where the panel fits the frame,
 #: continued to 4 m to find where each method's 10 % range ends.
@@ -257,6 +261,7 @@ def segmentation_table(limit: int | None = None) -> Table | None:
     if not sets:
         return None
     model = load_model()
+    previous = load_model(PREVIOUS_MODEL)
     t = Table("Crack segmentation on real images, held-out half (2 px tolerance, one parameter set)",
               ["data set", "images", "method", "precision", "recall", "F1", "ms/image"])  # fmt: skip
     for name, pairs in sets.items():
@@ -269,6 +274,10 @@ def segmentation_table(limit: int | None = None) -> Table | None:
             ("Otsu (Kye et al.)", otsu_baseline),
             ("Fortezza ridge (classical)", lambda im: segment_cracks(im).mask),
         ]
+        if previous is not None:
+            methods.append(
+                ("learned, previous (2026-12-15)", lambda im: segment_learned(im, previous).mask)
+            )
         if model is not None:
             methods.append(("Fortezza learned (MLP)", lambda im: segment_learned(im, model).mask))
         for label, fn in methods:
@@ -278,14 +287,20 @@ def segmentation_table(limit: int | None = None) -> Table | None:
             p, r, f = f1_tolerant(preds, gts)
             t.add(name, len(imgs), label, p, r, f, ms)
     t.note = (
-        "held-out images only: those whose SHA-1 of the file name starts with a byte ≥ 128 "
-        "(overlays/cracks/train.py trains on the others)"
+        "held-out images only: those whose SHA-1 of the file name starts with a byte ≥ 128, and uav75's val_img/ "
+        "(overlays/cracks/train.py trains on the others); previous: the model trained on masonry_cracks and "
+        "crackforest only, before uav75 and the pattern features"
     )
     return t
 
 
 def main() -> None:
     main_guard("cracks")
+    if "--segmentation" in sys.argv:
+        seg = segmentation_table()
+        write_tables("cracks_segmentation", [seg] if seg else [], command="python -m bench.cracks --segmentation",
+                     intro="Crack segmentation on real images, held-out images only.")  # fmt: skip
+        return
     if "--profiles" in sys.argv:
         write_tables("cracks_profiles", real_profile_tables(), command="python -m bench.cracks --profiles",
                      intro="Crack widths on single real grey-value profiles (crack_width_profiles).")  # fmt: skip

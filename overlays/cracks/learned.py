@@ -10,6 +10,10 @@ cheap filter responses instead of fixed thresholds:
   anisotropy, i.e. line-ness vs blob/edge-ness) and Sato's ridge response;
 - context: the same darkness and ridge responses blurred at σ = 8 px, and the
   classical segmentation's mask (and its blurred density);
+- the wall's pattern (what tells a crack from a mortar or formwork joint): the
+  local ridge direction's alignment with the image's dominant direction and pair
+  of directions, and straightness (the darkness along 41-px lines, best direction
+  against the mean);
 
 every response normalised by an image-level statistic, so that one model serves
 photos of different exposure and texture. The model is an MLP with one hidden
@@ -34,6 +38,7 @@ import numpy as np
 from skimage.feature import hessian_matrix, hessian_matrix_eigvals
 from skimage.filters import apply_hysteresis_threshold
 
+from fortezza.errors import UserError
 from overlays.cracks.segment import (
     Segmentation,
     SegmentParams,
@@ -153,7 +158,46 @@ def features(
     fs.append(_norm(cv2.GaussianBlur(seg.ridge, (0, 0), 8.0), valid))
     m = seg.mask.astype(np.float32)
     fs += [m, cv2.GaussianBlur(m, (0, 0), 3.0), cv2.GaussianBlur(m, (0, 0), 10.0)]
+    fs += _pattern_features(c, valid)
     return np.stack([f.astype(np.float32) for f in fs], axis=-1), seg
+
+
+def _pattern_features(c: np.ndarray, valid: np.ndarray | None) -> list[np.ndarray]:
+    """What tells a crack from a joint or a formwork line: joints are straight and
+    follow the wall's pattern (one or two dominant directions); cracks wander.
+
+    - alignment of the local ridge direction (Hessian at σ = 2) with the image's
+      dominant direction (doubled angles) and with its dominant pair of
+      perpendicular directions (quadrupled angles), each times that dominance;
+    - straightness: the darkness averaged along 41-px lines at 12 directions, the
+      best direction's mean over the directions' mean, and that best mean itself.
+    """
+    h = hessian_matrix(c, sigma=2.0, order="rc", use_gaussian_derivatives=False)
+    hrr, hrc, hcc = h
+    l1, l2 = hessian_matrix_eigvals(h)
+    strength = np.maximum(-l2, 0.0)
+    theta = 0.5 * np.arctan2(2.0 * hrc, hrr - hcc)  # direction of largest curvature
+    wgt = strength if valid is None else strength * valid
+    out = []
+    for k in (2, 4):
+        z = np.sum(wgt * np.exp(1j * k * theta)) / max(float(np.sum(wgt)), 1e-9)
+        dom, phase = float(np.abs(z)), float(np.angle(z))
+        out.append((dom * np.cos(k * theta - phase)).astype(np.float32))
+    n_dir, half = 12, 20
+    resp = []
+    for i in range(n_dir):
+        a = np.pi * i / n_dir
+        kern = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+        t = np.arange(-half, half + 1)
+        kern[
+            np.round(half + t * np.sin(a)).astype(int), np.round(half + t * np.cos(a)).astype(int)
+        ] = 1.0
+        resp.append(cv2.filter2D(c, cv2.CV_32F, kern / kern.sum(), borderType=cv2.BORDER_REFLECT))
+    r = np.stack(resp)
+    best = r.max(axis=0)
+    out.append(np.clip(best / (np.abs(r).mean(axis=0) + 1e-3), 0, 10))
+    out.append(_norm(best, valid))
+    return out
 
 
 def segment_learned(
@@ -167,7 +211,13 @@ def segment_learned(
     p = params or LearnedParams()
     f, seg = features(image, p, exclude=exclude)
     h, w, nf = f.shape
-    prob = model.predict(f.reshape(-1, nf)).reshape(h, w).astype(np.float32)
+    if model.mean.size > nf:
+        raise UserError(
+            f"the crack model wants {model.mean.size} features, this code makes {nf}: retrain it"
+        )
+    # A model trained on an earlier feature bank uses its first features (new ones are appended).
+    f = f[..., : model.mean.size]
+    prob = model.predict(f.reshape(-1, model.mean.size)).reshape(h, w).astype(np.float32)
     if exclude is not None:
         prob[exclude] = 0.0
     high = model.high if p.high is None else p.high

@@ -99,3 +99,39 @@ def test_real_profiles_held_out() -> None:
     assert np.mean(np.abs(e_px)) <= 0.30
     assert np.mean(np.abs(e_mm) <= 0.1) >= 0.93
     assert 0.88 <= np.mean(np.abs(e_px) <= 2 * sig) <= 0.98
+
+
+def test_closeup_with_no_resolved_station_uses_the_calibrated_model() -> None:
+    """A 1.2 px crack nowhere resolved: measure_photo's width step measures each
+    station on its own with the calibrated contrast, and says so."""
+    from overlays.cracks.measure import (
+        MeasureParams,
+        _fit_profiles,
+        _profiles,
+        _Stations,
+        srgb_to_linear,
+    )
+
+    h, w, x0, width = 120, 80, 40.3, 1.2
+    cols = blurred_bar(
+        w, width_px=width, center_px=x0, blur_sigma_px=0.8, background=1.0, floor=0.15
+    )
+    rng = np.random.default_rng(2)
+    gray8 = np.clip(np.round(150 * cols[None, :] + rng.normal(0, 1.5, (h, w))), 0, 255).astype(
+        np.uint8
+    )
+    ys = np.arange(10.0, 110.0, 4.0)
+    st = _Stations(
+        centers=np.column_stack([np.full_like(ys, 40.0), ys]),
+        tangents=np.tile([0.0, 1.0], (ys.size, 1)),
+        normals=np.tile([-1.0, 0.0], (ys.size, 1)),
+        s_mm=ys * 0.1,
+    )
+    half = np.full(ys.size, 12.0)
+    lin = _profiles(srgb_to_linear(gray8), st.centers, st.normals, st.tangents, half, 5)
+    fits, floor, floor_from, blur = _fit_profiles(lin, gray8, st, half, MeasureParams())
+    assert floor_from.startswith("calibrated contrast")
+    assert len(fits) >= 0.9 * ys.size
+    widths = np.array([r.width_px for _, r in fits])
+    assert np.median(widths) == pytest.approx(width, abs=0.2)
+    assert floor == pytest.approx(0.15 * 150, abs=25)
