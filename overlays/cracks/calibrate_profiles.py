@@ -131,7 +131,8 @@ def calibrate(dev: list[RealProfile]) -> ProfileCalibration:
     axes = {"k": CONTRASTS, "sk": CONTRAST_SDS, "s0": BLURS}
     for _ in range(2):
         for name, values in axes.items():
-            x[name] = min(values, key=lambda v, n=name: dev_mae(**{**x, n: v}))
+            maes = [dev_mae(**{**x, name: v}) for v in values]
+            x[name] = values[int(np.argmin(maes))]
     mae = dev_mae(**x)
     cal = ProfileCalibration(contrast=x["k"], contrast_sd=x["sk"], blur_px=x["s0"], blur_log_sd=BLUR_LOG_SD,
                              model_sd_px=0.0, model_sd_rel=0.0)  # fmt: skip

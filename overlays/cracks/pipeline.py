@@ -266,7 +266,7 @@ def run(
         rec = record(m, photo=rel, epoch=epoch, crack=crack.id if crack else None, limit_mm=limit,
                      overlay=overlay_rel, reason=reason, undistortion=note)  # fmt: skip
         with timer("write"):
-            if m is not None:
+            if m is not None and image is not None:
                 atomic_write_bytes(out_png, _overlay_png(image, m, limit))
             atomic_write_json(out_json, rec)
         cache.store(key, fp)

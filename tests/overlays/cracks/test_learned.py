@@ -59,3 +59,29 @@ def test_fallback_without_model(tmp_path, monkeypatch) -> None:
         assert got.mask[ys.round().astype(int)[10:-10], xs[10:-10]].mean() > 0.8
     finally:
         learned._load_cached.cache_clear()
+
+
+def test_uav75_val_formwork_joints_are_not_cracks() -> None:
+    """uav75's 10 val photos (never trained on): the model trained with the planking
+    label as non-crack beats the classical method, and marks far fewer joint pixels."""
+    from overlays.cracks.train import load_labels
+
+    shared_data("uav75")
+    pairs = split(real_sets()["uav75"], training=False)
+    assert len(pairs) == 10 and all(p[0].parent.name == "val_img" for p in pairs)
+    model = learned.load_model()
+    assert model is not None
+    data = [load_labels(p) for p in pairs]
+    gts = [g for _, g, _ in data]
+    ours = [learned.segment_learned(im, model).mask for im, _, _ in data]
+    classical = [segment_cracks(im).mask for im, _, _ in data]
+    f = f1_tolerant(ours, gts)[2]
+    fc = f1_tolerant(classical, gts)[2]
+    assert f > fc + 0.1, (f, fc)
+
+    def on_joints(masks: list[np.ndarray]) -> float:
+        return sum(int((m & d).sum()) for m, (_, _, d) in zip(masks, data, strict=True)) / max(
+            sum(int(m.sum()) for m in masks), 1
+        )
+
+    assert on_joints(ours) < 0.5 * on_joints(classical)
