@@ -55,6 +55,9 @@ class MeasureParams:
     """Parallel profiles averaged at each station (spread along the crack)."""
     saturated_fraction: float = 0.02
     """Fraction of clipped pixels around the crack beyond which the photo is rejected."""
+    max_blur_px: float = 3.0
+    """Blur σ at the marker's edges (or, without an ArUco marker, fitted across the
+    crack) beyond which the photo is refused as out of focus, pixels."""
     segment: SegmentParams = field(default_factory=SegmentParams)
     """Crack segmentation parameters."""
     segment_method: str = "classical"
@@ -242,6 +245,8 @@ def measure_photo(
         dictionary=dictionary,
         marker_id=marker_id,
     )
+    if ref.blur_px is not None and ref.blur_px > p.max_blur_px:
+        raise UserError(_out_of_focus(ref.blur_px, "at the marker's edges"))
     gray8 = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     seg_mask, scale, path = _find_crack(image, gray8, ref, p, dictionary)
     _check_saturation(image, gray8, path, p)
@@ -290,6 +295,13 @@ def measure_photo(
         floor_from=floor_from,
         blur_px=float(blur) if blur is not None else float("nan"),
         gsd_mm_per_px=float(np.median([s.gsd_mm_per_px for s in stations])),
+    )
+
+
+def _out_of_focus(blur_px: float, where: str) -> str:
+    return (
+        f"the close-up is out of focus (blur σ {blur_px:.1f} px {where}): widths would be "
+        "guesses; refocus on the crack and retake it"
     )
 
 
@@ -415,6 +427,8 @@ def _fit_profiles(
         floor = float(np.median(floors))
         floor_sigma = float(1.4826 * np.median(np.abs(floors - floor)) / np.sqrt(len(floors)))
         blur = float(np.median([f.blur_px for f in resolved]))
+        if blur > p.max_blur_px:
+            raise UserError(_out_of_focus(blur, "across the crack"))
         fits = [
             (i, bar_width(pr, blur_sigma_px=blur, floor=floor, floor_sigma=floor_sigma))
             for i, pr in enumerate(profiles)
@@ -440,6 +454,8 @@ def _fit_profiles(
         )
     floor = float(np.median([r.floor for _, r in fits]))
     blur = float(np.median([r.blur_px for _, r in fits]))
+    if blur > p.max_blur_px:
+        raise UserError(_out_of_focus(blur, "across the crack"))
     return fits, floor, "calibrated contrast (single-profile model, 8-bit values)", blur
 
 

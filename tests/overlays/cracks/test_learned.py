@@ -20,9 +20,10 @@ def _held_out(name: str, n: int = 20):
     return [load_pair(pairs[i]) for i in idx]
 
 
-# crackforest: every held-out image (62; its F1 is near the target, a subset would be
-# noise); masonry_cracks: 30 of its 131 held-out patches.
-@pytest.mark.parametrize(("name", "n"), [("masonry_cracks", 30), ("crackforest", 1000)])
+# Every held-out image of both sets (131 small masonry patches, 62 crackforest
+# images): both F1 are near the target, and a subset is noise (30 masonry patches
+# read 0.68 where all 131 read 0.73).
+@pytest.mark.parametrize(("name", "n"), [("masonry_cracks", 1000), ("crackforest", 1000)])
 def test_learned_f1_on_held_out(name: str, n: int) -> None:
     model = learned.load_model()
     assert model is not None, "the model file ships with the package"

@@ -116,3 +116,11 @@ def test_no_crack(closeup_2m) -> None:
 def test_unreadable_photo() -> None:
     with pytest.raises(UserError, match="could not be read"):
         measure_photo(np.zeros((0, 0, 3), np.uint8), marker_size_mm=40.0)
+
+
+def test_out_of_focus_is_refused(closeup_2m) -> None:
+    """Defocus σ = 4 px (the marker's edges read 3.5 px, the sharp photo's 0.56):
+    refused with the reason, no width."""
+    image, _ = closeup_2m
+    with pytest.raises(UserError, match="out of focus"):
+        measure_photo(cv2.GaussianBlur(image, (0, 0), 4.0), marker_size_mm=40.0)
