@@ -99,7 +99,9 @@ def writes_site(step: str) -> Callable[[Callable[_P, _R]], Callable[_P, _R]]:
         @functools.wraps(fn)
         def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _R:
             site = args[0] if args else kwargs["site"]
-            with site_lock(site.root, step):  # type: ignore[union-attr]
+            if not isinstance(site, SiteFolder):
+                raise TypeError(f"{fn.__name__}: the site must be a SiteFolder, not {site!r}")
+            with site_lock(site.root, step):
                 return fn(*args, **kwargs)
 
         return wrapper
@@ -116,6 +118,13 @@ def is_epoch_name(name: str) -> bool:
     except ValueError:
         return False
     return len(name) == 10
+
+
+def epoch_time(epoch: str | dt.date) -> dt.datetime:
+    """The time stamp of an acquisition epoch's measures: noon UTC of its date (the
+    one rule: the monitoring store, its baselines and the viewer's charts all use it)."""
+    day = dt.date.fromisoformat(epoch) if isinstance(epoch, str) else epoch
+    return dt.datetime(day.year, day.month, day.day, 12, tzinfo=dt.UTC)
 
 
 @dataclass(frozen=True)
