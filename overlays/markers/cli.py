@@ -17,12 +17,27 @@ def calibrate(
     out: Path = typer.Option(
         Path("calibration.json"), "--out", "-o", help="Calibration JSON to write."
     ),
-    squares_x: int = typer.Option(5, help="Chessboard squares along x (columns)."),
-    squares_y: int = typer.Option(7, help="Chessboard squares along y (rows)."),
-    square: float = typer.Option(0.04, help="Square side, metres."),
-    marker: float = typer.Option(0.02, help="ArUco marker side, metres."),
-    dictionary: str = typer.Option("DICT_6X6_250", help="ArUco dictionary of the board."),
-    legacy: bool = typer.Option(False, help="Board made with OpenCV < 4.6 (legacy layout)."),
+    squares_x: int | None = typer.Option(
+        None, help="Chessboard squares along x (columns) [default: 5].", show_default=False
+    ),
+    squares_y: int | None = typer.Option(
+        None, help="Chessboard squares along y (rows) [default: 7].", show_default=False
+    ),
+    square: float | None = typer.Option(
+        None, help="Square side, metres [default: 0.04].", show_default=False
+    ),
+    marker: float | None = typer.Option(
+        None, help="ArUco marker side, metres [default: 0.02].", show_default=False
+    ),
+    dictionary: str | None = typer.Option(
+        None, help="ArUco dictionary of the board [default: DICT_6X6_250].", show_default=False
+    ),
+    legacy: bool | None = typer.Option(
+        None,
+        "--legacy",
+        help="Board made with OpenCV < 4.6 (legacy layout).",
+        show_default=False,
+    ),
     free_aspect: bool = typer.Option(
         False, help="Estimate fx and fy separately (default: square pixels)."
     ),
@@ -39,10 +54,12 @@ def calibrate(
     Example: fortezza calibrate board_photos/ --out SITE/calibration/canon.json
     --squares-x 5 --squares-y 7 --square 0.04 --marker 0.02 --dictionary DICT_6X6_250
     """
+    from fortezza.options import override
     from fortezza.progress import _console
     from overlays.markers.calibrate import BoardConfig, calibrate_charuco, save_calibration
 
-    board = BoardConfig(
+    board = override(
+        BoardConfig(),
         squares_x=squares_x,
         squares_y=squares_y,
         square_m=square,
