@@ -7,9 +7,21 @@
    xatlas computing its own charts (parametrize) on the same mesh.
 3. The whole pipeline on the quick sample site (when it can be generated): each
    step's share; and the second, unchanged run.
+4. Dense geometry side by side (`--dense`): SGBM + TSDF against the CPU
+   PatchMatch MVS, dense + mesh each in its own process (seconds, peak memory);
+   on Sceaux against OpenMVS's own refined mesh of the same photos (aligned by
+   a similarity on the camera centres; precision = share of our surface within
+   d of theirs, completeness = share of theirs within d of ours, d = 1/2/4
+   voxels of 1/500 of the camera centres' bounding-box diagonal); on the quick
+   sample site against the true mesh (wall within 2 cm, surface error).
 
-Run: `python -m bench.reconstruct [--quick] [--no-site]` (--quick: fewer
-resolutions; --no-site: skip the sample-site pipeline, ~30 min on a loaded machine).
+Run: `python -m bench.reconstruct [--quick] [--no-site] [--dense] [--only-dense]
+[--dense-size PX] [--no-dense-site] [--sceaux-site SITE]` (--quick: fewer resolutions; --no-site: skip the
+sample-site pipeline, ~30 min on a loaded machine; --only-dense: the dense
+comparison alone; --dense-size: depth-map resolution of both methods, default
+the step's 1000 px; the quick-site dense comparison reuses the processed site of
+$FORTEZZA_TEST_SITE_CACHE; --sceaux-site: a Sceaux site already reconstructed, whose
+sparse model is reused).
 """
 
 from __future__ import annotations
@@ -18,6 +30,7 @@ from __future__ import annotations
 import open3d  # noqa: F401  (before pycolmap/cv2, see reconstruct/pipeline.py)
 
 # isort: on
+import os
 import shutil
 import sys
 import tempfile
@@ -31,7 +44,7 @@ from bench.harness import Table, main_guard, write_tables
 from fortezza.config import parse_config
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
+DATA = Path(os.environ.get("FORTEZZA_SHARED_DATA", REPO.parent / "shared" / "data"))
 
 
 def colmap_defaults(images: Path, work: Path) -> dict:
@@ -233,17 +246,311 @@ def bench_sample_site() -> list[Table]:
     return [steps, a]
 
 
+def _dense_and_mesh(sparse: str, images: str, dense_cfg, out_ply: str, q) -> None:
+    """Child process: dense + mesh of one method; reports seconds and peak RSS."""
+    import resource
+
+    from reconstruct.dense import run_dense
+    from reconstruct.export import write_ply
+    from reconstruct.mesh import MeshConfig, run_mesh
+
+    t0 = time.perf_counter()
+    rec = pycolmap.Reconstruction(sparse)
+    d = run_dense(rec, Path(images), dense_cfg, show_progress=False)
+    t1 = time.perf_counter()
+    m = run_mesh(d.vertices, d.faces, d.colors, d.voxel_m, MeshConfig())
+    t2 = time.perf_counter()
+    write_ply(Path(out_ply), m.full_vertices, m.full_faces, m.full_colors)
+    q.put(
+        {
+            "dense_s": t1 - t0,
+            "mesh_s": t2 - t1,
+            "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
+            "raw_faces": len(d.faces),
+            "faces": len(m.full_faces),
+            "web_faces": len(m.web_faces),
+            "holes": list(d.holes),
+        }
+    )
+
+
+def run_dense_child(sparse: Path, images: Path, dense_cfg, out_ply: Path) -> dict:
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(
+        target=_dense_and_mesh, args=(str(sparse), str(images), dense_cfg, str(out_ply), q)
+    )
+    p.start()
+    res = q.get()
+    p.join()
+    return res
+
+
+def _sample(V: np.ndarray, F: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    tri = V[F]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    f = rng.choice(len(F), n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    return (
+        (1 - s)[:, None] * tri[f, 0]
+        + (s * (1 - r2))[:, None] * tri[f, 1]
+        + (s * r2)[:, None] * tri[f, 2]
+    )
+
+
+def _distances(V: np.ndarray, F: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
+
+
+def compare_openmvs(ply: Path, sparse: Path) -> dict[str, float]:
+    """Precision / completeness (%) at 1/2/4 voxels of our mesh against OpenMVS's."""
+    import json
+
+    import trimesh
+
+    from reconstruct.export import read_ply
+
+    ref_dir = DATA / "openmvs_sceaux"
+    centres = json.loads((ref_dir / "camera_centres.json").read_text())["camera_centres"]
+    rec = pycolmap.Reconstruction(sparse)
+    ours, theirs = [], []
+    for i in rec.reg_image_ids():
+        img = rec.image(i)
+        if img.name in centres:
+            ours.append(img.projection_center())
+            theirs.append(centres[img.name])
+    sim = pycolmap.estimate_sim3d(np.array(ours), np.array(theirs))
+    if sim is None:
+        raise RuntimeError("no similarity between our cameras and OpenMVS's")
+    T = sim.matrix()
+    spread = np.array(theirs)
+    voxel = float(np.linalg.norm(spread.max(0) - spread.min(0))) / 500
+    V, F, _ = read_ply(ply)
+    V = V @ T[:3, :3].T + T[:3, 3]
+    ref = trimesh.load(ref_dir / "scene_mesh_refine.ply", process=False, force="mesh")
+    Vr, Fr = np.asarray(ref.vertices, np.float64), np.asarray(ref.faces, np.int64)
+    rng = np.random.default_rng(0)
+    d_prec = _distances(Vr, Fr, _sample(V, F, 200_000, rng))
+    d_comp = _distances(V, F, _sample(Vr, Fr, 200_000, rng))
+    out = {"voxel": voxel}
+    for k in (1, 2, 4):
+        out[f"precision_{k}"] = 100 * float((d_prec < k * voxel).mean())
+        out[f"completeness_{k}"] = 100 * float((d_comp < k * voxel).mean())
+    return out
+
+
+DENSE_METHODS = ("sgbm", "patchmatch")
+
+
+def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
+    import dataclasses
+
+    from fortezza.site import SiteFolder
+    from reconstruct.dense_types import DenseConfig
+    from reconstruct.pipeline import ReconstructConfig, run
+    from tests.reconstruct.conftest import SCEAUX_TOML, make_photo_site
+
+    t = Table(
+        "Dense + mesh, Sceaux (11 photos) against OpenMVS's refined mesh",
+        [
+            "method",
+            "dense s",
+            "mesh s",
+            "× SGBM time",
+            "peak GB",
+            "full faces",
+            "prec 1/2/4 vox %",
+            "compl 1/2/4 vox %",
+        ],
+        note="Each method in its own process on the same sparse model (Fortezza's, 1600 px "
+        "SfM, K.txt fixed). OpenMVS: DensifyPointCloud + ReconstructMesh + RefineMesh of the "
+        "same photos (openMVS_sample), aligned by a similarity on the camera centres; voxel = "
+        "camera centres' bounding-box diagonal / 500.",
+    )
+    work = Path(tempfile.mkdtemp())
+    try:
+        site = sceaux_site
+        if site is None:  # reconstruct the sparse model first
+            site = make_photo_site(
+                work / "site",
+                sorted((DATA / "sceaux_castle" / "images").glob("*.JPG")),
+                SCEAUX_TOML,
+            )
+            cfg = ReconstructConfig()
+            cfg = dataclasses.replace(
+                cfg, texture=dataclasses.replace(cfg.texture, max_atlas_px=1024)
+            )
+            run(SiteFolder(site), show_progress=False, config=cfg)
+        sparse, images = site / "model" / "sparse", site / "model" / "work" / "images"
+        base = None
+        runs = [("sgbm", 1000)] + [(m, size) for m in DENSE_METHODS if (m, size) != ("sgbm", 1000)]
+        for method, px in runs:
+            ply = work / f"{method}{px}.ply"
+            dcfg = DenseConfig(method=method, max_size_px=px)  # type: ignore[arg-type]
+            r = run_dense_child(sparse, images, dcfg, ply)
+            c = compare_openmvs(ply, sparse)
+            tot = r["dense_s"] + r["mesh_s"]
+            base = base or tot
+            t.add(
+                f"{method} {px} px",
+                r["dense_s"],
+                r["mesh_s"],
+                tot / base,
+                r["peak_gb"],
+                r["faces"],
+                " / ".join(f"{c[f'precision_{k}']:.1f}" for k in (1, 2, 4)),
+                " / ".join(f"{c[f'completeness_{k}']:.1f}" for k in (1, 2, 4)),
+            )
+        import trimesh
+
+        ref = trimesh.load(DATA / "openmvs_sceaux" / "scene_mesh_refine.ply", process=False)
+        t.add(
+            "OpenMVS refined mesh (reference)", None, None, None, None, len(ref.faces), "100", "100"
+        )
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return t
+
+
+def _pipeline(site: str, dense_cfg, q) -> None:
+    """Child process: `fortezza reconstruct` of a site with `dense_cfg`; report + peak RSS."""
+    import dataclasses
+    import resource
+
+    from fortezza.site import SiteFolder
+    from reconstruct.pipeline import ReconstructConfig, run
+
+    cfg = dataclasses.replace(ReconstructConfig(), dense=dense_cfg)
+    t0 = time.perf_counter()
+    r = run(SiteFolder(Path(site)), show_progress=False, config=cfg).report
+    r["wall_s"] = time.perf_counter() - t0
+    r["peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    q.put(r)
+
+
+def bench_dense_site(site_src: Path, size: int) -> Table:
+    """SGBM vs PatchMatch on a processed quick sample site (its sparse model reused)."""
+    import json
+    import multiprocessing as mp
+
+    from fortezza.site import SiteFolder
+    from reconstruct.dense_types import DenseConfig
+    from reconstruct.export import ply_counts
+    from sample_site.evaluate_reconstruct import evaluate
+
+    t = Table(
+        "Dense + mesh, quick sample site (46 photos) against the true mesh",
+        [
+            "method",
+            "dense s",
+            "mesh s",
+            "texture s",
+            "× SGBM dense+mesh",
+            "peak GB",
+            "full faces",
+            "wall within 2 cm %",
+            "surface error median mm",
+            "p95 mm",
+            "textured %",
+        ],
+        note="`fortezza reconstruct` of a copy of the processed quick site (images, sfm and scale "
+        "reused from it; dense, mesh and texture redone), each method in its own process, then "
+        "`sample_site.evaluate_reconstruct` (what `fortezza evaluate` reports).",
+    )
+    work = Path(tempfile.mkdtemp())
+    ctx = mp.get_context("spawn")
+    try:
+        # today's default (SGBM, 1000 px): the processed site as it is
+        acc = evaluate(SiteFolder(site_src))
+        r0 = json.loads((site_src / "reports" / "reconstruct.json").read_text())
+        sec = r0["seconds"]
+        base = sec["dense"] + sec["mesh"]
+        t.add(
+            f"{r0['dense_method']} 1000 px (processed site)",
+            sec["dense"],
+            sec["mesh"],
+            sec["texture"],
+            1.0,
+            None,
+            r0["mesh_faces_full"],
+            100 * acc.get("wall_completeness_2cm", float("nan")),
+            1e3 * acc.get("mesh_full_surface_error_median_m", float("nan")),
+            1e3 * acc.get("mesh_full_surface_error_p95_m", float("nan")),
+            100 * r0["textured_fraction"],
+        )
+        for method in [m for m in DENSE_METHODS if (m, size) != ("sgbm", 1000)]:
+            dst = work / method
+            shutil.copytree(site_src, dst, symlinks=True)
+            shutil.rmtree(
+                dst / "model" / "dense", ignore_errors=True
+            )  # dense, mesh, texture redone
+            for f in ("mesh_full.ply", "mesh.glb"):
+                (dst / "model" / f).unlink(missing_ok=True)
+            q = ctx.Queue()
+            p = ctx.Process(
+                target=_pipeline, args=(str(dst), DenseConfig(method=method, max_size_px=size), q)
+            )
+            p.start()
+            r = q.get()
+            p.join()
+            acc = evaluate(SiteFolder(dst))
+            sec = r["seconds"]
+            tot = sec["dense"] + sec["mesh"]
+            t.add(
+                f"{method} {size} px",
+                sec["dense"],
+                sec["mesh"],
+                sec["texture"],
+                tot / base,
+                r["peak_gb"],
+                ply_counts(dst / "model" / "mesh_full.ply")[1],
+                100 * acc.get("wall_completeness_2cm", float("nan")),
+                1e3 * acc.get("mesh_full_surface_error_median_m", float("nan")),
+                1e3 * acc.get("mesh_full_surface_error_p95_m", float("nan")),
+                100 * r["textured_fraction"],
+            )
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return t
+
+
 def main() -> None:
     main_guard("reconstruct")
     quick = "--quick" in sys.argv
-    tables = [bench_sparse(quick), bench_texture()]
-    if "--no-site" not in sys.argv:
+    only_dense = "--only-dense" in sys.argv
+    tables = [] if only_dense else [bench_sparse(quick), bench_texture()]
+    if "--no-site" not in sys.argv and not only_dense:
         tables += bench_sample_site()
+    if "--dense" in sys.argv or only_dense:
+        size = (
+            int(sys.argv[sys.argv.index("--dense-size") + 1])
+            if "--dense-size" in sys.argv
+            else 1000
+        )
+        sceaux = (
+            Path(sys.argv[sys.argv.index("--sceaux-site") + 1])
+            if "--sceaux-site" in sys.argv
+            else None
+        )
+        tables.append(bench_dense_sceaux(size, sceaux))
+        site = Path(os.environ.get("FORTEZZA_TEST_SITE_CACHE", "")) / "quick-seed0"
+        if "--no-dense-site" not in sys.argv and (site / "model/sparse/images.bin").is_file():
+            tables.append(bench_dense_site(site, size))
+    # the dense comparison alone goes into its own page (the sparse tables stay as they were)
     write_tables(
-        "reconstruct",
+        "reconstruct-dense" if only_dense else "reconstruct",
         tables,
         command="python -m bench.reconstruct " + " ".join(a for a in sys.argv[1:]),
-        intro="Sparse step against COLMAP's defaults, texture packing, whole pipeline.",
+        intro="Dense geometry: SGBM + TSDF against the CPU PatchMatch MVS and OpenMVS."
+        if only_dense
+        else "Sparse step against COLMAP's defaults, texture packing, whole pipeline.",
     )
 
 

@@ -27,9 +27,8 @@ instead (`use_cuda="auto"`), then meshed the same way from its fused points.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import warnings
 from pathlib import Path
-from typing import Literal
 
 import cv2
 import numpy as np
@@ -37,70 +36,12 @@ import pycolmap
 
 from fortezza.errors import UserError
 from fortezza.progress import track
+from reconstruct import mvs, patchmatch
+from reconstruct.dense_types import DenseConfig, DenseResult, DenseView
+
+__all__ = ["DenseConfig", "DenseResult", "DenseView", "run_dense"]
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True, kw_only=True)
-class DenseConfig:
-    """Options of the CPU multi-view stereo."""
-
-    max_size_px: int = 1000
-    """Long side of the images depth is computed on (cost grows with its square)."""
-    neighbours: int = 2
-    """Stereo partners per photo."""
-    min_angle_deg: float = 4.0
-    """Smallest triangulation angle of a partner (depth precision)."""
-    max_angle_deg: float = 40.0
-    """Largest (matching robustness)."""
-    block_size: int = 5
-    """SGBM window, pixels (odd)."""
-    max_disparities: int = 384
-    """Cap on the disparity search width, pixels (multiple of 16)."""
-    min_consistent: int = 1
-    """Other photos that must agree with a depth for it to be kept."""
-    consistency_rel: float = 0.01
-    """Relative depth difference for two photos to agree."""
-    min_texture: float = 1.5
-    """Local grey-level standard deviation (7×7, 0-255) below which a pixel has too
-    little texture for its depth to be trusted (sky, blank render)."""
-    depth_margin: float = 1.5
-    """Depths beyond [p2 / margin, p98 × margin] of a photo's own sparse points are
-    dropped (sky, far background)."""
-    voxel_m: float | None = None
-    """TSDF voxel, metres; None: 1.5 × the median ground sample distance."""
-    trunc_voxels: float = 4.0
-    """TSDF truncation, voxels."""
-    use_cuda: Literal["auto", "never"] = "auto"
-    """Use COLMAP PatchMatch when pycolmap has CUDA."""
-    num_threads: int = 2
-
-
-@dataclass(frozen=True, kw_only=True)
-class DenseView:
-    """One photo at the dense resolution, undistorted."""
-
-    name: str
-    K: np.ndarray
-    """(3, 3) pinhole intrinsics, OpenCV pixel convention."""
-    T_cam_site: np.ndarray
-    """(4, 4) site → camera."""
-    image: np.ndarray
-    """(H, W, 3) RGB uint8."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class DenseResult:
-    vertices: np.ndarray
-    """(V, 3) float, metres, site frame."""
-    faces: np.ndarray
-    colors: np.ndarray
-    """(V, 3) uint8."""
-    voxel_m: float
-    n_pairs: int
-    n_depth_px: int
-    """Depth pixels kept after the consistency filter (all views)."""
-    method: str
 
 
 # --- views ------------------------------------------------------------------------
@@ -134,10 +75,10 @@ def undistorted_views(
     return views
 
 
-def choose_pairs(
-    rec: pycolmap.Reconstruction, names: list[str], cfg: DenseConfig
-) -> list[tuple[int, int]]:
-    """(reference, partner) view indices by shared points and triangulation angle."""
+def view_scores(rec: pycolmap.Reconstruction, names: list[str], cfg: DenseConfig) -> np.ndarray:
+    """(N, N) partner score of view pairs: shared sparse points, weighted towards a
+    ~15° median triangulation angle; 0 outside [min_angle_deg, max_angle_deg] or
+    below 30 shared points."""
     idx = {n: k for k, n in enumerate(names)}
     by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}
     centres = {n: by_name[n].projection_center() for n in names}
@@ -158,6 +99,14 @@ def choose_pairs(
         if cfg.min_angle_deg <= ang <= cfg.max_angle_deg and len(pts) >= 30:
             # many shared points, angle near ~15° preferred
             score[a, b] = score[b, a] = len(pts) * np.exp(-(((ang - 15) / 15) ** 2))
+    return score
+
+
+def choose_pairs(
+    rec: pycolmap.Reconstruction, names: list[str], cfg: DenseConfig
+) -> list[tuple[int, int]]:
+    """(reference, partner) view indices by shared points and triangulation angle."""
+    score = view_scores(rec, names, cfg)
     pairs = []
     for a in range(len(names)):
         order = np.argsort(-score[a])
@@ -303,8 +252,8 @@ def _merge(depths: list[np.ndarray], rel: float) -> np.ndarray:
         return depths[0]
     D = np.stack(depths).astype(np.float32)
     D[D <= 0] = np.nan
-    with np.errstate(all="ignore"), __import__("warnings").catch_warnings():
-        __import__("warnings").simplefilter("ignore", RuntimeWarning)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
         med = np.nanmedian(D, 0)
         agree = np.abs(D - med) <= rel * med
         n = agree.sum(0)
@@ -379,6 +328,19 @@ def _fuse_tsdf(
     return V, F, C
 
 
+def depth_range(view: DenseView, pts_site: np.ndarray, margin: float) -> tuple[float, float]:
+    """(near, far) z in the view's camera from its own sparse points: [p2 / margin,
+    p98 × margin]; (0, 0) with fewer than 20 points (no range known)."""
+    if len(pts_site) < 20:
+        return 0.0, 0.0
+    z = pts_site @ view.T_cam_site[2, :3] + view.T_cam_site[2, 3]
+    z = z[z > 0]
+    if len(z) < 20:
+        return 0.0, 0.0
+    lo, hi = np.percentile(z, [2, 98])
+    return float(lo / margin), float(hi * margin)
+
+
 def median_gsd_m(views: list[DenseView], depths: list[np.ndarray]) -> float:
     vals = [
         np.median(D[D > 0]) / v.K[0, 0] for v, D in zip(views, depths, strict=True) if (D > 0).any()
@@ -396,25 +358,28 @@ def run_dense(
     show_progress: bool = True,
     work_dir: Path | None = None,
 ) -> DenseResult:
-    """MVS on `rec` (site frame) → raw mesh in the site frame (CPU SGBM + TSDF, or
-    COLMAP PatchMatch when pycolmap has CUDA and `cfg.use_cuda == "auto"`)."""
-    from reconstruct import patchmatch
-
+    """Dense geometry of `rec` (site frame) → raw mesh in the site frame: COLMAP
+    PatchMatch when pycolmap has CUDA and `cfg.use_cuda == "auto"`, else the CPU
+    PatchMatch MVS (`cfg.method == "patchmatch"`) or rectified-pair SGBM + TSDF."""
     if cfg.use_cuda == "auto" and patchmatch.cuda_available() and work_dir is not None:
         logger.info("dense: pycolmap has CUDA, using COLMAP PatchMatch stereo")
         return patchmatch.run_patch_match(rec, image_dir, work_dir, cfg)
     views = undistorted_views(rec, image_dir, cfg, show_progress=show_progress)
     names = [v.name for v in views]
+    pts = np.array([p.xyz for p in rec.points3D.values()])
+    by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}
+    seen = {n: {p.point3D_id for p in by_name[n].points2D if p.has_point3D()} for n in names}
+    pid = {p: k for k, p in enumerate(rec.points3D.keys())}
+    ranges = [depth_range(v, pts[[pid[p] for p in seen[v.name]]], cfg.depth_margin) for v in views]
+    if cfg.method == "patchmatch":
+        score = view_scores(rec, names, cfg)
+        return mvs.run_mvs(views, score, ranges, cfg, show_progress=show_progress)
     pairs = choose_pairs(rec, names, cfg)
     if not pairs:
         raise UserError(
             "no photo pair with enough parallax for dense stereo: photos must be taken from "
             f"positions that see the wall under {cfg.min_angle_deg:.0f}-{cfg.max_angle_deg:.0f}° apart"
         )
-    pts = np.array([p.xyz for p in rec.points3D.values()])
-    by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}
-    seen = {n: {p.point3D_id for p in by_name[n].points2D if p.has_point3D()} for n in names}
-    pid = {p: k for k, p in enumerate(rec.points3D.keys())}
     cv2.setNumThreads(cfg.num_threads)
     per_view: list[list[np.ndarray]] = [[] for _ in views]
     for a, b in track(pairs, "dense stereo (SGBM pairs)", show=show_progress):
@@ -432,12 +397,10 @@ def run_dense(
         mu = cv2.blur(g, (7, 7))
         sd = np.sqrt(np.maximum(cv2.blur(g * g, (7, 7)) - mu * mu, 0))
         D[sd < cfg.min_texture] = 0
+    for (lo, hi), D in zip(ranges, depths, strict=True):
         # sky and far background: outside the depth range of the view's own sparse points
-        own = pts[[pid[p] for p in seen[v.name]]]
-        if len(own) >= 20:
-            z = own @ v.T_cam_site[2, :3] + v.T_cam_site[2, 3]
-            lo, hi = np.percentile(z, [2, 98])
-            D[(lo / cfg.depth_margin > D) | (hi * cfg.depth_margin < D)] = 0
+        if hi > 0:
+            D[(lo > D) | (hi < D)] = 0
     nb = [
         [b for a2, b in pairs if a2 == a] + [a2 for a2, b in pairs if b == a]
         for a in range(len(views))

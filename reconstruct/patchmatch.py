@@ -13,7 +13,7 @@ import numpy as np
 import pycolmap
 
 from fortezza.errors import UserError
-from reconstruct.dense import DenseConfig, DenseResult
+from reconstruct.dense_types import DenseConfig, DenseResult
 
 logger = logging.getLogger(__name__)
 

@@ -1,0 +1,104 @@
+"""CPU PatchMatch MVS on a rendered scene with known geometry: a textured plane
+(with a blank square in it) seen by five cameras; and its bad-input paths."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fortezza.errors import UserError
+from reconstruct import mvs
+from reconstruct.dense_types import DenseConfig, DenseView, MvsConfig
+
+W, H, F = 160, 120, 150.0
+PLANE_N = np.array([0.0, -0.25, -1.0]) / np.linalg.norm([0.0, -0.25, -1.0])
+PLANE_P = np.array([0.0, 0.0, 4.0])  # a wall 4 m in front of the cameras, tilted
+BLANK = 0.4  # a texture-less square of side 2 × BLANK m around the plane's centre
+
+
+def _texture(X: np.ndarray, rng_phases: np.ndarray) -> np.ndarray:
+    """Band-limited random texture on the plane (grey 0-255), blank in the square."""
+    g = np.zeros(X.shape[:-1])
+    for fx, fy, ph in rng_phases:
+        g += np.sin(fx * X[..., 0] + fy * X[..., 1] + ph)
+    g = 128 + 25 * g
+    blank = (np.abs(X[..., 0]) < BLANK) & (np.abs(X[..., 1]) < BLANK)
+    g[blank] = 150.0
+    return np.clip(g, 0, 255)
+
+
+def _scene(n: int = 5) -> tuple[list[DenseView], np.ndarray]:
+    rng = np.random.default_rng(3)
+    phases = np.column_stack(
+        [rng.uniform(-40, 40, 40), rng.uniform(-40, 40, 40), rng.uniform(0, 6.3, 40)]
+    )
+    K = np.array([[F, 0, (W - 1) / 2], [0, F, (H - 1) / 2], [0, 0, 1]])
+    views = []
+    for i in range(n):
+        c = np.array([0.35 * (i - (n - 1) / 2), 0.05 * (i % 2), 0.0])  # camera centre, site
+        T = np.eye(4)
+        T[:3, 3] = -c  # cameras looking along +z, translated: site → camera
+        u, v = np.meshgrid(np.arange(W), np.arange(H))
+        rays = np.stack([(u - K[0, 2]) / F, (v - K[1, 2]) / F, np.ones_like(u, float)], -1)
+        t = ((PLANE_P - c) @ PLANE_N) / (rays @ PLANE_N)
+        X = c + t[..., None] * rays
+        g = _texture(X, phases).astype(np.uint8)
+        views.append(DenseView(name=f"v{i}", K=K, T_cam_site=T, image=np.dstack([g, g, g])))
+    score = np.zeros((n, n))
+    for a in range(n):
+        for b in range(n):
+            if a != b:
+                score[a, b] = 1.0 / abs(a - b)
+    return views, score
+
+
+def _true_depth(view: DenseView) -> np.ndarray:
+    c = -view.T_cam_site[:3, 3]
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    rays = np.stack([(u - view.K[0, 2]) / F, (v - view.K[1, 2]) / F, np.ones_like(u, float)], -1)
+    return ((PLANE_P - c) @ PLANE_N) / (rays @ PLANE_N)
+
+
+CFG = MvsConfig(neighbours=3, levels=2, iterations_coarse=2, iterations=2, geom_iterations=1)
+
+
+def test_patchmatch_depth_normals_fusion_and_mesh_on_a_rendered_plane():
+    views, score = _scene()
+    nb = mvs.choose_neighbours(score, CFG.neighbours)
+    assert nb[0] == [1, 2, 3]
+    ranges = [(2.0, 8.0)] * len(views)
+    depths, normals = mvs.depth_maps(views, nb, ranges, CFG, show_progress=False)
+    d, truth = depths[2], _true_depth(views[2])
+    ok = d > 0
+    assert ok.mean() > 0.6  # most of the view (not its borders or the blank square)
+    rel = np.abs(d[ok] - truth[ok]) / truth[ok]
+    assert np.median(rel) < 0.003 and np.percentile(rel, 90) < 0.01
+    cos = np.abs(normals[2][ok] @ PLANE_N)
+    assert np.median(cos) > 0.98  # normals follow the tilted plane
+    P, N, C = mvs.fuse(views, depths, normals, nb, CFG, show_progress=False)
+    assert len(P) > 10_000 and len(C) == len(P)
+    off = np.abs((P - PLANE_P) @ PLANE_N)
+    assert np.percentile(off, 99) < 0.02  # no invented geometry, blank square included
+    assert np.median(np.abs(N @ PLANE_N)) > 0.98
+    gsd = 4.0 / F
+    V, Fc, _ = mvs.poisson_mesh(P, N, C, 2 * gsd, CFG, threads=2)
+    assert len(Fc) > 1000
+    assert np.percentile(np.abs((V - PLANE_P) @ PLANE_N), 95) < 0.02
+    # trimmed to the points: no Poisson hull far beyond the seen part of the wall
+    assert np.abs(V[:, 0]).max() < np.abs(P[:, 0]).max() + 3 * 2 * gsd
+
+
+def test_view_without_partner_is_a_reported_hole_and_memory_is_checked():
+    views, score = _scene(3)
+    score[2, :] = score[:, 2] = 0  # the third photo shares nothing
+    cfg = DenseConfig(method="patchmatch", mvs=dataclasses.replace(CFG, neighbours=1, levels=1))
+    r = mvs.run_mvs(views, score, [(2.0, 8.0)] * 3, cfg, show_progress=False)
+    assert r.holes == ("v2: no partner photo with enough parallax and overlap",)
+    assert len(r.faces) > 100
+    big = dataclasses.replace(cfg, mvs=dataclasses.replace(cfg.mvs, max_memory_gb=1e-4))
+    with pytest.raises(UserError, match="lower --dense-size"):
+        mvs.run_mvs(views, score, [(2.0, 8.0)] * 3, big, show_progress=False)
+    with pytest.raises(UserError, match="no photo has a stereo partner"):
+        mvs.run_mvs(views, np.zeros((3, 3)), [(2.0, 8.0)] * 3, cfg, show_progress=False)
