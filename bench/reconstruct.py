@@ -16,12 +16,12 @@
    sample site against the true mesh (wall within 2 cm, surface error).
 
 Run: `python -m bench.reconstruct [--quick] [--no-site] [--dense] [--only-dense]
-[--dense-size PX] [--no-dense-site] [--sceaux-site SITE]` (--quick: fewer resolutions; --no-site: skip the
+[--dense-size PX] [--no-dense-site] [--no-dense-sceaux] [--sceaux-site SITE] [--dense-all]` (--quick: fewer resolutions; --no-site: skip the
 sample-site pipeline, ~30 min on a loaded machine; --only-dense: the dense
 comparison alone; --dense-size: depth-map resolution of both methods, default
 the step's 1000 px; the quick-site dense comparison reuses the processed site of
 $FORTEZZA_TEST_SITE_CACHE; --sceaux-site: a Sceaux site already reconstructed, whose
-sparse model is reused).
+sparse model is reused; --dense-all: both methods at both sizes on Sceaux).
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from __future__ import annotations
 import open3d  # noqa: F401  (before pycolmap/cv2, see reconstruct/pipeline.py)
 
 # isort: on
+import logging
 import os
 import shutil
 import sys
@@ -42,6 +43,8 @@ import pycolmap
 
 from bench.harness import Table, main_guard, write_tables
 from fortezza.config import parse_config
+
+logger = logging.getLogger("bench.reconstruct")
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("FORTEZZA_SHARED_DATA", REPO.parent / "shared" / "data"))
@@ -389,20 +392,25 @@ def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
             )
             run(SiteFolder(site), show_progress=False, config=cfg)
         sparse, images = site / "model" / "sparse", site / "model" / "work" / "images"
-        base = None
-        runs = [("sgbm", 1000)] + [(m, size) for m in DENSE_METHODS if (m, size) != ("sgbm", 1000)]
+        # the new method first (the machine is shared: what finishes first is kept),
+        # then today's default; ratios against the latter
+        runs = [("patchmatch", size), ("sgbm", 1000)]
+        if size != 1000 and "--dense-all" in sys.argv:
+            runs += [("sgbm", size), ("patchmatch", 1000)]
+        rows = []
         for method, px in runs:
             ply = work / f"{method}{px}.ply"
             dcfg = DenseConfig(method=method, max_size_px=px)  # type: ignore[arg-type]
             r = run_dense_child(sparse, images, dcfg, ply)
-            c = compare_openmvs(ply, sparse)
-            tot = r["dense_s"] + r["mesh_s"]
-            base = base or tot
+            rows.append((f"{method} {px} px", r, compare_openmvs(ply, sparse)))
+            logger.info("%s: %s %s", rows[-1][0], r, rows[-1][2])
+        base = rows[1][1]["dense_s"] + rows[1][1]["mesh_s"]
+        for name, r, c in rows:
             t.add(
-                f"{method} {px} px",
+                name,
                 r["dense_s"],
                 r["mesh_s"],
-                tot / base,
+                (r["dense_s"] + r["mesh_s"]) / base,
                 r["peak_gb"],
                 r["faces"],
                 " / ".join(f"{c[f'precision_{k}']:.1f}" for k in (1, 2, 4)),
@@ -523,6 +531,7 @@ def bench_dense_site(site_src: Path, size: int) -> Table:
 
 def main() -> None:
     main_guard("reconstruct")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     quick = "--quick" in sys.argv
     only_dense = "--only-dense" in sys.argv
     tables = [] if only_dense else [bench_sparse(quick), bench_texture()]
@@ -539,7 +548,8 @@ def main() -> None:
             if "--sceaux-site" in sys.argv
             else None
         )
-        tables.append(bench_dense_sceaux(size, sceaux))
+        if "--no-dense-sceaux" not in sys.argv:
+            tables.append(bench_dense_sceaux(size, sceaux))
         site = Path(os.environ.get("FORTEZZA_TEST_SITE_CACHE", "")) / "quick-seed0"
         if "--no-dense-site" not in sys.argv and (site / "model/sparse/images.bin").is_file():
             tables.append(bench_dense_site(site, size))

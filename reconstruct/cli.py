@@ -22,6 +22,12 @@ def reconstruct(
         1000, "--dense-size", help="Long side (px) of the images depth maps are computed on."
     ),
     faces: int = typer.Option(100_000, "--faces", help="Face budget of the web mesh (mesh.glb)."),
+    dense_method: str | None = typer.Option(
+        None,
+        "--dense-method",
+        help="sgbm (fast preview, default) | patchmatch (CPU PatchMatch MVS: more complete, "
+        "slower; docs/reconstruct.md).",
+    ),
     matching: str = typer.Option(
         "auto",
         "--matching",
@@ -59,11 +65,19 @@ def reconstruct(
         cfg,
         images=dataclasses.replace(cfg.images, max_size_px=working_size),
         sfm=dataclasses.replace(cfg.sfm, matching=matching, mapper=mapper),  # type: ignore[arg-type]
-        dense=dataclasses.replace(cfg.dense, max_size_px=dense_size),
+        dense=dataclasses.replace(
+            cfg.dense,
+            max_size_px=dense_size,
+            method=dense_method or cfg.dense.method,  # type: ignore[arg-type]
+        ),
         mesh=dataclasses.replace(cfg.mesh, web_faces=faces),
     )
     if matching not in ("auto", "exhaustive", "sequential", "spatial", "vocabtree"):
         raise typer.BadParameter(f"unknown matching {matching!r}", param_hint="--matching")
+    if dense_method not in (None, "sgbm", "patchmatch"):
+        raise typer.BadParameter(
+            f"unknown dense method {dense_method!r}", param_hint="--dense-method"
+        )
     if mapper not in ("incremental", "global"):
         raise typer.BadParameter(f"unknown mapper {mapper!r}", param_hint="--mapper")
     result = run(SiteFolder(site), force=force, config=cfg)

@@ -42,8 +42,12 @@ class MvsConfig:
     """Pixels whose final cost (1 − NCC, + geometric term) is above this get no depth."""
     min_texture: float = 1.0
     """Weighted grey-level standard deviation of the window (0-255) below which a
-    pixel's own photo-consistency is meaningless; its depth then must come from
-    propagation and is kept only where the fusion's views agree."""
+    pixel's own photo-consistency is meaningless: it takes the plane of its
+    best-supported neighbour instead (see `flat_decay`)."""
+    flat_decay: float = 0.01
+    """Cost added per hop when a texture-less pixel takes a neighbour's plane: the
+    depth reaches ~(max_cost - cost at the textured edge) / flat_decay hops of up to
+    11 px into a flat area, then stops (a documented hole)."""
     fusion_min_views: int = 2
     """Other views that must agree with a depth for it to become a point."""
     fusion_depth_rel: float = 0.01

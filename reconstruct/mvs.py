@@ -174,7 +174,17 @@ def _patchmatch_view(
         pert = pert0 * 0.5**it
         for color in (0, 1):
             kern.sweep(
-                color, depth, normal, cost, *args, dmin, dmax, pert, far, seed + 2 * it + color
+                color,
+                depth,
+                normal,
+                cost,
+                *args,
+                dmin,
+                dmax,
+                pert,
+                far,
+                seed + 2 * it + color,
+                m.flat_decay,
             )
     return depth, normal, cost, sd
 
@@ -219,7 +229,7 @@ def depth_maps(
                 m.seed + 1000 * i,
             )
             if level or not m.geom_iterations:  # keep photometrically supported planes
-                d[(c > m.max_cost) & (sd >= m.min_texture)] = 0
+                d[c > m.max_cost] = 0
             state[i] = (d, nrm)
         logger.info(
             "mvs: level %d, %d views: %.0f s CPU", level, len(active), time.process_time() - t0
@@ -257,7 +267,7 @@ def depth_maps(
         if i in costs:
             c, sd = costs[i]
             limit = m.max_cost + m.geom_weight  # photometric + ~1 px reprojection
-            d[(c > limit) & (sd >= m.min_texture)] = 0
+            d[c > limit] = 0
         lo, hi = ranges[i]
         d[(d < lo) | (d > hi)] = 0
         depths.append(d)

@@ -14,8 +14,12 @@ in parallel without races.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numba import njit, prange
+
+# the PyPI TBB is often older than numba wants (a warning at the first parallel call)
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 _BIG = 2.0
 """Cost of an invalid hypothesis or view (1 − NCC lies in [0, 2])."""
@@ -370,6 +374,7 @@ def sweep(
     pert,
     far,
     seed,
+    flat_decay,
 ) -> None:
     """One half-sweep over the pixels of `color` (0 or 1): propagation from the
     other colour (per direction the nearest neighbour and the best of the far ones
@@ -388,6 +393,40 @@ def sweep(
             rx = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
             ry = Kinv[1, 0] * x + Kinv[1, 1] * y + Kinv[1, 2]
             rz = 1.0
+            if sd[y, x] < min_sd:
+                # no texture in the window: photo-consistency cannot choose, so the pixel
+                # takes the plane of its best-supported neighbour, at that neighbour's cost
+                # plus `flat_decay` per hop: far from any texture the cost passes
+                # max_cost and the pixel is dropped (a hole, not an invented surface)
+                cx = -1
+                cy = -1
+                cbest = bc - flat_decay
+                for d in range(4):
+                    for s in range(1, far + 1, 2):
+                        ex = x + _DIRS[d, 0] * s
+                        ey = y + _DIRS[d, 1] * s
+                        if ex < 0 or ey < 0 or ex >= W or ey >= H:
+                            break
+                        if cost[ey, ex] < cbest:
+                            cbest = cost[ey, ex]
+                            cx = ex
+                            cy = ey
+                if cx >= 0:
+                    n0 = normal[cy, cx, 0]
+                    n1 = normal[cy, cx, 1]
+                    n2 = normal[cy, cx, 2]
+                    qx = Kinv[0, 0] * cx + Kinv[0, 1] * cy + Kinv[0, 2]
+                    qy = Kinv[1, 0] * cx + Kinv[1, 1] * cy + Kinv[1, 2]
+                    den = n0 * rx + n1 * ry + n2 * rz
+                    if den < -1e-6:
+                        z = depth[cy, cx] * (n0 * qx + n1 * qy + n2) / den
+                        if dmin <= z <= dmax:
+                            depth[y, x] = z
+                            normal[y, x, 0] = n0
+                            normal[y, x, 1] = n1
+                            normal[y, x, 2] = n2
+                            cost[y, x] = cbest + flat_decay
+                continue
             for d in range(4):
                 dx = _DIRS[d, 0]
                 dy = _DIRS[d, 1]

@@ -238,6 +238,8 @@ def run(
                     "n_depth_px": d.n_depth_px,
                     "method": d.method,
                     "raw_faces": len(d.faces),
+                    "fused_points": d.n_points,
+                    "holes": list(d.holes),
                 },
             )
         cache.store("reconstruct/dense", fp_dense)
@@ -306,6 +308,7 @@ def run(
         "mean_reprojection_px": transform.get("mean_reprojection_px"),
         "points": rec.num_points3D(),
         "dense_method": dense_info["method"],
+        "dense_holes": dense_info.get("holes", []),
         "voxel_m": dense_info["voxel_m"],
         "mesh_faces_full": mesh_stats[1],
         "mesh_faces": web_stats[1],
