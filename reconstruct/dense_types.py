@@ -6,9 +6,17 @@ CUDA PatchMatch), so that none of them imports another for its types.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Literal
 
 import numpy as np
+
+
+class DenseMethod(StrEnum):
+    """The CLI's names of `DenseConfig.method`."""
+
+    sgbm = "sgbm"
+    patchmatch = "patchmatch"
 
 
 @dataclass(frozen=True, kw_only=True)
