@@ -438,7 +438,7 @@ def _pipeline(site: str, dense_cfg, q) -> None:
 
     cfg = dataclasses.replace(ReconstructConfig(), dense=dense_cfg)
     t0 = time.perf_counter()
-    r = run(SiteFolder(Path(site)), show_progress=False, config=cfg).report
+    r = dataclasses.asdict(run(SiteFolder(Path(site)), show_progress=False, config=cfg).summary)
     r["wall_s"] = time.perf_counter() - t0
     r["peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     q.put(r)
@@ -494,7 +494,8 @@ def bench_dense_site(site_src: Path, size: int) -> Table:
             1e3 * acc.get("mesh_full_surface_error_p95_m", float("nan")),
             100 * r0["textured_fraction"],
         )
-        for method in [m for m in DENSE_METHODS if (m, size) != ("sgbm", 1000)]:
+        methods = ["patchmatch"] + (["sgbm"] if size != 1000 and "--dense-all" in sys.argv else [])
+        for method in methods:
             dst = work / method
             shutil.copytree(site_src, dst, symlinks=True)
             shutil.rmtree(
