@@ -151,6 +151,8 @@ def _patchmatch_view(
     wts, mu, sd = kern.window_stats(ref, offs, float(m.window_radius), m.sigma_color)
     Kinv, A, kt, srcs, sizes, R, T, KS, KinvS, dsrc = _source_arrays(views, lev, i, nb, geom_depths)
     dmin, dmax = rng_z
+    depth: np.ndarray
+    normal: np.ndarray
     if init is None:
         depth = np.empty((H, W), np.float32)
         normal = np.empty((H, W, 3), np.float32)
@@ -165,15 +167,20 @@ def _patchmatch_view(
             kern.random_init(rd, rn, Kinv, dmin, dmax, seed)
             depth[bad], normal[bad] = rd[bad], rn[bad]
     use_geom = geom_depths is not None
-    args = (ref, wts, mu, sd, offs, Kinv, A, kt, srcs, sizes, R, T, KS, KinvS, dsrc)
-    args += (use_geom, m.geom_weight, m.geom_max_px, m.best_k, m.min_texture)
+    args = (ref, wts, mu, sd, offs, Kinv, A, kt, srcs, sizes, R, T, KS, KinvS, dsrc) + (
+        use_geom,
+        m.geom_weight,
+        m.geom_max_px,
+        m.best_k,
+        m.min_texture,
+    )
     cost = np.empty((H, W), np.float32)
-    kern.evaluate_all(depth, normal, cost, *args)
+    kern.evaluate_all(depth, normal, cost, *args)  # type: ignore[call-arg]
     far = 2 * m.window_radius + 3
     for it in range(iterations):
         pert = pert0 * 0.5**it
         for color in (0, 1):
-            kern.sweep(
+            kern.sweep(  # type: ignore[call-arg]
                 color,
                 depth,
                 normal,
@@ -317,8 +324,7 @@ def fuse(
             min(m.fusion_min_views, len(nb)),
         )
         for k, j in enumerate(nb):
-            h, w = used[j].shape
-            used[j] |= nb_used[k, :h, :w]
+            used[j] |= nb_used[k, : used[j].shape[0], : used[j].shape[1]]
         P.append(pts[keep])
         N.append(nrm[keep])
         C.append(views[i].image[keep])
@@ -391,7 +397,9 @@ def run_mvs(
             f"{cfg.max_size_px} px (limit {m.max_memory_gb:.1f} GB): lower --dense-size "
             "or use the SGBM preview (dense.method = 'sgbm')"
         )
-    numba.set_num_threads(max(1, min(cfg.num_threads, numba.config.NUMBA_NUM_THREADS)))
+    numba.set_num_threads(
+        max(1, min(cfg.num_threads, getattr(numba.config, "NUMBA_NUM_THREADS", 1)))
+    )
     neighbours = choose_neighbours(score, m.neighbours)
     holes = []
     for i, v in enumerate(views):
