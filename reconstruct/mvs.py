@@ -71,7 +71,7 @@ def _offsets(m: MvsConfig) -> np.ndarray:
     return np.column_stack([dx.ravel(), dy.ravel()]).astype(np.int64)
 
 
-def _stack(maps: list[np.ndarray], dtype=np.float32) -> np.ndarray:
+def _stack(maps: list[np.ndarray], dtype: type = np.float32) -> np.ndarray:
     Hm = max(a.shape[0] for a in maps)
     Wm = max(a.shape[1] for a in maps)
     out = np.zeros((len(maps), Hm, Wm, *maps[0].shape[2:]), dtype)
@@ -296,13 +296,13 @@ def fuse(
     sym = [
         sorted(set(neighbours[i]) | {j for j in range(n) if i in neighbours[j]}) for i in range(n)
     ]
-    used = [np.zeros(d.shape, np.bool_) for d in depths]
+    used: list[np.ndarray] = [np.zeros(d.shape[:2], np.bool_) for d in depths]
     P, N, C = [], [], []
     for i in track(range(n), "fusing depth maps", show=show_progress):
         nb = [j for j in sym[i] if (depths[j] > 0).any()]
         if not nb or not (depths[i] > 0).any():
             continue
-        nb_used = _stack([used[j] for j in nb], np.bool_)
+        nb_used: np.ndarray = _stack([used[j] for j in nb], np.bool_)
         pts, nrm, keep = kern.fuse_view(
             depths[i],
             normals[i],
