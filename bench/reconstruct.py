@@ -16,7 +16,7 @@
    sample site against the true mesh (wall within 2 cm, surface error).
 
 Run: `python -m bench.reconstruct [--quick] [--no-site] [--dense] [--only-dense]
-[--dense-size PX] [--no-dense-site] [--no-dense-sceaux] [--sceaux-site SITE] [--dense-all]` (--quick: fewer resolutions; --no-site: skip the
+[--dense-size PX] [--no-dense-site] [--no-dense-sceaux] [--sceaux-site SITE] [--dense-all]` (the dense comparison alone is written to docs/bench/reconstruct-dense.md; --quick: fewer resolutions; --no-site: skip the
 sample-site pipeline, ~30 min on a loaded machine; --only-dense: the dense
 comparison alone; --dense-size: depth-map resolution of both methods, default
 the step's 1000 px; the quick-site dense comparison reuses the processed site of
