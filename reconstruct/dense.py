@@ -20,8 +20,10 @@ dense resolution.
    the same point within `consistency_rel` (geometric consistency).
 6. The surviving depth maps (with colour) are fused in a TSDF and meshed.
 
-When pycolmap is built with CUDA, COLMAP's PatchMatch stereo + fusion is used
-instead (`use_cuda="auto"`), then meshed the same way from its fused points.
+With `method="patchmatch"`, steps 3-6 are the CPU PatchMatch MVS of `mvs.py`
+instead (same views, partner scores and depth ranges). When pycolmap is built with
+CUDA, COLMAP's PatchMatch stereo + fusion is used (`use_cuda="auto"`,
+`patchmatch.py`), Poisson-meshed from its fused points.
 """
 
 from __future__ import annotations
@@ -333,10 +335,7 @@ def depth_range(view: DenseView, pts_site: np.ndarray, margin: float) -> tuple[f
     p98 × margin]; (0, 0) with fewer than 20 points (no range known)."""
     if len(pts_site) < 20:
         return 0.0, 0.0
-    z = pts_site @ view.T_cam_site[2, :3] + view.T_cam_site[2, 3]
-    z = z[z > 0]
-    if len(z) < 20:
-        return 0.0, 0.0
+    z = pts_site @ view.T_cam_site[2, :3] + view.T_cam_site[2, 3]  # points the view sees
     lo, hi = np.percentile(z, [2, 98])
     return float(lo / margin), float(hi * margin)
 
