@@ -175,12 +175,12 @@ def _patchmatch_view(
         m.min_texture,
     )
     cost = np.empty((H, W), np.float32)
-    kern.evaluate_all(depth, normal, cost, *args)  # type: ignore[call-arg]
+    kern.evaluate_all(depth, normal, cost, *args)
     far = 2 * m.window_radius + 3
     for it in range(iterations):
         pert = pert0 * 0.5**it
         for color in (0, 1):
-            kern.sweep(  # type: ignore[call-arg]
+            kern.sweep(
                 color,
                 depth,
                 normal,

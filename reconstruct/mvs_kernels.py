@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 # the PyPI TBB is often older than numba wants (a warning at the first parallel call)
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]  # type: ignore[attr-defined]
 
 _BIG = 2.0
 """Cost of an invalid hypothesis or view (1 − NCC lies in [0, 2])."""
