@@ -52,6 +52,9 @@ OWNERS = {
     "sample_site/evaluate_markers.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_monitoring.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_reconstruct.py": "ground_truth/ (only the evaluation reads it)",
+    "overlays/cracks/single.py": "its shipped profile calibration (model/profile_calibration.json)",
+    "bench/reconstruct.py": "openmvs_sceaux/camera_centres.json of ../shared/data (not a site file)",
+    "sample_site/reinspect.py": "ground_truth/ (the closed-loop evaluation reads it)",
 }
 
 
