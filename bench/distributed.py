@@ -7,7 +7,7 @@ $FORTEZZA_TEST_SITE_CACHE/quick-seed0) whose reference epoch stays unchanged (ca
 and whose later epochs are re-measured as the tasks: their d3m photos (6 each), the
 two real later epochs repeated under new dates up to N (default 4) so that two
 workers have more than one task each. Each run starts on a fresh copy. Outputs are
-compared with the local run's, timings (`seconds`, `finished_at`, `host`) left out.
+compared with those of a first local run (which also maps the reference epoch, untimed), timings (`seconds`, `finished_at`, `host`) left out.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +63,21 @@ def _outputs(site: SiteFolder) -> str:
     return json.dumps({f.name: strip(read_json(f)) for f in files}, sort_keys=True)
 
 
+def _outputs_after(
+    markers: Callable[..., Any], site: SiteFolder, address: str | None
+) -> tuple[float, str, int]:
+    """(wall s, outputs, epochs measured) of the markers step after forgetting the
+    later epochs' results (the reference epoch stays cached)."""
+    for e in site.epochs()[1:]:
+        (site.root / "markers" / f"{e}.json").unlink(missing_ok=True)
+    with connect(address, [site.root]):
+        t0 = time.perf_counter()
+        result = markers(site, show_progress=False)
+        wall = time.perf_counter() - t0
+    measured = sum(s != "unchanged" for s in result.epochs.values())
+    return wall, _outputs(site), measured
+
+
 def main() -> None:
     main_guard("distributed")
     from distributed import LocalCluster
@@ -78,35 +94,26 @@ def main() -> None:
         ["engine", "wall s", "speed-up vs 1 worker", "epochs measured", "JSON = local run"],
     )
     with tempfile.TemporaryDirectory(prefix="bench-distributed-") as tmp:
-        base = _prepare(src, Path(tmp) / "base", n_epochs)
+        site = _prepare(src, Path(tmp) / "site", n_epochs)
+        # untimed: maps the reference epoch (the step cache keys on absolute paths, so a
+        # copied site starts afresh); each timed run then measures the later epochs only
+        reference = _outputs_after(markers, site, None)[1]
         runs: dict[str, tuple[float, str, int]] = {}
         for name, workers in (
             ("local, in process", 0),
             ("Dask, 1 worker", 1),
             ("Dask, 2 workers", 2),
         ):
-            site = SiteFolder(Path(tmp) / name.replace(" ", "_").replace(",", ""))
-            shutil.copytree(base.root, site.root, symlinks=True)
-            if workers:
-                with (
-                    LocalCluster(
-                        n_workers=workers, threads_per_worker=1, dashboard_address=None
-                    ) as cluster,
-                    connect(cluster.scheduler_address, [site.root]),
-                ):
-                    t0 = time.perf_counter()
-                    result = markers(site, show_progress=False)
-                    wall = time.perf_counter() - t0
-            else:
-                t0 = time.perf_counter()
-                result = markers(site, show_progress=False)
-                wall = time.perf_counter() - t0
-            measured = sum(s != "unchanged" for s in result.epochs.values())
-            runs[name] = (wall, _outputs(site), measured)
+            if not workers:
+                runs[name] = _outputs_after(markers, site, None)
+                continue
+            with LocalCluster(
+                n_workers=workers, threads_per_worker=1, dashboard_address=None
+            ) as cluster:
+                runs[name] = _outputs_after(markers, site, cluster.scheduler_address)
         one = runs["Dask, 1 worker"][0]
-        local = runs["local, in process"][1]
         for name, (wall, out, measured) in runs.items():
-            table.add(name, wall, one / wall, measured, "yes" if out == local else "NO")
+            table.add(name, wall, one / wall, measured, "yes" if out == reference else "NO")
     load = os.getloadavg()
     table.note = (
         f"Load average before the last run ended: {load[0]:.1f} on {os.cpu_count()} cores "
@@ -117,7 +124,7 @@ def main() -> None:
         "distributed",
         [table],
         command="OMP_NUM_THREADS=1 python -m bench.distributed --site "
-        "$FORTEZZA_TEST_SITE_CACHE/quick-seed0 --epochs 4",
+        f"$FORTEZZA_TEST_SITE_CACHE/quick-seed0 --epochs {n_epochs}",
         intro=__doc__.split("\n\n", 2)[2] if __doc__ else "",
     )
 

@@ -71,7 +71,7 @@ def map_tasks(fn: Callable[[_T], _R], items: Sequence[_T]) -> Iterator[tuple[_T,
     futures = client.map(fn, list(items), pure=False)
     index = {f.key: i for i, f in enumerate(futures)}
     try:
-        for fut in as_completed(futures):
+        for fut in as_completed(futures, loop=client.loop):
             yield items[index[fut.key]], fut.result()
     finally:
         for f in futures:
@@ -100,12 +100,13 @@ def _probe(paths: list[str]) -> dict[str, Any]:
 
 def check_workers(client: Client, sites: Sequence[Path]) -> int:
     """Refuse (UserError) workers that cannot run Fortezza's tasks; returns their count."""
+    address = str(client.scheduler_info().get("address", "the scheduler's address"))
     try:
         client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
     except TimeoutError as e:
         raise UserError(
-            f"the Dask scheduler at {client.scheduler.address} has no worker after "
-            f"{WORKERS_TIMEOUT_S:.0f} s: start some (`dask worker {client.scheduler.address}`)"
+            f"the Dask scheduler at {address} has no worker after "
+            f"{WORKERS_TIMEOUT_S:.0f} s: start some (`dask worker {address}`)"
         ) from e
     try:
         client.get_versions(check=True)

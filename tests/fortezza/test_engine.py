@@ -66,21 +66,36 @@ def _outputs(site: SiteFolder) -> dict[str, Any]:
     return {f.name: _without_timings(read_json(f)) for f in files}
 
 
-def _copy(site: SiteFolder, dst: Path) -> SiteFolder:
-    shutil.copytree(site.root, dst, symlinks=True)
-    return SiteFolder(dst)
+def _measured_here(processed: SiteFolder, dst: Path, epochs: list[str]) -> tuple[SiteFolder, Any]:
+    """(the small site after a local markers run, its outputs).
+
+    A copied site is measured afresh (the step cache keys on absolute paths), so the
+    local run maps its reference epoch here once; `_forget_later` then makes the later
+    epochs the only work left, for the engine under test.
+    """
+    site = _small_site(processed, dst, epochs)
+    result = markers(site, show_progress=False)
+    assert all(result.epochs[e] == "ok" for e in epochs), result.epochs
+    return site, _outputs(site)
+
+
+def _forget_later(site: SiteFolder) -> list[str]:
+    ref, *later = site.epochs()
+    for e in later:
+        (site.root / "markers" / f"{e}.json").unlink()
+    return later
 
 
 @pytest.fixture(scope="module")
 def one_epoch(processed_site: SiteFolder, tmp_path_factory: pytest.TempPathFactory):
-    """(a small site before its markers step, its outputs after a local run)."""
     later = processed_site.epochs()[-1]
-    site = _small_site(processed_site, tmp_path_factory.mktemp("engine") / "site", [later])
-    local = _copy(site, site.root.parent / "local")
-    result = markers(local, show_progress=False)
-    assert result.epochs[later] == "ok"
-    assert list(result.epochs.values()).count("unchanged") == 1  # the reference
-    return site, _outputs(local)
+    return _measured_here(processed_site, tmp_path_factory.mktemp("engine") / "site", [later])
+
+
+@pytest.fixture(scope="module")
+def two_epochs(processed_site: SiteFolder, tmp_path_factory: pytest.TempPathFactory):
+    later = processed_site.epochs()[1:]
+    return _measured_here(processed_site, tmp_path_factory.mktemp("engine2") / "site", later)
 
 
 @pytest.fixture(scope="module")
@@ -99,14 +114,14 @@ def test_map_tasks_in_process_keeps_the_order() -> None:
     assert list(map_tasks(_square, [3, 1, 2])) == [(3, 9), (1, 1), (2, 4)]
 
 
-def test_markers_on_worker_processes_match_the_local_run(one_epoch, cluster, tmp_path) -> None:
+def test_markers_on_worker_processes_match_the_local_run(one_epoch, cluster) -> None:
     site, local = one_epoch
-    remote = _copy(site, tmp_path / "remote")
-    with connect(cluster.scheduler_address, [remote.root]) as client:
+    later = _forget_later(site)
+    with connect(cluster.scheduler_address, [site.root]) as client:
         assert client is not None
-        result = markers(remote, show_progress=False)
-    assert _outputs(remote) == local
-    assert "ok" in result.epochs.values()
+        result = markers(site, show_progress=False)
+    assert [result.epochs[e] for e in later] == ["ok"]  # measured on a worker
+    assert _outputs(site) == local
 
 
 def test_unreachable_scheduler_is_one_clear_message(tmp_path) -> None:
@@ -159,41 +174,33 @@ class _dask_cli_cluster:  # noqa: N801 (used as a context manager)
     def __enter__(self) -> str:
         port = _free_port()
         address = f"tcp://127.0.0.1:{port}"
-        common = {"env": self.env, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-        self.procs.append(
-            subprocess.Popen(
-                [
-                    *_dask_cmd(),
-                    "scheduler",
-                    "--host",
-                    "127.0.0.1",
-                    "--port",
-                    str(port),
-                    "--dashboard-address",
-                    ":0",
-                ],  # fmt: skip
-                **common,  # type: ignore[arg-type]
-            )
+        try:
+            self._up(address, port)
+        except BaseException:
+            self.__exit__()
+            raise
+        return address
+
+    def _up(self, address: str, port: int) -> None:
+        self._start(
+            "scheduler", "--host", "127.0.0.1", "--port", str(port), "--dashboard-address", ":0"
         )
         for _ in range(self.n_workers):
-            self.procs.append(
-                subprocess.Popen(
-                    [
-                        *_dask_cmd(),
-                        "worker",
-                        address,
-                        "--nthreads",
-                        "1",
-                        "--no-dashboard",
-                        "--host",
-                        "127.0.0.1",
-                    ],  # fmt: skip
-                    **common,  # type: ignore[arg-type]
-                )
+            self._start(
+                "worker", address, "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1"
             )
         with distributed.Client(address, timeout=60) as c:
             c.wait_for_workers(self.n_workers, timeout=120)
-        return address
+
+    def _start(self, *args: str) -> None:
+        self.procs.append(
+            subprocess.Popen(
+                [*_dask_cmd(), *args],
+                env=self.env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
 
     def __exit__(self, *exc: object) -> None:
         for p in reversed(self.procs):
@@ -213,12 +220,10 @@ def _dask_cmd() -> list[str]:
 
 
 @pytest.mark.slow
-def test_separate_dask_commands_match_the_local_run(processed_site, tmp_path) -> None:
+def test_separate_dask_commands_match_the_local_run(two_epochs) -> None:
     """`fortezza process --only markers --scheduler` through `dask scheduler` + 2 workers."""
-    later = processed_site.epochs()[1:]
-    site = _small_site(processed_site, tmp_path / "site", later)
-    local = _copy(site, tmp_path / "local")
-    markers(local, show_progress=False)
+    site, local = two_epochs
+    _forget_later(site)
     with _dask_cli_cluster(n_workers=2) as address:
         cli = subprocess.run(
             [
@@ -237,20 +242,18 @@ def test_separate_dask_commands_match_the_local_run(processed_site, tmp_path) ->
             timeout=900,
         )
     assert cli.returncode == 0, cli.stderr[-2000:]
-    assert _outputs(site) == _outputs(local)
+    assert _outputs(site) == local
 
 
 @pytest.mark.slow
-def test_a_killed_worker_costs_only_its_tasks(processed_site, cluster, tmp_path) -> None:
-    later = processed_site.epochs()[1:]
-    site = _small_site(processed_site, tmp_path / "site", later)
-    local = _copy(site, tmp_path / "local")
-    markers(local, show_progress=False)
+def test_a_killed_worker_costs_only_its_tasks(two_epochs, cluster) -> None:
+    site, local = two_epochs
+    _forget_later(site)
     killed: list[int] = []
 
     def kill_one_busy_worker() -> None:
         with distributed.Client(cluster.scheduler_address) as c:
-            for _ in range(600):
+            for _ in range(3000):
                 busy = [w for w, tasks in c.processing().items() if tasks]
                 if busy:
                     pid = c.run(os.getpid, workers=[busy[0]])[busy[0]]
@@ -266,5 +269,5 @@ def test_a_killed_worker_costs_only_its_tasks(processed_site, cluster, tmp_path)
         markers(site, show_progress=False)
     killer.join()
     assert killed, "no worker was busy: nothing was killed"
-    assert _outputs(site) == _outputs(local)
-    assert not list(site.root.rglob("*.tmp*")), "half-written files left"
+    assert _outputs(site) == local
+    assert not list(site.root.rglob(".*.tmp-*")), "half-written files left"
