@@ -6,8 +6,10 @@ The site: a copy of the processed quick site (default
 $FORTEZZA_TEST_SITE_CACHE/quick-seed0) whose reference epoch stays unchanged (cached)
 and whose later epochs are re-measured as the tasks: their d3m photos (6 each), the
 two real later epochs repeated under new dates up to N (default 4) so that two
-workers have more than one task each. Each run starts on a fresh copy. Outputs are
-compared with those of a first local run (which also maps the reference epoch, untimed), timings (`seconds`, `finished_at`, `host`) left out.
+workers have more than one task each. Every timed run measures the later epochs
+again in the same copy (their results deleted first); outputs are compared with those
+of a first, untimed local run (which also maps the reference epoch), timings
+(`seconds`, `finished_at`, `host`) left out. Worker start-up is outside the timed span.
 """
 
 from __future__ import annotations
