@@ -271,3 +271,17 @@ def test_a_killed_worker_costs_only_its_tasks(two_epochs, cluster) -> None:
     assert killed, "no worker was busy: nothing was killed"
     assert _outputs(site) == local
     assert not list(site.root.rglob(".*.tmp-*")), "half-written files left"
+
+
+def test_every_site_is_checked_before_any_work(
+    processed_site: SiteFolder, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`fortezza process A B`: B missing → one line, and nothing of A is touched."""
+    from fortezza.cli import main
+
+    site = _small_site(processed_site, tmp_path / "site", [])
+    before = {p: p.stat().st_mtime_ns for p in site.root.rglob("*") if p.is_file()}
+    code = main(["process", str(site.root), str(tmp_path / "nowhere")])
+    assert code == 2
+    assert "nowhere" in capsys.readouterr().err
+    assert {p: p.stat().st_mtime_ns for p in site.root.rglob("*") if p.is_file()} == before
