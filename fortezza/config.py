@@ -85,6 +85,12 @@ class Camera:
     calibration: str | None = None
     """Path (relative to the site folder) of a calibration JSON written by
     `fortezza calibrate`; overrides `params`."""
+    response: str | None = None
+    """How the photos' values relate to light, for the marker corners
+    (`reconstruct.tone`): "srgb", "linear" (a linear TIFF or RAW conversion),
+    "gamma 2.2" (any exponent), or the path (relative to the site folder) of a curve
+    file: 256 lines, the linear light (0–1) of each encoded value 0–255. None: measured
+    on the markers themselves (or on the ChArUco board of `calibration`)."""
 
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)
@@ -124,8 +130,9 @@ class Pair:
     """Name, e.g. "27-20"."""
     markers: tuple[int, int]
     """(reference marker id, moving marker id)."""
-    crack: str
-    """Id of the crack the pair spans (`Crack.id`)."""
+    crack: str | None = None
+    """Id of the crack the pair spans (`Crack.id`); without one (or without its
+    polyline) the opening is measured along the line between the two markers."""
 
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)
@@ -218,7 +225,7 @@ class SiteConfig:
             for m in p.markers:
                 if m not in ids:
                     raise ValueError(f"pairs.{i}.markers: marker id {m} is not in markers.list")
-            if p.crack not in known_cracks:
+            if p.crack is not None and p.crack not in known_cracks:
                 raise ValueError(f"pairs.{i}.crack: no crack with id {p.crack!r}")
         if self.site.reference_epoch is not None:
             try:
@@ -265,15 +272,40 @@ def load_config(path: Path) -> SiteConfig:
 
 
 def _drop_none(obj: Any) -> Any:
+    """Without None values, nor empty lists (an inline `pairs = []` would make the
+    `[[pairs]]` blocks a user appends invalid TOML)."""
     if isinstance(obj, dict):
-        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
+        return {
+            k: _drop_none(v)
+            for k, v in obj.items()
+            if v is not None and not (isinstance(v, list | tuple) and not v)
+        }
     if isinstance(obj, list | tuple):
         return [_drop_none(v) for v in obj]
     return obj
 
 
+def _toml_tables(prefix: str, obj: dict[str, Any]) -> list[str]:
+    """TOML of one table: its plain values, then its tables, then its arrays of tables
+    as `[[prefix.key]]` blocks (never inline, so that more can be appended by hand)."""
+
+    def is_aot(v: Any) -> bool:
+        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+    plain = {k: v for k, v in obj.items() if not isinstance(v, dict) and not is_aot(v)}
+    out = [tomli_w.dumps(plain).rstrip()] if plain else []
+    for k, v in obj.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out += ["", f"[{key}]", *_toml_tables(key, v)]
+        elif is_aot(v):
+            for item in v:
+                out += ["", f"[[{key}]]", *_toml_tables(key, item)]
+    return out
+
+
 def config_to_toml(cfg: SiteConfig) -> str:
-    return tomli_w.dumps(_drop_none(dataclasses.asdict(cfg)))
+    return "\n".join(_toml_tables("", _drop_none(dataclasses.asdict(cfg)))).lstrip() + "\n"
 
 
 def save_config(cfg: SiteConfig, path: Path) -> None:

@@ -23,79 +23,47 @@ boundary as seen facing the marker.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import cv2
 import numpy as np
 
 from fortezza.errors import UserError
-from reconstruct.edges import (
-    EDGE_OFFSET_FLOOR_PX,
-    corner_blocks,
-    corners_cov,
-    distort_px,
-    fit_edge_line,
-    intersect,
-    undistort_px,
+from reconstruct.edges import EDGE_OFFSET_FLOOR_PX
+from reconstruct.refine import (
+    CLIPPED_FRACTION,
+    MAX_CELL_PX,
+    MIN_CELL_PX,
+    MarkerDetection,
+    border_samples,
+    refine_detections,
 )
-from reconstruct.tone import MarkerPatches, linear_lut
+from reconstruct.tone import (
+    CONTRAST_BOUND,
+    GAMMAS,
+    SRGB,
+    Response,
+    linear_lut,
+    robust_mean,
+    thinning_to_shift,
+)
+
+__all__ = [
+    "CLIPPED_FRACTION",
+    "MarkerDetection",
+    "MarkerPatches",
+    "ResponseEstimate",
+    "aruco_dictionary",
+    "detect_markers",
+    "estimate_response",
+    "refine_detections",
+    "refit",
+]
 
 logger = logging.getLogger(__name__)
 
 Refine = Literal["edges", "subpix", "none"]
-
-CLIPPED_FRACTION = 0.5
-"""A marker is clipped when more than this fraction of one side's white pixels are
-(≥ `edges.CLIPPED_LINEAR`). A clipped white flattens the edge profile and moves the fitted line into the black
-(on exact renders the square is 0.16–0.43 % small at 1.3× overexposure, 0.7–2.2 %
-at 2.2×, for 120–40 px markers);
-whites that only touch the clip level (gain 1.15) leave no bias."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class MarkerDetection:
-    """One detected square marker in one image."""
-
-    id: int
-    """Marker id in the dictionary."""
-    corners_px: np.ndarray
-    """(4, 2) float64, pixels, OpenCV convention (centre of top-left pixel = (0, 0)),
-    ArUco order TL, TR, BR, BL."""
-    corners_cov_px2: np.ndarray | None = None
-    """(4, 2, 2) covariance of each corner, px², from the edge-line fits (None when
-    the corners were not edge-refined)."""
-    corners_cov8_px2: np.ndarray | None = None
-    """(8, 8) joint covariance of the corners [x0, y0, x1, y1, ...], px²: corners that
-    share a fitted side are correlated (a side's offset moves both)."""
-    refined: bool = False
-    """True when all four sides were edge-fitted; False means OpenCV's corners."""
-    blur_px: float | None = None
-    """Median fitted edge blur σ, pixels (large values flag a blurred photo)."""
-    edge_rms: float | None = None
-    """RMS residual of the edge fits relative to the edge contrast (0–1; a high
-    value flags occlusion or a damaged marker)."""
-    notes: tuple[str, ...] = field(default=())
-    """Why a side could not be refined, if any."""
-    corners0_px: np.ndarray | None = None
-    """(4, 2) OpenCV's unrefined corners (the start of the edge fits)."""
-    side_lines: np.ndarray | None = None
-    """(4, 3) fitted side k (corner k → k+1) as n·p = d, n the outward unit normal,
-    in undistorted pixels."""
-    side_blur_px: np.ndarray | None = None
-    """(4,) fitted lens blur σ of each side, pixels."""
-    side_cov_d_px2: np.ndarray | None = None
-    """(4,) variance of each side's offset at the centre of its fitted pixels, px²."""
-    contrast: float = 0.0
-    """Tone-curve contrast term the edges were fitted with (`reconstruct.tone`)."""
-    clipped: float = 0.0
-    """Largest fraction, over the four sides, of the white-side pixels that are
-    clipped (overexposed); over CLIPPED_FRACTION the corners are corrected by the
-    border width (`reconstruct.tone.correct_clipped`)."""
-    clip_shift_px: float | None = None
-    """Edge shift into the black measured on the border of a clipped marker and
-    removed from its corners, pixels (None: not clipped, or too small to measure —
-    then noted in `notes` and the corners are biased small)."""
 
 
 def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
@@ -105,10 +73,6 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
         known = ", ".join(sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_")))
         raise UserError(f"unknown ArUco dictionary {name!r}; use one of: {known}")
     return cv2.aruco.getPredefinedDictionary(code)
-
-
-def _marker_bits(dictionary: cv2.aruco.Dictionary) -> int:
-    return int(dictionary.markerSize)
 
 
 def _to_gray(image: np.ndarray) -> np.ndarray:
@@ -121,14 +85,28 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def _linear(gray: np.ndarray, contrast: float = 0.0) -> np.ndarray:
-    """sRGB-encoded uint8 → linear light in [0, 1] (float32), after undoing a
-    picture-style contrast term (`reconstruct.tone.linear_lut`)."""
+def _linear(gray: np.ndarray, response: Response = SRGB) -> np.ndarray:
+    """Encoded uint8 → linear light in [0, 1] (float32) through the inverse response."""
     if isinstance(gray, MarkerPatches):
-        return gray.mapped(linear_lut(contrast))
+        return gray.mapped(linear_lut(response))
     if gray.dtype == np.uint8:
-        return linear_lut(contrast)[gray]
+        return linear_lut(response)[gray]
     return gray.astype(np.float32)
+
+
+def refit(
+    gray: np.ndarray,
+    dets: list[MarkerDetection],
+    dictionary: cv2.aruco.Dictionary,
+    camera_matrix: np.ndarray | None,
+    dist_coeffs: np.ndarray | None,
+    response: Response,
+    edge_floor_px: float = EDGE_OFFSET_FLOOR_PX,
+) -> list[MarkerDetection]:
+    """Edge-fit detections again (from OpenCV's corners) through another response."""
+    lin = _linear(gray, response)
+    out = refine_detections(lin, dets, dictionary, camera_matrix, dist_coeffs, edge_floor_px)
+    return [replace(o, response=response) for o in out]
 
 
 def _detector(dictionary: cv2.aruco.Dictionary, refine: Refine) -> cv2.aruco.ArucoDetector:
@@ -148,7 +126,8 @@ def detect_markers(
     dist_coeffs: np.ndarray | None = None,
     linearize: bool = True,
     edge_floor_px: float = EDGE_OFFSET_FLOOR_PX,
-    contrast: float | Literal["estimate"] = 0.0,
+    response: Response | float | Literal["estimate"] = SRGB,
+    contrast: float | None = None,
 ) -> list[MarkerDetection]:
     """Detect ArUco markers; corners of the black square's outer boundary.
 
@@ -158,11 +137,12 @@ def detect_markers(
     camera_matrix / dist_coeffs (OpenCV convention): when given, the edges are fitted
     as straight lines in undistorted pixel coordinates, so lens distortion does not
     bend them; the corners are returned in the original (distorted) image.
-    linearize: treat uint8 intensities as sRGB and fit in linear light.
-    contrast: the camera's tone-curve contrast term (`reconstruct.tone`): a number
-    (0 = plain sRGB, e.g. one measured on a whole epoch by
-    `reconstruct.tone.estimate_contrast`), or "estimate" to measure it on this
-    image's well-resolved markers (kept at 0 when they cannot tell).
+    linearize: decode uint8 intensities through `response` and fit in linear light.
+    response: the camera's response (`reconstruct.tone.Response`; a number is a
+    contrast term on sRGB), e.g. one measured on a whole epoch by
+    `estimate_response`, or "estimate" to measure it on this image's
+    well-resolved markers (sRGB when they cannot tell). contrast: shorthand for
+    `response=SRGB.with_contrast(contrast)`.
     edge_floor_px: σ floor of each edge's offset in the corner covariance (JPEG
     errors; 0 for lossless images, to get the pixel-noise covariance alone).
 
@@ -191,117 +171,267 @@ def detect_markers(
     if not linearize or gray.dtype != np.uint8:
         lin = gray.astype(np.float32) / (255.0 if gray.dtype == np.uint8 else 1.0)
         return refine_detections(lin, out, d, camera_matrix, dist_coeffs, edge_floor_px)
-    if contrast == "estimate":
-        from reconstruct.tone import estimate_contrast
-
-        contrast = estimate_contrast(
+    if contrast is not None:
+        response = SRGB.with_contrast(contrast)
+    if isinstance(response, str):
+        resp = estimate_response(
             [(gray, out, camera_matrix, dist_coeffs)], d, edge_floor_px=edge_floor_px
-        ).contrast
-    lin = _linear(gray, float(contrast))
-    out = refine_detections(lin, out, d, camera_matrix, dist_coeffs, edge_floor_px)
-    return [replace(o, contrast=float(contrast)) for o in out]
+        ).response
+    elif isinstance(response, Response):
+        resp = response
+    else:
+        resp = SRGB.with_contrast(float(response))
+    return refit(gray, out, d, camera_matrix, dist_coeffs, resp, edge_floor_px)
 
 
-def refine_detections(
-    lin: np.ndarray,
-    dets: list[MarkerDetection],
+class MarkerPatches:
+    """The pixels around each detected marker of one photo, standing in for the whole
+    image where only the markers are fitted again (an epoch's photos are kept this
+    way between the tone-curve estimate and the refit, not whole: 24 MP × 100 photos
+    would be 2.4 GB). Indexing `[ys, xs]` with absolute pixel coordinates reads the
+    one patch that holds them all; `shape` is the whole image's."""
+
+    def __init__(
+        self, gray: np.ndarray, dets: list[MarkerDetection], *, grow: float = 0.5, pad_px: int = 12
+    ) -> None:
+        self.shape = gray.shape
+        self.dtype = gray.dtype
+        h, w = gray.shape
+        self.patches: list[tuple[int, int, np.ndarray]] = []
+        for d in dets:
+            c = d.corners0_px if d.corners0_px is not None else d.corners_px
+            lo, hi = c.min(0), c.max(0)
+            g = grow * float(np.max(hi - lo)) + pad_px
+            x0, y0 = np.maximum(np.floor(lo - g).astype(int), 0)
+            x1, y1 = np.minimum(np.ceil(hi + g).astype(int), [w - 1, h - 1])
+            self.patches.append((int(x0), int(y0), gray[y0 : y1 + 1, x0 : x1 + 1].copy()))
+
+    def mapped(self, lut: np.ndarray) -> MarkerPatches:
+        """The same patches through a lookup table (e.g. `reconstruct.tone.linear_lut`)."""
+        out = object.__new__(MarkerPatches)
+        out.shape, out.dtype = self.shape, lut.dtype
+        out.patches = [(x0, y0, lut[p]) for x0, y0, p in self.patches]
+        return out
+
+    def __getitem__(self, idx: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        ys, xs = (np.asarray(i) for i in idx)
+        for x0, y0, p in self.patches:
+            if (
+                xs.min() >= x0
+                and ys.min() >= y0
+                and xs.max() < x0 + p.shape[1]
+                and ys.max() < y0 + p.shape[0]
+            ):
+                return p[ys - y0, xs - x0]
+        raise IndexError("pixels outside every marker patch")
+
+
+View = tuple[np.ndarray, list[MarkerDetection], np.ndarray | None, np.ndarray | None]
+"""(grey uint8 image or MarkerPatches, its detections, camera matrix, distortion)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ResponseEstimate:
+    """A camera response measured (or checked) on the markers of a set of photos."""
+
+    response: Response
+    """The response to fit the edges with."""
+    measured: bool
+    """False when the markers could not tell (too few border runs): `response` is
+    then the given one, or sRGB."""
+    n_samples: int
+    """White runs along marker borders that measured it."""
+    edge_shift_px: float
+    """Mean edge shift into the black the markers show with `response`, px (~0 when
+    it is right; the misfit of a given response)."""
+    edge_shift_se_px: float
+    """Standard error of `edge_shift_px`, inflated by √χ² when the runs scatter
+    more than their fits say."""
+    shift_px_srgb: float | None = None
+    """Mean edge shift with plain sRGB, px (None when not evaluated)."""
+    contrast_sigma: float = float("inf")
+    """σ of the contrast term (inf when it was not measured)."""
+    shift_per_contrast_px: float = 0.0
+    """How far the edges move per unit of contrast on these photos, px."""
+    at_bound: bool = False
+    """The contrast term ended on ±CONTRAST_BOUND: no curve of the family fits."""
+    tried: tuple[tuple[str, float, float], ...] = ()
+    """(response, mean edge shift px, its σ) of every curve evaluated."""
+
+    @property
+    def fits(self) -> bool:
+        """The markers are consistent with `response` (shift within 3 σ, or under
+        0.005 px, i.e. 0.03 % of a 33 px square)."""
+        return abs(self.edge_shift_px) <= max(3.0 * self.edge_shift_se_px, 0.005)
+
+    @property
+    def edge_shift_sigma_px(self) -> float | None:
+        """σ of the edge shift this response may still leave, px: the contrast's σ
+        through its slope, the misfit left over and the measurement's own error,
+        doubled for curves outside the family (None when not measured)."""
+        if not self.measured:
+            return None
+        c = (
+            self.contrast_sigma * self.shift_per_contrast_px
+            if np.isfinite(self.contrast_sigma)
+            else 0.0
+        )
+        return 2.0 * float(np.sqrt(c**2 + self.edge_shift_px**2 + self.edge_shift_se_px**2))
+
+
+def estimate_response(
+    views: list[View],
     dictionary: cv2.aruco.Dictionary,
-    camera_matrix: np.ndarray | None,
-    dist_coeffs: np.ndarray | None,
-    edge_floor_px: float = EDGE_OFFSET_FLOOR_PX,
-) -> list[MarkerDetection]:
-    """Edge-refine detections again from OpenCV's corners (`corners0_px`), on an
-    image already in linear light (float, 0–1), e.g. with another tone curve."""
-    from reconstruct.tone import correct_clipped
+    *,
+    edge_floor_px: float,
+    given: Response | None = None,
+    max_markers: int = 200,
+    min_samples: int = 6,
+) -> ResponseEstimate:
+    """The response for which the borders of the best-resolved markers are one cell
+    wide (photos of one camera and picture style).
 
-    bits = _marker_bits(dictionary)
-    out = []
-    for det in dets:
-        c0 = det.corners0_px if det.corners0_px is not None else det.corners_px
-        r = _refine_edges(lin, det.id, c0, bits, camera_matrix, dist_coeffs, edge_floor_px)
-        if r.refined and r.clipped > CLIPPED_FRACTION:
-            r = correct_clipped(lin, r, dictionary, camera_matrix, dist_coeffs)
-        out.append(r)
-    return out
+    With `given` (declared by the user, or kept from the reference epoch) the markers
+    only check it: the mean edge shift it leaves and whether that is significant.
+    Otherwise the base curve is searched (sRGB, then power laws towards the side
+    where the shift shrinks: `tone.GAMMAS`, with the exponent interpolated where the
+    shift changes sign), then the contrast term by Gauss–Newton from the best base
+    (each run's slope by a step of 0.1).
+    """
+    nb = int(dictionary.markerSize)
+    chosen: list[tuple[int, MarkerDetection]] = []
+    for v, (_, dets, _, _) in enumerate(views):
+        for d in dets:
+            if d.clipped > CLIPPED_FRACTION:
+                continue  # its border measures the clipping, not the curve
+            c = d.corners0_px if d.corners0_px is not None else d.corners_px
+            side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
+            if MIN_CELL_PX <= side / (nb + 2) <= MAX_CELL_PX:
+                chosen.append((v, d))
+    chosen.sort(key=lambda vd: -cv2.contourArea(vd[1].corners_px.astype(np.float32)))
+    chosen = chosen[:max_markers]
+    f = thinning_to_shift(nb)
+    cache: dict[Response, dict[tuple[int, int, int], tuple[float, float]]] = {}
 
+    def shifts(resp: Response) -> dict[tuple[int, int, int], tuple[float, float]]:
+        """Edge shift δ (px) and its variance, per white run, through `resp`."""
+        if resp in cache:
+            return cache[resp]
+        out: dict[tuple[int, int, int], tuple[float, float]] = {}
+        for v, (gray, _, K, dist) in enumerate(views):
+            mine = [d for w, d in chosen if w == v]
+            if not mine:
+                continue
+            lin = _linear(gray, resp)
+            # detections already fitted through this response (a first pass) are reused
+            done = all(d.side_lines is not None and d.response == resp for d in mine)
+            fits = (
+                mine if done else refine_detections(lin, mine, dictionary, K, dist, edge_floor_px)
+            )
+            for j, d in enumerate(fits):
+                for r, smp in enumerate(border_samples(lin, d, dictionary, K, dist)):
+                    out[(v, j, r)] = (smp.thin_px * f, smp.var_px2 * f * f)
+        cache[resp] = out
+        return out
 
-def _refine_edges(
-    img: np.ndarray,
-    marker_id: int,
-    corners0: np.ndarray,
-    bits: int,
-    K: np.ndarray | None,
-    dist: np.ndarray | None,
-    floor_px: float = EDGE_OFFSET_FLOOR_PX,
-) -> MarkerDetection:
-    und0 = undistort_px(corners0, K, dist)
-    centre = und0.mean(0)
-    side_px = float(np.mean(np.linalg.norm(und0 - np.roll(und0, -1, 0), axis=1)))
-    cell_px = side_px / (bits + 2)
-    # The band must stay clear of the next edge inside the marker (one cell in) and of
-    # whatever lies outside the white margin; 0.4 cell, at most 4 px.
-    hw = float(np.clip(0.4 * cell_px, 1.2, 4.0))
-    fits: list = [
-        fit_edge_line(img, und0[k], und0[(k + 1) % 4], centre, hw, K, dist, floor_px=floor_px)
-        for k in range(4)
-    ]
-    # The lens blur is the same along the four sides of a small square: a side whose
-    # fitted blur stands out (its band too narrow to separate blur from position, or
-    # disturbed) is fitted again with the blur of the others.
-    good = [f[2] for f in fits if not isinstance(f, str)]
-    if len(good) >= 2:
-        b_ref = float(np.median(good))
-        for k, f in enumerate(fits):
-            if isinstance(f, str) or abs(f[2] - b_ref) > 0.3 * b_ref + 0.1:
-                fits[k] = fit_edge_line(
-                    img,
-                    und0[k],
-                    und0[(k + 1) % 4],
-                    centre,
-                    hw,
-                    K,
-                    dist,
-                    fixed_blur=b_ref,
-                    floor_px=floor_px,
-                )
-    lines, covs, blurs, rmss, notes, var_d, clips = [], [], [], [], [], [], []
-    for k, res in enumerate(fits):
-        if isinstance(res, str):
-            notes.append(f"side {k}: {res}")
-            continue
-        line, cov, blur, rms, p0, clipped = res
-        clips.append(clipped)
-        lines.append(line)
-        covs.append(cov)
-        blurs.append(blur)
-        rmss.append(rms)
-        jd = np.array([-(np.array([-line[1], line[0]]) @ p0), 1.0])
-        var_d.append(float(jd @ cov @ jd))
-    unrefined = MarkerDetection(
-        id=marker_id, corners_px=corners0, corners0_px=corners0, refined=False, notes=()
+    tried: list[tuple[str, float, float]] = []
+
+    def mean(resp: Response) -> tuple[float, float, int]:
+        vals = list(shifts(resp).values())
+        m, s, chi2 = robust_mean(vals)
+        s *= float(np.sqrt(max(chi2, 1.0)))
+        tried.append((resp.label, m, s))
+        return m, s, len(vals)
+
+    start = given or SRGB
+    m0, s0, n0 = mean(start) if chosen else (0.0, float("inf"), 0)
+    base = ResponseEstimate(
+        response=start,
+        measured=n0 >= min_samples,
+        n_samples=n0,
+        edge_shift_px=m0 if n0 >= min_samples else 0.0,
+        edge_shift_se_px=s0 if n0 >= min_samples else float("inf"),
+        shift_px_srgb=m0 if start == SRGB else None,
     )
-    if len(lines) < 4:
-        logger.debug("marker %d: edge refinement skipped (%s)", marker_id, "; ".join(notes))
-        return replace(unrefined, notes=tuple(notes))
-    # corner k is the intersection of side k-1 (from corner k-1 to k) and side k
-    und = np.array([intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
-    if np.max(np.linalg.norm(und - und0, axis=1)) > max(2.0, 0.3 * cell_px):
-        notes.append("fitted corners far from the detected ones")
-        return replace(unrefined, notes=tuple(notes))
-    cov8 = corners_cov(lines, covs)
-    ccov = corner_blocks(cov8)
-    corners = distort_px(und, K, dist)
-    return MarkerDetection(
-        id=marker_id,
-        corners_px=corners,
-        corners_cov_px2=ccov,
-        corners_cov8_px2=cov8,
-        refined=True,
-        blur_px=float(np.median(blurs)),
-        edge_rms=float(max(rmss)),
-        corners0_px=corners0,
-        side_lines=np.array(lines),
-        side_blur_px=np.array(blurs),
-        side_cov_d_px2=np.array(var_d),
-        clipped=float(max(clips)),
+    if given is not None or n0 < min_samples:
+        return replace(base, tried=tuple(tried))
+
+    # 1. the base curve: walk from sRGB through the power laws while |shift| falls
+    ladder: list[Response] = [Response(gamma=g) for g in GAMMAS if g < 2.0]
+    ladder += [SRGB] + [Response(gamma=g) for g in GAMMAS if g >= 2.0]
+    at = {SRGB: (m0, s0)}
+    i0 = ladder.index(SRGB)
+    best = SRGB
+    if abs(m0) > 2.0 * s0:
+        for step in (-1, 1):
+            i, prev = i0, SRGB
+            while 0 <= i + step < len(ladder):
+                i += step
+                r = ladder[i]
+                at[r] = mean(r)[:2]
+                if abs(at[r][0]) >= abs(at[prev][0]):
+                    break
+                prev = r
+                if np.sign(at[r][0]) != np.sign(at[ladder[i - step]][0]):
+                    break
+            if abs(at[prev][0]) < abs(at[best][0]):
+                best = prev
+        # a sign change between two power laws: interpolate the exponent
+        i = ladder.index(best)
+        for j in (i - 1, i + 1):
+            if 0 <= j < len(ladder) and ladder[j] in at:
+                a, b = ladder[i], ladder[j]
+                ma, mb = at[a][0], at[b][0]
+                if a.gamma and b.gamma and np.sign(ma) != np.sign(mb):
+                    g = a.gamma + (b.gamma - a.gamma) * ma / (ma - mb)
+                    r = Response(gamma=round(float(g), 3))
+                    at[r] = mean(r)[:2]
+                    if abs(at[r][0]) < abs(at[best][0]):
+                        best = r
+                    break
+
+    # 2. the contrast term from that base: Gauss–Newton, slope by a step of 0.1
+    c0, sigma, slope, hit = 0.0, float("inf"), 0.0, False
+    at0 = shifts(best)
+    for _ in range(5):
+        h = 0.1 if c0 < 0.5 else -0.1
+        at1 = shifts(best.with_contrast(c0 + h))
+        keys = [k for k in at0 if k in at1]
+        if len(keys) < min_samples:
+            break
+        d0 = np.array([at0[k][0] for k in keys])
+        sl = (np.array([at1[k][0] for k in keys]) - d0) / h
+        w = 1.0 / np.maximum([at0[k][1] for k in keys], 1e-8)
+        ok = np.abs(d0 - np.median(d0)) < 4.0 / np.sqrt(w) + 0.05  # shadows, damaged prints
+        d0, sl, w = d0[ok], sl[ok], w[ok]
+        info = float(np.sum(w * sl * sl))
+        if info <= 0:
+            break
+        slope = abs(float(np.sum(w * sl) / np.sum(w)))
+        step = float(np.clip(-np.sum(w * sl * d0) / info, -0.3, 0.3))  # slope varies with c
+        c_new = float(np.clip(c0 + step, -CONTRAST_BOUND, CONTRAST_BOUND))
+        resid = d0 + sl * (c_new - c0)
+        chi2 = float(np.sum(w * resid**2) / max(len(d0) - 1, 1))
+        sigma = float(np.sqrt(max(chi2, 1.0) / info))
+        hit = abs(c_new) >= CONTRAST_BOUND
+        done = abs(c_new - c0) < 0.3 * sigma
+        c0 = c_new
+        at0 = shifts(best.with_contrast(c0))
+        if done or hit:
+            break
+    final = best.with_contrast(c0) if np.isfinite(sigma) else best
+    m, s, n = mean(final)
+    if abs(m) > abs(at[best][0]) if best in at else False:
+        final, (m, s) = best, at[best]  # the contrast term made it worse: keep the base
+    return ResponseEstimate(
+        response=final,
+        measured=True,
+        n_samples=n,
+        edge_shift_px=m,
+        edge_shift_se_px=s,
+        shift_px_srgb=m0,
+        contrast_sigma=sigma if final.contrast else float("inf"),
+        shift_per_contrast_px=slope,
+        at_bound=hit and final.contrast != 0.0,
+        tried=tuple(tried),
     )

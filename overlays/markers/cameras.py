@@ -139,4 +139,9 @@ class CameraResolver:
                 cam.id,
             )
             return cal.scaled_to(width, height)
-        return f"camera {cam.id!r} has neither calibration, params nor focal length + sensor size"
+        return (
+            f"camera {cam.id!r} has no intrinsics (site.toml gives neither `calibration`, "
+            "`params`, nor `focal_length_mm` with `sensor_width_mm`, and model/sparse has "
+            "no camera of this size): run `fortezza calibrate` on ChArUco board photos, or "
+            "add sensor_width_mm to the camera (`fortezza init` fills it from EXIF where it can)"
+        )

@@ -196,7 +196,14 @@ def measure_epoch(
     if obs.n_images == 0:
         return na_epoch(epoch, obs, "no photos in this epoch", 0), None
     if not obs.images:
-        return na_epoch(epoch, obs, "no usable photo shows a declared marker", obs.n_images), None
+        why = "no usable photo shows a declared marker"
+        if obs.no_camera:
+            why = (
+                f"{len(obs.no_camera)} of {obs.n_images} photos skipped for their camera "
+                f"(e.g. {obs.no_camera[0]})"
+                + ("" if len(obs.no_camera) == obs.n_images else f"; {why} in the others")
+            )
+        return na_epoch(epoch, obs, why, obs.n_images), None
     sizes = {m.id: m.size_m for m in cfg.markers.list}
     counts: dict[int, int] = {}
     for im in obs.images:
@@ -257,7 +264,7 @@ def measure_epoch(
     pairs_json, cov_site = [], {}
     for p in cfg.pairs:
         a, b = p.markers
-        entry: dict = {"id": p.id, "crack": p.crack, "markers": [a, b]}
+        entry: dict = {"id": p.id, "crack": p.crack or "", "markers": [a, b]}
         if a not in T_site or b not in T_site:
             missing = [m for m in (a, b) if m not in T_site]
             pairs_json.append(_null_pair(entry, f"marker(s) {missing} not mapped in this epoch"))

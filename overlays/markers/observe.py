@@ -7,41 +7,48 @@ in site.toml (reported, ignored), an id seen twice in one photo (both dropped: w
 one is the real marker?), a marker whose edges could not be fitted (partly occluded,
 at the image border: dropped, its corners would be biased), a blurred photo (warned),
 an overexposed one (marker whites clipped: corners corrected by the border width,
-`reconstruct.tone.correct_clipped`, or dropped where the marker is too small for
+`reconstruct.refine.correct_clipped`, or dropped where the marker is too small for
 that; one line per epoch says how many).
 
-Edges are fitted in linear light. The camera's tone curve (sRGB plus its picture
-style's contrast) is measured once per camera and epoch on the markers' own borders
-(`reconstruct.tone.estimate_contrast`) and the edges are fitted again with it: an
-uncorrected contrast curve makes every black square look small, by a fraction of
-the blur that matters only for markers a few dozen pixels wide.
+Edges are fitted in linear light. The camera's response (`reconstruct.tone`) is
+the one declared in site.toml (`response` of the camera), checked on the markers'
+own borders; else the reference epoch's, checked likewise; else measured on this
+epoch's markers (`reconstruct.detect.estimate_response`). The edges are fitted
+again with it: a wrong response makes every black square look small (or large),
+by a fraction of the blur — 1 % for a linear photo decoded as sRGB. A declared or
+kept response the markers contradict, and a measured one at the edge of its
+family, are warnings that say what to do.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from fortezza.config import SiteConfig
+from fortezza.errors import UserError
 from fortezza.progress import track
 from fortezza.site import SiteFolder
 from overlays.markers.calibrate import CameraCalibration
-from overlays.markers.cameras import CameraResolver, exif_make_model
+from overlays.markers.cameras import CameraResolver, exif_make_model, match_camera
 from reconstruct.detect import (
     CLIPPED_FRACTION,
     EDGE_OFFSET_FLOOR_PX,
     MarkerDetection,
+    MarkerPatches,
     Refine,
-    _linear,
+    ResponseEstimate,
     aruco_dictionary,
     detect_markers,
-    refine_detections,
+    estimate_response,
+    refit,
 )
-from reconstruct.tone import ContrastEstimate, MarkerPatches, estimate_contrast
+from reconstruct.tone import SRGB, Response, parse_response
 
 logger = logging.getLogger(__name__)
 
@@ -70,10 +77,14 @@ class EpochObservations:
     images: list[ImageObservations] = field(default_factory=list)
     unknown_ids: set[int] = field(default_factory=set)
     warnings: list[str] = field(default_factory=list)
+    no_camera: list[str] = field(default_factory=list)
+    """Photos skipped because their camera has no usable intrinsics, with why."""
     tone: dict[str, dict] = field(default_factory=dict)
-    """Per camera (EXIF make and model): the tone-curve contrast used
-    {"contrast", "sigma", "source": "measured" | "reference epoch" | "given"}, and this
-    epoch's own measurement {"measured", "measured_sigma", "n_samples"}."""
+    """Per camera (EXIF make and model): the response used ({"label", "gamma",
+    "contrast", "curve_file"}, its "sigma" of the contrast, "source": "declared" |
+    "reference epoch" | "measured" | "given" | "sRGB (not measurable here)"), its
+    "edge_shift_sigma_px" allowance, and what this epoch's markers said
+    ("edge_shift_px" left, "n_samples", "srgb_edge_shift_px", "tried")."""
 
 
 @dataclass(kw_only=True)
@@ -84,6 +95,8 @@ class _Raw:
     """The pixels around its markers (the photo itself is not kept)."""
     calib: CameraCalibration
     camera: str
+    declared: Response | None
+    """The response site.toml declares for its camera."""
     dets: list[MarkerDetection]
 
 
@@ -96,16 +109,17 @@ def observe_epoch(
     refine: Refine = "edges",
     require_refined: bool = True,
     show_progress: bool = True,
-    tone_contrast: float | None = None,
+    tone_contrast: float | Response | None = None,
     tone_reference: dict[str, dict] | None = None,
 ) -> EpochObservations:
     """Detections of the declared markers in every photo of `epoch`.
 
-    tone_contrast: the cameras' tone-curve contrast term (`reconstruct.tone`); None
-    measures it on this epoch's markers, per camera. tone_reference: the `tone` of the
-    reference epoch: a camera's curve found there is kept unless this epoch's own
-    measurement disagrees with it (a changed picture style), so that the changes
-    between epochs do not carry the measurement noise of two curves.
+    tone_contrast: the cameras' response for every photo (`reconstruct.tone.Response`,
+    or a contrast term on sRGB), bypassing site.toml's and the measurement; None
+    checks or measures it per camera (module docstring). tone_reference: the `tone`
+    of the reference epoch: a camera's curve found there is kept unless this epoch's
+    markers contradict it (a changed picture style), so that the changes between
+    epochs do not carry the measurement noise of two curves.
     """
     photos = site.epoch_photos(epoch)
     root = site.photos_dir / epoch
@@ -114,13 +128,14 @@ def observe_epoch(
     raws: list[_Raw] = []
     for path in track(photos, f"markers {epoch}", show=show_progress):
         name = path.relative_to(root).as_posix()
-        raw = _detect_one(path, name, cfg, resolver, refine, out, tone_contrast or 0.0)
+        raw = _detect_one(site, path, name, cfg, resolver, refine, out, tone_contrast)
         if raw is not None:
             raws.append(raw)
     if refine == "edges" and tone_contrast is None:
         _correct_tone(raws, cfg, out, tone_reference or {})
     elif refine == "edges":
-        out.tone = {"*": {"contrast": tone_contrast, "sigma": 0.0, "source": "given"}}
+        given = _as_response(tone_contrast)
+        out.tone = {"*": {**given.to_json(), "sigma": 0.0, "source": "given"}}
     clip = _ClipCount()
     for raw in raws:
         obs = _select(raw, declared, refine, require_refined, out, clip)
@@ -145,14 +160,19 @@ class _ClipCount:
     dropped: int = 0
 
 
+def _as_response(r: float | Response | None) -> Response:
+    return r if isinstance(r, Response) else SRGB.with_contrast(float(r or 0.0))
+
+
 def _detect_one(
+    site: SiteFolder,
     path: Path,
     name: str,
     cfg: SiteConfig,
     resolver: CameraResolver,
     refine: Refine,
     out: EpochObservations,
-    contrast: float,
+    given: float | Response | None,
 ) -> _Raw | None:
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
@@ -162,86 +182,143 @@ def _detect_one(
     calib = resolver.resolve(path, w, h)
     if isinstance(calib, str):
         out.warnings.append(f"{name}: {calib}; skipped")
+        out.no_camera.append(f"{name}: {calib}")
         return None
+    mm = exif_make_model(path)
+    cam_cfg = match_camera(cfg, mm, w, h)
+    declared = parse_response(cam_cfg.response, site.root) if cam_cfg and cam_cfg.response else None
     dets = detect_markers(
         img,
         cfg.markers.dictionary,
         refine=refine,
         camera_matrix=calib.camera_matrix,
         dist_coeffs=calib.dist_coeffs,
-        contrast=contrast,
+        response=_as_response(given) if given is not None else (declared or SRGB),
     )
-    cam = exif_make_model(path) or f"{w}x{h}"
+    cam = mm or f"{w}x{h}"
     patches = MarkerPatches(img, dets)
-    return _Raw(path=path, name=name, gray=patches, calib=calib, camera=cam, dets=dets)
+    return _Raw(
+        path=path, name=name, gray=patches, calib=calib, camera=cam, dets=dets, declared=declared
+    )
 
 
 def _correct_tone(
     raws: list[_Raw], cfg: SiteConfig, out: EpochObservations, reference: dict[str, dict]
 ) -> None:
-    """Measure each camera's contrast term on its photos' markers; refit with it."""
+    """Check or measure each camera's response on its photos' markers; refit with it."""
     d = aruco_dictionary(cfg.markers.dictionary)
-    declared = {m.id for m in cfg.markers.list}
+    declared_ids = {m.id for m in cfg.markers.list}
     for cam in sorted({r.camera for r in raws}):
         mine = [r for r in raws if r.camera == cam]
         views = [
             (
                 r.gray,
-                [x for x in r.dets if x.id in declared],
+                [x for x in r.dets if x.id in declared_ids],
                 r.calib.camera_matrix,
                 r.calib.dist_coeffs,
             )
             for r in mine
         ]
-        est = estimate_contrast(views, d, edge_floor_px=EDGE_OFFSET_FLOOR_PX)
-        ref = reference.get(cam)
-        c, sigma, source = _choose_tone(est, ref, cam, out)
-        if source == "reference epoch":
-            shift_sigma = ref.get("edge_shift_sigma_px") if ref else None
-        else:
-            shift_sigma = est.edge_shift_sigma_px if source == "measured" else None
+        declared = {r.declared for r in mine} - {None}
+        if len(declared) > 1:
+            raise UserError(
+                f"photos of {cam} match cameras declaring different responses "
+                f"({', '.join(sorted(x.label for x in declared if x))}); give each "
+                "camera its own make_model or image size"
+            )
+
+        def run(given: Response | None, views: list = views) -> ResponseEstimate:
+            return estimate_response(views, d, edge_floor_px=EDGE_OFFSET_FLOOR_PX, given=given)
+
+        est, source, shift_sigma = _choose_response(
+            cam, next(iter(declared), None), reference.get(cam), run, out
+        )
+        resp = est.response
         out.tone[cam] = {
-            "contrast": c,
-            "sigma": sigma,
+            **resp.to_json(),
+            "sigma": est.contrast_sigma if np.isfinite(est.contrast_sigma) else None,
             "source": source,
             "edge_shift_sigma_px": shift_sigma,
-            "measured": est.contrast if np.isfinite(est.sigma) else None,
-            "measured_sigma": est.sigma if np.isfinite(est.sigma) else None,
+            "edge_shift_px": est.edge_shift_px if est.measured else None,
+            "edge_shift_se_px": est.edge_shift_se_px if est.measured else None,
             "n_samples": est.n_samples,
             "srgb_edge_shift_px": est.shift_px_srgb,
-            "residual_edge_shift_px": est.residual_shift_px,
+            "tried": [list(t) for t in est.tried],
         }
         logger.info(
-            "%s: tone contrast %.3f (%s); measured here %.3f ± %.3f from %d border runs",
-            cam, c, source, est.contrast, est.sigma, est.n_samples,
+            "%s: response %s (%s); edges shift %+.4f ± %.4f px with it, %d border runs",
+            cam, resp.label, source, est.edge_shift_px, est.edge_shift_se_px, est.n_samples,
         )  # fmt: skip
-        if c == 0.0:
-            continue
         for r in mine:
-            K, dist = r.calib.camera_matrix, r.calib.dist_coeffs
-            lin = _linear(r.gray, c)
-            refit = refine_detections(lin, r.dets, d, K, dist, EDGE_OFFSET_FLOOR_PX)
-            r.dets = [replace(x, contrast=c) for x in refit]
+            if any(x.response != resp for x in r.dets):
+                K, dist = r.calib.camera_matrix, r.calib.dist_coeffs
+                r.dets = refit(r.gray, r.dets, d, K, dist, resp, EDGE_OFFSET_FLOOR_PX)
 
 
-def _choose_tone(
-    est: ContrastEstimate, ref: dict | None, cam: str, out: EpochObservations
-) -> tuple[float, float, str]:
-    """(contrast, σ, source): the reference epoch's curve unless this epoch's own
-    measurement is 3σ away from it."""
-    measured = est.contrast != 0.0 or est.sigma < 0.05
-    if ref is not None and ref.get("contrast") is not None:
-        cr, sr = float(ref["contrast"]), float(ref.get("sigma") or 0.0)
-        if not measured or abs(est.contrast - cr) < 3.0 * np.hypot(est.sigma, sr):
-            return cr, sr, "reference epoch"
+def _reference_response(ref: dict) -> Response | None:
+    """The response a reference epoch's `tone` entry recorded (None if none)."""
+    if ref.get("curve_file") or ref.get("contrast") is None:
+        return None  # a curve file is declared in site.toml, not kept from an epoch
+    if str(ref.get("source", "")).startswith("sRGB (not"):
+        return None
+    g = ref.get("gamma")
+    return Response(gamma=float(g) if g is not None else None, contrast=float(ref["contrast"]))
+
+
+def _choose_response(
+    cam: str,
+    declared: Response | None,
+    ref: dict | None,
+    run: Callable[[Response | None], ResponseEstimate],
+    out: EpochObservations,
+) -> tuple[ResponseEstimate, str, float | None]:
+    """(estimate, source, edge-shift allowance px): the declared response, checked;
+    else the reference epoch's unless this epoch's markers contradict it; else this
+    epoch's own measurement."""
+    if declared is not None:
+        est = run(declared)
+        if est.measured and not est.fits:
+            out.warnings.append(
+                f"{cam}: the markers do not fit the declared response {declared.label!r} "
+                f"(edges shift {est.edge_shift_px:+.3f} ± {est.edge_shift_se_px:.3f} px into "
+                "the black: squares look "
+                f"{'small' if est.edge_shift_px > 0 else 'large'}); its distances carry that "
+                "in their σ — remove `response` from the camera in site.toml to have it "
+                "measured, or check the curve file / the camera's picture style"
+            )
+        return est, "declared", est.edge_shift_sigma_px
+    ref_resp = _reference_response(ref) if ref else None
+    if ref_resp is not None and ref is not None:
+        est = run(ref_resp)
+        if not est.measured or est.fits:
+            allowance = ref.get("edge_shift_sigma_px")
+            return est, "reference epoch", allowance
+        new = run(None)
         out.warnings.append(
-            f"{cam}: tone curve differs from the reference epoch's (contrast "
-            f"{est.contrast:.3f} ± {est.sigma:.3f} vs {cr:.3f}): picture style changed?; "
-            "this epoch's own curve is used"
+            f"{cam}: the markers do not fit the reference epoch's response "
+            f"({ref_resp.label}: edges shift {est.edge_shift_px:+.3f} ± "
+            f"{est.edge_shift_se_px:.3f} px): picture style changed?; this epoch's own "
+            f"({new.response.label}) is used — keep one picture style for the whole "
+            "survey, or declare `response` for the camera in site.toml"
         )
-    if measured:
-        return est.contrast, est.sigma, "measured"
-    return 0.0, float("nan"), "sRGB (not measurable here)"
+        _warn_bound(cam, new, out)
+        return new, "measured", new.edge_shift_sigma_px
+    est = run(None)
+    if not est.measured:
+        return est, "sRGB (not measurable here)", None
+    _warn_bound(cam, est, out)
+    return est, "measured", est.edge_shift_sigma_px
+
+
+def _warn_bound(cam: str, est: ResponseEstimate, out: EpochObservations) -> None:
+    if est.at_bound or not est.fits:
+        out.warnings.append(
+            f"{cam}: no response of the family fits the markers ({est.response.label} "
+            f"leaves an edge shift of {est.edge_shift_px:+.3f} ± {est.edge_shift_se_px:.3f} "
+            "px; its σ carries it): declare the camera's `response` in site.toml (a curve "
+            "file, or 'linear' for linear TIFF/RAW conversions) or shoot with a neutral "
+            "picture style"
+        )
 
 
 def _select(

@@ -12,9 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
-from reconstruct.detect import aruco_dictionary, detect_markers
+from reconstruct.detect import aruco_dictionary, detect_markers, estimate_response
 from reconstruct.edges import intersect
-from reconstruct.tone import estimate_contrast, linear_lut
+from reconstruct.tone import linear_lut
 from tests.reconstruct.test_detect import (
     _size_ratio,
     pose_homography,
@@ -72,11 +72,11 @@ def _views(encode, n: int = 3):
     return out
 
 
-def _size_bias(views, contrast: float) -> float:
+def _size_bias(views, response) -> float:
     """Mean relative size error of the markers under 40 px (where it matters)."""
     errs = []
     for img, truth in views:
-        for d in detect_markers(img, DICT, contrast=contrast):
+        for d in detect_markers(img, DICT, response=response):
             tc = true_corners(truth[d.id])
             if d.refined and np.linalg.norm(tc[1] - tc[0]) < 40:
                 errs.append(_size_ratio(d.corners_px, tc) - 1)
@@ -87,9 +87,9 @@ def _size_bias(views, contrast: float) -> float:
 def test_contrast_is_measured_and_removes_the_size_bias(curve: str) -> None:
     views = _views(CURVES[curve])
     dets = [(img, detect_markers(img, DICT), None, None) for img, _ in views]
-    est = estimate_contrast(dets, aruco_dictionary(DICT), edge_floor_px=0.045)
+    est = estimate_response(dets, aruco_dictionary(DICT), edge_floor_px=0.045)
     assert est.n_samples > 40
-    before, after = _size_bias(views, 0.0), _size_bias(views, est.contrast)
+    before, after = _size_bias(views, 0.0), _size_bias(views, est.response)
     # the edge shift the curve may still leave is reported, and honest: what is left of
     # the size bias (markers of ~33 px) is an edge shift within it (measured: 0.0096 px
     # allowed; 0.001, 0.0006 and 0.011 px left)
@@ -97,10 +97,10 @@ def test_contrast_is_measured_and_removes_the_size_bias(curve: str) -> None:
     assert abs(after) * 33 / 2 < 2.5 * est.edge_shift_sigma_px, (after, est)
     if curve == "srgb":
         # nothing to correct: c stays near 0 and the corners stay unbiased
-        assert abs(est.contrast) < 0.1, est
+        assert est.response.gamma is None and abs(est.response.contrast) < 0.1, est
         assert abs(after) < 3e-4, after
     elif curve == "srgb+contrast":
-        assert abs(est.contrast - 0.12) < 0.08, est
+        assert est.response.gamma is None and abs(est.response.contrast - 0.12) < 0.08, est
         assert before < -5e-4  # the black square looks small with sRGB alone
         assert abs(after) < 0.25 * abs(before), (before, after)
     else:  # not in the family: much better all the same
