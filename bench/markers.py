@@ -272,12 +272,162 @@ def main_renders(n: int) -> None:
     )
 
 
+WORLD_VARIANTS: dict[str, list[dict]] = {
+    # reported (seed 0, never looked at while developing)
+    "responses": [{"response": r} for r in ("linear", "srgb", "gamma 1.8", "gamma 2.6", "filmic", "srgb+contrast")],
+    "conditions": [
+        {"psf": "soft"},
+        {"psf": "defocus"},
+        {"noise": 0.015},
+        {"jpeg": 75},
+        {"response": "linear", "jpeg": None},
+        {"response": "linear", "declared": "linear"},
+    ],
+    "half resolution": [{"response": r, "scale": 0.5} for r in ("linear", "srgb", "filmic")],
+}
+"""The plane-pair world's variants of `--world` (tests/overlays/markers/world.py), at
+the study camera's resolution unless `scale`. Development used seed 1 at half
+resolution (linear and sRGB); the tables report seed 0."""
+
+
+def world_row(root: Path, spec: dict, seed: int) -> dict:
+    """Render one variant, run the markers step and the per-photo PnP baseline on it."""
+    from tests.overlays.markers.world import DISTANCES_M, Variant, evaluate, make_world, nominal
+
+    spec = dict(spec)
+    declared = spec.pop("declared", None)
+    v = Variant(seed=seed, **spec)
+    t0 = time.perf_counter()
+    world = make_world(root, v, response=declared)
+    t_render = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run(world.site, force=True, show_progress=False)
+    t_ours = time.perf_counter() - t0
+    sc = evaluate(world)
+    cfg = world.site.load_config()
+    resolver = CameraResolver(world.site, cfg)
+    t0 = time.perf_counter()
+    base = {e: baseline_epoch(world.site, e, resolver) for e in world.truth}
+    t_base = time.perf_counter() - t0
+    from tests.overlays.markers.world import CRACK, EPOCHS
+
+    ref = EPOCHS[0]
+    b_dist: dict[float, list[float]] = {}
+    b_open: list[float] = []
+    t_0 = world.truth[ref]
+    for e, per_pair in base.items():
+        t_e = world.truth[e]
+        for p in cfg.pairs:
+            a, b = p.markers
+            frame = crack_frame(t_0[a], t_0[b], CRACK)
+            tm = true_measure(t_e[a], t_e[b], t_0[a], t_0[b], frame)
+            obs = per_pair[p.id]
+            for nom in DISTANCES_M:
+                sel = [o[0] for o in obs if nominal(o[1]) == nom]
+                if sel:
+                    b_dist.setdefault(nom, []).append(float(np.mean(sel)) - tm[0])
+            if e != ref and obs and base[ref][p.id]:
+                R_c = frame.R_site_crack.T @ t_0[a][:3, :3]
+                dv = np.mean([o[2] for o in obs], axis=0) - np.mean([o[2] for o in base[ref][p.id]], axis=0)
+                b_open.append(float((R_c @ dv)[0] * 1e3 - tm[2]))
+    tone = read_json(world.site.markers_dir / f"{ref}.json").get("tone") or {}
+    t_ref = next(iter(tone.values()), {})
+    rot = np.abs(np.array(sc.rotation_deg))
+    size = np.array(sc.rotation_size)
+    rz = np.abs(np.array(sc.change_z))
+    return {
+        "variant": v.name + (f", declared {declared}" if declared else ""),
+        "dist": {n: float(np.median(np.abs(x))) for n, x in sc.distance_mm.items()},
+        "dist_base": {n: float(np.median(np.abs(x))) for n, x in b_dist.items()},
+        "cover_dist": float(np.mean(np.abs(np.concatenate(list(sc.distance_z.values()))) < 1.96)),
+        "cover_change": float(np.mean(rz < 1.96)),
+        "open": float(np.sqrt(np.mean(np.square(sc.opening_mm)))),
+        "open_base": float(np.sqrt(np.mean(np.square(b_open)))) if b_open else None,
+        "rot01": float(rot[size == 0.1].max()),
+        "rot02": float(rot[size == 0.2].max()),
+        "response": f"{t_ref.get('label', '?')} ({t_ref.get('source', '?')})",
+        "warnings": sorted({w for w in sc.warnings if "response" in w or "fit" in w}),
+        "t_render": t_render,
+        "t_ours": t_ours / len(world.truth),
+        "t_base": t_base / len(world.truth),
+    }
+
+
+def main_world(groups: list[str], seed: int, workdir: Path) -> None:
+    rows = []
+    for g in groups:
+        for k, spec in enumerate(WORLD_VARIANTS[g]):
+            root = workdir / f"{g.replace(' ', '_')}_{k}_s{seed}"
+            if root.exists():
+                import shutil
+
+                shutil.rmtree(root)
+            r = world_row(root, spec, seed)
+            r["group"] = g
+            rows.append(r)
+            print(r, flush=True)  # noqa: T201 (bench output)
+    t = Table(
+        f"Plane-pair world (seed {seed}; 3 pairs × 4 epochs, 18 photos per epoch): Fortezza / "
+        "per-photo PnP (SUBPIX + IPPE) in the same run",
+        [
+            "variant",
+            "response used (source)",
+            "3 m |err| median, mm",
+            "6.5 m",
+            "9 m",
+            "opening-change RMSE, mm",
+            "95 % coverage: distances / changes",
+            "rotation max, 0.1 m / 0.2 m pairs, °",
+            "s / epoch (ours / PnP)",
+        ],
+    )
+
+    def pair(a: float | None, b: float | None) -> str:
+        return f"{a:.3f} / {b:.2f}" if a is not None and b is not None else "n.a."
+
+    for r in rows:
+        t.add(
+            r["variant"],
+            r["response"],
+            *(pair(r["dist"].get(n), r["dist_base"].get(n)) for n in (3.0, 6.5, 9.0)),
+            pair(r["open"], r["open_base"]),
+            f"{r['cover_dist']:.2f} / {r['cover_change']:.2f}",
+            f"{r['rot01']:.3f} / {r['rot02']:.3f}",
+            f"{r['t_ours']:.1f} / {r['t_base']:.1f}",
+        )
+    notes = Table("Warnings the step gave, by variant", ["variant", "warning"])
+    for r in rows:
+        for w in r["warnings"]:
+            notes.add(r["variant"], w)
+    write_tables(
+        f"markers_world_s{seed}",
+        [t, notes] if notes.rows else [t],
+        command=f"python -m bench.markers --world {' '.join(repr(g) for g in groups)} --seed {seed}",
+        intro=(
+            "An independent plane-pair world (tests/overlays/markers/world.py): exact "
+            "area-sampled renders of two 0.1 m and one 0.2 m ArUco pairs across one crack, "
+            "known opening/sliding/rotation per epoch, the Canon EOS M at 24 mm "
+            "(5184×3456, or half), through several camera responses, PSFs, noise levels "
+            "and JPEG qualities. Each cell: Fortezza / per-photo PnP."
+        ),
+    )
+
+
 def main() -> None:
     main_guard("markers")
     ap = argparse.ArgumentParser()
     ap.add_argument("--site", type=Path, default=None)
     ap.add_argument("--renders", type=int, default=0, help="use N seeds of exact renders")
+    ap.add_argument(
+        "--world", nargs="*", default=None, choices=list(WORLD_VARIANTS),
+        help="the plane-pair world's variant groups (none named: all)",
+    )  # fmt: skip
+    ap.add_argument("--seed", type=int, default=0, help="--world: seed (1 = development)")
+    ap.add_argument("--workdir", type=Path, default=Path("/tmp/fortezza-markers-world"))
     args = ap.parse_args()
+    if args.world is not None:
+        main_world(args.world or list(WORLD_VARIANTS), args.seed, args.workdir)
+        return
     if args.renders:
         main_renders(args.renders)
         return

@@ -226,6 +226,9 @@ class MarkerPatches:
         raise IndexError("pixels outside every marker patch")
 
 
+WALK_MARKERS = 40
+"""Markers the search of the base curve refits at each step (the largest chosen)."""
+
 View = tuple[np.ndarray, list[MarkerDetection], np.ndarray | None, np.ndarray | None]
 """(grey uint8 image or MarkerPatches, its detections, camera matrix, distortion)."""
 
@@ -311,15 +314,18 @@ def estimate_response(
     chosen.sort(key=lambda vd: -cv2.contourArea(vd[1].corners_px.astype(np.float32)))
     chosen = chosen[:max_markers]
     f = thinning_to_shift(nb)
-    cache: dict[Response, dict[tuple[int, int, int], tuple[float, float]]] = {}
+    cache: dict[tuple[Response, int], dict[tuple[int, int, int], tuple[float, float]]] = {}
 
-    def shifts(resp: Response) -> dict[tuple[int, int, int], tuple[float, float]]:
-        """Edge shift δ (px) and its variance, per white run, through `resp`."""
-        if resp in cache:
-            return cache[resp]
+    def shifts(
+        resp: Response, n_markers: int = max_markers
+    ) -> dict[tuple[int, int, int], tuple[float, float]]:
+        """Edge shift δ (px) and its variance, per white run, through `resp` (on the
+        `n_markers` largest chosen markers)."""
+        if (resp, n_markers) in cache:
+            return cache[(resp, n_markers)]
         out: dict[tuple[int, int, int], tuple[float, float]] = {}
         for v, (gray, _, K, dist) in enumerate(views):
-            mine = [d for w, d in chosen if w == v]
+            mine = [d for w, d in chosen[:n_markers] if w == v]
             if not mine:
                 continue
             lin = _linear(gray, resp)
@@ -331,13 +337,13 @@ def estimate_response(
             for j, d in enumerate(fits):
                 for r, smp in enumerate(border_samples(lin, d, dictionary, K, dist)):
                     out[(v, j, r)] = (smp.thin_px * f, smp.var_px2 * f * f)
-        cache[resp] = out
+        cache[(resp, n_markers)] = out
         return out
 
     tried: list[tuple[str, float, float]] = []
 
-    def mean(resp: Response) -> tuple[float, float, int]:
-        vals = list(shifts(resp).values())
+    def mean(resp: Response, n_markers: int = max_markers) -> tuple[float, float, int]:
+        vals = list(shifts(resp, n_markers).values())
         m, s, chi2 = robust_mean(vals)
         s *= float(np.sqrt(max(chi2, 1.0)))
         tried.append((resp.label, m, s))
@@ -356,19 +362,23 @@ def estimate_response(
     if given is not None or n0 < min_samples:
         return replace(base, tried=tuple(tried))
 
-    # 1. the base curve: walk from sRGB through the power laws while |shift| falls
+    # 1. the base curve: walk from sRGB through the power laws while |shift| falls,
+    # on a subset of the markers (the walk needs the sign and size of the shift only)
     ladder: list[Response] = [Response(gamma=g) for g in GAMMAS if g < 2.0]
     ladder += [SRGB] + [Response(gamma=g) for g in GAMMAS if g >= 2.0]
-    at = {SRGB: (m0, s0)}
+    n_walk = min(max_markers, WALK_MARKERS)
+    at = {SRGB: mean(SRGB, n_walk)[:2]}
     i0 = ladder.index(SRGB)
     best = SRGB
-    if abs(m0) > 2.0 * s0:
+    if abs(m0) > 2.0 * s0 and abs(m0) > 0.004:
         for step in (-1, 1):
+            if best != SRGB:
+                break  # the first direction found a better base: the other is worse
             i, prev = i0, SRGB
             while 0 <= i + step < len(ladder):
                 i += step
                 r = ladder[i]
-                at[r] = mean(r)[:2]
+                at[r] = mean(r, n_walk)[:2]
                 if abs(at[r][0]) >= abs(at[prev][0]):
                     break
                 prev = r
@@ -385,15 +395,17 @@ def estimate_response(
                 if a.gamma and b.gamma and np.sign(ma) != np.sign(mb):
                     g = a.gamma + (b.gamma - a.gamma) * ma / (ma - mb)
                     r = Response(gamma=round(float(g), 3))
-                    at[r] = mean(r)[:2]
+                    at[r] = mean(r, n_walk)[:2]
                     if abs(at[r][0]) < abs(at[best][0]):
                         best = r
                     break
 
-    # 2. the contrast term from that base: Gauss–Newton, slope by a step of 0.1
+    # 2. the contrast term from that base: Gauss–Newton, slope by a step of 0.1 (not
+    # when the base leaves no significant shift)
     c0, sigma, slope, hit = 0.0, float("inf"), 0.0, False
+    mb, sb, _ = mean(best)
     at0 = shifts(best)
-    for _ in range(5):
+    for _ in range(5 if abs(mb) > 2.0 * sb and abs(mb) > 0.004 else 0):
         h = 0.1 if c0 < 0.5 else -0.1
         at1 = shifts(best.with_contrast(c0 + h))
         keys = [k for k in at0 if k in at1]
@@ -421,8 +433,8 @@ def estimate_response(
             break
     final = best.with_contrast(c0) if np.isfinite(sigma) else best
     m, s, n = mean(final)
-    if abs(m) > abs(at[best][0]) if best in at else False:
-        final, (m, s) = best, at[best]  # the contrast term made it worse: keep the base
+    if abs(m) > abs(mb):
+        final, m, s = best, mb, sb  # the contrast term made it worse: keep the base
     return ResponseEstimate(
         response=final,
         measured=True,

@@ -1,0 +1,95 @@
+"""The markers step on the independent plane-pair world (tests/overlays/markers/world.py):
+photos in linear light (a linear TIFF / RAW conversion), never seen by the sample
+site's tone curve. Small case (half resolution, 2 photos per distance, 2 epochs);
+every combination is in `python -m bench.markers --world`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from fortezza.errors import UserError
+from overlays.markers.io import load_epoch
+from overlays.markers.pipeline import run
+from reconstruct.detect import aruco_dictionary, detect_markers, estimate_response
+from reconstruct.tone import LINEAR, SRGB, Response, linear_lut, parse_response, write_curve
+from tests.overlays.markers.world import EPOCHS, Variant, camera_matrix, evaluate, make_world
+
+
+@pytest.fixture(scope="module")
+def linear_world(tmp_path_factory):
+    v = Variant(response="linear", scale=0.5, photos_per_distance=2, epochs=2, seed=3)
+    world = make_world(tmp_path_factory.mktemp("world") / "site", v)
+    run(world.site, force=True, show_progress=False)
+    return world
+
+
+def test_linear_photos_are_measured_as_linear(linear_world) -> None:
+    e0 = load_epoch(linear_world.site, EPOCHS[0])
+    (tone,) = _tone(linear_world).values()
+    # sRGB would move every edge by ~0.4 px into the white; the response found is
+    # (close to) linear light and leaves no significant shift
+    assert tone["source"] == "measured" and tone["gamma"] is not None
+    assert tone["gamma"] <= 1.2 and abs(tone["contrast"]) < 0.1, tone
+    assert abs(tone["srgb_edge_shift_px"]) > 0.2
+    assert abs(tone["edge_shift_px"]) < 0.02
+    e1 = _tone(linear_world, EPOCHS[1])
+    assert next(iter(e1.values()))["source"] == "reference epoch"
+    assert not [w for w in e0.warnings if "response" in w]
+
+
+def _tone(world, epoch: str = EPOCHS[0]) -> dict:
+    from fortezza.io import read_json
+
+    return read_json(world.site.markers_dir / f"{epoch}.json")["tone"]
+
+
+def test_linear_photos_give_unbiased_measures(linear_world) -> None:
+    sc = evaluate(linear_world)
+    # per-distance pair distances: 3 m good to 0.2 mm (the old single-contrast
+    # model was 2–4 mm short here), 9 m to 1 mm at this half resolution
+    assert np.median(np.abs(sc.distance_mm[3.0])) < 0.2, sc.distance_mm
+    assert np.median(np.abs(sc.distance_mm[9.0])) < 1.0, sc.distance_mm
+    assert np.all(np.abs(np.concatenate(list(sc.distance_z.values()))) < 4.0)
+    # the changes: opening to 0.2 mm, every error within 4 σ
+    assert np.sqrt(np.mean(np.square(sc.opening_mm))) < 0.2, sc.opening_mm
+    assert np.all(np.abs(sc.change_z) < 4.0), sc.change_z
+
+
+def _views(world, epoch: str) -> list:
+    K, W, H = camera_matrix(world.variant.scale)
+    out = []
+    for name in sorted(world.photos[epoch])[:4]:
+        img = cv2.imread(str(world.site.photos_dir / epoch / name), cv2.IMREAD_GRAYSCALE)
+        out.append((img, detect_markers(img, "DICT_4X4_50", camera_matrix=K), K, None))
+    return out
+
+
+def test_a_declared_response_is_checked(linear_world) -> None:
+    views = _views(linear_world, EPOCHS[0])
+    d = aruco_dictionary("DICT_4X4_50")
+    wrong = estimate_response(views, d, edge_floor_px=0.045, given=SRGB)
+    right = estimate_response(views, d, edge_floor_px=0.045, given=LINEAR)
+    assert wrong.measured and not wrong.fits and wrong.edge_shift_px < -0.2
+    assert right.fits and right.response == LINEAR
+    # the misfit goes into the σ the distances carry
+    assert wrong.edge_shift_sigma_px is not None and right.edge_shift_sigma_px is not None
+    assert wrong.edge_shift_sigma_px > 10 * right.edge_shift_sigma_px
+
+
+def test_declared_responses_parse(tmp_path: Path) -> None:
+    assert parse_response("sRGB").gamma is None
+    assert parse_response("linear").gamma == 1.0
+    assert parse_response("gamma 2.2").gamma == 2.2
+    curve = Response(gamma=1.8, contrast=0.1)
+    write_curve(tmp_path / "cam.txt", curve)
+    got = parse_response("cam.txt", tmp_path)
+    assert np.allclose(linear_lut(got), linear_lut(curve), atol=1e-6)
+    (tmp_path / "bad.txt").write_text("0.0\n0.5\n0.2\n")
+    with pytest.raises(UserError, match="256 increasing"):
+        parse_response("bad.txt", tmp_path)
+    with pytest.raises(UserError, match="neither"):
+        parse_response("gama 2.2", tmp_path)
