@@ -274,7 +274,10 @@ def main_renders(n: int) -> None:
 
 WORLD_VARIANTS: dict[str, list[dict]] = {
     # reported (seed 0, never looked at while developing)
-    "responses": [{"response": r} for r in ("linear", "srgb", "gamma 1.8", "gamma 2.6", "filmic", "srgb+contrast")],
+    "responses": [
+        {"response": r}
+        for r in ("linear", "srgb", "gamma 1.8", "gamma 2.6", "filmic", "srgb+contrast")
+    ],
     "conditions": [
         {"psf": "soft"},
         {"psf": "defocus"},
@@ -328,7 +331,9 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
                     b_dist.setdefault(nom, []).append(float(np.mean(sel)) - tm[0])
             if e != ref and obs and base[ref][p.id]:
                 R_c = frame.R_site_crack.T @ t_0[a][:3, :3]
-                dv = np.mean([o[2] for o in obs], axis=0) - np.mean([o[2] for o in base[ref][p.id]], axis=0)
+                dv = np.mean([o[2] for o in obs], axis=0) - np.mean(
+                    [o[2] for o in base[ref][p.id]], axis=0
+                )
                 b_open.append(float((R_c @ dv)[0] * 1e3 - tm[2]))
     tone = read_json(world.site.markers_dir / f"{ref}.json").get("tone") or {}
     t_ref = next(iter(tone.values()), {})
