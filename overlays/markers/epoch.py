@@ -231,6 +231,10 @@ def measure_epoch(
         out["warnings"] = warnings
         return out, None
     warnings += mmap.dropped
+    warnings += [
+        f"no calibration: {src} (run `fortezza calibrate` for a better one)"
+        for src in mmap.self_calibration_sigma
+    ]
     sfm_check = None
     if is_reference:
         mmap, sfm_check = _reference_map(site, cfg, images, sizes, mmap, reference_map)

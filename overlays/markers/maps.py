@@ -36,6 +36,12 @@ CORNER_SIGMA_FLOOR_PX = 0.01
 """Added (in quadrature) to every corner coordinate's σ, on top of the detector's
 covariance (which already carries a floor for coherent edge errors, see
 reconstruct.detect.EDGE_OFFSET_FLOOR_PX)."""
+SELF_CALIBRATE_PRIOR = (0.05, 0.3, 0.3)
+"""σ of the priors on (relative focal length, k1, k2) of an uncalibrated camera refined
+inside the bundle adjustment: the EXIF focal length is good to a few %, and phone
+and drone lenses have |k1|, |k2| ≲ 0.3 (normalised coordinates). A weak prior keeps
+the adjustment well posed with few photos (the rest comes from the markers)."""
+
 SIGMA0_INFLATION = 1.6
 """The covariance is (SIGMA0_INFLATION·σ0)²·(JᵀJ)⁻¹, σ0 the a-posteriori σ of unit
 weight. Errors that a pose change absorbs (a marker's size, its tilt: JPEG shifts
@@ -116,6 +122,11 @@ class MarkerMap:
     """Camera-to-marker distance per (image, marker) used, metres."""
     dropped: list[str] = field(default_factory=list)
     """Observations dropped as outliers, as messages."""
+    self_calibration: dict[str, CameraCalibration] = field(default_factory=dict)
+    """Per image name, the intrinsics refined in the adjustment (focal length, k1, k2)
+    where its camera had no calibration (`SELF_CALIBRATE`); empty otherwise."""
+    self_calibration_sigma: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    """Per camera source, σ of (relative focal, k1, k2) of the refined intrinsics."""
 
     def marker_cov(self, ids: list[int]) -> np.ndarray:
         idx = np.concatenate([np.arange(6) + 6 * self.cov_ids.index(i) for i in ids])
@@ -206,6 +217,14 @@ def build_map(
         T_c = {
             ci: init.T_cam_map[name] @ T_g for ci, name in enumerate(cams) if name in init.T_cam_map
         }
+    # cameras without a calibration: their focal length and radial distortion are
+    # refined with the poses (one set per camera); a sub-map keeps the full map's
+    groups: list[int] = [-1] * len(cams)
+    if init is not None and init.self_calibration:
+        calibs = [init.self_calibration.get(nm, c) for nm, c in zip(cams, calibs, strict=True)]
+    elif SELF_CALIBRATE:
+        keys: dict[int, int] = {}
+        groups = [keys.setdefault(id(c), len(keys)) if _uncalibrated(c) else -1 for c in calibs]
     ippe = {id(o): _ippe(o.corners, sizes_m[o.marker], calibs[o.cam]) for o in obs}
     changed = True
     while changed:
@@ -245,7 +264,7 @@ def build_map(
         dropped.append(f"photos {lost_c} share no marker with the map")
     obs = [o for o in obs if o.marker in T_m and o.cam in T_c]
     for _ in range(max_iter + 1):
-        res = _bundle_adjust(obs, T_c, T_m, gauge, sizes_m, calibs, sigma0)
+        res = _bundle_adjust(obs, T_c, T_m, gauge, sizes_m, calibs, sigma0, groups)
         T_c, T_m, r_obs = res["T_c"], res["T_m"], res["chi_obs"]
         # drop only the worst offenders each round: one gross outlier pulls the whole
         # least-squares solution and makes good observations look bad too
@@ -284,17 +303,38 @@ def build_map(
         n_images=nimg,
         depth_m=depth,
         dropped=dropped,
+        self_calibration={
+            cams[c]: res["calibs"][groups[c]] for c in T_c if groups[c] in res["calibs"]
+        },
+        self_calibration_sigma={
+            res["calibs"][g].source: sg for g, sg in res["calib_sigma"].items()
+        },
     )
 
 
-def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None) -> dict:
+SELF_CALIBRATE = True
+"""Refine the intrinsics of uncalibrated cameras in the marker adjustment."""
+
+
+def _uncalibrated(c: CameraCalibration) -> bool:
+    """A camera known only from its nominal focal length (`cameras.py`, case 4)."""
+    return "uncalibrated" in c.source
+
+
+def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None, groups=None) -> dict:
     cam_ids = sorted({o.cam for o in obs})
     mk_ids = sorted({o.marker for o in obs} | {gauge})
     free_m = [m for m in mk_ids if m != gauge]
     ci = {c: k for k, c in enumerate(cam_ids)}
     mi = {m: k for k, m in enumerate(free_m)}
     nc, nm = len(cam_ids), len(free_m)
-    n = 6 * (nc + nm)
+    # intrinsics groups (self-calibration): renumbered over the cameras in use
+    g_raw = [groups[c] if groups else -1 for c in cam_ids]
+    g_ids = sorted({g for g in g_raw if g >= 0})
+    g_of_cam = np.array([g_ids.index(g) if g >= 0 else -1 for g in g_raw], int)
+    ng = len(g_ids)
+    n6 = 6 * (nc + nm)
+    n = n6 + 3 * ng
     Rc0 = np.array([T_c0[c][:3, :3] for c in cam_ids])
     tc0 = np.array([T_c0[c][:3, 3] for c in cam_ids])
     Rm0 = np.array([T_m0[m][:3, :3] for m in mk_ids])
@@ -308,10 +348,25 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None) -
     W = np.array([o.W for o in obs])  # (N,8,8)
     Kc = np.array([calibs[c].camera_matrix for c in cam_ids])[o_c]
     Dc = np.array([calibs[c].dist_coeffs for c in cam_ids])[o_c]
+    o_g = g_of_cam[o_c] if len(obs) else np.zeros(0, int)
+    sel_g = o_g >= 0
+    prior = np.tile(SELF_CALIBRATE_PRIOR, ng)
+
+    def intrinsics(x):
+        if ng == 0:
+            return Kc, Dc
+        xi = x[n6:].reshape(ng, 3)
+        K, D = Kc.copy(), Dc.copy()
+        f = np.exp(xi[o_g[sel_g], 0])
+        K[sel_g, 0, 0] *= f
+        K[sel_g, 1, 1] *= f
+        D[sel_g, 0] += xi[o_g[sel_g], 1]
+        D[sel_g, 1] += xi[o_g[sel_g], 2]
+        return K, D
 
     def unpack(x):
         xc = x[: 6 * nc].reshape(nc, 6)
-        xm = x[6 * nc :].reshape(nm, 6)
+        xm = x[6 * nc : n6].reshape(nm, 6)
         Rc = rodrigues(xc[:, :3]) @ Rc0
         tc = tc0 + xc[:, 3:]
         Rm = Rm0.copy()
@@ -322,12 +377,17 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None) -
             tm[idx] = tm0[idx] + xm[:, 3:]
         return Rc, tc, Rm, tm
 
-    def resid(x):
+    def resid_obs(x):
         Rc, tc, Rm, tm = unpack(x)
         Xm = np.einsum("nij,nkj->nki", Rm[o_mf], P) + tm[o_mf][:, None, :]
         Xc = np.einsum("nij,nkj->nki", Rc[o_c], Xm) + tc[o_c][:, None, :]
-        uv = project(Xc, Kc[:, None], Dc[:, None])
+        K, D = intrinsics(x)
+        uv = project(Xc, K[:, None], D[:, None])
         return np.einsum("nij,nj->ni", W, (uv - Z).reshape(-1, 8)).ravel()
+
+    def resid(x):
+        r = resid_obs(x)
+        return np.concatenate([r, x[n6:] / prior]) if ng else r
 
     rows = np.arange(8 * len(obs)).reshape(-1, 8)
 
@@ -335,23 +395,26 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None) -
         # Each residual row depends on one camera and one marker: perturbing the same
         # component of every camera (or every marker) at once gives 12 central
         # differences for the whole Jacobian.
-        J = np.zeros((8 * len(obs), n))
-        for block, count, idx_of_obs in ((0, nc, o_c), (6 * nc, nm, o_free)):
+        J = np.zeros((8 * len(obs) + 3 * ng, n))
+        blocks = ((0, nc, o_c, 6), (6 * nc, nm, o_free, 6), (n6, ng, o_g, 3))
+        for block, count, idx_of_obs, width in blocks:
             if count == 0:
                 continue
             valid = idx_of_obs >= 0
-            for comp in range(6):
-                h = 1e-7 if comp < 3 else 1e-7
+            for comp in range(width):
+                h = 1e-7
                 dx = np.zeros(n)
-                dx[block + comp : block + 6 * count : 6] = h
-                d = (resid(x + dx) - resid(x - dx)).reshape(-1, 8) / (2 * h)
-                cols = block + 6 * idx_of_obs[valid] + comp
+                dx[block + comp : block + width * count : width] = h
+                d = (resid_obs(x + dx) - resid_obs(x - dx)).reshape(-1, 8) / (2 * h)
+                cols = block + width * idx_of_obs[valid] + comp
                 J[rows[valid], cols[:, None]] = d[valid]
+        if ng:
+            J[8 * len(obs) + np.arange(3 * ng), n6 + np.arange(3 * ng)] = 1.0 / prior
         return J
 
     x, fun, J = _levenberg_marquardt(resid, jac, np.zeros(n))
     Rc, tc, Rm, tm = unpack(x)
-    fun = fun.reshape(len(obs), 8)
+    fun = fun[: 8 * len(obs)].reshape(len(obs), 8)
     chi_obs = np.sqrt(np.mean(fun**2, axis=1))
     dof = max(fun.size - n, 1)
     sigma0 = float(np.sqrt(np.sum(fun**2) / dof))
@@ -361,7 +424,30 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None) -
     except np.linalg.LinAlgError:
         Hinv = np.linalg.pinv(H)
     s0 = sigma0 if sigma0_given is None else sigma0_given
-    cov_free = Hinv[6 * nc :, 6 * nc :] * (SIGMA0_INFLATION * s0) ** 2
+    cov_free = Hinv[6 * nc : n6, 6 * nc : n6] * (SIGMA0_INFLATION * s0) ** 2
+    calibs_out: dict[int, CameraCalibration] = {}
+    calib_sigma: dict[int, tuple[float, float, float]] = {}
+    for g in range(ng):
+        c0 = calibs[cam_ids[int(np.flatnonzero(g_of_cam == g)[0])]]
+        xi = x[n6 + 3 * g : n6 + 3 * g + 3]
+        sg = np.sqrt(np.diag(Hinv)[n6 + 3 * g : n6 + 3 * g + 3]) * SIGMA0_INFLATION * s0
+        K = c0.camera_matrix.copy()
+        K[0, 0] *= np.exp(xi[0])
+        K[1, 1] *= np.exp(xi[0])
+        D = np.asarray(c0.dist_coeffs, float).copy()
+        D[:2] += xi[1:]
+        calibs_out[g_ids[g]] = CameraCalibration(
+            width=c0.width,
+            height=c0.height,
+            camera_matrix=K,
+            dist_coeffs=D,
+            source=(
+                f"{c0.source}, self-calibrated on the markers: f {K[0, 0]:.1f} px "
+                f"(±{100 * sg[0]:.2f} %, nominal {c0.camera_matrix[0, 0]:.1f}), "
+                f"k1 {D[0]:+.4f} ± {sg[1]:.4f}, k2 {D[1]:+.4f} ± {sg[2]:.4f}"
+            ),
+        )
+        calib_sigma[g_ids[g]] = (float(sg[0]), float(sg[1]), float(sg[2]))
     M = len(mk_ids)
     cov = np.zeros((6 * M, 6 * M))
     for a, ma in enumerate(free_m):
@@ -377,6 +463,8 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None) -
         "sigma0": sigma0,
         "cov": cov,
         "cov_ids": mk_ids,
+        "calibs": calibs_out,
+        "calib_sigma": calib_sigma,
     }
 
 

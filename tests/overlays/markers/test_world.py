@@ -93,3 +93,23 @@ def test_declared_responses_parse(tmp_path: Path) -> None:
         parse_response("bad.txt", tmp_path)
     with pytest.raises(UserError, match="neither"):
         parse_response("gama 2.2", tmp_path)
+
+
+def test_an_uncalibrated_camera_is_self_calibrated(tmp_path: Path) -> None:
+    """Only a nominal focal length, 3 % off (as EXIF gives it): the marker adjustment
+    refines the focal length and k1/k2, says so, and the distances come out right
+    (their σ carries the intrinsics' uncertainty)."""
+    v = Variant(response="srgb", scale=0.5, photos_per_distance=2, epochs=1, seed=4)
+    world = make_world(tmp_path / "site", v, nominal_focal_mm=24.0 * 1.03)
+    run(world.site, force=True, show_progress=False)
+    e0 = load_epoch(world.site, EPOCHS[0])
+    assert any("self-calibrated on the markers" in w for w in e0.warnings), e0.warnings
+    sc = evaluate(world)
+    errs = np.concatenate(list(sc.distance_mm.values()))
+    assert np.median(np.abs(errs)) < 0.5, sc.distance_mm
+    assert np.all(np.abs(np.concatenate(list(sc.distance_z.values()))) < 4.0)
+    # the focal length found is the true one to well under the nominal's 3 %
+    (src,) = (w for w in e0.warnings if "self-calibrated" in w)
+    f_found = float(src.split(" f ")[1].split(" px")[0])
+    K, _, _ = camera_matrix(v.scale)
+    assert abs(f_found / K[0, 0] - 1) < 0.01, src

@@ -254,9 +254,18 @@ def render(
     return buf.tobytes()
 
 
-def site_config(variant: Variant, *, response: str | None = None) -> SiteConfig:
+def site_config(
+    variant: Variant, *, response: str | None = None, nominal_focal_mm: float | None = None
+) -> SiteConfig:
+    """The world's site.toml: the camera calibrated exactly, or (nominal_focal_mm)
+    known only by a nominal focal length and the sensor width, as from EXIF."""
     K, W, H = camera_matrix(variant.scale)
     poses = marker_poses(0)
+    intrinsics: dict = (
+        {"focal_length_mm": nominal_focal_mm, "sensor_width_mm": SENSOR_W_MM}
+        if nominal_focal_mm
+        else {"model": "PINHOLE", "params": (K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5)}
+    )
     return SiteConfig(
         site=Site(name=f"plane-pair world ({variant.name})", reference_epoch=EPOCHS[0]),
         cameras=(
@@ -264,8 +273,7 @@ def site_config(variant: Variant, *, response: str | None = None) -> SiteConfig:
                 id="eos_m_24mm",
                 width=W,
                 height=H,
-                model="PINHOLE",
-                params=(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5),
+                **intrinsics,
                 **({"response": response} if response else {}),
             ),
         ),
@@ -292,11 +300,19 @@ def _corners(T: np.ndarray, s: float) -> tuple[tuple[float, float, float], ...]:
     return tuple(tuple(float(v) for v in p[:3]) for p in P @ T.T)
 
 
-def make_world(root: Path, variant: Variant, *, response: str | None = None) -> World:
-    """Write the site folder of one variant (photos of every epoch) under `root`."""
+def make_world(
+    root: Path,
+    variant: Variant,
+    *,
+    response: str | None = None,
+    nominal_focal_mm: float | None = None,
+) -> World:
+    """Write the site folder of one variant (photos of every epoch) under `root`;
+    `response` and `nominal_focal_mm` go into its site.toml (`site_config`)."""
     root.mkdir(parents=True, exist_ok=True)
     site = SiteFolder(root)
-    save_config(site_config(variant, response=response), site.config_path)
+    cfg = site_config(variant, response=response, nominal_focal_mm=nominal_focal_mm)
+    save_config(cfg, site.config_path)
     K, W, H = camera_matrix(variant.scale)
     world = World(site=site, variant=variant)
     for e, epoch in enumerate(EPOCHS[: variant.epochs]):
