@@ -359,18 +359,35 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
 
 
 def main_world(groups: list[str], seed: int, workdir: Path) -> None:
-    rows = []
+    """Run the variant groups (each one's rows kept as workdir/rows_<group>_s<seed>.json)
+    and write one table of every group found there, in WORLD_VARIANTS order (groups
+    may run in parallel processes)."""
+    import json
+    import shutil
+
     for g in groups:
+        rows = []
         for k, spec in enumerate(WORLD_VARIANTS[g]):
             root = workdir / f"{g.replace(' ', '_')}_{k}_s{seed}"
             if root.exists():
-                import shutil
-
                 shutil.rmtree(root)
             r = world_row(root, spec, seed)
             r["group"] = g
             rows.append(r)
             print(r, flush=True)  # noqa: T201 (bench output)
+        out = workdir / f"rows_{g.replace(' ', '_')}_s{seed}.json"
+        out.write_text(json.dumps(rows))
+    rows = []
+    done = []
+    for g in WORLD_VARIANTS:
+        f = workdir / f"rows_{g.replace(' ', '_')}_s{seed}.json"
+        if f.is_file():
+            done.append(g)
+            for r in json.loads(f.read_text()):
+                r["dist"] = {float(k): v for k, v in r["dist"].items()}
+                r["dist_base"] = {float(k): v for k, v in r["dist_base"].items()}
+                rows.append(r)
+    groups = done
     t = Table(
         f"Plane-pair world (seed {seed}; 3 pairs × 4 epochs, 18 photos per epoch): Fortezza / "
         "per-photo PnP (SUBPIX + IPPE) in the same run",
@@ -429,9 +446,13 @@ def main() -> None:
     )  # fmt: skip
     ap.add_argument("--seed", type=int, default=0, help="--world: seed (1 = development)")
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/fortezza-markers-world"))
+    ap.add_argument(
+        "--tables-only", action="store_true", help="--world: only the table of rows run before"
+    )
     args = ap.parse_args()
     if args.world is not None:
-        main_world(args.world or list(WORLD_VARIANTS), args.seed, args.workdir)
+        groups = [] if args.tables_only else (args.world or list(WORLD_VARIANTS))
+        main_world(groups, args.seed, args.workdir)
         return
     if args.renders:
         main_renders(args.renders)

@@ -137,8 +137,9 @@ def observe_epoch(
         given = _as_response(tone_contrast)
         out.tone = {"*": {**given.to_json(), "sigma": 0.0, "source": "given"}}
     clip = _ClipCount()
+    rms_max = _edge_rms_limit(raws, declared, out)
     for raw in raws:
-        obs = _select(raw, declared, refine, require_refined, out, clip)
+        obs = _select(raw, declared, refine, require_refined, out, clip, rms_max)
         if obs is not None:
             out.images.append(obs)
     if clip.photos:
@@ -321,6 +322,26 @@ def _warn_bound(cam: str, est: ResponseEstimate, out: EpochObservations) -> None
         )
 
 
+def _edge_rms_limit(raws: list[_Raw], declared: set[int], out: EpochObservations) -> float:
+    """The edge residual above which a marker counts as occluded or damaged:
+    EDGE_RMS_MAX, or twice the epoch's median where all its markers fit worse (a
+    camera's sharpening or a soft lens makes every edge profile differ from the
+    blurred step; that misfit is symmetric, leaves the lines where they are and is in
+    their covariance, while an occlusion makes one marker stand out)."""
+    rms = [
+        d.edge_rms for r in raws for d in r.dets if d.id in declared and d.edge_rms is not None
+    ]
+    med = float(np.median(rms)) if rms else 0.0
+    if 2.0 * med > EDGE_RMS_MAX:
+        out.warnings.append(
+            f"edge profiles differ from a blurred step on every marker (median residual "
+            f"{med:.0%} of contrast: in-camera sharpening?); markers are dropped only above "
+            f"{2 * med:.0%} — turn sharpening off for the best corners"
+        )
+        return 2.0 * med
+    return EDGE_RMS_MAX
+
+
 def _select(
     raw: _Raw,
     declared: set[int],
@@ -328,6 +349,7 @@ def _select(
     require_refined: bool,
     out: EpochObservations,
     clip: _ClipCount,
+    rms_max: float = EDGE_RMS_MAX,
 ) -> ImageObservations | None:
     name, calib = raw.name, raw.calib
     by_id: dict[int, list[MarkerDetection]] = {}
@@ -358,10 +380,11 @@ def _select(
                 clip.dropped += 1  # its corners would be biased small
                 continue
             clip.corrected += 1
-        if d.edge_rms is not None and d.edge_rms > EDGE_RMS_MAX:
+        if d.edge_rms is not None and d.edge_rms > rms_max:
             out.warnings.append(
                 f"{name}: marker {mid} edges do not fit a clean square (residual "
-                f"{d.edge_rms:.0%} of contrast: occluded or damaged?); ignored in this photo"
+                f"{d.edge_rms:.0%} of contrast, limit {rms_max:.0%}: occluded or "
+                "damaged?); ignored in this photo"
             )
             continue
         keep[mid] = d
