@@ -199,9 +199,8 @@ def render_study(seed: int) -> dict:
 def tone_table(n_images: int = 4) -> Table:
     """Size bias of the edge-fitted squares on exact renders through five tone
     curves (markers of 24–90 px), with sRGB alone and with the curve measured by
-    `reconstruct.tone.estimate_contrast` on the same images."""
-    from reconstruct.detect import aruco_dictionary
-    from reconstruct.tone import estimate_contrast
+    `reconstruct.detect.estimate_response` on the same images."""
+    from reconstruct.detect import aruco_dictionary, estimate_response
     from tests.reconstruct.test_detect import _size_ratio, true_corners
     from tests.reconstruct.test_detect_tone import CURVES, _srgb, _u8, _views
 
@@ -213,22 +212,28 @@ def tone_table(n_images: int = 4) -> Table:
     t = Table(
         f"Exact renders ({n_images} images × 8 markers of 26–92 px, blur 0.6 px, JPEG q92): "
         "size bias of markers under 40 px (%) by the camera's tone curve",
-        ["tone curve", "measured contrast", "± σ", "sRGB only", "measured curve"],
+        ["tone curve", "measured response", "edge shift left, px", "sRGB only", "measured curve"],
     )
     for name, enc in curves.items():
         views = _views(enc, n_images)
         dets = [(img, detect_markers(img, "DICT_4X4_50"), None, None) for img, _ in views]
-        est = estimate_contrast(dets, aruco_dictionary("DICT_4X4_50"), edge_floor_px=0.045)
+        est = estimate_response(dets, aruco_dictionary("DICT_4X4_50"), edge_floor_px=0.045)
         bias = []
-        for c in (0.0, est.contrast):
+        for c in (0.0, est.response):
             e = []
             for img, truth in views:
-                for d in detect_markers(img, "DICT_4X4_50", contrast=c):
+                for d in detect_markers(img, "DICT_4X4_50", response=c):
                     tc = true_corners(truth[d.id])
                     if d.refined and np.linalg.norm(tc[1] - tc[0]) < 40:
                         e.append(_size_ratio(d.corners_px, tc) - 1)
             bias.append(100 * float(np.mean(e)))
-        t.add(name, est.contrast, est.sigma, f"{bias[0]:+.3f}", f"{bias[1]:+.3f}")
+        t.add(
+            name,
+            est.response.label,
+            f"{est.edge_shift_px:+.4f} ± {est.edge_shift_se_px:.4f}",
+            f"{bias[0]:+.3f}",
+            f"{bias[1]:+.3f}",
+        )
     return t
 
 
@@ -591,11 +596,15 @@ def main() -> None:
         t3.add(f"95 % interval coverage, {kind.replace('_', ' ')}", v, None, "≈ 0.95")
     ref_json = next((e for e in epochs if e.epoch == ref), None)
     tone = read_json(site.markers_dir / f"{ref}.json").get("tone") or {}
-    c_ref = float(next(iter(tone.values()), {}).get("contrast") or 0.0)
+    t_ref = next(iter(tone.values()), {})
+    c_ref = float(t_ref.get("contrast") or 0.0)
+    base = (
+        "" if t_ref.get("gamma") is None else f"; its base gamma {t_ref['gamma']} not applied here"
+    )
     t0b = Table(
         f"Detector size bias on the reference photos (detected / true perimeter − 1, %; "
         f"true corners projected with the true cameras): sRGB only vs the tone curve "
-        f"measured on the markers (contrast {c_ref:.3f})",
+        f"measured on the markers ({t_ref.get('label', '?')}: contrast {c_ref:.3f} on sRGB{base})",
         ["photos", "marker", "side px", "n", "sRGB only", "measured curve", "± s.e."],
     )
     before = {(r["group"], r["size_m"]): r for r in detector_size_bias(site, ref, contrast=0.0)}

@@ -283,11 +283,11 @@ def scan_markers(paths: list[Path], *, show_progress: bool = False) -> list[Seen
                 found.setdefault((name, int(i)), []).append(side)
     out = []
     for family in SCAN_DICTIONARIES:
-        ids = sorted(i for n, i in found if n == family)
-        if not ids:
+        seen_ids = sorted(i for n, i in found if n == family)
+        if not seen_ids:
             continue
         stem = family.rsplit("_", 1)[0]
-        size = next(n for n in (50, 100, 250, 1000) if max(ids) < n)
+        size = next(n for n in (50, 100, 250, 1000) if max(seen_ids) < n)
         out += [
             SeenMarkers(
                 dictionary=f"{stem}_{size}",
@@ -295,7 +295,7 @@ def scan_markers(paths: list[Path], *, show_progress: bool = False) -> list[Seen
                 n_photos=len(found[(family, i)]),
                 side_px=round(float(np.median(found[(family, i)])), 1),
             )
-            for i in ids
+            for i in seen_ids
         ]
     return out
 

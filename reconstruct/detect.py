@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, cast
 
 import cv2
 import numpy as np
@@ -85,17 +85,18 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def _linear(gray: np.ndarray, response: Response = SRGB) -> np.ndarray:
-    """Encoded uint8 → linear light in [0, 1] (float32) through the inverse response."""
+def _linear(gray: np.ndarray | MarkerPatches, response: Response = SRGB) -> np.ndarray:
+    """Encoded uint8 → linear light in [0, 1] (float32) through the inverse response.
+    MarkerPatches stay patches (they index like the image they stand in for)."""
     if isinstance(gray, MarkerPatches):
-        return gray.mapped(linear_lut(response))
+        return cast(np.ndarray, gray.mapped(linear_lut(response)))
     if gray.dtype == np.uint8:
         return linear_lut(response)[gray]
     return gray.astype(np.float32)
 
 
 def refit(
-    gray: np.ndarray,
+    gray: np.ndarray | MarkerPatches,
     dets: list[MarkerDetection],
     dictionary: cv2.aruco.Dictionary,
     camera_matrix: np.ndarray | None,
@@ -371,18 +372,18 @@ def estimate_response(
     i0 = ladder.index(SRGB)
     best = SRGB
     if abs(m0) > 2.0 * s0 and abs(m0) > 0.004:
-        for step in (-1, 1):
+        for direction in (-1, 1):
             if best != SRGB:
                 break  # the first direction found a better base: the other is worse
             i, prev = i0, SRGB
-            while 0 <= i + step < len(ladder):
-                i += step
+            while 0 <= i + direction < len(ladder):
+                i += direction
                 r = ladder[i]
                 at[r] = mean(r, n_walk)[:2]
                 if abs(at[r][0]) >= abs(at[prev][0]):
                     break
                 prev = r
-                if np.sign(at[r][0]) != np.sign(at[ladder[i - step]][0]):
+                if np.sign(at[r][0]) != np.sign(at[ladder[i - direction]][0]):
                     break
             if abs(at[prev][0]) < abs(at[best][0]):
                 best = prev

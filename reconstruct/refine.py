@@ -124,7 +124,12 @@ def border_samples(
     """Measure the border width of one edge-refined detection (`lin`: the image in
     the linear light the detection was fitted in). Empty when the marker is too
     small or has no white bit along the border."""
-    if not det.refined or det.side_lines is None or det.side_blur_px is None:
+    if (
+        not det.refined
+        or det.side_lines is None
+        or det.side_blur_px is None
+        or det.side_cov_d_px2 is None
+    ):
         return []
     bits = _bit_matrix(dictionary, det.id)
     if bits is None:
@@ -227,7 +232,12 @@ def correct_clipped(
     returned as they are, with a note.
     """
     samples = border_samples(lin, det, dictionary, K, dist)
-    if len(samples) < min_samples or det.side_lines is None:
+    if (
+        len(samples) < min_samples
+        or det.side_lines is None
+        or det.corners_cov8_px2 is None
+        or det.side_cov_d_px2 is None
+    ):
         why = "white clipped (overexposed) and the border too small to correct the corners"
         return replace(det, notes=(*det.notes, why))
     delta, sigma = shift_per_blur(samples, int(dictionary.markerSize))

@@ -287,8 +287,8 @@ def build_map(
                 continue
             T = T_c[o.cam] @ T_m[mid]
             P = square_corners(sizes_m[mid]) @ T[:3, :3].T + T[:3, 3]
-            c = calibs[o.cam]
-            e.append(project(P, c.camera_matrix, c.dist_coeffs) - o.corners)
+            cal = calibs[o.cam]
+            e.append(project(P, cal.camera_matrix, cal.dist_coeffs) - o.corners)
             depth[(cams[o.cam], mid)] = float(np.linalg.norm(T[:3, 3]))
         nimg[mid] = len(e)
         reproj[mid] = float(np.sqrt(np.mean(np.square(e)))) if e else float("nan")
