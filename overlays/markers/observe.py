@@ -328,9 +328,7 @@ def _edge_rms_limit(raws: list[_Raw], declared: set[int], out: EpochObservations
     camera's sharpening or a soft lens makes every edge profile differ from the
     blurred step; that misfit is symmetric, leaves the lines where they are and is in
     their covariance, while an occlusion makes one marker stand out)."""
-    rms = [
-        d.edge_rms for r in raws for d in r.dets if d.id in declared and d.edge_rms is not None
-    ]
+    rms = [d.edge_rms for r in raws for d in r.dets if d.id in declared and d.edge_rms is not None]
     med = float(np.median(rms)) if rms else 0.0
     if 2.0 * med > EDGE_RMS_MAX:
         out.warnings.append(
