@@ -41,6 +41,8 @@ MAX_CELL_PX = 16.0
 """…nor those whose cells are larger: their edge band (0.4 cell, at most 4 px) is so
 wide against the blur that the fit hardly moves with the tone curve (no
 information about it, only cost)."""
+FAR_FROM_OPENCV_PX = 3.0
+"""Fitted corners farther than this (or half a cell) from OpenCV's are a failed fit."""
 CLIPPED_FRACTION = 0.5
 """A marker is clipped when more than this fraction of one side's white pixels are
 (≥ `edges.CLIPPED_LINEAR`). A clipped white flattens the edge profile and moves the fitted line into the black
@@ -342,7 +344,11 @@ def _refine_edges(
         return replace(unrefined, notes=tuple(notes))
     # corner k is the intersection of side k-1 (from corner k-1 to k) and side k
     und = np.array([intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
-    if np.max(np.linalg.norm(und - und0, axis=1)) > max(2.0, 0.3 * cell_px):
+    # OpenCV's unrefined corners are off by up to ~2 px whatever the marker's size
+    # (measured on exact renders: 2.06 px on a sharp 43 px marker, which the former
+    # limit of max(2, 0.3 cell) dropped); a fit that latched onto the wrong edge is a
+    # cell or more away
+    if np.max(np.linalg.norm(und - und0, axis=1)) > max(FAR_FROM_OPENCV_PX, 0.5 * cell_px):
         notes.append("fitted corners far from the detected ones")
         return replace(unrefined, notes=tuple(notes))
     cov8 = corners_cov(lines, covs)
