@@ -363,79 +363,97 @@ def estimate_response(
     if given is not None or n0 < min_samples:
         return replace(base, tried=tuple(tried))
 
-    # 1. the base curve: walk from sRGB through the power laws while |shift| falls,
-    # on a subset of the markers (the walk needs the sign and size of the shift only)
-    ladder: list[Response] = [Response(gamma=g) for g in GAMMAS if g < 2.0]
-    ladder += [SRGB] + [Response(gamma=g) for g in GAMMAS if g >= 2.0]
-    n_walk = min(max_markers, WALK_MARKERS)
-    at = {SRGB: mean(SRGB, n_walk)[:2]}
-    i0 = ladder.index(SRGB)
-    best = SRGB
-    if abs(m0) > 2.0 * s0 and abs(m0) > 0.004:
-        for direction in (-1, 1):
-            if best != SRGB:
-                break  # the first direction found a better base: the other is worse
-            i, prev = i0, SRGB
-            while 0 <= i + direction < len(ladder):
-                i += direction
-                r = ladder[i]
-                at[r] = mean(r, n_walk)[:2]
-                if abs(at[r][0]) >= abs(at[prev][0]):
-                    break
-                prev = r
-                if np.sign(at[r][0]) != np.sign(at[ladder[i - direction]][0]):
-                    break
-            if abs(at[prev][0]) < abs(at[best][0]):
-                best = prev
-        # a sign change between two power laws: interpolate the exponent
-        i = ladder.index(best)
-        for j in (i - 1, i + 1):
-            if 0 <= j < len(ladder) and ladder[j] in at:
-                a, b = ladder[i], ladder[j]
-                ma, mb = at[a][0], at[b][0]
-                if a.gamma and b.gamma and np.sign(ma) != np.sign(mb):
-                    g = a.gamma + (b.gamma - a.gamma) * ma / (ma - mb)
-                    r = Response(gamma=round(float(g), 3))
-                    at[r] = mean(r, n_walk)[:2]
-                    if abs(at[r][0]) < abs(at[best][0]):
-                        best = r
-                    break
+    def contrast_fit(best: Response) -> tuple[Response, float, float, int, float, float, bool]:
+        """The contrast term on `best` by Gauss–Newton, slope by a step of 0.1 (not when
+        the base leaves no significant shift): (response, shift, its σ, runs, σ(c),
+        slope, at the bound)."""
+        c0, sigma, slope, hit = 0.0, float("inf"), 0.0, False
+        mb, sb, _ = mean(best)
+        at0 = shifts(best)
+        for _ in range(5 if abs(mb) > 2.0 * sb and abs(mb) > 0.004 else 0):
+            h = 0.1 if c0 < 0.5 else -0.1
+            at1 = shifts(best.with_contrast(c0 + h))
+            keys = [k for k in at0 if k in at1]
+            if len(keys) < min_samples:
+                break
+            d0 = np.array([at0[k][0] for k in keys])
+            sl = (np.array([at1[k][0] for k in keys]) - d0) / h
+            w = 1.0 / np.maximum([at0[k][1] for k in keys], 1e-8)
+            ok = np.abs(d0 - np.median(d0)) < 4.0 / np.sqrt(w) + 0.05  # shadows, damaged prints
+            d0, sl, w = d0[ok], sl[ok], w[ok]
+            info = float(np.sum(w * sl * sl))
+            if info <= 0:
+                break
+            slope = abs(float(np.sum(w * sl) / np.sum(w)))
+            step = float(np.clip(-np.sum(w * sl * d0) / info, -0.3, 0.3))  # slope varies with c
+            c_new = float(np.clip(c0 + step, -CONTRAST_BOUND, CONTRAST_BOUND))
+            resid = d0 + sl * (c_new - c0)
+            chi2 = float(np.sum(w * resid**2) / max(len(d0) - 1, 1))
+            sigma = float(np.sqrt(max(chi2, 1.0) / info))
+            hit = abs(c_new) >= CONTRAST_BOUND
+            done = abs(c_new - c0) < 0.3 * sigma
+            c0 = c_new
+            at0 = shifts(best.with_contrast(c0))
+            if done or hit:
+                break
+        final = best.with_contrast(c0) if np.isfinite(sigma) else best
+        m, s, n = mean(final)
+        if abs(m) > abs(mb):
+            final, m, s = best, mb, sb  # the contrast term made it worse: keep the base
+        return final, m, s, n, sigma, slope, hit
 
-    # 2. the contrast term from that base: Gauss–Newton, slope by a step of 0.1 (not
-    # when the base leaves no significant shift)
-    c0, sigma, slope, hit = 0.0, float("inf"), 0.0, False
-    mb, sb, _ = mean(best)
-    at0 = shifts(best)
-    for _ in range(5 if abs(mb) > 2.0 * sb and abs(mb) > 0.004 else 0):
-        h = 0.1 if c0 < 0.5 else -0.1
-        at1 = shifts(best.with_contrast(c0 + h))
-        keys = [k for k in at0 if k in at1]
-        if len(keys) < min_samples:
+    # 1. sRGB with a picture-style contrast (what cameras write): kept when it fits
+    fit = contrast_fit(SRGB)
+    if fit[6] or abs(fit[1]) > max(3.0 * fit[2], 0.005):
+        # 2. else the power-law base where the shift changes sign (walked from γ = 2.2
+        # towards where |shift| falls, the exponent interpolated; on a subset of the
+        # markers: sign and size of the shift only), with its own contrast term
+        n_walk = min(max_markers, WALK_MARKERS)
+        at = {SRGB: mean(SRGB, n_walk)[:2]}
+        best = SRGB
+        ladder = [Response(gamma=g) for g in GAMMAS]
+        i = int(np.argmin([abs(g - 2.2) for g in GAMMAS]))
+        at[ladder[i]] = mean(ladder[i], n_walk)[:2]
+        for direction in (-1, 1):
+            j = i + direction
+            if not 0 <= j < len(ladder):
+                continue
+            at[ladder[j]] = mean(ladder[j], n_walk)[:2]
+            if abs(at[ladder[j]][0]) >= abs(at[ladder[i]][0]) and np.sign(
+                at[ladder[j]][0]
+            ) == np.sign(at[ladder[i]][0]):
+                continue  # worse this way
+            while np.sign(at[ladder[j]][0]) == np.sign(at[ladder[i]][0]):
+                if not 0 <= j + direction < len(ladder):
+                    break
+                i, j = j, j + direction
+                at[ladder[j]] = mean(ladder[j], n_walk)[:2]
             break
-        d0 = np.array([at0[k][0] for k in keys])
-        sl = (np.array([at1[k][0] for k in keys]) - d0) / h
-        w = 1.0 / np.maximum([at0[k][1] for k in keys], 1e-8)
-        ok = np.abs(d0 - np.median(d0)) < 4.0 / np.sqrt(w) + 0.05  # shadows, damaged prints
-        d0, sl, w = d0[ok], sl[ok], w[ok]
-        info = float(np.sum(w * sl * sl))
-        if info <= 0:
-            break
-        slope = abs(float(np.sum(w * sl) / np.sum(w)))
-        step = float(np.clip(-np.sum(w * sl * d0) / info, -0.3, 0.3))  # slope varies with c
-        c_new = float(np.clip(c0 + step, -CONTRAST_BOUND, CONTRAST_BOUND))
-        resid = d0 + sl * (c_new - c0)
-        chi2 = float(np.sum(w * resid**2) / max(len(d0) - 1, 1))
-        sigma = float(np.sqrt(max(chi2, 1.0) / info))
-        hit = abs(c_new) >= CONTRAST_BOUND
-        done = abs(c_new - c0) < 0.3 * sigma
-        c0 = c_new
-        at0 = shifts(best.with_contrast(c0))
-        if done or hit:
-            break
-    final = best.with_contrast(c0) if np.isfinite(sigma) else best
-    m, s, n = mean(final)
-    if abs(m) > abs(mb):
-        final, m, s = best, mb, sb  # the contrast term made it worse: keep the base
+        pw = min((r for r in at if r.gamma), key=lambda r: abs(at[r][0]))
+        # a sign change between two power laws: interpolate the exponent
+        for r in at:
+            if (
+                r.gamma
+                and pw.gamma
+                and r != pw
+                and np.sign(at[r][0]) != np.sign(at[pw][0])
+                and abs(GAMMAS.index(r.gamma) - GAMMAS.index(pw.gamma)) == 1
+            ):
+                ma, mb = at[pw][0], at[r][0]
+                g = pw.gamma + (r.gamma - pw.gamma) * ma / (ma - mb)
+                ri = Response(gamma=round(float(g), 3))
+                at[ri] = mean(ri, n_walk)[:2]
+                if abs(at[ri][0]) < abs(at[pw][0]):
+                    pw = ri
+                break
+        if abs(at[pw][0]) < abs(at[SRGB][0]):
+            best = pw
+
+        if best != SRGB:
+            other = contrast_fit(best)
+            if abs(other[1]) < abs(fit[1]):
+                fit = other
+    final, m, s, n, sigma, slope, hit = fit
     return ResponseEstimate(
         response=final,
         measured=True,
