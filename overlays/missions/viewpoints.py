@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -33,12 +33,13 @@ import numpy as np
 from fortezza.config import Camera, SiteConfig
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.markers.io import EpochMarkers, MarkerPose
+from overlays.markers.io import load_all as load_marker_epochs
 from overlays.monitoring.alerts import STATUS_RANK, Status
-from overlays.monitoring.inputs import EpochMarkers, MarkerPose, load_marker_epochs
 
 logger = logging.getLogger(__name__)
 
-SubjectKind = Literal["pair", "crack", "sensor"]
+SubjectKind = Literal["pair", "crack", "sensor", "survey"]
 
 
 class NoCameraError(UserError):
@@ -101,6 +102,13 @@ class Viewpoint:
     reason: str
     """Plain-language why (status, measure) and any compromise made."""
     notes: tuple[str, ...] = field(default_factory=tuple)
+    shot: str = ""
+    """Which shot of the subject's acquisition set this is (e.g. "6.5 m, az +20°"); ""
+    for the subject's own fronto-parallel viewpoint."""
+    in_frame: tuple[int, ...] = ()
+    """Markers whose four corners fall inside the image (acquisition sets)."""
+    photos: int = 1
+    """Photos to take here."""
 
     def to_json(self) -> dict:
         return {
@@ -123,6 +131,9 @@ class Viewpoint:
             "vfov_deg": self.vfov_deg,
             "reason": self.reason,
             "notes": list(self.notes),
+            "shot": self.shot,
+            "in_frame": list(self.in_frame),
+            "photos": self.photos,
         }
 
 
@@ -203,6 +214,12 @@ def viewpoint_geometry(
     return target + standoff * n, standoff, gsd_mm_per_px(camera, standoff), notes
 
 
+def xyz(v: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    """(x, y, z) floats of a 3-vector (for the records' tuple fields)."""
+    x, y, z = (float(c) for c in np.asarray(v, dtype=float).reshape(3))
+    return x, y, z
+
+
 def heading_pitch_deg(position: np.ndarray, look_at: np.ndarray) -> tuple[float, float]:
     """Heading (clockwise from north = +y) and pitch (up positive) of a view, degrees."""
     d = np.asarray(look_at, float) - np.asarray(position, float)
@@ -231,6 +248,11 @@ def _surveyed_pose(cfg: SiteConfig, marker_id: int) -> MarkerPose | None:
     )
 
 
+def marker_poses(site: SiteFolder, cfg: SiteConfig) -> dict[int, MarkerPose]:
+    """Site-frame pose of every marker: latest marker map, else surveyed corners."""
+    return _Locator(cfg, load_marker_epochs(site)).poses
+
+
 class _Locator:
     """Site-frame positions and normals of markers, pairs, cracks and sensors."""
 
@@ -238,7 +260,7 @@ class _Locator:
         self.cfg = cfg
         self.poses: dict[int, MarkerPose] = {}
         for em in epochs:  # oldest first: the latest map of each marker wins
-            self.poses.update(em.markers)
+            self.poses.update(em.poses)
         for m in cfg.markers.list:
             if m.id not in self.poses:
                 p = _surveyed_pose(cfg, m.id)
@@ -257,8 +279,8 @@ class _Locator:
         pair = next((p for p in self.cfg.pairs if p.id == pair_id), None)
         if pair is None:
             return None
-        poses = [self.poses.get(m) for m in pair.markers]
-        if all(p is not None for p in poses):
+        poses = [self.poses[m] for m in pair.markers if m in self.poses]
+        if len(poses) == len(pair.markers):
             target = np.mean([p.center_site_m for p in poses], axis=0)
             return target, _unit(np.sum([p.normal_site for p in poses], axis=0))
         return self.crack(pair.crack, use_pairs=False)
@@ -274,8 +296,11 @@ class _Locator:
             pts = np.asarray(crack.polyline, dtype=float)
             target = _polyline_midpoint(pts)
         if use_pairs:
-            located = [self.pair(p.id) for p in self.cfg.pairs if p.crack == crack_id]
-            located = [x for x in located if x is not None]
+            located = [
+                x
+                for x in (self.pair(p.id) for p in self.cfg.pairs if p.crack == crack_id)
+                if x is not None
+            ]
             if located:
                 if target is None:
                     target = np.mean([t for t, _ in located], axis=0)
@@ -324,7 +349,7 @@ def _polyline_midpoint(pts: np.ndarray) -> np.ndarray:
 # --- the plan --------------------------------------------------------------------------
 
 
-def _statuses_from_store(site: SiteFolder) -> dict[tuple[str, str], tuple[Status, str]]:
+def statuses_from_store(site: SiteFolder) -> dict[tuple[str, str], tuple[Status, str]]:
     from overlays.monitoring.store import open_store
 
     out: dict[tuple[str, str], tuple[Status, str]] = {}
@@ -365,7 +390,7 @@ def plan_viewpoints(
     """
     cfg = site.load_config()
     if statuses is None:
-        known = _statuses_from_store(site)
+        known = statuses_from_store(site)
     else:
         known = {k: v if isinstance(v, tuple) else (v, "") for k, v in statuses.items()}
     if not include_all and not any(v[0] in config.statuses for v in known.values()):
@@ -421,10 +446,10 @@ def plan_viewpoints(
                 kind=kind,
                 subject_id=sid,
                 status=status,
-                target=tuple(float(x) for x in target),
-                normal=tuple(float(x) for x in normal),
-                position=tuple(float(x) for x in position),
-                look_at=tuple(float(x) for x in target),
+                target=xyz(target),
+                normal=xyz(normal),
+                position=xyz(position),
+                look_at=xyz(target),
                 standoff_m=float(standoff),
                 gsd_mm_per_px=float(gsd),
                 needed_gsd_mm_per_px=float(needed),

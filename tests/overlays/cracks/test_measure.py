@@ -32,8 +32,8 @@ def test_fronto_closeup_widths_within_targets(closeup_2m, artifacts_dir) -> None
     assert m.gsd_mm_per_px == pytest.approx(truth["gsd_mm_per_px"], rel=0.005)
     assert m.floor_from == "resolved stations"
     rec = record(m, photo="x.jpg", epoch="", crack="H1", limit_mm=0.3, overlay=None)
-    assert rec["max_width_mm"] == pytest.approx(1.0, rel=0.05)  # the 1 mm segment
-    assert rec["exceeds_limit"] is True
+    assert rec.max_width_mm == pytest.approx(1.0, rel=0.05)  # the 1 mm segment
+    assert rec.exceeds_limit is True
     rows = score_image(image, truth, rec)
     assert _check_targets(rows) >= 6
     # The baseline, on the same photo, is much worse below 3 px.
@@ -116,3 +116,11 @@ def test_no_crack(closeup_2m) -> None:
 def test_unreadable_photo() -> None:
     with pytest.raises(UserError, match="could not be read"):
         measure_photo(np.zeros((0, 0, 3), np.uint8), marker_size_mm=40.0)
+
+
+def test_out_of_focus_is_refused(closeup_2m) -> None:
+    """Defocus σ = 4 px (the marker's edges read 3.5 px, the sharp photo's 0.56):
+    refused with the reason, no width."""
+    image, _ = closeup_2m
+    with pytest.raises(UserError, match="out of focus"):
+        measure_photo(cv2.GaussianBlur(image, (0, 0), 4.0), marker_size_mm=40.0)

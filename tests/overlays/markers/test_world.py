@@ -42,9 +42,7 @@ def test_linear_photos_are_measured_as_linear(linear_world) -> None:
 
 
 def _tone(world, epoch: str = EPOCHS[0]) -> dict:
-    from fortezza.io import read_json
-
-    return read_json(world.site.markers_dir / f"{epoch}.json")["tone"]
+    return load_epoch(world.site, epoch).tone or {}
 
 
 def test_linear_photos_give_unbiased_measures(linear_world) -> None:
