@@ -370,7 +370,9 @@ def estimate_response(
         c0, sigma, slope, hit = 0.0, float("inf"), 0.0, False
         mb, sb, _ = mean(best)
         at0 = shifts(best)
-        for _ in range(5 if abs(mb) > 2.0 * sb and abs(mb) > 0.004 else 0):
+        # on sRGB always (the former one-parameter estimate, unchanged); on a power-law
+        # base only when it leaves a significant shift
+        for _ in range(5 if best == SRGB or (abs(mb) > 2.0 * sb and abs(mb) > 0.004) else 0):
             h = 0.1 if c0 < 0.5 else -0.1
             at1 = shifts(best.with_contrast(c0 + h))
             keys = [k for k in at0 if k in at1]

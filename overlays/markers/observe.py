@@ -291,8 +291,11 @@ def _choose_response(
     ref_resp = _reference_response(ref) if ref else None
     if ref_resp is not None and ref is not None:
         est = run(ref_resp)
-        if not est.measured or est.fits:
-            allowance = ref.get("edge_shift_sigma_px")
+        allowance = ref.get("edge_shift_sigma_px")
+        # kept while this epoch's shift is within its own 3σ or the reference's allowance
+        if not est.measured or abs(est.edge_shift_px) <= max(
+            3.0 * est.edge_shift_se_px, float(allowance or 0.0), 0.005
+        ):
             return est, "reference epoch", allowance
         new = run(None)
         out.warnings.append(
