@@ -171,9 +171,14 @@ def test_overexposed_epoch_is_measured_true(synthetic_site, tmp_path, monkeypatc
         for p in cfg.pairs
     }
 
-    def distances() -> tuple[dict[str, float], list[str]]:
+    def distances(given: float | None = None) -> tuple[dict[str, float], list[str]]:
         obs = observe_epoch(
-            site, cfg, "2026-08-01", resolver=CameraResolver(site, cfg), show_progress=False
+            site,
+            cfg,
+            "2026-08-01",
+            resolver=CameraResolver(site, cfg),
+            show_progress=False,
+            tone_contrast=given,
         )
         data, _ = measure_epoch(site, cfg, obs, reference=None, is_reference=True)
         assert data.status == "ok"
@@ -183,8 +188,11 @@ def test_overexposed_epoch_is_measured_true(synthetic_site, tmp_path, monkeypatc
     assert any("8 of 8 photos overexposed" in w and "corrected" in w for w in warnings), warnings
     # the plain fit, for comparison (nothing counts as clipped)
     monkeypatch.setattr("reconstruct.detect.CLIPPED_FRACTION", 2.0)
+    monkeypatch.setattr("reconstruct.refine.CLIPPED_FRACTION", 2.0)
     monkeypatch.setattr("overlays.markers.observe.CLIPPED_FRACTION", 2.0)
-    plain, _ = distances()
+    # (through plain sRGB: a response measured on clipped borders would absorb part of
+    # the clipping, as the wider response family can)
+    plain, _ = distances(given=0.0)
     # measured: corrected +0.11 / +0.15 mm, plain +0.92 / +0.86 mm (well exposed:
     # +0.04 / +0.01 mm)
     for pid, true_mm in truth.items():
