@@ -65,6 +65,7 @@ def _register_all() -> None:
     # `fortezza --help` stays fast.
     from fortezza import init_site, pipeline
     from overlays import cli as overlays_cli
+    from publish import cli as publish_cli
     from reconstruct import cli as reconstruct_cli
     from sample_site import cli as sample_site_cli
     from viewer import cli as viewer_cli
@@ -74,6 +75,7 @@ def _register_all() -> None:
     reconstruct_cli.register(app)
     overlays_cli.register(app)
     viewer_cli.register(app)
+    publish_cli.register(app)
     pipeline.register(app)
 
 

@@ -19,14 +19,21 @@ from fortezza.io import atomic_path, atomic_write_bytes, atomic_write_text
 
 
 def write_ply(
-    path: Path, V: np.ndarray, F: np.ndarray, C: np.ndarray | None = None, *, comment: str = ""
+    path: Path,
+    V: np.ndarray,
+    F: np.ndarray,
+    C: np.ndarray | None = None,
+    *,
+    comment: str = "",
+    frame: str = "site frame, metres",
 ) -> None:
-    """Binary little-endian PLY with optional uint8 vertex colours, atomically."""
+    """Binary little-endian PLY (float32 coordinates in `frame`, named in the header)
+    with optional uint8 vertex colours, atomically; each line of `comment` becomes a
+    header comment."""
     V = np.asarray(V, np.float32)
     F = np.asarray(F, np.int32)
-    head = ["ply", "format binary_little_endian 1.0", "comment Fortezza, site frame, metres"]
-    if comment:
-        head.append(f"comment {comment}")
+    head = ["ply", "format binary_little_endian 1.0", f"comment Fortezza, {frame}"]
+    head += [f"comment {line}" for line in comment.splitlines()]
     head += [f"element vertex {len(V)}", "property float x", "property float y", "property float z"]
     vdt = [("p", "<f4", 3)]
     if C is not None:
@@ -159,14 +166,29 @@ def write_textured(model_dir: Path, tm) -> None:
     with atomic_path(model_dir / "mesh.glb") as tmp:
         glb = mesh.export(file_type="glb")
         tmp.write_bytes(glb_replace_image(glb, web_texture_jpeg(tm.atlas), "image/jpeg"))
-    V, UV, F = tm.vertices, tm.uv, tm.faces + 1
+    write_obj(model_dir / "mesh.obj", tm.vertices, tm.uv, tm.faces)
+
+
+def write_obj(
+    path: Path,
+    V: np.ndarray,
+    UV: np.ndarray,
+    F: np.ndarray,
+    *,
+    header: str = "Fortezza textured mesh, site frame, metres",
+    texture: str = "texture.png",
+) -> None:
+    """`path` (OBJ: `v`, `vt`, `f v/vt`, 10 µm) and its `.mtl` beside it, naming
+    `texture` (relative to the OBJ), atomically. `header` lines become comments."""
+    mtl = path.with_suffix(".mtl")
     buf = io.StringIO()
-    buf.write("# Fortezza textured mesh, site frame, metres\nmtllib mesh.mtl\nusemtl texture\n")
-    np.savetxt(buf, V, fmt="v %.5f %.5f %.5f")
+    for line in header.splitlines():
+        buf.write(f"# {line}\n")
+    buf.write(f"mtllib {mtl.name}\nusemtl texture\n")
+    np.savetxt(buf, np.asarray(V, np.float64), fmt="v %.5f %.5f %.5f")
     np.savetxt(buf, UV, fmt="vt %.6f %.6f")
-    np.savetxt(buf, np.repeat(F, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+    np.savetxt(buf, np.repeat(np.asarray(F) + 1, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
     atomic_write_text(
-        model_dir / "mesh.mtl",
-        "newmtl texture\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd texture.png\n",
+        mtl, f"newmtl texture\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {texture}\n"
     )
-    atomic_write_text(model_dir / "mesh.obj", buf.getvalue())
+    atomic_write_text(path, buf.getvalue())
