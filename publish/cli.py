@@ -1,4 +1,4 @@
-"""`fortezza export-georef`, `fortezza export-tiles`."""
+"""`fortezza export-georef`, `fortezza build-lod`, `fortezza export-tiles`."""
 
 from __future__ import annotations
 
@@ -51,5 +51,68 @@ def export_georef(
     )
 
 
+def build_lod(
+    site: Path = typer.Argument(..., help="Site folder (with a textured model)."),
+    max_tile_faces: int | None = typer.Option(
+        None, help="Faces per tile at every level (default 60000)."
+    ),
+    force: bool = typer.Option(False, "--force", help="Build again even if up to date."),
+) -> None:
+    """Build the levels of detail of the model into `SITE/lod/`: a quadtree of tiles
+    over the structure, the full mesh with the full-resolution texture at the leaves,
+    each parent its children decimated with the texture re-sampled, a geometric error
+    per tile (docs/site-folder.md). `export-tiles` and `export-static --tiles` use it.
+
+    Example: `fortezza build-lod demo-site`
+    """
+    from dataclasses import replace
+
+    from fortezza.site import SiteFolder
+    from publish.lod import LodConfig, run
+
+    cfg = LodConfig()
+    if max_tile_faces is not None:
+        cfg = replace(cfg, max_tile_faces=max_tile_faces)
+    res = run(SiteFolder(site), config=cfg, force=force)
+    levels = max(t.level for t in res.index.tiles) + 1
+    typer.echo(f"{len(res.index.tiles)} tiles in {levels} levels in {res.folder}")
+
+
+def export_tiles(
+    site: Path = typer.Argument(..., help="Site folder (with a model tied to site.origin)."),
+    out: Path = typer.Argument(..., help="Output folder (new, empty, or an earlier export)."),
+) -> None:
+    """Write the model as OGC 3D Tiles 1.1 (`tileset.json` + GLB tiles) placed on the
+    globe at the site's origin, with the cracks, marker pairs and sensors as a separate
+    GeoJSON layer (`overlays.geojson`). Builds the levels of detail first when they
+    are missing or out of date (`fortezza build-lod`).
+
+    Load it in CesiumJS with `Cesium3DTileset.fromUrl("OUT/tileset.json")` from any
+    static web server. Example: `fortezza export-tiles demo-site tiles/`
+    """
+    from fortezza.site import SiteFolder
+    from publish import lod
+    from publish.georef_export import georeferenced_origin
+    from publish.tiles import write_tiles
+    from viewer.data import load_site_data
+    from viewer.geolayer import overlays_geojson
+
+    s = SiteFolder(site)
+    origin = georeferenced_origin(s)
+    index = lod.run(s).index
+    data = load_site_data(s)
+    res = write_tiles(
+        out,
+        s.root / lod.LOD_DIR,
+        index,
+        origin,
+        overlays=overlays_geojson(data, origin),
+        site_name=data.cfg.site.name,
+    )
+    typer.echo(f"3D Tiles: {res.tiles} tiles ({res.bytes / 1e6:.1f} MB) written to {res.out}")
+
+
 def register(app: typer.Typer) -> None:
     app.command("export-georef")(export_georef)
+    app.command("build-lod")(build_lod)
+    app.command("export-tiles")(export_tiles)

@@ -37,6 +37,7 @@ from fortezza.errors import UserError
 from fortezza.io import atomic_path, fingerprint, read_json
 from fortezza.progress import track
 from fortezza.site import SiteFolder, writes_site
+from publish.folders import MARK, check_free_space, check_out_folder
 from publish.georef import (
     GeorefTransform,
     SiteCRS,
@@ -51,7 +52,6 @@ logger = logging.getLogger(__name__)
 
 Format = Literal["las", "laz", "e57", "ply", "obj"]
 FORMATS: tuple[Format, ...] = ("las", "laz", "e57", "ply", "obj")
-MARK = ".fortezza-export"
 _STEM: dict[Format, str] = {
     "las": "points",
     "laz": "points",
@@ -248,27 +248,6 @@ def _estimate_bytes(site: SiteFolder, n_points: int, formats: tuple[Format, ...]
         total += 2 * (site.model_dir / "mesh.obj").stat().st_size
         total += (site.model_dir / "texture.png").stat().st_size
     return total
-
-
-def check_free_space(out: Path, need_bytes: int) -> None:
-    """`UserError` when the disk under `out` has less than `need_bytes` (+10 %) free."""
-    probe = out
-    while not probe.exists():
-        probe = probe.parent
-    free = shutil.disk_usage(probe).free
-    if free < 1.1 * need_bytes:
-        raise UserError(
-            f"{out}: about {need_bytes / 1e6:.0f} MB needed, {free / 1e6:.0f} MB free on that disk; "
-            "free some space or write elsewhere (nothing was written)"
-        )
-
-
-def check_out_folder(out: Path) -> None:
-    """`out` must be new, empty, or an earlier Fortezza export (which is replaced)."""
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / MARK).exists())):
-        raise UserError(
-            f"{out}: exists and is not a Fortezza export; choose an empty or new folder"
-        )
 
 
 @writes_site("export_georef")

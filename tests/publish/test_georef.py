@@ -14,7 +14,7 @@ import trimesh
 from fortezza.config import GeodeticOrigin
 from fortezza.errors import UserError
 from overlays.missions.geodesy import site_to_wgs84
-from publish import georef_export
+from publish import folders
 from publish.georef import SiteCRS, load_transform, parse_crs
 from publish.georef_export import GeorefExportConfig, read_e57, read_las, run
 from reconstruct.export import read_ply
@@ -135,9 +135,7 @@ def test_bad_input_writes_nothing(geo_site, tmp_path, monkeypatch):
     with pytest.raises(UserError, match="no \\[site.origin\\]"):
         run(no_origin, out, show_progress=False)
     Usage = namedtuple("Usage", "total used free")
-    monkeypatch.setattr(
-        georef_export.shutil, "disk_usage", lambda p: Usage(10**6, 10**6 - 1000, 1000)
-    )
+    monkeypatch.setattr(folders.shutil, "disk_usage", lambda p: Usage(10**6, 10**6 - 1000, 1000))
     with pytest.raises(UserError, match="MB free"):
         run(geo_site, out, show_progress=False)
     monkeypatch.undo()
