@@ -92,7 +92,7 @@ def export_tiles(
     """
     from fortezza.site import SiteFolder
     from publish import lod
-    from publish.georef_export import georeferenced_origin
+    from publish.georef import georeferenced_origin
     from publish.tiles import write_tiles
     from viewer.data import load_site_data
     from viewer.geolayer import overlays_geojson

@@ -28,9 +28,13 @@ from pyproj.exceptions import CRSError
 from fortezza.config import GeodeticOrigin
 from fortezza.errors import UserError
 from fortezza.io import atomic_write_json, read_json
+from fortezza.site import SiteFolder
 from overlays.missions.geodesy import R_ecef_enu, geodetic_to_ecef
 
 logger = logging.getLogger(__name__)
+
+GEOREFERENCED_SOURCES = frozenset({"markers+survey", "markers+gps", "gps"})
+"""`model/transform.json` sources whose site frame is ENU at `site.origin`."""
 
 FORMAT = "fortezza-georef"
 VERSION = 1
@@ -221,3 +225,24 @@ def load_transform(path: Path) -> GeorefTransform:
         scale_factor=d["scale_factor"],
         convergence_deg=d["convergence_deg"],
     )
+
+
+def georeferenced_origin(site: SiteFolder) -> GeodeticOrigin:
+    """The site's origin, once the model is known to be in ENU at it; else `UserError`."""
+    cfg = site.load_config()
+    if cfg.site.origin is None:
+        raise UserError(
+            f"{site.config_path}: no [site.origin] (latitude, longitude, altitude): the site "
+            "frame is local and cannot be georeferenced; add the origin and rebuild the model"
+        )
+    tpath = site.model_dir / "transform.json"
+    if not tpath.is_file():
+        raise UserError(f"{tpath}: no model yet; run `fortezza reconstruct {site.root}` first")
+    source = read_json(tpath).get("source")
+    if source not in GEOREFERENCED_SOURCES:
+        raise UserError(
+            f"{tpath}: the model's frame is {source!r}, not tied to the site's origin "
+            f"(needs one of {', '.join(sorted(GEOREFERENCED_SOURCES))}: surveyed marker "
+            "corners or the photos' GPS); it cannot be placed in a CRS"
+        )
+    return cfg.site.origin

@@ -34,7 +34,7 @@ import numpy as np
 
 from fortezza.config import GeodeticOrigin
 from fortezza.errors import UserError
-from fortezza.io import atomic_path, fingerprint, read_json
+from fortezza.io import atomic_path, fingerprint
 from fortezza.progress import track
 from fortezza.site import SiteFolder, writes_site
 from publish.folders import MARK, check_free_space, check_out_folder
@@ -43,6 +43,7 @@ from publish.georef import (
     SiteCRS,
     crs_label,
     fit_transform,
+    georeferenced_origin,
     parse_crs,
     write_transform,
 )
@@ -59,8 +60,6 @@ _STEM: dict[Format, str] = {
     "ply": "mesh_full",
     "obj": "mesh",
 }
-GEOREFERENCED_SOURCES = frozenset({"markers+survey", "markers+gps", "gps"})
-"""`model/transform.json` sources whose site frame is ENU at `site.origin`."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -94,27 +93,6 @@ def utm_crs(origin: GeodeticOrigin) -> str:
         ),
     )
     return f"EPSG:{info[0].code}"
-
-
-def georeferenced_origin(site: SiteFolder) -> GeodeticOrigin:
-    """The site's origin, once the model is known to be in ENU at it; else `UserError`."""
-    cfg = site.load_config()
-    if cfg.site.origin is None:
-        raise UserError(
-            f"{site.config_path}: no [site.origin] (latitude, longitude, altitude): the site "
-            "frame is local and cannot be georeferenced; add the origin and rebuild the model"
-        )
-    tpath = site.model_dir / "transform.json"
-    if not tpath.is_file():
-        raise UserError(f"{tpath}: no model yet; run `fortezza reconstruct {site.root}` first")
-    source = read_json(tpath).get("source")
-    if source not in GEOREFERENCED_SOURCES:
-        raise UserError(
-            f"{tpath}: the model's frame is {source!r}, not tied to the site's origin "
-            f"(needs one of {', '.join(sorted(GEOREFERENCED_SOURCES))}: surveyed marker "
-            "corners or the photos' GPS); it cannot be placed in a CRS"
-        )
-    return cfg.site.origin
 
 
 def _load_points(site: SiteFolder, which: str) -> tuple[np.ndarray, np.ndarray]:

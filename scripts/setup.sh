@@ -78,5 +78,20 @@ if [[ $WANT_TEST -eq 1 ]]; then
     if apt_install postgresql; then say "installed PostgreSQL for the store tests"
     else say "PostgreSQL not installed and no root: PostgreSQL tests will skip"; fi
   fi
+  # 6. npm tools for the 3D Tiles tests (CesiumJS, glTF-Validator), pinned by
+  #    scripts/node/package-lock.json, into a folder of ours: .venv/node/
+  if ! command -v npm >/dev/null; then
+    apt_install nodejs npm >/dev/null 2>&1 && say "installed Debian's nodejs and npm for the 3D Tiles tests" || true
+  fi
+  if command -v npm >/dev/null; then
+    NODE_DIR=$VENV/node
+    if [[ ! -f $NODE_DIR/.installed || scripts/node/package-lock.json -nt $NODE_DIR/.installed ]]; then
+      mkdir -p "$NODE_DIR"
+      cp scripts/node/package.json scripts/node/package-lock.json "$NODE_DIR/"
+      if (cd "$NODE_DIR" && npm ci --no-audit --no-fund --loglevel=error >/dev/null 2>&1); then
+        touch "$NODE_DIR/.installed"; say "installed cesium and gltf-validator into $NODE_DIR"
+      else say "npm ci failed in $NODE_DIR: the 3D Tiles browser and validator tests will skip"; fi
+    fi
+  else say "npm not found and no root: the 3D Tiles browser and validator tests will skip"; fi
 fi
 say "ready: $VENV"

@@ -42,6 +42,17 @@ def view(
 def export_static(
     site: Path = typer.Argument(..., help="Site folder (with model/mesh.glb)."),
     out: Path = typer.Argument(..., help="Output folder for a static web site."),
+    tiles: bool = typer.Option(
+        False,
+        "--tiles",
+        help="Also the model on the globe: 3D Tiles from the levels of detail (built "
+        "when missing) and a CesiumJS page, globe.html. Needs [site.origin].",
+    ),
+    cesium_url: str | None = typer.Option(
+        None,
+        help="With --tiles: URL of CesiumJS's Build/Cesium folder for globe.html "
+        "(default: copy the local install, `scripts/setup.sh --test`).",
+    ),
 ) -> None:
     """Write a folder any static web server can host, no Python needed: the 3D scene
     (viser's serialised scene and its built client), an index page with the site's
@@ -56,7 +67,11 @@ def export_static(
     from fortezza.site import SiteFolder
     from viewer.export import export_static as run
 
-    res = run(SiteFolder(site), out, show_progress=True)
+    if tiles:
+        from publish import lod
+
+        lod.run(SiteFolder(site))
+    res = run(SiteFolder(site), out, show_progress=True, tiles=tiles, cesium_url=cesium_url)
     typer.echo(
         f"static site written to {res.out} (scene {res.scene_bytes / 1e6:.1f} MB, "
         f"{res.n_charts} charts); try: python -m http.server -d {res.out} 8000"

@@ -9,6 +9,13 @@ OUT/
   viewer/scene.viser   the public-mode scene, serialised by viser
   .fortezza-export     marks the folder as ours (a re-export replaces it)
 ```
+With `tiles=True` (`fortezza export-static --tiles`) the page can also show the model
+on the globe, in CesiumJS, from the levels of detail (`fortezza build-lod`):
+```
+  tiles/               the 3D Tiles export (publish.tiles: tileset.json, GLBs, overlays)
+  globe.html           a CesiumJS page showing it (viewer.cesium)
+  cesium/              CesiumJS's Build/Cesium, unless `cesium_url` points elsewhere
+```
 viser's scene serialisation drops GUI panels, so the charts live in index.html.
 """
 
@@ -21,21 +28,23 @@ import logging
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 from urllib.parse import urlencode
 
 import plotly
 import viser
 
-from fortezza.errors import UserError
+from fortezza.config import GeodeticOrigin
 from fortezza.io import atomic_path
 from fortezza.progress import track
 from fortezza.site import SiteFolder
 from overlays.charts import chart_html
+from publish.folders import MARK, check_out_folder
+from publish.io import LodIndex
 from viewer import describe
 
 logger = logging.getLogger(__name__)
 
-MARK = ".fortezza-export"
 VISER_CLIENT = Path(viser.__file__).parent / "client" / "build" / "index.html"
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 
@@ -84,6 +93,7 @@ section {{ margin: 1.5rem 0; }}
 <header><h1>{title}</h1><p>{description}</p></header>
 <main>
 <iframe id="scene" src="{scene_src}" title="3D model"></iframe>
+{globe}
 {tour}
 {body}
 </main>
@@ -100,15 +110,22 @@ def _md(text: str) -> str:
     return "".join(f"<strong>{p}</strong>" if i % 2 else p for i, p in enumerate(parts))
 
 
-def export_static(site: SiteFolder, out: Path, *, show_progress: bool = False) -> ExportResult:
-    """Write the static site to `out` (replaced if it is a previous export)."""
+def export_static(
+    site: SiteFolder,
+    out: Path,
+    *,
+    show_progress: bool = False,
+    tiles: bool = False,
+    cesium_url: str | None = None,
+) -> ExportResult:
+    """Write the static site to `out` (replaced if it is a previous export); with
+    `tiles`, the 3D Tiles of `lod/` and a CesiumJS page too (`cesium_url`: where the
+    page loads CesiumJS from; None copies the local npm install beside it)."""
     from viewer.app import ViewerApp
 
     out = Path(out)
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / MARK).exists())):
-        raise UserError(
-            f"{out}: exists and is not a Fortezza export; choose an empty or new folder"
-        )
+    check_out_folder(out)
+    globe = _globe_parts(site, cesium_url) if tiles else None
     app = ViewerApp(site, mode="public")
     with contextlib.redirect_stdout(io.StringIO()):
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -158,6 +175,12 @@ def export_static(site: SiteFolder, out: Path, *, show_progress: bool = False) -
         scene_src=scene_url(cam.position, cam.look_at, cam.fov_rad),
         tour=tour,
         body="\n".join(sections),
+        globe=(
+            '<p><a href="globe.html">The model on the globe (CesiumJS, 3D Tiles)</a> · '
+            '<a href="tiles/tileset.json">tileset.json</a></p>'
+            if globe
+            else ""
+        ),
     )
     with atomic_path(out) as tmp:
         (tmp / "viewer").mkdir(parents=True)
@@ -165,6 +188,52 @@ def export_static(site: SiteFolder, out: Path, *, show_progress: bool = False) -
         (tmp / "viewer" / "scene.viser").write_bytes(scene)
         shutil.copyfile(PLOTLY_JS, tmp / "plotly.min.js")
         (tmp / "index.html").write_text(page, encoding="utf-8")
+        if globe is not None:
+            _write_globe(tmp, site, globe, title=cfg.site.name, cesium_url=cesium_url)
         (tmp / MARK).write_text("written by `fortezza export-static`\n", encoding="utf-8")
     logger.info("static site written to %s (scene %.1f MB)", out, len(scene) / 1e6)
     return ExportResult(out=out, scene_bytes=len(scene), n_charts=n_charts)
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Globe:
+    index: LodIndex
+    origin: GeodeticOrigin
+    overlays: dict[str, Any]
+
+
+def _globe_parts(site: SiteFolder, cesium_url: str | None) -> _Globe:
+    """What the globe page needs, checked before anything is written."""
+    from publish.georef import georeferenced_origin
+    from publish.io import load_lod_index
+    from viewer.cesium import cesium_build
+    from viewer.data import load_site_data
+    from viewer.geolayer import overlays_geojson
+
+    origin = georeferenced_origin(site)
+    index = load_lod_index(site.root / "lod" / "lod.json")
+    if cesium_url is None:
+        cesium_build()
+    return _Globe(
+        index=index, origin=origin, overlays=overlays_geojson(load_site_data(site), origin)
+    )
+
+
+def _write_globe(
+    tmp: Path, site: SiteFolder, g: _Globe, *, title: str, cesium_url: str | None
+) -> None:
+    from publish.tiles import write_tiles
+    from viewer.cesium import cesium_build, cesium_page
+
+    write_tiles(
+        tmp / "tiles", site.root / "lod", g.index, g.origin, overlays=g.overlays, site_name=title
+    )
+    if cesium_url is None:
+        shutil.copytree(cesium_build(), tmp / "cesium")
+    page = cesium_page(
+        title=title,
+        cesium_base=cesium_url or "cesium",
+        tileset_url="tiles/tileset.json",
+        overlays_url="tiles/overlays.geojson",
+    )
+    (tmp / "globe.html").write_text(page, encoding="utf-8")

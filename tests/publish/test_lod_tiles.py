@@ -271,3 +271,19 @@ def test_cesium_draws_the_tileset_where_the_origin_says(
     assert np.isfinite(t), "the true wall is not under the centre of Cesium's view"
     err = float(np.linalg.norm(hit - (cam + t * d)))
     assert err < 1.0, f"Cesium draws the wall {err:.2f} m from where the origin puts it"
+
+
+def test_export_static_with_tiles(lod_site, geo_site, tmp_path):
+    from viewer.export import export_static
+
+    out = tmp_path / "public"
+    export_static(lod_site, out, tiles=True, cesium_url="https://cdn.example/Cesium/")
+    assert "globe.html" in (out / "index.html").read_text()
+    page = (out / "globe.html").read_text()
+    assert 'src="https://cdn.example/Cesium/Cesium.js"' in page and "tiles/tileset.json" in page
+    ts = json.loads((out / "tiles" / "tileset.json").read_text())
+    assert ts["asset"]["version"] == "1.1"
+    assert not (out / "cesium").exists()
+    with pytest.raises(UserError, match="no levels of detail"):
+        export_static(geo_site, tmp_path / "p2", tiles=True, cesium_url="x")
+    assert not (tmp_path / "p2").exists()
