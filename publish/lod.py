@@ -265,6 +265,19 @@ def _estimate_bytes(n_faces: int, texture_png: Path) -> int:
     return int(n_faces * 42 * 4 / 3 + texture_png.stat().st_size * 1.5)
 
 
+MODEL_FILES = ("mesh_full.ply", "mesh.obj", "texture.png")
+
+
+def model_fingerprint(site: SiteFolder) -> str:
+    """Of the model files the tiles are made from (names, sizes, times; not where the
+    site folder is, so a moved site keeps its tiles)."""
+    stats = {}
+    for n in MODEL_FILES:
+        st = (site.model_dir / n).stat()
+        stats[n] = [st.st_size, st.st_mtime_ns]
+    return fingerprint(options=stats)
+
+
 def _current(folder: Path) -> LodIndex | None:
     try:
         return load_lod_index(folder / "lod.json")
@@ -290,11 +303,12 @@ def run(
     cfg = config or LodConfig()
     folder = site.root / LOD_DIR
     full, obj = site.model_dir / "mesh_full.ply", site.model_dir / "mesh.obj"
-    for p in (full, obj, site.model_dir / "texture.png"):
+    for p in (site.model_dir / n for n in MODEL_FILES):
         if not p.is_file():
             raise UserError(f"{p}: missing; run `fortezza reconstruct {site.root}` first")
     inputs = [full, obj, site.model_dir / "texture.png"]
-    fp, fp_in = fingerprint(files=inputs, options=cfg), fingerprint(files=inputs)
+    fp_in = model_fingerprint(site)
+    fp = fingerprint(files=inputs, options={"cfg": cfg, "model": fp_in})
     old = _current(folder)
     if (
         not force

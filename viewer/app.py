@@ -34,7 +34,7 @@ from overlays.scene.cracks import CrackOverlay
 from overlays.scene.markers import MarkerPairOverlay, pair_label
 from overlays.scene.pilot import PilotOverlay
 from overlays.scene.sensors import SensorOverlay
-from viewer import describe
+from viewer import describe, streaming
 from viewer.data import SiteData, load_site_data
 from viewer.labels import Callout, layout_labels
 from viewer.panels import DetailsPanels, Kind
@@ -198,7 +198,11 @@ class ViewerApp:
         server.initial_camera.far = self.model.size_m * 50
         with server.atomic():
             self.light.install(server)
-            server.scene.add_glb("/site/mesh", self.model.glb)
+            if (streamer := streaming.for_site(self.site)) is None:
+                server.scene.add_glb("/site/mesh", self.model.glb)
+            else:  # the levels of detail of lod/, per browser
+                streamer.install(server)
+            self.streamer = streamer
             self._install_overlays(server)
         self._install_gui(server)
         server.on_client_connect(self._on_connect)

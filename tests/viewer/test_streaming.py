@@ -1,0 +1,90 @@
+"""Streaming the levels of detail: tile selection against the screen-space error and
+the byte budget, and a browser that gets the root first and the full-detail leaves
+when its camera comes close."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from publish import lod
+from publish.io import load_lod_index
+from tests.publish.conftest import add_geo_model
+from tests.viewer.conftest import canvas_shot, open_viewer, settle, wait_for
+from tests.viewer.site_builder import WALL_Y_M, build_site
+from viewer.streaming import StreamingConfig, for_site, select_tiles
+
+FOV = math.radians(50)
+
+
+@pytest.fixture(scope="module")
+def lod_site(tmp_path_factory):
+    site = add_geo_model(build_site(tmp_path_factory.mktemp("stream") / "site"))
+    lod.run(site, config=lod.LodConfig(max_tile_faces=600), show_progress=False)
+    return site
+
+
+def test_selection_refines_near_and_keeps_the_budget(lod_site):
+    index = load_lod_index(lod_site.root / "lod" / "lod.json")
+    tiles = index.by_id()
+    cfg = StreamingConfig()
+    far = select_tiles(index, np.array([0.0, -500.0, 2.0]), FOV, cfg)
+    assert far == {index.root.id}
+    near_pt = np.array([-2.0, WALL_Y_M[0] - 0.5, 1.0])  # 0.5 m from the wall's face
+    near = select_tiles(index, near_pt, FOV, cfg)
+    leaves_near = [t for t in near if not tiles[t].children]
+    assert any(
+        all(np.asarray(tiles[t].box_site_m[0])[[0, 2]] - 1e-6 <= near_pt[[0, 2]])
+        and all(near_pt[[0, 2]] <= np.asarray(tiles[t].box_site_m[1])[[0, 2]] + 1e-6)
+        for t in leaves_near
+    ), "the tile in front of the camera is not at full detail"
+    # the chosen tiles cover the surface exactly once: every leaf has one chosen ancestor-or-self
+    for leaf in index.leaves():
+        path = [leaf.id[:k] for k in range(1, len(leaf.id) + 1)]
+        assert sum(p in near for p in path) == 1
+    tight = StreamingConfig(max_bytes=index.root.content_bytes)
+    assert select_tiles(index, near_pt, FOV, tight) == {index.root.id}
+    mid = StreamingConfig(max_bytes=sum(tiles[c].content_bytes for c in index.root.children) + 1)
+    assert (
+        sum(tiles[t].content_bytes for t in select_tiles(index, near_pt, FOV, mid)) <= mid.max_bytes
+    )
+
+
+def test_a_moved_model_is_not_streamed(lod_site, tmp_path):
+    dst = tmp_path / "s"
+    shutil.copytree(lod_site.root, dst)
+    site = type(lod_site)(dst)
+    assert for_site(site) is not None  # copied with its times: still the same model
+    (site.model_dir / "texture.png").write_bytes(
+        (site.model_dir / "texture.png").read_bytes() + b"\0"
+    )
+    assert for_site(site) is None
+
+
+@pytest.mark.browser
+def test_browser_gets_root_first_then_leaves_up_close(lod_site, chromium, artifacts_dir):
+    from viewer.app import start
+
+    app = start(lod_site, port=0, mode="public")
+    try:
+        assert app.streamer is not None
+        page, client = open_viewer(chromium, app.url, app.server)
+        index = app.streamer.index
+        wait_for(lambda: app.streamer.sent(client.client_id), what="the first tile")
+        assert app.streamer.sent(client.client_id)[0] == index.root.id
+        settle(page)
+        canvas_shot(page, artifacts_dir / "viewer-streaming-far.png")
+        client.camera.position = (-2.0, WALL_Y_M[0] - 0.5, 1.0)
+        client.camera.look_at = (-2.0, WALL_Y_M[0], 1.0)
+        leaf_ids = {t.id for t in index.leaves()}
+        wait_for(lambda: leaf_ids & app.streamer.shown(client.client_id), what="a leaf tile")
+        assert app.streamer.held_bytes(client.client_id) <= app.streamer.cfg.max_bytes
+        settle(page)
+        img = canvas_shot(page, artifacts_dir / "viewer-streaming-near.png")
+        assert (img.min(axis=2) < 200).mean() > 0.5, "the close view is empty"
+        page.close()
+    finally:
+        app.stop()

@@ -1,0 +1,179 @@
+"""Streaming the levels of detail (`lod/`, `fortezza build-lod`): each browser gets the
+tiles its own camera needs, coarse first, finer as it comes closer, within a budget.
+
+Selection is the one 3D Tiles viewers make (REPLACE refinement): starting from the
+root, a tile whose geometric error would cover more than `max_error_px` pixels on
+the screen is replaced by its children, the largest on-screen error first, while the
+tiles chosen stay under `max_bytes` (what one browser holds). A client starts with
+the root alone (its first frame), then each camera update sends the tiles it now
+needs and removes those it does not (one `atomic` batch per update), under
+`/site/lod/<tile id>` in that client's own scene.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from fortezza.site import SiteFolder
+from publish.io import LodIndex, LodTile, load_lod_index
+
+logger = logging.getLogger(__name__)
+
+GLTF_Y_UP_WXYZ = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
+"""Rotation (+90° about x) taking a tile's glTF Y-up coordinates to the site frame."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class StreamingConfig:
+    max_error_px: float = 1.5
+    """A tile is refined while its geometric error covers more than this on screen."""
+    max_bytes: int = 96_000_000
+    """Most tile bytes one browser is sent to hold at once."""
+    canvas_px: int = 800
+    """Canvas height assumed for the screen-space error (browsers do not report it)."""
+
+
+def box_distance_m(t: LodTile, p: np.ndarray) -> float:
+    lo, hi = np.asarray(t.box_site_m[0]), np.asarray(t.box_site_m[1])
+    return float(np.linalg.norm(np.maximum(0, np.maximum(lo - p, p - hi))))
+
+
+def screen_error_px(
+    t: LodTile, camera_m: np.ndarray, fov_rad: float, cfg: StreamingConfig
+) -> float:
+    d = max(box_distance_m(t, camera_m), 1e-3)
+    return t.geometric_error_m * cfg.canvas_px / (2 * d * math.tan(fov_rad / 2))
+
+
+def select_tiles(
+    index: LodIndex, camera_m: np.ndarray, fov_rad: float, cfg: StreamingConfig
+) -> set[str]:
+    """The ids of the tiles to draw for a camera at `camera_m` (site frame)."""
+    tiles = index.by_id()
+    chosen = {index.root.id}
+    used = index.root.content_bytes
+    heap = [(-screen_error_px(index.root, camera_m, fov_rad, cfg), index.root.id)]
+    while heap:
+        neg, tid = heapq.heappop(heap)
+        t = tiles[tid]
+        if -neg <= cfg.max_error_px or not t.children:
+            continue
+        kids = [tiles[c] for c in t.children]
+        extra = sum(k.content_bytes for k in kids) - t.content_bytes
+        if used + extra > cfg.max_bytes:
+            continue  # this branch stays coarser: the budget is spent
+        chosen.discard(tid)
+        used += extra
+        for k in kids:
+            chosen.add(k.id)
+            heapq.heappush(heap, (-screen_error_px(k, camera_m, fov_rad, cfg), k.id))
+    return chosen
+
+
+@dataclass
+class _ClientState:
+    shown: dict[str, object] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    bytes_sent: int = 0
+    sent: list[str] = field(default_factory=list)
+    """Tile ids in the order they were sent."""
+
+
+class TileStreamer:
+    """Per-client streaming of `lod/` (an overlay-like object: `install(server)`)."""
+
+    def __init__(
+        self, lod_dir: Path, index: LodIndex, *, config: StreamingConfig | None = None
+    ) -> None:
+        self.lod_dir = Path(lod_dir)
+        self.index = index
+        self.cfg = config or StreamingConfig()
+        self._tiles = index.by_id()
+        self._glb: dict[str, bytes] = {}
+        self._clients: dict[int, _ClientState] = {}
+
+    def _bytes(self, tid: str) -> bytes:
+        if tid not in self._glb:
+            self._glb[tid] = (self.lod_dir / self._tiles[tid].content).read_bytes()
+        return self._glb[tid]
+
+    def install(self, server: viser.ViserServer) -> None:
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(lambda c: self._clients.pop(c.client_id, None))
+
+    def held_bytes(self, client_id: int) -> int:
+        """Tile bytes the client holds now."""
+        st = self._clients.get(client_id)
+        return 0 if st is None else sum(self._tiles[t].content_bytes for t in st.shown)
+
+    def shown(self, client_id: int) -> set[str]:
+        st = self._clients.get(client_id)
+        return set() if st is None else set(st.shown)
+
+    def sent(self, client_id: int) -> list[str]:
+        """Tile ids sent to the client, in order (the root first)."""
+        st = self._clients.get(client_id)
+        return [] if st is None else list(st.sent)
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        st = self._clients.setdefault(client.client_id, _ClientState())
+        self._apply(client, st, {self.index.root.id})  # the first frame: the root alone
+
+        @client.camera.on_update
+        def _(cam: viser.CameraHandle) -> None:
+            want = select_tiles(
+                self.index, np.asarray(cam.position, float), float(cam.fov), self.cfg
+            )
+            self._apply(client, st, want)
+
+    def _apply(self, client: viser.ClientHandle, st: _ClientState, want: set[str]) -> None:
+        with st.lock:
+            add = sorted(want - st.shown.keys(), key=lambda t: (self._tiles[t].level, t))
+            drop = [t for t in st.shown if t not in want]
+            if not add and not drop:
+                return
+            with client.atomic():
+                for tid in add:  # coarse first
+                    data = self._bytes(tid)
+                    st.shown[tid] = client.scene.add_glb(
+                        f"/site/lod/{tid}", data, wxyz=GLTF_Y_UP_WXYZ
+                    )
+                    st.bytes_sent += len(data)
+                    st.sent.append(tid)
+                for tid in drop:
+                    handle = st.shown.pop(tid)
+                    handle.remove()  # type: ignore[attr-defined]
+            logger.debug("client %d: +%d −%d tiles", client.client_id, len(add), len(drop))
+
+
+def for_site(site: SiteFolder, *, config: StreamingConfig | None = None) -> TileStreamer | None:
+    """A streamer over the site's `lod/` when it exists and is the current model's
+    (else None: the viewer shows `model/mesh.glb`, as before)."""
+    from fortezza.errors import UserError
+    from publish.lod import MODEL_FILES, model_fingerprint
+
+    path = site.root / "lod" / "lod.json"
+    if not path.is_file():
+        return None
+    try:
+        index = load_lod_index(path)
+    except UserError as e:
+        logger.warning("%s; showing model/mesh.glb", e)
+        return None
+    present = all((site.model_dir / n).is_file() for n in MODEL_FILES)
+    if not present or model_fingerprint(site) != index.inputs_fingerprint:
+        logger.warning(
+            "%s: built from another model; showing model/mesh.glb (run `fortezza build-lod %s`)",
+            path,
+            site.root,
+        )
+        return None
+    return TileStreamer(site.root / "lod", index, config=config)
