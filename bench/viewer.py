@@ -1,6 +1,8 @@
 """Viewer benchmark: URL opened → first textured frame in headless Chromium, and the
-GLB size, for the web-budget mesh against the full-resolution mesh; ten browsers on
-one server.
+GLB size, for the web-budget mesh against the full-resolution mesh; with `lod/` (fortezza
+build-lod), the streamed levels of detail side by side (first frame, then the camera
+0.5 m from the wall: seconds until the full-detail leaf is drawn, bytes held, Chromium's
+memory); ten browsers on one server.
 
     python -m bench.viewer [--site SITE]
 
@@ -62,10 +64,8 @@ def _shot(page) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(page.screenshot(clip=box))).convert("RGB"))
 
 
-def _chromium_cpu_s(profile: str) -> float:
-    """CPU seconds used so far by the Chromium started with `profile` and all its
-    child processes (from /proc): unlike wall time, barely changed by other users'
-    load on a shared machine."""
+def _chromium_procs() -> dict[int, tuple[int, int, bytes]]:
+    """pid → (parent pid, CPU ticks, command line) of every process (from /proc)."""
     procs = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -76,16 +76,42 @@ def _chromium_cpu_s(profile: str) -> float:
         except OSError:
             continue
         procs[int(d.name)] = (int(stat[1]), int(stat[11]) + int(stat[12]), cmd)
-    roots = {pid for pid, (_, _, cmd) in procs.items() if profile.encode() in cmd}
-    family, grew = set(roots), True
+    return procs
+
+
+def _chromium_family(
+    profile: str, procs: dict[int, tuple[int, int, bytes]] | None = None
+) -> set[int]:
+    """The Chromium started with `profile` and all its child processes."""
+    procs = procs if procs is not None else _chromium_procs()
+    family = {pid for pid, (_, _, cmd) in procs.items() if profile.encode() in cmd}
+    grew = True
     while grew:
         kids = {pid for pid, (ppid, _, _) in procs.items() if ppid in family} - family
         family |= kids
         grew = bool(kids)
-    return sum(procs[p][1] for p in family) / os.sysconf("SC_CLK_TCK")
+    return family
+
+
+def _chromium_cpu_s(profile: str) -> float:
+    """CPU seconds used so far by the Chromium started with `profile` and all its
+    child processes (from /proc): unlike wall time, barely changed by other users'
+    load on a shared machine."""
+    procs = _chromium_procs()
+    return sum(procs[p][1] for p in _chromium_family(profile, procs)) / os.sysconf("SC_CLK_TCK")
 
 
 PROFILE = tempfile.mkdtemp(prefix="bench-chromium-")
+
+
+def _chromium_rss_mb(profile: str) -> float:
+    """Resident memory of that Chromium and its children, MB (shared pages counted in
+    each process: an upper bound)."""
+    pages = 0
+    for pid in _chromium_family(profile):
+        with contextlib.suppress(OSError):
+            pages += int(Path(f"/proc/{pid}/statm").read_text().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
 def time_to_first_frame(
@@ -124,15 +150,61 @@ def _empty_server():
     return server
 
 
+def _close_up(page, a) -> float:
+    """Put the page's camera 0.5 m from the framed point of the wall; seconds until
+    the streamed leaves arrive there (0 for a non-streamed scene)."""
+    cam = a.camera
+    look = np.asarray(cam.look_at, float)
+    d = np.asarray(cam.position, float) - look
+    hit = a.surface.cast(np.asarray(cam.position, float), -d)
+    target = np.asarray(hit if hit is not None else look)
+    pos = target + 0.5 * d / np.linalg.norm(d)
+    (client,) = [c for c in a.server.get_clients().values()][-1:]
+    t0 = time.perf_counter()
+    client.camera.position, client.camera.look_at = tuple(pos), tuple(target)
+    if a.streamer is None:
+        return 0.0
+    leaves = {t.id for t in a.streamer.index.leaves()}
+    from viewer.streaming import select_tiles
+
+    want = {
+        t for t in select_tiles(a.streamer.index, pos, cam.fov_rad, a.streamer.cfg) if t in leaves
+    }
+    while time.perf_counter() - t0 < 120:
+        if want and want <= a.streamer.shown(client.client_id):
+            return time.perf_counter() - t0
+        time.sleep(0.05)
+    return float("nan")
+
+
+def _web_texel_mm(site: SiteFolder) -> float:
+    """Texel of mesh.glb's atlas on the surface: the full atlas's, times its downscale."""
+    from publish.lod import SourceTexture
+    from reconstruct.export import WEB_TEXTURE_PX
+
+    src = SourceTexture(site.model_dir / "mesh.obj")
+    return src.texel_m * 1000 * max(1.0, max(src.atlas.shape[:2]) / WEB_TEXTURE_PX)
+
+
 def main() -> None:
     main_guard("viewer")
+    from unittest import mock
+
     from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
+    from viewer import streaming
     from viewer.app import ViewerApp
 
     site, full_glb, baseline = _site()
+    stream_app = ViewerApp(site, mode="engineer").start(port=0)
+    if stream_app.streamer is None:
+        stream_app.stop()
+        stream_app = None
+    # every other row shows model/mesh.glb, as the viewer did before streaming
+    no_stream = mock.patch.object(streaming, "for_site", return_value=None)
+    no_stream.start()
     app = ViewerApp(site, mode="engineer").start(port=0)
     web_glb = app.model.glb
     full_app = ViewerApp(site, mode="engineer").start(port=0)
@@ -153,7 +225,10 @@ def main() -> None:
         png_app.server.scene.add_glb("/site/mesh", png_glb)
         with Image.open(atlas) as im:
             variants[f"web-budget mesh, full {im.width}×{im.height} PNG atlas"] = (png_app, png_glb)
+    no_stream.stop()
     rows = {}
+    rss: dict[str, float] = {}
+    near: dict[str, float] = {}
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
             PROFILE,
@@ -172,9 +247,24 @@ def main() -> None:
         empty.stop()
         timed = [("full-resolution (baseline)", full_app)]
         timed += [(name, a) for name, (a, _) in variants.items()] + [("web-budget mesh.glb", app)]
+        if stream_app is not None:
+            timed.append(("streamed lod/ (root tile first)", stream_app))
         for name, a in timed:
             rows[name] = [time_to_first_frame(ctx, a.url) for _ in range(3)]
             print(name, rows[name], flush=True)
+        for name, a in timed:  # memory once the first frame is drawn, one page at a time
+            pg = ctx.new_page()
+            pg.goto(a.url)
+            pg.wait_for_selector("canvas", timeout=90_000)
+            t, ok = time.perf_counter(), False
+            while not ok and time.perf_counter() - t < 120:
+                with contextlib.suppress(PlaywrightError):
+                    ok = _drawn(_shot(pg))
+            rss[name] = _chromium_rss_mb(PROFILE)
+            if a is stream_app or a is app:
+                near[name] = _close_up(pg, a)
+                rss[name + " (close up)"] = _chromium_rss_mb(PROFILE)
+            pg.close()
         load_1min = os.getloadavg()[0]
         # Ten browsers at once on the web-budget server.
         pages = []
@@ -216,12 +306,26 @@ def main() -> None:
             pg.close()
         print("ten", n_clients, ready_s, drawn_at, http_s, flush=True)
         ctx.close()
-    for a in (app, full_app, *(a for a, _ in variants.values())):
+    for a in (
+        app,
+        full_app,
+        *(a for a, _ in variants.values()),
+        *([stream_app] if stream_app else []),
+    ):
         a.stop()
 
     t1 = Table(
         "URL opened → first textured frame, headless Chromium (SwiftShader)",
-        ["mesh", "faces", "GLB MB", "median s", "runs s", "Chromium CPU s", "ratio vs baseline"],
+        [
+            "mesh",
+            "faces",
+            "GLB MB",
+            "median s",
+            "runs s",
+            "Chromium CPU s",
+            "Chromium RSS MB",
+            "ratio vs baseline",
+        ],
         note=f"Baseline: {baseline}. Target ≤ 5 s for the sample site. Load average "
         f"during the runs: {load_1min:.1f} on {os.cpu_count()} cores (the machine is shared): "
         "wall times stretch with it; Chromium's CPU seconds (all its processes) do not.",
@@ -239,10 +343,42 @@ def main() -> None:
         ("full-resolution (baseline)", len(full_glb) / 1e6, n_faces_full),
         *((name, len(g) / 1e6, n_faces) for name, (_, g) in variants.items()),
         ("web-budget mesh.glb", len(web_glb) / 1e6, n_faces),
+        *(
+            [
+                (
+                    "streamed lod/ (root tile first)",
+                    stream_app.streamer.index.root.content_bytes / 1e6,
+                    stream_app.streamer.index.root.faces,
+                )
+            ]
+            if stream_app is not None and stream_app.streamer is not None
+            else []
+        ),
     ):
         med = statistics.median(wall(name))
         runs = " / ".join(f"{x:.2f}" for x in wall(name))
-        t1.add(name, nf, glb_mb, med, runs, cpu(name), med / base)
+        t1.add(name, nf, glb_mb, med, runs, cpu(name), rss.get(name, float("nan")), med / base)
+    t3 = Table(
+        "Camera 0.5 m from the wall: what the browser draws up close",
+        ["mesh", "s until drawn at full detail", "bytes held MB", "texel mm", "Chromium RSS MB"],
+        note="The camera is put 0.5 m in front of the framed point of the wall. Streamed: "
+        "seconds until a leaf tile (the full mesh, full-resolution texture) is shown "
+        "there, and the tile bytes the client holds (its budget is "
+        f"{streaming.StreamingConfig().max_bytes / 1e6:.0f} MB). Web mesh: nothing more "
+        "arrives; its texel is the 2048 px JPEG atlas's.",
+    )
+    for name, secs in near.items():
+        if (
+            name.startswith("streamed")
+            and stream_app is not None
+            and stream_app.streamer is not None
+        ):
+            st = stream_app.streamer
+            held = max(st.peak_bytes.values(), default=0) / 1e6
+            texel = st.index.source_texel_m * 1000
+        else:
+            held, texel = len(web_glb) / 1e6, _web_texel_mm(site)
+        t3.add(name, secs, held, texel, rss.get(name + " (close up)", float("nan")))
     t2 = Table(
         "Ten browsers at once on one server (web-budget mesh)",
         [
@@ -261,7 +397,7 @@ def main() -> None:
     site_arg = sys.argv[sys.argv.index("--site") + 1] if "--site" in sys.argv else None
     write_tables(
         "viewer",
-        [t1, t2],
+        [t1, t3, t2] if near else [t1, t2],
         command="python -m bench.viewer" + (f" --site {site_arg}" if site_arg else ""),
         intro=f"Site: {site.load_config().site.name}.",
     )

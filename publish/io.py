@@ -81,6 +81,13 @@ def load_lod_index(path: Path) -> LodIndex:
         raise UserError(f"{path}: no levels of detail yet; run `fortezza build-lod`") from None
     if d.get("format") != FORMAT or d.get("version") != VERSION:
         raise UserError(f"{path}: not a {FORMAT} v{VERSION} file; run `fortezza build-lod --force`")
+    try:
+        return _index(d)
+    except (KeyError, TypeError) as e:
+        raise UserError(f"{path}: malformed ({e}); run `fortezza build-lod --force`") from None
+
+
+def _index(d: dict) -> LodIndex:
     tiles = tuple(
         LodTile(
             **{

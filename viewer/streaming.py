@@ -99,6 +99,8 @@ class TileStreamer:
         self._tiles = index.by_id()
         self._glb: dict[str, bytes] = {}
         self._clients: dict[int, _ClientState] = {}
+        self.peak_bytes: dict[int, int] = {}
+        """Most tile bytes each client has held at once (after each batch)."""
 
     def _bytes(self, tid: str) -> bytes:
         if tid not in self._glb:
@@ -151,6 +153,8 @@ class TileStreamer:
                 for tid in drop:
                     handle = st.shown.pop(tid)
                     handle.remove()  # type: ignore[attr-defined]
+            held = sum(self._tiles[t].content_bytes for t in st.shown)
+            self.peak_bytes[client.client_id] = max(self.peak_bytes.get(client.client_id, 0), held)
             logger.debug("client %d: +%d −%d tiles", client.client_id, len(add), len(drop))
 
 
