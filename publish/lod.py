@@ -130,6 +130,40 @@ class SourceTexture:
         return out.reshape(-1, 3)[:n]
 
 
+AXES = np.vstack([np.eye(3), -np.eye(3)])
+
+
+def _planar_charts(
+    V: np.ndarray, F: np.ndarray, texel_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Charts for re-sampling: faces grouped by the nearest of the six axes to their
+    normal, split into connected pieces, each projected orthographically on the plane
+    across its mean normal, in texels. Returns (uv_px (K, 2) per chart-local vertex,
+    faces (F, 3) into them, chart id per face, mesh vertex per chart-local vertex).
+    Faster than xatlas's own charting by far on 10⁵ faces; stretch ≤ 1/cos 55°."""
+    from reconstruct.texture import _charts, _face_adjacency
+
+    tri = V[F]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    label = np.argmax(n @ AXES.T, axis=1)
+    chart = _charts(label, _face_adjacency(F))
+    n_ch = int(chart.max()) + 1
+    mean_n = np.zeros((n_ch, 3))
+    np.add.at(mean_n, chart, n)
+    mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
+    # an in-plane basis per chart: e1 ⟂ normal, e2 = normal × e1
+    helper = np.where(np.abs(mean_n[:, [2]]) < 0.9, [[0.0, 0, 1]], [[1.0, 0, 0]])
+    e1 = np.cross(helper, mean_n)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(mean_n, e1)
+    key = chart[np.repeat(np.arange(len(F)), 3)].astype(np.int64) * len(V) + F.ravel()
+    uniq, inv = np.unique(key, return_inverse=True)
+    cv_chart, cv_vertex = uniq // len(V), uniq % len(V)
+    P = V[cv_vertex]
+    uv_px = np.column_stack([(P * e1[cv_chart]).sum(1), (P * e2[cv_chart]).sum(1)]) / texel_m
+    return uv_px, inv.reshape(-1, 3), chart, cv_vertex
+
+
 def bake(
     V: np.ndarray, F: np.ndarray, src: SourceTexture, texel_m: float, cfg: LodConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
@@ -145,16 +179,19 @@ def bake(
     need = math.sqrt(area / 0.55) / texel_m  # xatlas packs ~55-70 % full
     if need > cfg.max_texture_px:
         texel_m *= need / cfg.max_texture_px
+    uv_px, faces_c, chart, cv_vertex = _planar_charts(V, F, texel_m)
     atlas = xatlas.Atlas()
-    atlas.add_mesh(V.astype(np.float32), F.astype(np.uint32))
-    co = xatlas.ChartOptions()
-    co.max_iterations = 1
+    atlas.add_uv_mesh(
+        uv_px.astype(np.float32), faces_c.astype(np.uint32), chart.astype(np.uint32).reshape(-1, 1)
+    )
     po = xatlas.PackOptions()
     po.padding = cfg.padding_px
-    po.texels_per_unit = 1.0 / texel_m
+    po.texels_per_unit = 1.0  # the charts are already in texels
     po.bilinear = True
-    atlas.generate(chart_options=co, pack_options=po)
+    po.rotate_charts = False
+    atlas.generate(pack_options=po)
     vmap, idx, uv = atlas[0]
+    vmap = cv_vertex[vmap]
     W, H = max(atlas.width, 1), max(atlas.height, 1)
     px = uv * [W, H]  # continuous pixel coordinates, (0, 0) the top-left corner
     # which triangle covers each texel: ids drawn as 24-bit colours
