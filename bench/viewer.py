@@ -266,18 +266,19 @@ def main() -> None:
                 rss[name + " (close up)"] = _chromium_rss_mb(PROFILE)
             pg.close()
         load_1min = os.getloadavg()[0]
-        # Ten browsers at once on the web-budget server.
+        # Ten browsers at once on one server: the streamed one where the site has lod/.
+        ten_app = stream_app or app
         pages = []
         t0 = time.perf_counter()
         for _ in range(10):
             pg = ctx.new_page()
             pg.set_viewport_size({"width": 480, "height": 360})
-            pg.goto(app.url, wait_until="commit")
+            pg.goto(ten_app.url, wait_until="commit")
             pages.append(pg)
 
         def n_ready() -> int:
             n = 0
-            for c in app.server.get_clients().values():
+            for c in ten_app.server.get_clients().values():
                 with contextlib.suppress(AssertionError):
                     c.camera.position  # noqa: B018 — set once the client has rendered
                     n += 1
@@ -287,10 +288,10 @@ def main() -> None:
             time.sleep(0.05)
         ready_s = time.perf_counter() - t0
         t = time.perf_counter()
-        with urllib.request.urlopen(app.url, timeout=10) as r:
+        with urllib.request.urlopen(ten_app.url, timeout=10) as r:
             r.read()
         http_s = time.perf_counter() - t
-        n_clients = len(app.server.get_clients())
+        n_clients = len(ten_app.server.get_clients())
         # Background tabs do not paint: bring each to the front in turn, and close it
         # once it has drawn the model (ten software renderers drawing at once on two
         # cores would measure the machine, not the server).
@@ -380,7 +381,9 @@ def main() -> None:
             held, texel = len(web_glb) / 1e6, _web_texel_mm(site)
         t3.add(name, secs, held, texel, rss.get(name + " (close up)", float("nan")))
     t2 = Table(
-        "Ten browsers at once on one server (web-budget mesh)",
+        "Ten browsers at once on one server ("
+        + ("streamed lod/" if stream_app is not None else "web-budget mesh")
+        + ")",
         [
             "clients",
             "all connected with a camera after s",

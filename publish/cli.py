@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import typer
 
@@ -33,15 +34,14 @@ def export_georef(
     from dataclasses import replace
 
     from fortezza.site import SiteFolder
-    from publish.georef_export import GeorefExportConfig, run
+    from publish.georef_export import Format, GeorefExportConfig, run
 
     cfg = GeorefExportConfig()
     if crs is not None:
         cfg = replace(cfg, crs=crs)
     if formats is not None:
-        cfg = replace(
-            cfg, formats=tuple(f.strip().lower() for f in formats.split(",") if f.strip())
-        )  # type: ignore[arg-type]
+        wanted = tuple(f.strip().lower() for f in formats.split(",") if f.strip())
+        cfg = replace(cfg, formats=cast("tuple[Format, ...]", wanted))
     if points is not None:
         cfg = replace(cfg, points=points)  # type: ignore[arg-type]
     res = run(SiteFolder(site), out, config=cfg, force=force)

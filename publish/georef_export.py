@@ -312,6 +312,7 @@ def run(
                 import trimesh
 
                 m = trimesh.load(site.model_dir / "mesh.obj", process=False, force="mesh")
+                assert isinstance(m, trimesh.Trimesh)
                 uv = getattr(m.visual, "uv", None)
                 if uv is None or len(uv) != len(m.vertices):
                     raise UserError(f"{site.model_dir / 'mesh.obj'}: no texture coordinates")

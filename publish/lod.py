@@ -84,6 +84,7 @@ class SourceTexture:
         import trimesh
 
         m = trimesh.load(obj_path, process=False, force="mesh")
+        assert isinstance(m, trimesh.Trimesh)
         uv = getattr(m.visual, "uv", None)
         image = getattr(getattr(m.visual, "material", None), "image", None)
         if uv is None or len(uv) != len(m.vertices) or image is None:
@@ -260,7 +261,9 @@ def tile_glb(V: np.ndarray, F: np.ndarray, UV: np.ndarray, image: np.ndarray) ->
     )
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="JPEG", quality=JPEG_QUALITY)
-    return glb_replace_image(mesh.export(file_type="glb"), buf.getvalue(), "image/jpeg")
+    glb = mesh.export(file_type="glb")
+    assert isinstance(glb, bytes)
+    return glb_replace_image(glb, buf.getvalue(), "image/jpeg")
 
 
 def _split(node: _Node, centroids: np.ndarray, cfg: LodConfig) -> None:
@@ -374,10 +377,10 @@ def run(
                 n.V, n.F, n.texel_m = V[used], inv.reshape(-1, 3), texel0
                 err = 0.0
             else:
-                parts_V = [ch.V for ch in n.children]
-                offs = np.cumsum([0] + [len(v) for v in parts_V[:-1]])
-                Vc = np.concatenate(parts_V)
-                Fc = np.concatenate([ch.F + o for ch, o in zip(n.children, offs, strict=True)])
+                parts = [(ch.V, ch.F) for ch in n.children if ch.V is not None and ch.F is not None]
+                offs = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+                Vc = np.concatenate([v for v, _ in parts])
+                Fc = np.concatenate([f + o for (_, f), o in zip(parts, offs, strict=True)])
                 n.V, n.F, _ = decimate(Vc, Fc, np.zeros((len(Vc), 3), np.uint8), cfg.max_tile_faces)
                 n.texel_m = 2 * max(ch.texel_m for ch in n.children)
                 sub = n.faces_full[:: max(1, len(n.faces_full) // 20000)]

@@ -109,7 +109,10 @@ class TileStreamer:
 
     def install(self, server: viser.ViserServer) -> None:
         server.on_client_connect(self._connect)
-        server.on_client_disconnect(lambda c: self._clients.pop(c.client_id, None))
+        server.on_client_disconnect(self._disconnect)
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        self._clients.pop(client.client_id, None)
 
     def held_bytes(self, client_id: int) -> int:
         """Tile bytes the client holds now."""
