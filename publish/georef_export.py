@@ -131,8 +131,9 @@ def write_las(path: Path, Q: np.ndarray, C: np.ndarray, sc: SiteCRS, offset: np.
     las.x, las.y, las.z = Q[:, 0], Q[:, 1], Q[:, 2]
     c16 = C.astype(np.uint16) * 257
     las.red, las.green, las.blue = c16[:, 0], c16[:, 1], c16[:, 2]
-    with atomic_path(path) as tmp:
-        las.write(str(tmp), do_compress=path.suffix.lower() == ".laz")
+    # laspy ignores do_compress when given a path (it goes by the suffix): a file object
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        las.write(f, do_compress=path.suffix.lower() == ".laz")
 
 
 def read_las(path: Path) -> tuple[np.ndarray, np.ndarray, str]:

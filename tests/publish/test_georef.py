@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 from collections import namedtuple
 
+import laspy
 import numpy as np
 import pyproj
 import pytest
@@ -75,6 +76,9 @@ def test_export_round_trips_within_1cm(geo_site, tmp_path):
         err = np.linalg.norm(sc.crs_to_site(Q) - V, axis=1)
         assert err.max() < 0.01, f"{name}: {err.max() * 1000:.2f} mm"
         assert (Cr == C).all(), name
+    assert (out / "points.laz").stat().st_size < 0.7 * (out / "points.las").stat().st_size
+    with laspy.open(out / "points.laz") as r:
+        assert r.header.are_points_compressed
     mp = trimesh.load(out / "mesh_full.ply", process=False)
     assert np.linalg.norm(sc.crs_to_site(np.asarray(mp.vertices) + off) - V, axis=1).max() < 0.01
     assert "EPSG:32632" in (out / "mesh_full.ply").read_bytes()[:2000].decode("ascii", "replace")
