@@ -12,7 +12,6 @@ import pytest
 
 from fortezza.site import SiteFolder
 from reconstruct.export import write_obj, write_ply
-from tests.viewer.conftest import chromium  # noqa: F401 (fixture)
 from tests.viewer.site_builder import build_site, wall_mesh
 
 ORIGIN = {"lat_deg": 43.55257, "lon_deg": 10.30345, "alt_m": 2.0}
