@@ -235,10 +235,12 @@ def georeferenced_origin(site: SiteFolder) -> GeodeticOrigin:
             f"{site.config_path}: no [site.origin] (latitude, longitude, altitude): the site "
             "frame is local and cannot be georeferenced; add the origin and rebuild the model"
         )
+    from reconstruct.pipeline import load_scale_info
+
     tpath = site.model_dir / "transform.json"
     if not tpath.is_file():
         raise UserError(f"{tpath}: no model yet; run `fortezza reconstruct {site.root}` first")
-    source = read_json(tpath).get("source")
+    source = load_scale_info(site).source
     if source not in GEOREFERENCED_SOURCES:
         raise UserError(
             f"{tpath}: the model's frame is {source!r}, not tied to the site's origin "

@@ -208,6 +208,12 @@ def _load(record: Callable[..., _T], path: Path) -> _T:
     return record(**{name: data.get(name) for name in inspect.signature(record).parameters})
 
 
+def load_scale_info(site: SiteFolder) -> ScaleInfo:
+    """What `model/transform.json` says of the model's frame (for other steps: the
+    exports ask whether the frame is tied to the site's origin)."""
+    return _load(ScaleInfo, site.model_dir / "transform.json")
+
+
 def _to_full_resolution(rec: pycolmap.Reconstruction, photos: dict[str, PhotoInfo]) -> None:
     """Rescale cameras and 2D points from working to full size, in place."""
     done = set()

@@ -13,7 +13,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("fortezza", "reconstruct", "overlays", "viewer", "sample_site", "bench")
+PACKAGES = ("fortezza", "reconstruct", "overlays", "viewer", "sample_site", "bench", "publish")
 
 #: Calls that parse a file's content.
 PARSERS = {
@@ -45,6 +45,8 @@ OWNERS = {
     "reconstruct/export.py": "the JSON chunk of a GLB in memory (not a site file)",
     "reconstruct/pipeline.py": "model/ sidecars (transform.json, work/sfm.json, dense.json, "
     "texture.json): written and read by reconstruct alone",
+    "publish/io.py": "lod/lod.json (write_lod_index / load_lod_index)",
+    "publish/georef.py": "georef.json of an export folder (write_transform / load_transform)",
     "sample_site/generate.py": "ground_truth/manifest.json (idempotence)",
     "sample_site/closeups.py": "ground_truth/closeups.json (idempotence)",
     "sample_site/texture.py": "its own texture cache (atlas.json)",
