@@ -85,7 +85,7 @@ def test_init_rejects_folder_without_images(
 @pytest.mark.parametrize(
     ("argv", "says"),
     [
-        (["export-statik", "a", "b"], "Did you mean 'export-static'?"),
+        (["veiw", "a"], "Did you mean 'view'?"),
         (["view", "--port", "abc", "x"], "Invalid value for '--port'"),
         (["process", "x", "--only", "meshes"], "Invalid value for '--only'"),
         (["reconstruct", "x", "--matching", "bogus"], "Invalid value for '--matching'"),
