@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from reconstruct.choices import Mapper, Matching
+from reconstruct.dense_types import DenseMethod
 
 
 def reconstruct(
@@ -27,6 +28,13 @@ def reconstruct(
         "--dense-size",
         help="Long side (px) of the images depth maps are computed on "
         "[default: DenseConfig.max_size_px, 1000].",
+        show_default=False,
+    ),
+    dense_method: DenseMethod | None = typer.Option(
+        None,
+        "--dense-method",
+        help="sgbm: the fast preview; patchmatch: CPU PatchMatch MVS, more complete, slower "
+        "(docs/reconstruct.md) [default: DenseConfig.method, sgbm].",
         show_default=False,
     ),
     faces: int | None = typer.Option(
@@ -81,7 +89,11 @@ def reconstruct(
         cfg,
         images=override(cfg.images, max_size_px=working_size),
         sfm=override(cfg.sfm, matching=matching, mapper=mapper),
-        dense=override(cfg.dense, max_size_px=dense_size),
+        dense=override(
+            cfg.dense,
+            max_size_px=dense_size,
+            method=dense_method.value if dense_method else None,
+        ),
         mesh=override(cfg.mesh, web_faces=faces),
     )
     result = run(SiteFolder(site), config=cfg, force=force)
