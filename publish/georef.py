@@ -29,7 +29,6 @@ from fortezza.config import GeodeticOrigin
 from fortezza.errors import UserError
 from fortezza.io import atomic_write_json, read_json
 from fortezza.site import SiteFolder
-from overlays.missions.geodesy import R_ecef_enu, geodetic_to_ecef
 
 logger = logging.getLogger(__name__)
 
@@ -41,6 +40,18 @@ VERSION = 1
 OFFSET_ROUND_M = 1000.0
 """Offsets are whole kilometres: readable, and coordinates minus the offset stay below
 a few km, where float32 (PLY, E57's points) still resolves 0.5 mm."""
+
+
+def T_ecef_site(origin: GeodeticOrigin) -> np.ndarray:
+    """4×4: site frame (ENU at `origin`, metres) → ECEF (EPSG:4978), metres: the
+    origin's ECEF position (pyproj) and the ENU axes there (columns east, north, up)."""
+    to_ecef = pyproj.Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
+    lat, lon = np.radians(origin.lat_deg), np.radians(origin.lon_deg)
+    sl, cl, sp, cp = np.sin(lon), np.cos(lon), np.sin(lat), np.cos(lat)
+    T = np.eye(4)
+    T[:3, :3] = [[-sl, -sp * cl, cp * cl], [cl, -sp * sl, cp * sl], [0.0, cp, sp]]
+    T[:3, 3] = to_ecef.transform(origin.lon_deg, origin.lat_deg, origin.alt_m)
+    return T
 
 
 def parse_crs(code: str) -> pyproj.CRS:
@@ -91,8 +102,8 @@ class SiteCRS:
 
     @functools.cached_property
     def _ecef(self) -> tuple[np.ndarray, np.ndarray]:
-        o = self.origin
-        return geodetic_to_ecef(o.lat_deg, o.lon_deg, o.alt_m), R_ecef_enu(o.lat_deg, o.lon_deg)
+        T = T_ecef_site(self.origin)
+        return T[:3, 3], T[:3, :3]
 
     def site_to_crs(self, p_site_m: np.ndarray) -> np.ndarray:
         """(N, 3) easting, northing, ellipsoidal height (m) of (N, 3) site-frame points."""

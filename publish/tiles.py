@@ -27,8 +27,8 @@ import numpy as np
 from fortezza.config import GeodeticOrigin
 from fortezza.errors import UserError
 from fortezza.io import atomic_path, dumps_json
-from overlays.missions.geodesy import R_ecef_enu, geodetic_to_ecef
 from publish.folders import MARK, check_free_space, check_out_folder
+from publish.georef import T_ecef_site
 from publish.io import LodIndex, LodTile
 
 logger = logging.getLogger(__name__)
@@ -43,14 +43,6 @@ class TilesResult:
     out: Path
     tiles: int
     bytes: int
-
-
-def T_ecef_site(origin: GeodeticOrigin) -> np.ndarray:
-    """4×4: site frame (ENU at `origin`, metres) → ECEF metres."""
-    T = np.eye(4)
-    T[:3, :3] = R_ecef_enu(origin.lat_deg, origin.lon_deg)
-    T[:3, 3] = geodetic_to_ecef(origin.lat_deg, origin.lon_deg, origin.alt_m)
-    return T
 
 
 def _box(t: LodTile) -> list[float]:

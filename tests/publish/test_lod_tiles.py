@@ -16,7 +16,6 @@ import trimesh
 
 from fortezza.config import GeodeticOrigin
 from fortezza.errors import UserError
-from overlays.missions.geodesy import ecef_to_geodetic
 from publish import lod
 from publish.io import load_lod_index
 from publish.tiles import T_ecef_site
@@ -140,7 +139,10 @@ def test_tileset_structure_and_placement(tiles_out, lod_site):
     assert ts["asset"]["version"] == "1.1"
     T = np.asarray(ts["root"]["transform"]).reshape(4, 4).T
     assert np.allclose(T, T_ecef_site(ORIG))
-    lat, lon, h = ecef_to_geodetic((T @ [0, 0, 0, 1])[:3])
+    import pyproj
+
+    to_geo = pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
+    lon, lat, h = to_geo.transform(*(T @ [0, 0, 0, 1])[:3])
     assert (lat, lon, h) == pytest.approx((ORIG.lat_deg, ORIG.lon_deg, ORIG.alt_m), abs=1e-8)
     # 10 m east of the origin is 10 m from it in ECEF, along the local east
     assert np.linalg.norm(T @ [10, 0, 0, 1] - T @ [0, 0, 0, 1]) == pytest.approx(10)
