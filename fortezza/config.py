@@ -165,8 +165,10 @@ class Sensor:
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)
 class Thresholds:
-    """Alert limits. Until a year of data gives seasonal baselines these fixed
-    limits colour statuses; afterwards alerts use the seasonal residual."""
+    """Alert limits (docs/monitoring.md). The fixed limits and the rate limits apply
+    to every series, seasonal or not; the seasonal residual is judged once a year
+    of data gives a seasonal model. Each limit is judged with the measure's σ at
+    `alert_confidence`."""
 
     opening_watch_mm: float = Field(default=0.5, gt=0)
     """Change of opening against the reference epoch that puts a pair on watch."""
@@ -176,8 +178,17 @@ class Thresholds:
     """Change of relative rotation that raises an alert."""
     width_alert_mm: float = Field(default=0.3, gt=0)
     """Fine-crack width that raises an alert (design limit)."""
-    seasonal_sigma: float = Field(default=3.0, gt=0)
-    """Residual, in standard deviations of the seasonal model, that raises an alert."""
+    seasonal_sigma: float = Field(default=4.0, gt=0)
+    """Residual, in standard deviations of the seasonal model, that raises an alert
+    (4: ≤ 1 false alarm per 100 series-years of monthly epochs, docs/bench/monitoring.md)."""
+    rate_alert_mm_per_year: float = Field(default=0.1, gt=0)
+    """Rate of opening (or widening) over the last year that raises an alert, and
+    the rise of that rate over the years before (acceleration) that does."""
+    rate_alert_deg_per_year: float = Field(default=0.05, gt=0)
+    """Rate of rotation or tilt that raises an alert (and its rise, likewise)."""
+    alert_confidence: float = Field(default=0.99, gt=0.5, lt=1)
+    """One-sided confidence at which a limit must be exceeded to raise an alert;
+    beyond a limit only within the uncertainty is a watch."""
 
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)

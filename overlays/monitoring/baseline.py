@@ -14,6 +14,10 @@ a crackmeter's daily mean, a fine crack's width) is
 * level changes ``δ_k`` at unknown times ``τ_k`` (a block that slipped) are found by a
   likelihood-ratio search over every split of the series, accepted when the step is
   significant (t > ``step_t_min``) and larger than ``alert_sigma`` × the scatter;
+  a change of the trend's rate (a creep that starts: a bend, ``max(0, t - τ)``) is
+  searched alike and kept when significant, so that one line does not leave the
+  residuals of a creeping series structured (the rate itself is judged by
+  `rate.py`);
 * the fit is a robust (Tukey biweight) weighted least squares with weights
   1/(σ_i² + s²), where σ_i is each value's own uncertainty and s the model scatter
   solved from the residuals' MAD, so one anomaly does not drag the baseline.
@@ -57,6 +61,8 @@ class BaselineConfig:
     """Span from which the annual harmonic joins the temperature term."""
     max_steps: int = 2
     """Most level changes searched for in one series."""
+    max_rate_changes: int = 1
+    """Most changes of the trend's rate (bends) searched for in one series."""
     step_t_min: float = 5.0
     """Significance (t statistic) a level change needs."""
     robust_c: float = 4.685
@@ -177,6 +183,8 @@ class SeasonalFit:
     """Model scatter s (beyond each value's own σ), unit of the series."""
     thermal_lag_days: float | None
     steps: tuple[Step, ...] = ()
+    rate_changes: tuple[int, ...] = ()
+    """Indices of the first value after each change of the trend's rate (bend)."""
     z: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     """Studentised residual of every value."""
     expected: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
@@ -273,28 +281,25 @@ def _design(
     return np.column_stack(cols), names
 
 
-def _find_step(
-    X: np.ndarray, y: np.ndarray, w: np.ndarray, taken: set[int]
+def _best_column(
+    X: np.ndarray, y: np.ndarray, w: np.ndarray, H: np.ndarray, ks: np.ndarray
 ) -> tuple[int, float, float, float] | None:
-    """Best single level change: (index, size, sigma, t statistic).
+    """Of the candidate columns H (n, m) at indices ks, the one that best explains
+    the residual of y on X: (index, coefficient, sigma, t statistic).
 
-    Every split k (>= 2 values on each side) at once: the step column H_k, weighted
-    and projected off the design, explains (e_k·r)² / (e_k·e_k) of the residual sum
-    of squares r·r.
+    Every candidate at once: the column, weighted and projected off the design,
+    explains (e_k·r)² / (e_k·e_k) of the residual sum of squares r·r.
     """
     n, p = X.shape
-    if n - p - 1 < 2 or n < 4:
+    if n - p - 1 < 2 or len(ks) == 0:
         return None
     sw = np.sqrt(w)
     Q, _ = np.linalg.qr(X * sw[:, None])
     yw = y * sw
     r = yw - Q @ (Q.T @ yw)
     rss0 = float(r @ r)
-    ks = np.array([k for k in range(2, n - 1) if k not in taken])
-    if len(ks) == 0:
-        return None
-    H = (np.arange(n)[:, None] >= ks[None, :]).astype(float) * sw[:, None]
-    E = H - Q @ (Q.T @ H)
+    Hw = H * sw[:, None]
+    E = Hw - Q @ (Q.T @ Hw)
     ee = np.einsum("ij,ij->j", E, E)
     er = E.T @ r
     ok = ee > 1e-12 * n
@@ -310,6 +315,31 @@ def _find_step(
         float(math.sqrt(scale2 / ee[best])),
         float(math.sqrt(red[best] / scale2)),
     )
+
+
+def _find_step(
+    X: np.ndarray, y: np.ndarray, w: np.ndarray, taken: set[int]
+) -> tuple[int, float, float, float] | None:
+    """Best single level change (>= 2 values on each side): (index, size, sigma, t)."""
+    n = len(y)
+    if n < 4:
+        return None
+    ks = np.array([k for k in range(2, n - 1) if k not in taken], dtype=int)
+    H = (np.arange(n)[:, None] >= ks[None, :]).astype(float)
+    return _best_column(X, y, w, H, ks)
+
+
+def _find_rate_change(
+    X: np.ndarray, y: np.ndarray, w: np.ndarray, t_years: np.ndarray, taken: set[int]
+) -> tuple[int, float, float, float] | None:
+    """Best single change of the trend's rate (a bend, >= 3 values on each side):
+    (index, change of rate per year, sigma, t)."""
+    n = len(y)
+    if n < 6:
+        return None
+    ks = np.array([k for k in range(3, n - 2) if k not in taken], dtype=int)
+    H = np.clip(t_years[:, None] - t_years[ks][None, :], 0.0, None)
+    return _best_column(X, y, w, H, ks)
 
 
 def fit_seasonal(
@@ -338,22 +368,49 @@ def fit_seasonal(
     # after) shows as two adjacent steps of one sign: they merge into one change,
     # the value in between is given its own parameter (it belongs to neither level).
     steps: dict[int, int | None] = {}
+    # Changes of the trend's rate (a creep that starts): index of the first value on
+    # the new line. The rate criteria judge the rate; the bend keeps the seasonal
+    # residuals of a creeping series honest (one line would leave them structured).
+    bends: list[int] = []
 
-    def build(st: dict[int, int | None]) -> np.ndarray:
+    def build(st: dict[int, int | None], bd: list[int]) -> np.ndarray:
         cols = [X0]
         for k in sorted(st):
             cols.append((idx >= k).astype(float)[:, None])
         for k in sorted(st):
             if st[k] is not None:
                 cols.append((idx == st[k]).astype(float)[:, None])
+        for k in sorted(bd):
+            cols.append(np.clip(t - t[k], 0.0, None)[:, None])
         return np.hstack(cols)
 
     X = X0
-    for _ in range(config.max_steps):
+    for _ in range(config.max_steps + config.max_rate_changes):
         beta, _, s, rw = robust_fit(X, y, sigma, c=config.robust_c)
         w = 1.0 / np.maximum(sigma**2 + s**2, 1e-12)
         taken = set(steps) | {t for t in steps.values() if t is not None}
-        found = _find_step(X, y, w, taken)
+        found = _find_step(X, y, w, taken) if len(steps) < config.max_steps else None
+        bend = (
+            _find_rate_change(X, y, w, t, set(bends))
+            if len(bends) < config.max_rate_changes
+            else None
+        )
+        if bend is not None:
+            # A bend is slow: residuals that wander (a logger's daily means) make
+            # one look significant, so its t is discounted for their lag-1
+            # autocorrelation ρ by sqrt((1 + ρ) / (1 - ρ)).
+            rr = (y - X @ beta) * np.sqrt(w)
+            rho = float(rr[1:] @ rr[:-1]) / max(float(rr @ rr), 1e-300)
+            rho = min(max(rho, 0.0), 0.95)
+            bend = (*bend[:3], bend[3] / math.sqrt((1 + rho) / (1 - rho)))
+        if (
+            bend is not None
+            and bend[3] >= config.step_t_min
+            and (found is None or bend[3] > found[3])
+        ):
+            bends = [*bends, bend[0]]
+            X = build(steps, bends)
+            continue
         if found is None:
             break
         k, size, _, tstat = found
@@ -365,7 +422,7 @@ def fit_seasonal(
             trial_steps[max(k, k0)] = min(k, k0)
         else:
             trial_steps[k] = None
-        trial = build(trial_steps)
+        trial = build(trial_steps, bends)
         _, _, s_after, _ = robust_fit(trial, y, sigma, c=config.robust_c)
         typical = float(np.median(np.sqrt(sigma**2 + s_after**2)))
         if tstat < config.step_t_min or abs(size) <= alert_sigma * typical:
@@ -382,6 +439,7 @@ def fit_seasonal(
     order = sorted(steps)
     all_names = names + [f"step_{i}" for i in range(len(order))]
     all_names += [f"transition_{i}" for i, k in enumerate(order) if steps[k] is not None]
+    all_names += [f"rate_change_{i}" for i in range(len(bends))]
     csig = np.sqrt(np.clip(np.diag(cov), 0, None))
     step_objs = []
     for i, k in enumerate(order):
@@ -403,6 +461,7 @@ def fit_seasonal(
         scatter=float(s),
         thermal_lag_days=thermal_lag_days if temperature is not None else None,
         steps=tuple(step_objs),
+        rate_changes=tuple(sorted(bends)),
         z=r / rs,
         expected=X @ beta,
         residual_sigma=rs,

@@ -167,4 +167,7 @@ class AssessmentRow(Base):
     message: Mapped[str] = mapped_column(Text, default="")
     onset: Mapped[bool] = mapped_column(Boolean, default=False)
     """True when this value starts an episode (a status worse than the previous
-    value's, a level change, an outlier); False while a status merely persists."""
+    value's, a criterion newly in alert, a level change, an outlier); False while a
+    status merely persists."""
+    findings: Mapped[str | None] = mapped_column(Text, nullable=True)
+    """JSON list of every criterion's finding (`alerts.Finding.to_json`)."""

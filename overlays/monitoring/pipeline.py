@@ -18,6 +18,7 @@ import datetime as dt
 import logging
 import math
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -188,7 +189,10 @@ def _crack_rows(
     return out, failed
 
 
-def _daily(times, values) -> tuple[list[dt.datetime], np.ndarray]:
+def daily_means(
+    times: Sequence[dt.datetime], values: Sequence[float] | np.ndarray
+) -> tuple[list[dt.datetime], np.ndarray]:
+    """Daily means of readings (`times` UTC): the days (at noon UTC) and the means."""
     acc: dict[dt.date, list[float]] = defaultdict(list)
     for t, v in zip(times, values, strict=True):
         acc[t.date()].append(v)
@@ -405,7 +409,7 @@ def _jobs(store: Store, cfg: SiteConfig) -> list[_Job]:
             pts = store.series("sensor", s.id, q)
             if pts:
                 raw = [p.time for p in pts]
-                t, v = _daily(raw, [p.value for p in pts])
+                t, v = daily_means(raw, [p.value for p in pts])
                 unit = store.quantities("sensor", s.id).get(q, "")
                 jobs.append(_Job(kind="sensor", subject_id=s.id, quantity=q, times=t, values=v,
                                  sigmas=np.zeros(len(v)), unit=unit, raw_times=raw, crack=s.crack))  # fmt: skip

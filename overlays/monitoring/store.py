@@ -42,7 +42,7 @@ from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
 
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
-from overlays.monitoring.alerts import STATUS_RANK, Alert, Status, worst
+from overlays.monitoring.alerts import STATUS_RANK, Alert, Finding, Status, worst
 from overlays.monitoring.models import (
     AssessmentRow,
     EpochRow,
@@ -374,6 +374,7 @@ class Store:
                 method=r.method,
                 message=r.message,
                 onset=bool(r.onset),
+                findings=tuple(Finding.from_json(d) for d in json.loads(r.findings or "[]")),
             )
             for r in rows
         ]

@@ -215,6 +215,7 @@ class Transaction:
                 "method": a.method,
                 "message": a.message,
                 "onset": bool(a.onset),
+                "findings": json.dumps([f.to_json() for f in a.findings]),
             }
             for a in verdicts
         ]

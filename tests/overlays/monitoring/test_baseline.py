@@ -63,10 +63,18 @@ def test_recovers_thermal_coefficient_trend_lag_and_step():
     assert fit.coef["trend_per_year"] == pytest.approx(0.9, abs=0.05)
     (step,) = fit.steps
     assert step.size == pytest.approx(2.0, abs=0.02)
-    onsets = [v for v in verdicts if v.onset and v.status == "alert"]
+    seasonal = [v.finding("seasonal") for v in verdicts]
+    onsets = [v for v, f in zip(verdicts, seasonal, strict=True) if v.onset and f.status == "alert"]
     assert [v.time.date() for v in onsets] == [times[200].date()]
-    assert all(v.status == "watch" for v in verdicts[201:])  # after the change: on watch
-    assert all(v.status != "alert" for v in verdicts[:200])
+    assert all(f.status == "watch" for f in seasonal[201:])  # after the change: on watch
+    assert all(f.status != "alert" for f in seasonal[:200])
+    # The 0.9 mm/year creep is an alert of its own, from the first judged rate, and
+    # the step is not read as a rate.
+    rate = [v.finding("rate") for v in verdicts]
+    first = next(i for i, f in enumerate(rate) if f is not None)
+    assert 170 <= first <= 190 and rate[first].status == "alert"
+    assert all(f.status == "alert" for f in rate[first:])
+    assert rate[-1].measure == pytest.approx(0.9, abs=0.1)
 
 
 @pytest.mark.parametrize("seed", [2, 3, 4])
@@ -74,8 +82,11 @@ def test_no_false_alerts_on_a_quiet_year(seed):
     times, y, temp = _series(seed)
     verdicts, fit = _run(times, y, temp, 3.0)
     assert fit is not None and fit.steps == ()
-    assert sum(v.status == "alert" for v in verdicts) <= 1  # 3 σ over 400 values
-    assert sum(v.status == "watch" for v in verdicts) <= 0.1 * len(verdicts)
+    seasonal = [v.finding("seasonal") for v in verdicts]
+    assert sum(f.status == "alert" for f in seasonal) <= 1  # 3 σ over 400 values
+    assert sum(f.status == "watch" for f in seasonal) <= 0.1 * len(verdicts)
+    # The series creeps 0.9 mm/year: that is an alert of its own, the only other one.
+    assert {v.method for v in verdicts if v.onset and v.status == "alert"} <= {"rate", "seasonal"}
 
 
 def test_isolated_outlier_is_an_alert_and_does_not_drag_the_baseline():
@@ -86,7 +97,10 @@ def test_isolated_outlier_is_an_alert_and_does_not_drag_the_baseline():
     assert verdicts[150].status == "alert" and verdicts[150].onset
     assert verdicts[150].residual == pytest.approx(0.5, abs=0.05)
     assert fit.coef["per_degc"] == pytest.approx(-0.016, abs=0.002)
-    assert [v.time for v in verdicts if v.status == "alert"] == [times[150]]
+    seasonal = [v.finding("seasonal") for v in verdicts]
+    assert [v.time for v, f in zip(verdicts, seasonal, strict=True) if f.status == "alert"] == [
+        times[150]
+    ]
 
 
 def test_too_little_data_uses_fixed_limits_with_one_onset():
@@ -116,11 +130,18 @@ def test_width_design_limit_applies_even_with_a_seasonal_model():
         thermal_lag_days=None,
     )  # fmt: skip
     assert fit is not None  # a steady creep fits the trend: no seasonal anomaly ...
-    assert [v.status for v in verdicts][-3:] == ["alert"] * 3  # ... but the design limit holds
-    assert [v.time for v in verdicts if v.onset and v.status == "alert"] == [times[11]]
-    assert (
-        verdicts[3].status == "normal" and verdicts[5].status == "watch"
-    )  # watch from 80 % of 0.3
+    limits = [v.finding("limits") for v in verdicts]
+    # ... but the design limit holds: 0.31 and 0.32 ± 0.01 mm (σ: the resolution) are
+    # beyond 0.3 within their σ (a watch), 0.33 is beyond it at 99 % confidence.
+    assert [f.status for f in limits][-3:] == ["watch", "watch", "alert"]
+    assert "but not at 99% confidence" in limits[-3].message
+    assert limits[3].status == "normal" and limits[5].status == "watch"  # from 80 % of 0.3
+    # 0.12 mm/year is beyond the rate limit (0.1) but, in 14 months of 0.01 mm
+    # values with seasons to tell apart, not at 99 % confidence: no rate alert.
+    assert verdicts[-1].finding("rate").measure == pytest.approx(0.12, abs=0.03)
+    assert verdicts[-1].finding("rate").status != "alert"
+    onsets = [(v.time, v.method) for v in verdicts if v.onset and v.status == "alert"]
+    assert onsets == [(times[13], "limits")]
 
 
 def test_thermal_filter_is_a_first_order_lag():

@@ -28,18 +28,24 @@ def test_alerts_flag_the_anomaly_and_nothing_else(synthetic):
     site, truth, result = synthetic
     with open_store(site) as store:
         alerts = store.alerts()
-        by_subject = {(a.kind, a.subject_id, a.quantity): a for a in alerts}
-        assert len(alerts) == len(by_subject) == 3, [a.message for a in alerts]
+        by_subject = {(a.kind, a.subject_id, a.quantity, a.method): a for a in alerts}
+        assert len(alerts) == len(by_subject) == 6, [a.message for a in alerts]
         for pid in ("27-20", "3-4"):
-            a = by_subject[("pair", pid, "opening_mm")]
+            a = by_subject[("pair", pid, "opening_mm", "seasonal")]
             assert a.time.date().isoformat() == truth.anomaly_epoch
-            assert a.method == "seasonal" and "level change" in a.message
+            assert "level change" in a.message and "beyond the alert limit 1 mm" in a.message
             assert a.residual == pytest.approx(2.5, abs=0.3)
-        cm = by_subject[("sensor", "CM1", "opening")]
+            # The 0.8 mm/year creep is an alert of its own, once a rate is known.
+            r = by_subject[("pair", pid, "opening_mm", "rate")]
+            assert r.time > a.time and r.finding("rate").measure == pytest.approx(0.8, abs=0.25)
+        cm = by_subject[("sensor", "CM1", "opening", "seasonal")]
         assert abs((cm.time - truth.step_time).total_seconds()) <= 1.5 * 86400
-        # After the change: on watch, not in alert; the crack rolls up its pairs.
-        assert store.status("pair", "27-20") == "watch"
-        assert store.status("crack", "C1") == "watch"
+        cm_rate = by_subject[("sensor", "CM1", "opening", "rate")]
+        assert cm_rate.time < cm.time  # the creep, seen before the jump
+        # After the change: beyond the opening limit and creeping, so still in
+        # alert; the crack rolls up its pairs.
+        assert store.status("pair", "27-20") == "alert"
+        assert store.status("crack", "C1") == "alert"
         assert store.status("crack", "C2") == "normal"
         # The seasonal model found the thermal coefficient and creep of the truth.
     report = read_json(site.report_path("monitor"))
@@ -47,7 +53,7 @@ def test_alerts_flag_the_anomaly_and_nothing_else(synthetic):
     assert model["coef"]["per_degc"] == pytest.approx(-truth.k_mm_per_degc, rel=0.1)
     assert model["coef"]["trend_per_year"] == pytest.approx(truth.trend_mm_per_year, rel=0.1)
     assert report["models"]["thermal_lag_days"] == pytest.approx(3.0, abs=1.01)
-    assert report["n_alerts"] == 3 and report["status"]["crack"]["C1"] == "watch"
+    assert report["n_alerts"] == 6 and report["status"]["crack"]["C1"] == "alert"
     assert report["counts"]["epochs"] == 12 and set(report["seconds"]) >= {"read", "load", "assess"}
 
 
