@@ -192,6 +192,54 @@ class Thresholds:
 
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)
+class EmailTarget:
+    """An e-mail notification target (SMTP). Credentials come from the environment
+    variables named here, never from site.toml."""
+
+    host: str = Field(min_length=1)
+    """SMTP server."""
+    port: int = Field(default=587, gt=0, lt=65536)
+    starttls: bool = True
+    """Upgrade the connection with STARTTLS (port 587); False for a local relay."""
+    sender: str = Field(min_length=3)
+    """From address."""
+    to: tuple[str, ...] = Field(min_length=1)
+    """Recipients."""
+    username_env: str | None = None
+    """Environment variable holding the SMTP user name (None: no login)."""
+    password_env: str | None = None
+    """Environment variable holding the SMTP password."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class WebhookTarget:
+    """A webhook notification target: a JSON POST per event."""
+
+    url: str = Field(pattern=r"^https?://")
+    """Endpoint (put no secret in it: use `token_env`)."""
+    token_env: str | None = None
+    """Environment variable holding a token sent as ``Authorization: Bearer``."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Notify:
+    """Who is told when an alert starts or ends (docs/monitoring.md)."""
+
+    email: tuple[EmailTarget, ...] = ()
+    webhook: tuple[WebhookTarget, ...] = ()
+    include_watch: bool = False
+    """Notify watch episodes too (default: alerts only)."""
+    max_age_days: float = Field(default=30.0, gt=0)
+    """Events older than this before the newest value of their series are not sent
+    (a first configuration does not mail the whole history)."""
+    attempts: int = Field(default=3, ge=1, le=10)
+    """Tries per event and target in one run; a failed event is tried again next run."""
+    retry_delay_s: float = Field(default=2.0, ge=0)
+    """Pause between tries."""
+    timeout_s: float = Field(default=10.0, gt=0)
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
 class TourStop:
     """A saved viewpoint of the public guided tour."""
 
@@ -214,6 +262,7 @@ class SiteConfig:
     cracks: tuple[Crack, ...] = ()
     sensors: tuple[Sensor, ...] = ()
     thresholds: Thresholds = dataclasses.field(default_factory=Thresholds)
+    notify: Notify = dataclasses.field(default_factory=Notify)
     tour: tuple[TourStop, ...] = ()
 
     def __post_init__(self) -> None:
@@ -284,7 +333,10 @@ def _drop_none(obj: Any) -> Any:
 
 
 def config_to_toml(cfg: SiteConfig) -> str:
-    return tomli_w.dumps(_drop_none(dataclasses.asdict(cfg)))
+    data = dataclasses.asdict(cfg)
+    if cfg.notify == Notify():
+        del data["notify"]  # no targets: no section
+    return tomli_w.dumps(_drop_none(data))
 
 
 def save_config(cfg: SiteConfig, path: Path) -> None:

@@ -395,11 +395,13 @@ def fit_seasonal(
             if len(bends) < config.max_rate_changes
             else None
         )
-        if bend is not None:
+        if bend is not None and bend[3] >= config.step_t_min:
             # A bend is slow: residuals that wander (a logger's daily means) make
-            # one look significant, so its t is discounted for their lag-1
-            # autocorrelation ρ by sqrt((1 + ρ) / (1 - ρ)).
-            rr = (y - X @ beta) * np.sqrt(w)
+            # one look significant, so its t is discounted by sqrt((1 + ρ) / (1 - ρ))
+            # for the lag-1 autocorrelation ρ of the residuals left with the bend.
+            trial = build(steps, [*bends, bend[0]])
+            tb, _, sb, _ = robust_fit(trial, y, sigma, c=config.robust_c)
+            rr = (y - trial @ tb) / np.sqrt(np.maximum(sigma**2 + sb**2, 1e-12))
             rho = float(rr[1:] @ rr[:-1]) / max(float(rr @ rr), 1e-300)
             rho = min(max(rho, 0.0), 0.95)
             bend = (*bend[:3], bend[3] / math.sqrt((1 + rho) / (1 - rho)))

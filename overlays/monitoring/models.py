@@ -171,3 +171,23 @@ class AssessmentRow(Base):
     status merely persists."""
     findings: Mapped[str | None] = mapped_column(Text, nullable=True)
     """JSON list of every criterion's finding (`alerts.Finding.to_json`)."""
+
+
+class NotificationRow(Base):
+    """One alert event told (or tried) to one target: what makes notifying idempotent."""
+
+    __tablename__ = "notifications"
+    __table_args__ = (
+        UniqueConstraint("site_id", "event", "target", name="uq_notification_event_target"),
+    )
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    site_id: Mapped[int] = mapped_column(ForeignKey("sites.id", ondelete="CASCADE"))
+    event: Mapped[str] = mapped_column(String(400))
+    """``onset|end kind/subject/quantity@time`` (ISO UTC)."""
+    target: Mapped[str] = mapped_column(String(400))
+    """``email:<host>:<recipients>`` or ``webhook:<url>`` (no secret)."""
+    status: Mapped[str] = mapped_column(String(10))
+    """"sent" or "failed" (tried again on the next run)."""
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    last_error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())

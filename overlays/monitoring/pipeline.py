@@ -32,6 +32,7 @@ from fortezza.site import SiteFolder, writes_site
 from overlays.monitoring.alerts import STATUS_RANK, Alert
 from overlays.monitoring.baseline import BaselineConfig, Temperature, best_thermal_lag
 from overlays.monitoring.inputs import EpochMarkers, load_crack_measurements, load_marker_epochs
+from overlays.monitoring.notify import send_pending
 from overlays.monitoring.sensors import SensorData, check_kind, read_sensor_csv
 from overlays.monitoring.store import STORE_URL_ENV, NewMeasurement, Store, epoch_time, open_store
 from overlays.monitoring.verdicts import assess, limits_for
@@ -278,6 +279,8 @@ def run(
     if not force and site.cache.is_fresh(STEP, fp, outputs):
         logger.info("monitor: inputs unchanged, nothing to do (--force to redo)")
         with open_store(target, site_key=cfg.site.name) as store:
+            # Nothing new to judge, but a notification that failed is tried again.
+            send_pending(store, cfg.notify, site=cfg.site.name)
             return MonitorResult(
                 skipped=True, store_url=store.url, counts=store.counts(), report=outputs[0]
             )
@@ -356,6 +359,8 @@ def run(
             for i in ids:
                 statuses[kind][i] = store.status(kind, i)  # type: ignore[arg-type]
         url = store.url
+        # The verdicts are committed: a notification that fails cannot lose them.
+        notes = send_pending(store, cfg.notify, site=cfg.site.name)
     body = {
         "seconds": timer.seconds,
         "store": url,
@@ -367,7 +372,11 @@ def run(
         "status": statuses,
         "current": [a.to_json() for a in current if STATUS_RANK[a.status] > 0],
         "models": models,
-        "warnings": warnings,
+        "notifications": notes.to_json(),
+        "warnings": warnings
+        + [
+            f"notification {f['event']} to {f['target']} failed: {f['error']}" for f in notes.failed
+        ],
     }
     report = site.write_report(STEP, body)
     site.cache.store(STEP, fp)

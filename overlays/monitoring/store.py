@@ -47,6 +47,7 @@ from overlays.monitoring.models import (
     AssessmentRow,
     EpochRow,
     MeasurementRow,
+    NotificationRow,
     SiteRow,
     SubjectRow,
 )
@@ -197,6 +198,13 @@ def open_store(
             )
         store.site_key = keys[0] if keys else None
     return store
+
+
+class NotificationState(NamedTuple):
+    status: str
+    """"sent" or "failed"."""
+    attempts: int
+    last_error: str | None
 
 
 class Store:
@@ -419,6 +427,54 @@ class Store:
         if current_only:
             return [a for a in self.current() if STATUS_RANK[a.status] >= floor]
         return [a for a in self.assessments() if a.onset and STATUS_RANK[a.status] >= floor]
+
+    def notifications(self) -> dict[tuple[str, str], NotificationState]:
+        """What was told to whom: {(event key, target): state} (`notify.py`)."""
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return {}
+            n = NotificationRow
+            rows = conn.execute(
+                select(n.event, n.target, n.status, n.attempts, n.last_error).where(
+                    n.site_id == sid
+                )
+            )
+            return {
+                (r.event, r.target): NotificationState(r.status, r.attempts, r.last_error)
+                for r in rows
+            }
+
+    def record_notification(
+        self, event: str, target: str, *, status: str, attempts: int, error: str | None
+    ) -> None:
+        """Record one try (or tries) of telling `event` to `target` (replaces the last)."""
+        now = dt.datetime.now(dt.UTC)
+        with self.engine.begin() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                raise UserError("the store has no site yet: run `fortezza monitor SITE` first")
+            row = conn.execute(
+                select(NotificationRow.id, NotificationRow.attempts).where(
+                    NotificationRow.site_id == sid,
+                    NotificationRow.event == event,
+                    NotificationRow.target == target,
+                )
+            ).first()
+            table = NotificationRow.__table__
+            values = {"status": status, "last_error": error, "updated_at": now}
+            if row is None:
+                conn.execute(
+                    table.insert().values(
+                        site_id=sid, event=event, target=target, attempts=attempts, **values
+                    )
+                )
+            else:
+                conn.execute(
+                    table.update()
+                    .where(table.c.id == row.id)
+                    .values(attempts=row.attempts + attempts, **values)
+                )
 
     def counts(self) -> dict[str, int]:
         """Numbers of subjects, epochs, measurements and assessments of the site."""

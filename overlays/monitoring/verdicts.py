@@ -307,7 +307,15 @@ def assess(
             findings[i].append(f)
     rate_limit = rate_limit_for(unit, thresholds)
     if rule.rates and rate_limit is not None and n:
-        excluded = None if sea is None else np.abs(sea.fit.z) > config.robust_c
+        excluded = None
+        if sea is not None:
+            # Isolated outliers only: a run of large residuals is a change the rate
+            # must see, not values to leave out.
+            big = np.abs(sea.fit.z) > config.robust_c
+            nb = np.zeros(n, bool)
+            nb[1:] |= big[:-1]
+            nb[:-1] |= big[1:]
+            excluded = big & ~nb
         estimates = rates(
             times, y, s, confidence=conf, temperature=temperature,
             steps=sea.fit.steps if sea else (), bends=sea.fit.rate_changes if sea else (),

@@ -65,6 +65,15 @@ def _check(result: dict) -> None:
     assert result["pairs_flagged_at_anomaly"] == result["pairs"], result
     assert result["false_pair_alerts"] == 0, result.get("false_pair_alert_list")
     assert result["false_sensor_alerts"] == 0, result["sensors"]
+    assert result["false_rate_alerts"] == 0, result["sensors"]
+    # CM1 creeps (the sample's trend is 0.6–1.2 mm/year): a rate alert, rightly.
+    assert all(row["rate_alert_correct"] for row in result["sensors"].values()), result["sensors"]
+    creep = result["creep_scenario"]
+    assert creep["alerts_before_creep"] == 0, creep
+    assert creep["rate_alert_days_after_start"] is not None
+    assert 0 <= creep["rate_alert_days_after_start"] <= 180, creep
+    assert creep["true_limit_crossing"] is not None
+    assert 0 <= creep["limit_alert_days_after_crossing"] <= 60, creep
 
 
 def test_sample_site_alerts_match_the_ground_truth(quick_site, tmp_path):

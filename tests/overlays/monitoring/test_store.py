@@ -136,7 +136,7 @@ def test_schema_is_made_by_alembic_migrations(store_url):
         rev = conn.execute(sa.text("SELECT version_num FROM alembic_version")).scalar()
         tables = set(sa.inspect(conn).get_table_names())
     engine.dispose()
-    assert rev == "0003"
+    assert rev == "0004"
     assert {"sites", "epochs", "subjects", "measurements", "assessments"} <= tables
 
 
