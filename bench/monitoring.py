@@ -197,7 +197,8 @@ def main() -> None:
         "previous rule has neither: its first alert of any kind). Target: ≥ 95 % within 12.",
     )  # fmt: skip
     for name, rule in rules:
-        th = chosen if rule.rates else base  # the previous rule with the previous defaults
+        # The previous rule with its defaults (seasonal limit 3 σ).
+        th = chosen if rule.rates else dataclasses.replace(base, seasonal_sigma=3.0)
         for label, ser, kind in (
             (f"monthly pairs ×{n_test}", test_flat, "pair"),
             (f"daily crackmeter ×{n_daily}", test_daily, "sensor"),

@@ -47,7 +47,10 @@ class RateConfig:
     min_points: int = 6
     """Fewest values in the window for a rate."""
     min_span_days: float = 180.0
-    """Shortest span of the window's values for a rate."""
+    """Shortest span of the window's values for a rate, with a temperature term."""
+    min_span_days_harmonic: float = 330.0
+    """Shortest span without one: the annual harmonic and a trend are not told apart
+    reliably in less (a semi-annual part of the seasons reads as a rate)."""
     history_days: float = 3 * YEAR_DAYS
     """How far before the window the fit reaches (the rate before, and the seasonal
     terms, anchored on it)."""
@@ -144,7 +147,10 @@ def rates(
         sel = keep[: i + 1] & (t_days[: i + 1] > tau - config.history_days)
         idx = np.flatnonzero(sel)
         win = idx[t_days[idx] > tau]
-        if len(win) < config.min_points or np.ptp(t_days[win]) < config.min_span_days:
+        min_span = (
+            config.min_span_days if temperature is not None else config.min_span_days_harmonic
+        )
+        if len(win) < config.min_points or np.ptp(t_days[win]) < min_span:
             continue
         hist = idx[t_days[idx] <= tau]
         with_history = (
