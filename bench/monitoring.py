@@ -156,7 +156,7 @@ def main() -> None:
         f"Development seeds 0–{n_dev - 1}: choosing the confidence and the seasonal limit",
         ["confidence", "seasonal σ", "false alarms /100 series-years", "creep alerted ≤ 12 mo %"],
     )
-    best: tuple[float, float, Thresholds] | None = None
+    best: tuple[tuple[float, float, float, float], Thresholds] | None = None
     for conf in GRID_CONFIDENCE:
         for zs in GRID_SEASONAL_SIGMA:
             th = dataclasses.replace(base, alert_confidence=conf, seasonal_sigma=zs)
@@ -164,14 +164,18 @@ def main() -> None:
             d, _ = delays(dev_creep, th, AlertRule())
             w = within(d)
             grid.add(conf, zs, fa, w)
-            if fa <= TARGET_FALSE_PER_100_YEARS and (best is None or (w, -fa) > best[:2]):
-                best = (w, -fa, th)
+            # The most creeps alerted in time; then the fewest false alarms; then the
+            # more sensitive seasonal limit; then the higher confidence.
+            rank = (w, -fa, -zs, conf)
+            if fa <= TARGET_FALSE_PER_100_YEARS and (best is None or rank > best[0]):
+                best = (rank, th)
             print(f"conf {conf} seasonal {zs}: false {fa:.2f}/100 y, ≤12 mo {w:.0f} %", flush=True)
-    chosen = best[2] if best is not None else base
+    chosen = best[1] if best is not None else base
     grid.note = (
         f"Chosen: confidence {chosen.alert_confidence}, seasonal σ {chosen.seasonal_sigma} "
         f"(the most creeps alerted within 12 months with ≤ {TARGET_FALSE_PER_100_YEARS:g} "
-        "false alarm per 100 series-years)."
+        "false alarm per 100 series-years; ties: fewer false alarms, the lower seasonal "
+        "limit, the higher confidence)."
     )
     seeds = range(TEST_SEED0, TEST_SEED0 + n_test)
     test_flat = [monthly(s, creep=False) for s in seeds]

@@ -161,6 +161,9 @@ class Sensor:
     `time,temperature [°C],humidity [%]`."""
     crack: str | None = None
     """Crack the sensor watches (crackmeters)."""
+    silent_after_hours: float | None = Field(default=None, gt=0)
+    """Longer than this without a reading (until the monitor runs) gives the sensor
+    the status "no data" (None: not checked)."""
 
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)

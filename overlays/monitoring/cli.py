@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 from pathlib import Path
 
 import typer
@@ -24,6 +25,14 @@ def monitor(
     show_all: bool = typer.Option(
         False, "--all", help="List every series, not only those on watch or in alert."
     ),
+    follow: bool = typer.Option(
+        False,
+        "--follow",
+        help="Keep running: take in new sensor rows and marker maps as they arrive (Ctrl-C stops).",
+    ),
+    every: float = typer.Option(
+        60.0, "--every", min=1.0, help="Seconds between runs with --follow."
+    ),
 ) -> None:
     """Load every measure into the monitoring store; seasonal baselines and alerts.
 
@@ -38,6 +47,7 @@ def monitor(
 
         fortezza monitor demo-site
         fortezza monitor mysite --store postgresql+psycopg://me@dbhost/fortezza
+        fortezza monitor mysite --follow --every 300   # a logger uploading to sensors/
     """
     from rich.console import Console
     from rich.table import Table
@@ -47,8 +57,23 @@ def monitor(
     from overlays.monitoring.store import open_store
 
     folder = SiteFolder(site)
-    result = run(folder, force=force, store_url=store, strict=not skip_bad_rows)
     console = Console()
+    if follow:
+        from overlays.monitoring.pipeline import follow as follow_site
+
+        try:
+            for r in follow_site(folder, every_s=every, store_url=store, strict=not skip_bad_rows):
+                silent = [s for s, v in r.statuses.get("sensor", {}).items() if v == "no data"]
+                console.print(
+                    f"{dt.datetime.now().strftime('%H:%M:%S')} "
+                    + ("unchanged" if r.skipped else
+                       f"{r.counts.get('new_measurements', 0)} new measurements, {r.n_alerts} alert(s)")
+                    + (f"; no data from {', '.join(silent)}" if silent else "")
+                )  # fmt: skip
+        except KeyboardInterrupt:
+            return
+        return
+    result = run(folder, force=force, store_url=store, strict=not skip_bad_rows)
     cfg = folder.load_config()
     with open_store(store or folder, site_key=cfg.site.name) as st:
         counts = st.counts()
@@ -64,6 +89,9 @@ def monitor(
             "No measures yet: run `fortezza markers`/`fortezza cracks`, or add sensor CSVs."
         )
         return
+    silent = [s for s, v in result.statuses.get("sensor", {}).items() if v == "no data"]
+    if silent:
+        console.print(f"[bold red]No data[/] from {', '.join(silent)} (see reports/monitor.json)")
     colour = {"normal": "green", "watch": "yellow", "alert": "bold red"}
     table = Table(title="Current status")
     for col in ("subject", "quantity", "latest", "status", "method", "why"):

@@ -17,8 +17,9 @@ import dataclasses
 import datetime as dt
 import logging
 import math
+import time
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fortezza.config import SiteConfig
-from fortezza.io import Timer, fingerprint
+from fortezza.io import Timer, fingerprint, read_json
 from fortezza.progress import track
 from fortezza.site import SiteFolder, writes_site
 from overlays.monitoring.alerts import STATUS_RANK, Alert
@@ -279,10 +280,25 @@ def run(
     if not force and site.cache.is_fresh(STEP, fp, outputs):
         logger.info("monitor: inputs unchanged, nothing to do (--force to redo)")
         with open_store(target, site_key=cfg.site.name) as store:
-            # Nothing new to judge, but a notification that failed is tried again.
+            # Nothing new to judge, but a notification that failed is tried again,
+            # and a sensor may have gone silent since.
             send_pending(store, cfg.notify, site=cfg.site.name)
+            silence = sensor_silence(store, cfg)
+            body = read_json(outputs[0])
+            if silence != body.get("sensor_data", {}):
+                for sid, d in silence.items():
+                    if d["status"] == "no data":
+                        body["status"]["sensor"][sid] = "no data"
+                body["sensor_data"] = silence
+                site.write_report(STEP, body)
+                for w in _silence_warnings(silence, cfg):
+                    logger.warning(w)
             return MonitorResult(
-                skipped=True, store_url=store.url, counts=store.counts(), report=outputs[0]
+                skipped=True,
+                store_url=store.url,
+                counts=store.counts(),
+                statuses=body.get("status", {}),
+                report=outputs[0],
             )
 
     warnings: list[str] = []
@@ -361,6 +377,13 @@ def run(
         url = store.url
         # The verdicts are committed: a notification that fails cannot lose them.
         notes = send_pending(store, cfg.notify, site=cfg.site.name)
+        silence = sensor_silence(store, cfg)
+        for sid, d in silence.items():
+            if d["status"] == "no data":
+                statuses["sensor"][sid] = "no data"
+        for w in _silence_warnings(silence, cfg):
+            logger.warning(w)
+            warnings.append(w)
     body = {
         "seconds": timer.seconds,
         "store": url,
@@ -373,6 +396,7 @@ def run(
         "current": [a.to_json() for a in current if STATUS_RANK[a.status] > 0],
         "models": models,
         "notifications": notes.to_json(),
+        "sensor_data": silence,
         "warnings": warnings
         + [
             f"notification {f['event']} to {f['target']} failed: {f['error']}" for f in notes.failed
@@ -392,6 +416,45 @@ def run(
         statuses=statuses,
         report=report,
     )
+
+
+def _now() -> dt.datetime:
+    return dt.datetime.now(dt.UTC)
+
+
+def sensor_silence(store: Store, cfg: SiteConfig) -> dict[str, dict[str, Any]]:
+    """Sensors with `silent_after_hours`: their newest reading and whether they went
+    silent ({id: {last_reading, silent_hours, status: "ok" | "no data"}})."""
+    now = _now()
+    out: dict[str, dict[str, Any]] = {}
+    for s in cfg.sensors:
+        if s.silent_after_hours is None:
+            continue
+        latest = [
+            p.time
+            for q in store.quantities("sensor", s.id)
+            if (p := store.latest("sensor", s.id, q)) is not None
+        ]
+        last = max(latest) if latest else None
+        hours = None if last is None else (now - last).total_seconds() / 3600
+        silent = hours is None or hours > s.silent_after_hours
+        out[s.id] = {
+            "last_reading": None if last is None else last.isoformat(),
+            "silent_hours": None if hours is None else round(hours, 2),
+            "status": "no data" if silent else "ok",
+        }
+    return out
+
+
+def _silence_warnings(silence: dict[str, dict[str, Any]], cfg: SiteConfig) -> list[str]:
+    limit = {s.id: s.silent_after_hours for s in cfg.sensors}
+    return [
+        f"sensor {sid}: no data "
+        + (f"for {d['silent_hours']:.1f} h" if d["last_reading"] else "at all")
+        + f" (silent after {limit[sid]:g} h): check the logger and its upload"
+        for sid, d in silence.items()
+        if d["status"] == "no data"
+    ]
 
 
 @dataclass(kw_only=True)
@@ -538,3 +601,23 @@ def _points(pts) -> tuple[list[dt.datetime], np.ndarray, np.ndarray]:
         np.array([p.value for p in pts], dtype=float),
         np.array([np.nan if p.sigma is None else p.sigma for p in pts], dtype=float),
     )
+
+
+def follow(
+    site: SiteFolder,
+    *,
+    every_s: float = 60.0,
+    runs: int | None = None,
+    show_progress: bool = False,
+    **options: Any,
+) -> Iterator[MonitorResult]:
+    """Run the step every `every_s` seconds (`runs` times, or until interrupted),
+    yielding each result: new sensor rows and marker maps are taken in as they
+    arrive (the store keeps each reading once), an unchanged folder is skipped,
+    and a sensor that goes silent gets "no data"."""
+    n = 0
+    while runs is None or n < runs:
+        if n:
+            time.sleep(every_s)
+        yield run(site, show_progress=show_progress, **options)
+        n += 1

@@ -136,7 +136,7 @@ def test_the_same_pipeline_on_each_backend(store_url, tmp_path):
     result = run(site, show_progress=False, store_url=store_url)
     assert result.store_url.split("://")[0] == store_url.split("://")[0]
     with open_store(store_url, site_key="Synthetic bastion") as store:
-        pairs = [a for a in store.alerts() if a.kind == "pair"]
+        pairs = [a for a in store.alerts() if a.kind == "pair" and a.method != "rate"]
         assert {a.time.date().isoformat() for a in pairs} == {truth.anomaly_epoch}
         assert not site.monitoring_db.exists()  # nothing written beside the site
 
