@@ -11,14 +11,14 @@ import typer
 def monitor(
     site: Path = typer.Argument(..., help="Site folder."),
     force: bool = typer.Option(False, "--force", help="Redo even if no input changed."),
-    store: str = typer.Option(
+    store: str | None = typer.Option(
         None,
         "--store",
         help="SQLAlchemy URL of the store, e.g. postgresql+psycopg://user@host/db "
         "(default: $FORTEZZA_STORE_URL, else SITE/monitoring.sqlite).",
     ),
-    skip_bad_rows: bool = typer.Option(
-        False,
+    skip_bad_rows: bool | None = typer.Option(
+        None,
         "--skip-bad-rows",
         help="Skip malformed sensor CSV rows (listed in the report) instead of stopping.",
     ),
@@ -52,17 +52,23 @@ def monitor(
     from rich.console import Console
     from rich.table import Table
 
+    from fortezza.options import override
     from fortezza.site import SiteFolder
-    from overlays.monitoring.pipeline import run
+    from overlays.monitoring.pipeline import MonitorConfig, run
     from overlays.monitoring.store import open_store
 
     folder = SiteFolder(site)
+    config = override(
+        MonitorConfig(),
+        store_url=store,
+        strict=None if skip_bad_rows is None else not skip_bad_rows,
+    )
     console = Console()
     if follow:
         from overlays.monitoring.pipeline import follow as follow_site
 
         try:
-            for r in follow_site(folder, every_s=every, store_url=store, strict=not skip_bad_rows):
+            for r in follow_site(folder, config=config, every_s=every):
                 silent = [s for s, v in r.statuses.get("sensor", {}).items() if v == "no data"]
                 console.print(
                     f"{dt.datetime.now().strftime('%H:%M:%S')} "
@@ -73,7 +79,7 @@ def monitor(
         except KeyboardInterrupt:
             return
         return
-    result = run(folder, force=force, store_url=store, strict=not skip_bad_rows)
+    result = run(folder, config=config, force=force)
     cfg = folder.load_config()
     with open_store(store or folder, site_key=cfg.site.name) as st:
         counts = st.counts()
