@@ -127,5 +127,30 @@ def monitor(
         console.print(ev)
 
 
+def series(
+    site: Path = typer.Argument(..., help="Site folder."),
+    out: Path = typer.Option(..., "--out", help="series.csv or series.xlsx."),
+    store: str | None = typer.Option(
+        None, "--store", help="SQLAlchemy URL of the store (default as for `fortezza monitor`)."
+    ),
+) -> None:
+    """Export every measured series (value, unit, σ, source, verdict) as CSV or Excel.
+
+    Example:
+
+        fortezza series demo-site --out demo-series.xlsx
+    """
+    from fortezza.site import SiteFolder
+    from overlays.monitoring.export import export_series
+    from overlays.monitoring.store import open_store
+
+    folder = SiteFolder(site)
+    cfg = folder.load_config()
+    with open_store(store or folder, site_key=cfg.site.name, create=False) as st:
+        n = export_series(st, out)
+    typer.echo(f"{out}: {n} measurements")
+
+
 def register(app: typer.Typer) -> None:
     app.command("monitor")(monitor)
+    app.command("series")(series)

@@ -200,6 +200,20 @@ def open_store(
     return store
 
 
+class MeasurementRecord(NamedTuple):
+    """One stored measurement, with what it belongs to."""
+
+    kind: str
+    subject_id: str
+    quantity: str
+    unit: str
+    time: dt.datetime
+    value: float
+    sigma: float | None
+    source: str
+    epoch: str | None
+
+
 class NotificationState(NamedTuple):
     status: str
     """"sent" or "failed"."""
@@ -327,6 +341,33 @@ class Store:
                 q = q.where(MeasurementRow.time <= until)
             rows = conn.execute(q.order_by(MeasurementRow.time, MeasurementRow.source)).all()
         return [Point(t, v, s) for t, v, s in rows]
+
+    def measurements(self) -> list[MeasurementRecord]:
+        """Every measurement of the site with its subject, unit, source and epoch,
+        ordered by subject, quantity and time (the series export)."""
+        m, sub, ep = MeasurementRow, SubjectRow, EpochRow
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return []
+            rows = conn.execute(
+                select(
+                    sub.kind,
+                    sub.key,
+                    m.quantity,
+                    m.unit,
+                    m.time,
+                    m.value,
+                    m.sigma,
+                    m.source,
+                    ep.name,
+                )  # fmt: skip
+                .join(sub, sub.id == m.subject_id)
+                .outerjoin(ep, ep.id == m.epoch_id)
+                .where(sub.site_id == sid)
+                .order_by(sub.kind, sub.key, m.quantity, m.time, m.source)
+            ).all()
+        return [MeasurementRecord(*r) for r in rows]
 
     def latest(self, kind: SubjectKind, subject_id: str, quantity: str) -> Point | None:
         """The newest value of a quantity, or None when nothing is stored."""
