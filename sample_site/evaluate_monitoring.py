@@ -241,12 +241,10 @@ def creep_scenario(
     days, measured = daily_means(raw, [p.value for p in pts])
     t0 = t_all[0]
     yrs_h = np.array([(t - t0).total_seconds() / 86400 / YEAR_DAYS for t in t_all])
-    jump = np.where(
-        np.array([t >= anomaly_time for t in t_all]),
-        truth[next(i for i, t in enumerate(t_all) if t >= anomaly_time)]
-        - truth[next(i for i, t in enumerate(t_all) if t >= anomaly_time) - 1],
-        0.0,
-    )
+    i_jump = next((i for i, t in enumerate(t_all) if t >= anomaly_time), None)
+    jump = np.zeros(len(t_all))
+    if i_jump is not None and i_jump > 0:
+        jump[i_jump:] = truth[i_jump] - truth[i_jump - 1]
     start = days[0] + dt.timedelta(days=CREEP_START_DAYS)
     creep = CREEP_MM_PER_YEAR * np.clip(
         np.array([(t - start).total_seconds() / 86400 / YEAR_DAYS for t in t_all]), 0, None
