@@ -33,7 +33,7 @@ import numpy as np
 
 from bench.harness import Table, main_guard, write_tables
 from fortezza.config import Thresholds
-from overlays.monitoring.alerts import Alert
+from overlays.monitoring.alerts import Alert, Criterion
 from overlays.monitoring.baseline import Temperature
 from overlays.monitoring.verdicts import AlertRule, assess, limits_for
 
@@ -45,7 +45,7 @@ TEST_SEED0 = 10_000
 GRID_CONFIDENCE = (0.95, 0.98, 0.99)
 GRID_SEASONAL_SIGMA = (3.5, 4.0, 4.5)
 TARGET_FALSE_PER_100_YEARS = 1.0
-RATE_CRITERIA = ("rate", "acceleration")
+RATE_CRITERIA: tuple[Criterion, ...] = ("rate", "acceleration")
 
 
 @dataclass(frozen=True)

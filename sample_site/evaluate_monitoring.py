@@ -35,12 +35,13 @@ import numpy as np
 from fortezza.errors import UserError
 from fortezza.io import read_json
 from fortezza.site import SiteFolder
+from overlays.monitoring.alerts import Criterion
 from overlays.monitoring.baseline import YEAR_DAYS, Temperature, years_since
 from overlays.monitoring.pipeline import daily_means
 from overlays.monitoring.verdicts import assess, limits_for, rate_limit_for
 
 SENSOR_TOLERANCE = dt.timedelta(days=1.5)
-RATE_METHODS = ("rate", "acceleration")
+RATE_METHODS: tuple[Criterion, ...] = ("rate", "acceleration")
 #: The creep scenario: this rate, from this many days after the first reading.
 CREEP_MM_PER_YEAR = 1.5
 CREEP_START_DAYS = 120
@@ -263,7 +264,7 @@ def creep_scenario(
         thermal_lag_days=lag,
     )  # fmt: skip
 
-    def first(criteria: tuple[str, ...]) -> dt.datetime | None:
+    def first(criteria: tuple[Criterion, ...]) -> dt.datetime | None:
         return next(
             (
                 a.time

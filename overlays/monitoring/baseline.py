@@ -445,7 +445,8 @@ def fit_seasonal(
     csig = np.sqrt(np.clip(np.diag(cov), 0, None))
     step_objs = []
     for i, k in enumerate(order):
-        onset = steps[k] if steps[k] is not None else k
+        tr = steps[k]
+        onset = tr if tr is not None else k
         step_objs.append(
             Step(
                 index=onset,

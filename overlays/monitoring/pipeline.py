@@ -298,8 +298,8 @@ def run(
             silence = sensor_silence(store, cfg)
             body = read_json(outputs[0])
             if silence != body.get("sensor_data", {}):
-                for sid, d in silence.items():
-                    if d["status"] == "no data":
+                for sid, info in silence.items():
+                    if info["status"] == "no data":
                         body["status"]["sensor"][sid] = "no data"
                 body["sensor_data"] = silence
                 site.write_report(STEP, body)
@@ -390,8 +390,8 @@ def run(
         # The verdicts are committed: a notification that fails cannot lose them.
         notes = send_pending(store, cfg.notify, site=cfg.site.name)
         silence = sensor_silence(store, cfg)
-        for sid, d in silence.items():
-            if d["status"] == "no data":
+        for sid, info in silence.items():
+            if info["status"] == "no data":
                 statuses["sensor"][sid] = "no data"
         for w in _silence_warnings(silence, cfg):
             logger.warning(w)

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
-from sqlalchemy import Connection, Engine, create_engine, event, func, select
+from sqlalchemy import Connection, Engine, create_engine, event, func, insert, select, update
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
 
@@ -502,18 +502,17 @@ class Store:
                     NotificationRow.target == target,
                 )
             ).first()
-            table = NotificationRow.__table__
             values = {"status": status, "last_error": error, "updated_at": now}
             if row is None:
                 conn.execute(
-                    table.insert().values(
+                    insert(NotificationRow).values(
                         site_id=sid, event=event, target=target, attempts=attempts, **values
                     )
                 )
             else:
                 conn.execute(
-                    table.update()
-                    .where(table.c.id == row.id)
+                    update(NotificationRow)
+                    .where(NotificationRow.id == row.id)
                     .values(attempts=row.attempts + attempts, **values)
                 )
 
