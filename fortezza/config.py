@@ -181,9 +181,9 @@ class Thresholds:
     """Change of relative rotation that raises an alert."""
     width_alert_mm: float = Field(default=0.3, gt=0)
     """Fine-crack width that raises an alert (design limit)."""
-    seasonal_sigma: float = Field(default=4.0, gt=0)
+    seasonal_sigma: float = Field(default=4.5, gt=0)
     """Residual, in standard deviations of the seasonal model, that raises an alert
-    (4: ≤ 1 false alarm per 100 series-years of monthly epochs, docs/bench/monitoring.md)."""
+    (4.5: chosen on simulated monthly series, docs/bench/monitoring.md)."""
     rate_alert_mm_per_year: float = Field(default=0.1, gt=0)
     """Rate of opening (or widening) over the last year that raises an alert, and
     the rise of that rate over the years before (acceleration) that does."""
