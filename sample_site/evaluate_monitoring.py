@@ -183,7 +183,7 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
     out["false_rate_alerts"] = n_false_rate
     out["false_sensor_alerts"] = n_false_sensor
     out["sensors"] = sensor_rows
-    report = read_json(site.report_path("monitor"))
+    report = site.read_report("monitor") or {}
     out["thermal_lag_days"] = report.get("models", {}).get("thermal_lag_days")
     out["true_thermal_tau_days"] = scene.get("motion", {}).get("thermal_tau_days")
     if ("CM1", "opening") in truth_by:

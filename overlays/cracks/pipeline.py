@@ -19,11 +19,20 @@ import numpy as np
 
 from fortezza.config import Crack, SiteConfig
 from fortezza.errors import UserError
-from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprint
+from fortezza.io import Timer, atomic_write_bytes, fingerprint
 from fortezza.progress import track
 from fortezza.site import IMAGE_SUFFIXES, SiteFolder, is_epoch_name, writes_site
-from overlays.cracks.io import FORMAT_VERSION, load_record, record_path
+from overlays.cracks.io import (
+    FORMAT_VERSION,
+    CrackMeasurement,
+    ReferenceEntry,
+    WidthSample,
+    load_record,
+    record_path,
+    write_record,
+)
 from overlays.cracks.measure import MeasureParams, PhotoMeasurement, draw_overlay, measure_photo
+from overlays.markers.cameras import CameraResolver
 
 logger = logging.getLogger(__name__)
 
@@ -99,6 +108,27 @@ def measure_with_site_marker(
     )
 
 
+def undistort_closeup(
+    image: np.ndarray, photo: Path, resolver: CameraResolver
+) -> tuple[np.ndarray, bool, str]:
+    """(image, undistorted, note): the close-up with its lens distortion removed when
+    its camera has a calibration with distortion (site.toml `calibration`/`params`,
+    or the SfM model's camera), else the photo as it is and why. The camera matrix is
+    kept, so pixels keep their scale and the marker's homography holds."""
+    h, w = image.shape[:2]
+    cal = resolver.resolve(photo, w, h)
+    if isinstance(cal, str):
+        return image, False, f"not undistorted: {cal}"
+    if not np.any(cal.dist_coeffs):
+        return image, False, f"not undistorted: no lens calibration ({cal.source})"
+    K = cal.camera_matrix
+    return (
+        cv2.undistort(image, K, cal.dist_coeffs, newCameraMatrix=K),
+        True,
+        f"undistorted ({cal.source})",
+    )
+
+
 def record(
     m: PhotoMeasurement | None,
     *,
@@ -108,58 +138,57 @@ def record(
     limit_mm: float | None,
     overlay: str | None,
     reason: str = "",
-) -> dict[str, Any]:
-    """The JSON record of one close-up (failed when `m` is None)."""
-    base: dict[str, Any] = {
-        "format_version": FORMAT_VERSION,
-        "photo": photo,
-        "epoch": epoch,
-        "crack": crack,
-    }
+    undistortion: str = "",
+) -> CrackMeasurement:
+    """The record of one close-up (failed when `m` is None)."""
     if m is None:
-        return {
-            **base, "status": "failed", "reason": reason, "gsd_mm_per_px": None, "width_profile": [],
-            "max_width_mm": None, "max_at_px": None, "mean_width_mm": None, "exceeds_limit": None,
-            "limit_mm": limit_mm, "overlay": None,
-        }  # fmt: skip
+        return CrackMeasurement(
+            photo=photo, epoch=epoch, crack=crack, status="failed", reason=reason,
+            gsd_mm_per_px=None, width_profile=(), max_width_mm=None, max_at_px=None,
+            mean_width_mm=None, exceeds_limit=None, limit_mm=limit_mm, overlay=None,
+            undistortion=undistortion,
+        )  # fmt: skip
     mx = m.max_station()
     ref = m.reference
-    return {
-        **base,
-        "status": "ok",
-        "reason": "",
-        "gsd_mm_per_px": m.gsd_mm_per_px,
-        "width_profile": [
-            {
-                "s_mm": s.s_mm,
-                "width_mm": s.width_mm,
-                "sigma_mm": s.sigma_mm,
-                "x_px": s.x_px,
-                "y_px": s.y_px,
-                "width_px": s.width_px,
-            }
+    return CrackMeasurement(
+        photo=photo,
+        epoch=epoch,
+        crack=crack,
+        status="ok",
+        reason="",
+        gsd_mm_per_px=m.gsd_mm_per_px,
+        width_profile=tuple(
+            WidthSample(
+                s_mm=s.s_mm,
+                width_mm=s.width_mm,
+                sigma_mm=s.sigma_mm,
+                x_px=s.x_px,
+                y_px=s.y_px,
+                width_px=s.width_px,
+            )
             for s in m.stations
-        ],  # fmt: skip
-        "max_width_mm": mx.width_mm,
-        "max_sigma_mm": mx.sigma_mm,
-        "max_at_px": [mx.x_px, mx.y_px],
-        "mean_width_mm": float(np.mean(m.widths_mm)),
-        "exceeds_limit": bool(limit_mm is not None and mx.width_mm > limit_mm),
-        "limit_mm": limit_mm,
-        "overlay": overlay,
-        "marker": {
-            "kind": ref.kind,
-            "id": ref.marker_id,
-            "corners_px": ref.corners_px,
-            "side_px": ref.side_px,
-            "obliquity_deg": ref.obliquity_deg,
-            "H_plane_px": ref.H_plane_px,
-        },  # fmt: skip
-        "floor": m.floor,
-        "floor_from": m.floor_from,
-        "blur_px": m.blur_px,
-        "crack_length_mm": float(m.stations[-1].s_mm),
-    }
+        ),  # fmt: skip
+        max_width_mm=mx.width_mm,
+        max_sigma_mm=mx.sigma_mm,
+        max_at_px=(mx.x_px, mx.y_px),
+        mean_width_mm=float(np.mean(m.widths_mm)),
+        exceeds_limit=bool(limit_mm is not None and mx.width_mm > limit_mm),
+        limit_mm=limit_mm,
+        overlay=overlay,
+        marker=ReferenceEntry(
+            kind=ref.kind,
+            id=ref.marker_id,
+            corners_px=ref.corners_px,
+            side_px=ref.side_px,
+            obliquity_deg=ref.obliquity_deg,
+            H_plane_px=ref.H_plane_px,
+        ),  # fmt: skip
+        floor=m.floor,
+        floor_from=m.floor_from,
+        blur_px=m.blur_px,
+        crack_length_mm=float(m.stations[-1].s_mm),
+        undistortion=undistortion,
+    )
 
 
 def _overlay_png(image: np.ndarray, m: PhotoMeasurement, limit_mm: float | None) -> bytes:
@@ -191,6 +220,8 @@ def run(
         )
         return CracksResult(report=report, n_photos=0, n_ok=0, n_failed=0, n_skipped=0, records=())
     cache = site.cache
+    resolver = CameraResolver(site, cfg)
+    not_undistorted: dict[str, str] = {}
     items = [(e, p) for e, ps in photos.items() for p in ps]
     n_ok = n_failed = n_skipped = 0
     written: list[Path] = []
@@ -211,6 +242,7 @@ def run(
                 "crack": crack,
                 "limit": limit,
                 "v": FORMAT_VERSION,
+                "cameras": cfg.cameras,
             },
         )
         key = f"cracks:{rel}"
@@ -224,20 +256,24 @@ def run(
             continue
         with timer("measure"):
             image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
+            note = ""
             try:
                 if image is None:
                     raise UserError(f"{rel}: not a readable image")
+                image, done, note = undistort_closeup(image, photo, resolver)
+                if not done:
+                    not_undistorted[rel] = note
                 m = measure_with_site_marker(image, cfg, params)
                 reason = ""
             except UserError as e:
                 m, reason = None, str(e)
         overlay_rel = out_png.relative_to(site.root).as_posix() if m is not None else None
         rec = record(m, photo=rel, epoch=epoch, crack=crack.id if crack else None, limit_mm=limit,
-                     overlay=overlay_rel, reason=reason)  # fmt: skip
+                     overlay=overlay_rel, reason=reason, undistortion=note)  # fmt: skip
         with timer("write"):
-            if m is not None:
+            if m is not None and image is not None:
                 atomic_write_bytes(out_png, _overlay_png(image, m, limit))
-            atomic_write_json(out_json, rec)
+            write_record(out_json, rec)
         cache.store(key, fp)
         written.append(out_json)
         if m is None:
@@ -245,7 +281,7 @@ def run(
             logger.warning("cracks: %s: %s", rel, reason)
         else:
             n_ok += 1
-        summary.append({"photo": rel, "status": rec["status"], "max_width_mm": rec["max_width_mm"],
+        summary.append({"photo": rel, "status": rec.status, "max_width_mm": rec.max_width_mm,
                         "reason": reason})  # fmt: skip
     report = site.write_report(
         "cracks",
@@ -257,6 +293,7 @@ def run(
             "n_failed": n_failed,
             "n_skipped": n_skipped,
             "photos": summary,
+            "not_undistorted": not_undistorted,
         },
     )
     return CracksResult(
