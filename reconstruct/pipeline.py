@@ -189,6 +189,10 @@ class DenseInfo:
     n_depth_px: int
     method: str
     raw_faces: int
+    fused_points: int | None = None
+    """Points fused from the depth maps (patchmatch)."""
+    holes: list[str] | None = None
+    """Photos left without depth, with the reason (patchmatch)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -361,6 +365,8 @@ def _build_dense(job: _Job) -> None:
         n_depth_px=d.n_depth_px,
         method=d.method,
         raw_faces=len(d.faces),
+        fused_points=d.n_points,
+        holes=list(d.holes),
     )
     atomic_write_json(job.dense_json, info)
 
