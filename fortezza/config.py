@@ -161,12 +161,17 @@ class Sensor:
     `time,temperature [°C],humidity [%]`."""
     crack: str | None = None
     """Crack the sensor watches (crackmeters)."""
+    silent_after_hours: float | None = Field(default=None, gt=0)
+    """Longer than this without a reading (until the monitor runs) gives the sensor
+    the status "no data" (None: not checked)."""
 
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)
 class Thresholds:
-    """Alert limits. Until a year of data gives seasonal baselines these fixed
-    limits colour statuses; afterwards alerts use the seasonal residual."""
+    """Alert limits (docs/monitoring.md). The fixed limits and the rate limits apply
+    to every series, seasonal or not; the seasonal residual is judged once a year
+    of data gives a seasonal model. Each limit is judged with the measure's σ at
+    `alert_confidence`."""
 
     opening_watch_mm: float = Field(default=0.5, gt=0)
     """Change of opening against the reference epoch that puts a pair on watch."""
@@ -176,8 +181,65 @@ class Thresholds:
     """Change of relative rotation that raises an alert."""
     width_alert_mm: float = Field(default=0.3, gt=0)
     """Fine-crack width that raises an alert (design limit)."""
-    seasonal_sigma: float = Field(default=3.0, gt=0)
-    """Residual, in standard deviations of the seasonal model, that raises an alert."""
+    seasonal_sigma: float = Field(default=4.5, gt=0)
+    """Residual, in standard deviations of the seasonal model, that raises an alert
+    (4.5: chosen on simulated monthly series, docs/bench/monitoring.md)."""
+    rate_alert_mm_per_year: float = Field(default=0.1, gt=0)
+    """Rate of opening (or widening) over the last year that raises an alert, and
+    the rise of that rate over the years before (acceleration) that does."""
+    rate_alert_deg_per_year: float = Field(default=0.05, gt=0)
+    """Rate of rotation or tilt that raises an alert (and its rise, likewise)."""
+    alert_confidence: float = Field(default=0.99, gt=0.5, lt=1)
+    """One-sided confidence at which a limit must be exceeded to raise an alert;
+    beyond a limit only within the uncertainty is a watch."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class EmailTarget:
+    """An e-mail notification target (SMTP). Credentials come from the environment
+    variables named here, never from site.toml."""
+
+    host: str = Field(min_length=1)
+    """SMTP server."""
+    port: int = Field(default=587, gt=0, lt=65536)
+    starttls: bool = True
+    """Upgrade the connection with STARTTLS (port 587); False for a local relay."""
+    sender: str = Field(min_length=3)
+    """From address."""
+    to: tuple[str, ...] = Field(min_length=1)
+    """Recipients."""
+    username_env: str | None = None
+    """Environment variable holding the SMTP user name (None: no login)."""
+    password_env: str | None = None
+    """Environment variable holding the SMTP password."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class WebhookTarget:
+    """A webhook notification target: a JSON POST per event."""
+
+    url: str = Field(pattern=r"^https?://")
+    """Endpoint (put no secret in it: use `token_env`)."""
+    token_env: str | None = None
+    """Environment variable holding a token sent as ``Authorization: Bearer``."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Notify:
+    """Who is told when an alert starts or ends (docs/monitoring.md)."""
+
+    email: tuple[EmailTarget, ...] = ()
+    webhook: tuple[WebhookTarget, ...] = ()
+    include_watch: bool = False
+    """Notify watch episodes too (default: alerts only)."""
+    max_age_days: float = Field(default=30.0, gt=0)
+    """Events older than this before the newest value of their series are not sent
+    (a first configuration does not mail the whole history)."""
+    attempts: int = Field(default=3, ge=1, le=10)
+    """Tries per event and target in one run; a failed event is tried again next run."""
+    retry_delay_s: float = Field(default=2.0, ge=0)
+    """Pause between tries."""
+    timeout_s: float = Field(default=10.0, gt=0)
 
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)
@@ -203,6 +265,7 @@ class SiteConfig:
     cracks: tuple[Crack, ...] = ()
     sensors: tuple[Sensor, ...] = ()
     thresholds: Thresholds = dataclasses.field(default_factory=Thresholds)
+    notify: Notify = dataclasses.field(default_factory=Notify)
     tour: tuple[TourStop, ...] = ()
 
     def __post_init__(self) -> None:
@@ -273,7 +336,10 @@ def _drop_none(obj: Any) -> Any:
 
 
 def config_to_toml(cfg: SiteConfig) -> str:
-    return tomli_w.dumps(_drop_none(dataclasses.asdict(cfg)))
+    data = dataclasses.asdict(cfg)
+    if cfg.notify == Notify():
+        del data["notify"]  # no targets: no section
+    return tomli_w.dumps(_drop_none(data))
 
 
 def save_config(cfg: SiteConfig, path: Path) -> None:

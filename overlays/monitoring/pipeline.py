@@ -17,7 +17,9 @@ import dataclasses
 import datetime as dt
 import logging
 import math
+import time
 from collections import defaultdict
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fortezza.config import SiteConfig
-from fortezza.io import Timer, fingerprint
+from fortezza.io import Timer, fingerprint, read_json
 from fortezza.progress import track
 from fortezza.site import SiteFolder, writes_site
 from overlays.cracks.io import CrackMeasurement
@@ -34,6 +36,7 @@ from overlays.markers.io import EpochMarkers, PairEntry
 from overlays.markers.io import load_all as load_marker_epochs
 from overlays.monitoring.alerts import STATUS_RANK, Alert
 from overlays.monitoring.baseline import BaselineConfig, Temperature, best_thermal_lag
+from overlays.monitoring.notify import send_pending
 from overlays.monitoring.sensors import SensorData, check_kind, read_sensor_csv
 from overlays.monitoring.store import STORE_URL_ENV, NewMeasurement, Store, epoch_time, open_store
 from overlays.monitoring.verdicts import assess, limits_for
@@ -195,7 +198,10 @@ def _crack_rows(
     return out, failed
 
 
-def _daily(times, values) -> tuple[list[dt.datetime], np.ndarray]:
+def daily_means(
+    times: Sequence[dt.datetime], values: Sequence[float] | np.ndarray
+) -> tuple[list[dt.datetime], np.ndarray]:
+    """Daily means of readings (`times` UTC): the days (at noon UTC) and the means."""
     acc: dict[dt.date, list[float]] = defaultdict(list)
     for t, v in zip(times, values, strict=True):
         acc[t.date()].append(v)
@@ -279,8 +285,25 @@ def run(
     if not force and site.cache.is_fresh(STEP, fp, outputs):
         logger.info("monitor: inputs unchanged, nothing to do (--force to redo)")
         with open_store(target, site_key=cfg.site.name) as store:
+            # Nothing new to judge, but a notification that failed is tried again,
+            # and a sensor may have gone silent since.
+            send_pending(store, cfg.notify, site=cfg.site.name)
+            silence = sensor_silence(store, cfg)
+            body = read_json(outputs[0])
+            if silence != body.get("sensor_data", {}):
+                for sid, info in silence.items():
+                    if info["status"] == "no data":
+                        body["status"]["sensor"][sid] = "no data"
+                body["sensor_data"] = silence
+                site.write_report(STEP, body)
+                for w in _silence_warnings(silence, cfg):
+                    logger.warning(w)
             return MonitorResult(
-                skipped=True, store_url=store.url, counts=store.counts(), report=outputs[0]
+                skipped=True,
+                store_url=store.url,
+                counts=store.counts(),
+                statuses=body.get("status", {}),
+                report=outputs[0],
             )
 
     warnings: list[str] = []
@@ -357,6 +380,15 @@ def run(
             for i in ids:
                 statuses[kind][i] = store.status(kind, i)  # type: ignore[arg-type]
         url = store.url
+        # The verdicts are committed: a notification that fails cannot lose them.
+        notes = send_pending(store, cfg.notify, site=cfg.site.name)
+        silence = sensor_silence(store, cfg)
+        for sid, info in silence.items():
+            if info["status"] == "no data":
+                statuses["sensor"][sid] = "no data"
+        for w in _silence_warnings(silence, cfg):
+            logger.warning(w)
+            warnings.append(w)
     body = {
         "seconds": timer.seconds,
         "store": url,
@@ -368,7 +400,12 @@ def run(
         "status": statuses,
         "current": [a.to_json() for a in current if STATUS_RANK[a.status] > 0],
         "models": models,
-        "warnings": warnings,
+        "notifications": notes.to_json(),
+        "sensor_data": silence,
+        "warnings": warnings
+        + [
+            f"notification {f['event']} to {f['target']} failed: {f['error']}" for f in notes.failed
+        ],
     }
     report = site.write_report(STEP, body)
     site.cache.store(STEP, fp)
@@ -384,6 +421,45 @@ def run(
         statuses=statuses,
         report=report,
     )
+
+
+def _now() -> dt.datetime:
+    return dt.datetime.now(dt.UTC)
+
+
+def sensor_silence(store: Store, cfg: SiteConfig) -> dict[str, dict[str, Any]]:
+    """Sensors with `silent_after_hours`: their newest reading and whether they went
+    silent ({id: {last_reading, silent_hours, status: "ok" | "no data"}})."""
+    now = _now()
+    out: dict[str, dict[str, Any]] = {}
+    for s in cfg.sensors:
+        if s.silent_after_hours is None:
+            continue
+        latest = [
+            p.time
+            for q in store.quantities("sensor", s.id)
+            if (p := store.latest("sensor", s.id, q)) is not None
+        ]
+        last = max(latest) if latest else None
+        hours = None if last is None else (now - last).total_seconds() / 3600
+        silent = hours is None or hours > s.silent_after_hours
+        out[s.id] = {
+            "last_reading": None if last is None else last.isoformat(),
+            "silent_hours": None if hours is None else round(hours, 2),
+            "status": "no data" if silent else "ok",
+        }
+    return out
+
+
+def _silence_warnings(silence: dict[str, dict[str, Any]], cfg: SiteConfig) -> list[str]:
+    limit = {s.id: s.silent_after_hours for s in cfg.sensors}
+    return [
+        f"sensor {sid}: no data "
+        + (f"for {d['silent_hours']:.1f} h" if d["last_reading"] else "at all")
+        + f" (silent after {limit[sid]:g} h): check the logger and its upload"
+        for sid, d in silence.items()
+        if d["status"] == "no data"
+    ]
 
 
 @dataclass(kw_only=True)
@@ -410,7 +486,7 @@ def _jobs(store: Store, cfg: SiteConfig) -> list[_Job]:
             pts = store.series("sensor", s.id, q)
             if pts:
                 raw = [p.time for p in pts]
-                t, v = _daily(raw, [p.value for p in pts])
+                t, v = daily_means(raw, [p.value for p in pts])
                 unit = store.quantities("sensor", s.id).get(q, "")
                 jobs.append(_Job(kind="sensor", subject_id=s.id, quantity=q, times=t, values=v,
                                  sigmas=np.zeros(len(v)), unit=unit, raw_times=raw, crack=s.crack))  # fmt: skip
@@ -530,3 +606,23 @@ def _points(pts) -> tuple[list[dt.datetime], np.ndarray, np.ndarray]:
         np.array([p.value for p in pts], dtype=float),
         np.array([np.nan if p.sigma is None else p.sigma for p in pts], dtype=float),
     )
+
+
+def follow(
+    site: SiteFolder,
+    *,
+    config: MonitorConfig | None = None,
+    every_s: float = 60.0,
+    runs: int | None = None,
+    show_progress: bool = False,
+) -> Iterator[MonitorResult]:
+    """Run the step every `every_s` seconds (`runs` times, or until interrupted),
+    yielding each result: new sensor rows and marker maps are taken in as they
+    arrive (the store keeps each reading once), an unchanged folder is skipped,
+    and a sensor that goes silent gets "no data"."""
+    n = 0
+    while runs is None or n < runs:
+        if n:
+            time.sleep(every_s)
+        yield run(site, config=config, show_progress=show_progress)
+        n += 1

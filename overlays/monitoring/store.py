@@ -36,17 +36,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
-from sqlalchemy import Connection, Engine, create_engine, event, func, select
+from sqlalchemy import Connection, Engine, create_engine, event, func, insert, select, update
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
 
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
-from overlays.monitoring.alerts import STATUS_RANK, Alert, Status, worst
+from overlays.monitoring.alerts import STATUS_RANK, Alert, Finding, Status, worst
 from overlays.monitoring.models import (
     AssessmentRow,
     EpochRow,
     MeasurementRow,
+    NotificationRow,
     SiteRow,
     SubjectRow,
 )
@@ -199,6 +200,27 @@ def open_store(
     return store
 
 
+class MeasurementRecord(NamedTuple):
+    """One stored measurement, with what it belongs to."""
+
+    kind: str
+    subject_id: str
+    quantity: str
+    unit: str
+    time: dt.datetime
+    value: float
+    sigma: float | None
+    source: str
+    epoch: str | None
+
+
+class NotificationState(NamedTuple):
+    status: str
+    """"sent" or "failed"."""
+    attempts: int
+    last_error: str | None
+
+
 class Store:
     """Read access to a site's monitoring store, and `transaction()` for writes.
 
@@ -320,6 +342,33 @@ class Store:
             rows = conn.execute(q.order_by(MeasurementRow.time, MeasurementRow.source)).all()
         return [Point(t, v, s) for t, v, s in rows]
 
+    def measurements(self) -> list[MeasurementRecord]:
+        """Every measurement of the site with its subject, unit, source and epoch,
+        ordered by subject, quantity and time (the series export)."""
+        m, sub, ep = MeasurementRow, SubjectRow, EpochRow
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return []
+            rows = conn.execute(
+                select(
+                    sub.kind,
+                    sub.key,
+                    m.quantity,
+                    m.unit,
+                    m.time,
+                    m.value,
+                    m.sigma,
+                    m.source,
+                    ep.name,
+                )  # fmt: skip
+                .join(sub, sub.id == m.subject_id)
+                .outerjoin(ep, ep.id == m.epoch_id)
+                .where(sub.site_id == sid)
+                .order_by(sub.kind, sub.key, m.quantity, m.time, m.source)
+            ).all()
+        return [MeasurementRecord(*r) for r in rows]
+
     def latest(self, kind: SubjectKind, subject_id: str, quantity: str) -> Point | None:
         """The newest value of a quantity, or None when nothing is stored."""
         with self.engine.connect() as conn:
@@ -374,6 +423,7 @@ class Store:
                 method=r.method,
                 message=r.message,
                 onset=bool(r.onset),
+                findings=tuple(Finding.from_json(d) for d in json.loads(r.findings or "[]")),
             )
             for r in rows
         ]
@@ -418,6 +468,53 @@ class Store:
         if current_only:
             return [a for a in self.current() if STATUS_RANK[a.status] >= floor]
         return [a for a in self.assessments() if a.onset and STATUS_RANK[a.status] >= floor]
+
+    def notifications(self) -> dict[tuple[str, str], NotificationState]:
+        """What was told to whom: {(event key, target): state} (`notify.py`)."""
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return {}
+            n = NotificationRow
+            rows = conn.execute(
+                select(n.event, n.target, n.status, n.attempts, n.last_error).where(
+                    n.site_id == sid
+                )
+            )
+            return {
+                (r.event, r.target): NotificationState(r.status, r.attempts, r.last_error)
+                for r in rows
+            }
+
+    def record_notification(
+        self, event: str, target: str, *, status: str, attempts: int, error: str | None
+    ) -> None:
+        """Record one try (or tries) of telling `event` to `target` (replaces the last)."""
+        now = dt.datetime.now(dt.UTC)
+        with self.engine.begin() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                raise UserError("the store has no site yet: run `fortezza monitor SITE` first")
+            row = conn.execute(
+                select(NotificationRow.id, NotificationRow.attempts).where(
+                    NotificationRow.site_id == sid,
+                    NotificationRow.event == event,
+                    NotificationRow.target == target,
+                )
+            ).first()
+            values = {"status": status, "last_error": error, "updated_at": now}
+            if row is None:
+                conn.execute(
+                    insert(NotificationRow).values(
+                        site_id=sid, event=event, target=target, attempts=attempts, **values
+                    )
+                )
+            else:
+                conn.execute(
+                    update(NotificationRow)
+                    .where(NotificationRow.id == row.id)
+                    .values(attempts=row.attempts + attempts, **values)
+                )
 
     def counts(self) -> dict[str, int]:
         """Numbers of subjects, epochs, measurements and assessments of the site."""
