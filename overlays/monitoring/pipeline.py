@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fortezza.config import SiteConfig
-from fortezza.io import Timer, fingerprint, read_json
+from fortezza.io import Timer, fingerprint
 from fortezza.progress import track
 from fortezza.site import SiteFolder, writes_site
 from overlays.cracks.io import CrackMeasurement
@@ -289,11 +289,11 @@ def run(
             # and a sensor may have gone silent since.
             send_pending(store, cfg.notify, site=cfg.site.name)
             silence = sensor_silence(store, cfg)
-            body = read_json(outputs[0])
+            body = site.read_report(STEP) or {}
             if silence != body.get("sensor_data", {}):
                 for sid, info in silence.items():
                     if info["status"] == "no data":
-                        body["status"]["sensor"][sid] = "no data"
+                        body.setdefault("status", {}).setdefault("sensor", {})[sid] = "no data"
                 body["sensor_data"] = silence
                 site.write_report(STEP, body)
                 for w in _silence_warnings(silence, cfg):
