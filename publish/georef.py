@@ -232,7 +232,7 @@ def load_transform(path: Path) -> GeorefTransform:
         extent_site_m=tuple(map(tuple, d["extent_site_m"])),  # type: ignore[arg-type]
         A_crs_site=tuple(map(tuple, d["A_crs_site"])),
         max_affine_error_m=d["max_affine_error_m"],
-        offset_crs_m=tuple(d["offset_crs_m"]),  # type: ignore[arg-type]
+        offset_crs_m=tuple(d["offset_crs_m"]),
         scale_factor=d["scale_factor"],
         convergence_deg=d["convergence_deg"],
     )

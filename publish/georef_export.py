@@ -155,7 +155,7 @@ def write_e57(path: Path, Q: np.ndarray, C: np.ndarray, sc: SiteCRS, offset: np.
 
     wkt = sc.crs.to_wkt()
 
-    class _E57(pye57.E57):  # type: ignore[misc]
+    class _E57(pye57.E57):
         # pye57's default header leaves coordinateMetadata empty and E57 nodes cannot be
         # set twice: this one is ours, the fields ASTM E57 requires, with the CRS.
         def write_default_header(self) -> None:

@@ -99,7 +99,8 @@ class SourceTexture:
         self._o3d = o3d
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
-            o3d.core.Tensor(self.V.astype(np.float32)), o3d.core.Tensor(self.F.astype(np.uint32))
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.V, dtype=np.float32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.F, dtype=np.uint32)),
         )
 
     @property
@@ -117,7 +118,9 @@ class SourceTexture:
         """(N, 3) uint8 atlas colours (bilinear) at the closest surface points to P."""
         import cv2
 
-        q = self._scene.compute_closest_points(self._o3d.core.Tensor(P.astype(np.float32)))
+        q = self._scene.compute_closest_points(
+            self._o3d.core.Tensor.from_numpy(np.ascontiguousarray(P, dtype=np.float32))
+        )
         tri = q["primitive_ids"].numpy().astype(np.int64)
         bu, bv = q["primitive_uvs"].numpy().T.astype(np.float64)
         uvt = self.uv[self.F[tri]]
@@ -295,8 +298,13 @@ def _deviation_m(V: np.ndarray, F: np.ndarray, P: np.ndarray) -> float:
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
-    d = scene.compute_distance(o3d.core.Tensor(P.astype(np.float32))).numpy()
+    scene.add_triangles(
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(V, dtype=np.float32)),
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(F, dtype=np.uint32)),
+    )
+    d = scene.compute_distance(
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(P, dtype=np.float32))
+    ).numpy()
     return float(np.percentile(d, 99)) if len(d) else 0.0
 
 
