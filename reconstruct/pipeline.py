@@ -22,6 +22,7 @@ import open3d  # noqa: F401  (first: loaded after pycolmap + cv2 it corrupts the
 
 # isort: on
 import dataclasses
+import inspect
 import json
 import logging
 import shutil
@@ -188,6 +189,10 @@ class DenseInfo:
     n_depth_px: int
     method: str
     raw_faces: int
+    fused_points: int | None = None
+    """Points fused from the depth maps (patchmatch)."""
+    holes: list[str] | None = None
+    """Photos left without depth, with the reason (patchmatch)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -201,9 +206,10 @@ class TextureInfo:
     faces: int
 
 
-def _load(cls: type[_T], path: Path) -> _T:
+def _load(record: Callable[..., _T], path: Path) -> _T:
+    """The `record` dataclass from the JSON sidecar at `path` (its fields by name)."""
     data = json.loads(path.read_text())
-    return cls(**{f.name: data.get(f.name) for f in dataclasses.fields(cls)})  # type: ignore[arg-type]
+    return record(**{name: data.get(name) for name in inspect.signature(record).parameters})
 
 
 def _to_full_resolution(rec: pycolmap.Reconstruction, photos: dict[str, PhotoInfo]) -> None:
@@ -359,6 +365,8 @@ def _build_dense(job: _Job) -> None:
         n_depth_px=d.n_depth_px,
         method=d.method,
         raw_faces=len(d.faces),
+        fused_points=d.n_points,
+        holes=list(d.holes),
     )
     atomic_write_json(job.dense_json, info)
 

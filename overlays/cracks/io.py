@@ -81,11 +81,16 @@ class CrackMeasurement:
     """One-sigma uncertainty of `max_width_mm` (ok records)."""
     marker: ReferenceEntry | None = None
     floor: float | None = None
-    """Linear intensity of the crack's gap used for the sub-pixel fits."""
+    """Intensity of the crack's gap used for the sub-pixel fits (linear light from
+    resolved stations, else grey levels of the single-profile fits)."""
     floor_from: str | None = None
-    """"resolved stations" or "assumed"."""
+    """"resolved stations", or "calibrated contrast (...)" when no station was
+    resolved (`single.crack_width` per station); "assumed" in older records."""
     blur_px: float | None = None
     crack_length_mm: float | None = None
+    undistortion: str = ""
+    """"undistorted (<calibration source>)" or "not undistorted: <why>" ("" in
+    records written before lens undistortion)."""
     path: Path | None = None
     """The file it was read from (None for a record not read from a file)."""
 
@@ -121,6 +126,7 @@ def record_json(r: CrackMeasurement) -> dict[str, Any]:
         "exceeds_limit": r.exceeds_limit,
         "limit_mm": r.limit_mm,
         "overlay": r.overlay,
+        "undistortion": r.undistortion,
     }
     if r.status == "ok":
         m = r.marker
@@ -203,6 +209,7 @@ def parse_record(data: dict[str, Any], *, path: Path | None = None) -> CrackMeas
         floor_from=data.get("floor_from"),
         blur_px=_f(data.get("blur_px")),
         crack_length_mm=_f(data.get("crack_length_mm")),
+        undistortion=str(data.get("undistortion") or ""),
         path=path,
     )
 

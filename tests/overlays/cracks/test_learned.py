@@ -20,9 +20,10 @@ def _held_out(name: str, n: int = 20):
     return [load_pair(pairs[i]) for i in idx]
 
 
-# crackforest: every held-out image (62; its F1 is near the target, a subset would be
-# noise); masonry_cracks: 30 of its 131 held-out patches.
-@pytest.mark.parametrize(("name", "n"), [("masonry_cracks", 30), ("crackforest", 1000)])
+# Every held-out image of both sets (131 small masonry patches, 62 crackforest
+# images): both F1 are near the target, and a subset is noise (30 masonry patches
+# read 0.68 where all 131 read 0.73).
+@pytest.mark.parametrize(("name", "n"), [("masonry_cracks", 1000), ("crackforest", 1000)])
 def test_learned_f1_on_held_out(name: str, n: int) -> None:
     model = learned.load_model()
     assert model is not None, "the model file ships with the package"
@@ -59,3 +60,29 @@ def test_fallback_without_model(tmp_path, monkeypatch) -> None:
         assert got.mask[ys.round().astype(int)[10:-10], xs[10:-10]].mean() > 0.8
     finally:
         learned._load_cached.cache_clear()
+
+
+def test_uav75_val_formwork_joints_are_not_cracks() -> None:
+    """uav75's 10 val photos (never trained on): the model trained with the planking
+    label as non-crack beats the classical method, and marks far fewer joint pixels."""
+    from overlays.cracks.train import load_labels
+
+    shared_data("uav75")
+    pairs = split(real_sets()["uav75"], training=False)
+    assert len(pairs) == 10 and all(p[0].parent.name == "val_img" for p in pairs)
+    model = learned.load_model()
+    assert model is not None
+    data = [load_labels(p) for p in pairs]
+    gts = [g for _, g, _ in data]
+    ours = [learned.segment_learned(im, model).mask for im, _, _ in data]
+    classical = [segment_cracks(im).mask for im, _, _ in data]
+    f = f1_tolerant(ours, gts)[2]
+    fc = f1_tolerant(classical, gts)[2]
+    assert f > fc + 0.1, (f, fc)
+
+    def on_joints(masks: list[np.ndarray]) -> float:
+        return sum(int((m & d).sum()) for m, (_, _, d) in zip(masks, data, strict=True)) / max(
+            sum(int(m.sum()) for m in masks), 1
+        )
+
+    assert on_joints(ours) < 0.5 * on_joints(classical)
