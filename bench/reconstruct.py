@@ -446,7 +446,6 @@ def _pipeline(site: str, dense_cfg, q) -> None:
 
 def bench_dense_site(site_src: Path, size: int) -> Table:
     """SGBM vs PatchMatch on a processed quick sample site (its sparse model reused)."""
-    import json
     import multiprocessing as mp
 
     from fortezza.site import SiteFolder
@@ -478,7 +477,7 @@ def bench_dense_site(site_src: Path, size: int) -> Table:
     try:
         # today's default (SGBM, 1000 px): the processed site as it is
         acc = evaluate(SiteFolder(site_src))
-        r0 = json.loads((site_src / "reports" / "reconstruct.json").read_text())
+        r0 = SiteFolder(site_src).read_report("reconstruct") or {}
         sec = r0["seconds"]
         base = sec["dense"] + sec["mesh"]
         t.add(

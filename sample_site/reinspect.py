@@ -22,7 +22,6 @@ Only `sample_site/` knows the truth; the planner and the steps are the pipeline'
 from __future__ import annotations
 
 import datetime as dt
-import json
 import logging
 import time
 from pathlib import Path
@@ -34,6 +33,7 @@ import numpy as np
 from fortezza.errors import UserError
 from fortezza.io import atomic_write_bytes, atomic_write_json, read_json
 from fortezza.site import SiteFolder
+from overlays.cracks.io import load_record, record_path
 from overlays.missions.pipeline import MissionConfig, plan_mission
 from overlays.missions.viewpoints import Viewpoint, ViewpointConfig, statuses_from_store
 from sample_site import closeups
@@ -214,8 +214,7 @@ def run_loop(
     crack_rows = []
     for rel, tr in truths.items():
         photo = site.root / rel
-        rec_path = site.cracks_dir / new_epoch / f"{photo.stem}.json"
-        rec = json.loads(rec_path.read_text()) if rec_path.is_file() else None
+        rec = load_record(record_path(site, new_epoch, photo))
         image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
         if image is None:
             raise UserError(f"{photo}: close-up missing or unreadable")

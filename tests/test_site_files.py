@@ -45,7 +45,10 @@ OWNERS = {
     "reconstruct/export.py": "the JSON chunk of a GLB in memory (not a site file)",
     "reconstruct/pipeline.py": "model/ sidecars (transform.json, work/sfm.json, dense.json, "
     "texture.json): written and read by reconstruct alone",
+    "overlays/cracks/single.py": "its shipped crack-profile calibration (package data)",
+    "bench/reconstruct.py": "reference data of /work/shared/data (not a site file)",
     "sample_site/generate.py": "ground_truth/manifest.json (idempotence)",
+    "sample_site/reinspect.py": "ground_truth/manifest.json (only sample_site reads it)",
     "sample_site/closeups.py": "ground_truth/closeups.json (idempotence)",
     "sample_site/texture.py": "its own texture cache (atlas.json)",
     "sample_site/evaluate_cracks.py": "ground_truth/ (only the evaluation reads it)",
