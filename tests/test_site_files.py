@@ -47,16 +47,16 @@ OWNERS = {
     "texture.json): written and read by reconstruct alone",
     "publish/io.py": "lod/lod.json (write_lod_index / load_lod_index)",
     "publish/georef.py": "georef.json of an export folder (write_transform / load_transform)",
+    "overlays/cracks/single.py": "its shipped crack-profile calibration (package data)",
+    "bench/reconstruct.py": "reference data of /work/shared/data (not a site file)",
     "sample_site/generate.py": "ground_truth/manifest.json (idempotence)",
+    "sample_site/reinspect.py": "ground_truth/manifest.json (only sample_site reads it)",
     "sample_site/closeups.py": "ground_truth/closeups.json (idempotence)",
     "sample_site/texture.py": "its own texture cache (atlas.json)",
     "sample_site/evaluate_cracks.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_markers.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_monitoring.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_reconstruct.py": "ground_truth/ (only the evaluation reads it)",
-    "overlays/cracks/single.py": "its shipped profile calibration (model/profile_calibration.json)",
-    "bench/reconstruct.py": "openmvs_sceaux/camera_centres.json of ../shared/data (not a site file)",
-    "sample_site/reinspect.py": "ground_truth/ (the closed-loop evaluation reads it)",
 }
 
 
