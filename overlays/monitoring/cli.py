@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 from pathlib import Path
 
 import typer
@@ -24,6 +25,14 @@ def monitor(
     show_all: bool = typer.Option(
         False, "--all", help="List every series, not only those on watch or in alert."
     ),
+    follow: bool = typer.Option(
+        False,
+        "--follow",
+        help="Keep running: take in new sensor rows and marker maps as they arrive (Ctrl-C stops).",
+    ),
+    every: float = typer.Option(
+        60.0, "--every", min=1.0, help="Seconds between runs with --follow."
+    ),
 ) -> None:
     """Load every measure into the monitoring store; seasonal baselines and alerts.
 
@@ -38,6 +47,7 @@ def monitor(
 
         fortezza monitor demo-site
         fortezza monitor mysite --store postgresql+psycopg://me@dbhost/fortezza
+        fortezza monitor mysite --follow --every 300   # a logger uploading to sensors/
     """
     from rich.console import Console
     from rich.table import Table
@@ -53,8 +63,23 @@ def monitor(
         store_url=store,
         strict=None if skip_bad_rows is None else not skip_bad_rows,
     )
-    result = run(folder, config=config, force=force)
     console = Console()
+    if follow:
+        from overlays.monitoring.pipeline import follow as follow_site
+
+        try:
+            for r in follow_site(folder, config=config, every_s=every):
+                silent = [s for s, v in r.statuses.get("sensor", {}).items() if v == "no data"]
+                console.print(
+                    f"{dt.datetime.now().strftime('%H:%M:%S')} "
+                    + ("unchanged" if r.skipped else
+                       f"{r.counts.get('new_measurements', 0)} new measurements, {r.n_alerts} alert(s)")
+                    + (f"; no data from {', '.join(silent)}" if silent else "")
+                )  # fmt: skip
+        except KeyboardInterrupt:
+            return
+        return
+    result = run(folder, config=config, force=force)
     cfg = folder.load_config()
     with open_store(store or folder, site_key=cfg.site.name) as st:
         counts = st.counts()
@@ -70,6 +95,9 @@ def monitor(
             "No measures yet: run `fortezza markers`/`fortezza cracks`, or add sensor CSVs."
         )
         return
+    silent = [s for s, v in result.statuses.get("sensor", {}).items() if v == "no data"]
+    if silent:
+        console.print(f"[bold red]No data[/] from {', '.join(silent)} (see reports/monitor.json)")
     colour = {"normal": "green", "watch": "yellow", "alert": "bold red"}
     table = Table(title="Current status")
     for col in ("subject", "quantity", "latest", "status", "method", "why"):
@@ -99,5 +127,30 @@ def monitor(
         console.print(ev)
 
 
+def series(
+    site: Path = typer.Argument(..., help="Site folder."),
+    out: Path = typer.Option(..., "--out", help="series.csv or series.xlsx."),
+    store: str | None = typer.Option(
+        None, "--store", help="SQLAlchemy URL of the store (default as for `fortezza monitor`)."
+    ),
+) -> None:
+    """Export every measured series (value, unit, σ, source, verdict) as CSV or Excel.
+
+    Example:
+
+        fortezza series demo-site --out demo-series.xlsx
+    """
+    from fortezza.site import SiteFolder
+    from overlays.monitoring.export import export_series
+    from overlays.monitoring.store import open_store
+
+    folder = SiteFolder(site)
+    cfg = folder.load_config()
+    with open_store(store or folder, site_key=cfg.site.name, create=False) as st:
+        n = export_series(st, out)
+    typer.echo(f"{out}: {n} measurements")
+
+
 def register(app: typer.Typer) -> None:
     app.command("monitor")(monitor)
+    app.command("series")(series)
