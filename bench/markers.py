@@ -198,9 +198,8 @@ def render_study(seed: int) -> dict:
 def tone_table(n_images: int = 4) -> Table:
     """Size bias of the edge-fitted squares on exact renders through five tone
     curves (markers of 24–90 px), with sRGB alone and with the curve measured by
-    `reconstruct.tone.estimate_contrast` on the same images."""
-    from reconstruct.detect import aruco_dictionary
-    from reconstruct.tone import estimate_contrast
+    `reconstruct.detect.estimate_response` on the same images."""
+    from reconstruct.detect import aruco_dictionary, estimate_response
     from tests.reconstruct.test_detect import _size_ratio, true_corners
     from tests.reconstruct.test_detect_tone import CURVES, _srgb, _u8, _views
 
@@ -212,22 +211,28 @@ def tone_table(n_images: int = 4) -> Table:
     t = Table(
         f"Exact renders ({n_images} images × 8 markers of 26–92 px, blur 0.6 px, JPEG q92): "
         "size bias of markers under 40 px (%) by the camera's tone curve",
-        ["tone curve", "measured contrast", "± σ", "sRGB only", "measured curve"],
+        ["tone curve", "measured response", "edge shift left, px", "sRGB only", "measured curve"],
     )
     for name, enc in curves.items():
         views = _views(enc, n_images)
         dets = [(img, detect_markers(img, "DICT_4X4_50"), None, None) for img, _ in views]
-        est = estimate_contrast(dets, aruco_dictionary("DICT_4X4_50"), edge_floor_px=0.045)
+        est = estimate_response(dets, aruco_dictionary("DICT_4X4_50"), edge_floor_px=0.045)
         bias = []
-        for c in (0.0, est.contrast):
+        for c in (0.0, est.response):
             e = []
             for img, truth in views:
-                for d in detect_markers(img, "DICT_4X4_50", contrast=c):
+                for d in detect_markers(img, "DICT_4X4_50", response=c):
                     tc = true_corners(truth[d.id])
                     if d.refined and np.linalg.norm(tc[1] - tc[0]) < 40:
                         e.append(_size_ratio(d.corners_px, tc) - 1)
             bias.append(100 * float(np.mean(e)))
-        t.add(name, est.contrast, est.sigma, f"{bias[0]:+.3f}", f"{bias[1]:+.3f}")
+        t.add(
+            name,
+            est.response.label,
+            f"{est.edge_shift_px:+.4f} ± {est.edge_shift_se_px:.4f}",
+            f"{bias[0]:+.3f}",
+            f"{bias[1]:+.3f}",
+        )
     return t
 
 
@@ -271,12 +276,190 @@ def main_renders(n: int) -> None:
     )
 
 
+WORLD_VARIANTS: dict[str, list[dict]] = {
+    # reported (seed 0, never looked at while developing)
+    "responses": [
+        {"response": r}
+        for r in ("linear", "srgb", "gamma 1.8", "gamma 2.6", "filmic", "srgb+contrast")
+    ],
+    "conditions": [
+        {"psf": "soft"},
+        {"psf": "defocus"},
+        {"noise": 0.015},
+        {"jpeg": 75},
+        {"response": "linear", "jpeg": None},
+        {"response": "linear", "declared": "linear"},
+    ],
+    "half resolution": [{"response": r, "scale": 0.5} for r in ("linear", "srgb", "filmic")],
+}
+"""The plane-pair world's variants of `--world` (tests/overlays/markers/world.py), at
+the study camera's resolution unless `scale`. Development used seed 1 at half
+resolution (linear and sRGB); the tables report seed 0."""
+
+
+def world_row(root: Path, spec: dict, seed: int) -> dict:
+    """Render one variant, run the markers step and the per-photo PnP baseline on it."""
+    from tests.overlays.markers.world import DISTANCES_M, Variant, evaluate, make_world, nominal
+
+    spec = dict(spec)
+    declared = spec.pop("declared", None)
+    v = Variant(seed=seed, **spec)
+    t0 = time.perf_counter()
+    world = make_world(root, v, response=declared)
+    t_render = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run(world.site, force=True, show_progress=False)
+    t_ours = time.perf_counter() - t0
+    sc = evaluate(world)
+    cfg = world.site.load_config()
+    resolver = CameraResolver(world.site, cfg)
+    t0 = time.perf_counter()
+    base = {e: baseline_epoch(world.site, e, resolver) for e in world.truth}
+    t_base = time.perf_counter() - t0
+    from tests.overlays.markers.world import CRACK, EPOCHS
+
+    ref = EPOCHS[0]
+    b_dist: dict[float, list[float]] = {}
+    b_open: list[float] = []
+    t_0 = world.truth[ref]
+    for e, per_pair in base.items():
+        t_e = world.truth[e]
+        for p in cfg.pairs:
+            a, b = p.markers
+            frame = crack_frame(t_0[a], t_0[b], CRACK)
+            tm = true_measure(t_e[a], t_e[b], t_0[a], t_0[b], frame)
+            obs = per_pair[p.id]
+            for nom in DISTANCES_M:
+                sel = [o[0] for o in obs if nominal(o[1]) == nom]
+                if sel:
+                    b_dist.setdefault(nom, []).append(float(np.mean(sel)) - tm[0])
+            if e != ref and obs and base[ref][p.id]:
+                R_c = frame.R_site_crack.T @ t_0[a][:3, :3]
+                dv = np.mean([o[2] for o in obs], axis=0) - np.mean(
+                    [o[2] for o in base[ref][p.id]], axis=0
+                )
+                b_open.append(float((R_c @ dv)[0] * 1e3 - tm[2]))
+    from overlays.markers.io import load_epoch
+
+    tone = load_epoch(world.site, ref).tone or {}
+    t_ref = next(iter(tone.values()), {})
+    rot = np.abs(np.array(sc.rotation_deg))
+    size = np.array(sc.rotation_size)
+    rz = np.abs(np.array(sc.change_z))
+    return {
+        "variant": v.name + (f", declared {declared}" if declared else ""),
+        "dist": {n: float(np.median(np.abs(x))) for n, x in sc.distance_mm.items()},
+        "dist_base": {n: float(np.median(np.abs(x))) for n, x in b_dist.items()},
+        "cover_dist": float(np.mean(np.abs(np.concatenate(list(sc.distance_z.values()))) < 1.96)),
+        "cover_change": float(np.mean(rz < 1.96)),
+        "open": float(np.sqrt(np.mean(np.square(sc.opening_mm)))),
+        "open_base": float(np.sqrt(np.mean(np.square(b_open)))) if b_open else None,
+        "rot01": float(rot[size == 0.1].max()),
+        "rot02": float(rot[size == 0.2].max()),
+        "response": f"{t_ref.get('label', '?')} ({t_ref.get('source', '?')})",
+        "warnings": sorted({w for w in sc.warnings if "response" in w or "fit" in w}),
+        "t_render": t_render,
+        "t_ours": t_ours / len(world.truth),
+        "t_base": t_base / len(world.truth),
+    }
+
+
+def main_world(groups: list[str], seed: int, workdir: Path) -> None:
+    """Run the variant groups (each one's rows kept as workdir/rows_<group>_s<seed>.json)
+    and write one table of every group found there, in WORLD_VARIANTS order (groups
+    may run in parallel processes)."""
+    import json
+    import shutil
+
+    for g in groups:
+        rows = []
+        for k, spec in enumerate(WORLD_VARIANTS[g]):
+            root = workdir / f"{g.replace(' ', '_')}_{k}_s{seed}"
+            if root.exists():
+                shutil.rmtree(root)
+            r = world_row(root, spec, seed)
+            r["group"] = g
+            rows.append(r)
+            print(r, flush=True)  # noqa: T201 (bench output)
+        out = workdir / f"rows_{g.replace(' ', '_')}_s{seed}.json"
+        out.write_text(json.dumps(rows))
+    rows = []
+    done = []
+    for g in WORLD_VARIANTS:
+        f = workdir / f"rows_{g.replace(' ', '_')}_s{seed}.json"
+        if f.is_file():
+            done.append(g)
+            for r in json.loads(f.read_text()):
+                r["dist"] = {float(k): v for k, v in r["dist"].items()}
+                r["dist_base"] = {float(k): v for k, v in r["dist_base"].items()}
+                rows.append(r)
+    groups = done
+    t = Table(
+        f"Plane-pair world (seed {seed}; 3 pairs × 4 epochs, 18 photos per epoch): Fortezza / "
+        "per-photo PnP (SUBPIX + IPPE) in the same run",
+        [
+            "variant",
+            "response used (source)",
+            "3 m |err| median, mm",
+            "6.5 m",
+            "9 m",
+            "opening-change RMSE, mm",
+            "95 % coverage: distances / changes",
+            "rotation max, 0.1 m / 0.2 m pairs, °",
+            "s / epoch (ours / PnP)",
+        ],
+    )
+
+    def pair(a: float | None, b: float | None) -> str:
+        return f"{a:.3f} / {b:.2f}" if a is not None and b is not None else "n.a."
+
+    for r in rows:
+        t.add(
+            r["variant"],
+            r["response"],
+            *(pair(r["dist"].get(n), r["dist_base"].get(n)) for n in (3.0, 6.5, 9.0)),
+            pair(r["open"], r["open_base"]),
+            f"{r['cover_dist']:.2f} / {r['cover_change']:.2f}",
+            f"{r['rot01']:.3f} / {r['rot02']:.3f}",
+            f"{r['t_ours']:.1f} / {r['t_base']:.1f}",
+        )
+    notes = Table("Warnings the step gave, by variant", ["variant", "warning"])
+    for r in rows:
+        for w in r["warnings"]:
+            notes.add(r["variant"], w)
+    write_tables(
+        f"markers_world_s{seed}",
+        [t, notes] if notes.rows else [t],
+        command=f"python -m bench.markers --world {' '.join(repr(g) for g in groups)} --seed {seed}",
+        intro=(
+            "An independent plane-pair world (tests/overlays/markers/world.py): exact "
+            "area-sampled renders of two 0.1 m and one 0.2 m ArUco pairs across one crack, "
+            "known opening/sliding/rotation per epoch, the Canon EOS M at 24 mm "
+            "(5184×3456, or half), through several camera responses, PSFs, noise levels "
+            "and JPEG qualities. Each cell: Fortezza / per-photo PnP."
+        ),
+    )
+
+
 def main() -> None:
     main_guard("markers")
     ap = argparse.ArgumentParser()
     ap.add_argument("--site", type=Path, default=None)
     ap.add_argument("--renders", type=int, default=0, help="use N seeds of exact renders")
+    ap.add_argument(
+        "--world", nargs="*", default=None, choices=list(WORLD_VARIANTS),
+        help="the plane-pair world's variant groups (none named: all)",
+    )  # fmt: skip
+    ap.add_argument("--seed", type=int, default=0, help="--world: seed (1 = development)")
+    ap.add_argument("--workdir", type=Path, default=Path("/tmp/fortezza-markers-world"))
+    ap.add_argument(
+        "--tables-only", action="store_true", help="--world: only the table of rows run before"
+    )
     args = ap.parse_args()
+    if args.world is not None:
+        groups = [] if args.tables_only else (args.world or list(WORLD_VARIANTS))
+        main_world(groups, args.seed, args.workdir)
+        return
     if args.renders:
         main_renders(args.renders)
         return
@@ -414,11 +597,15 @@ def main() -> None:
         t3.add(f"95 % interval coverage, {kind.replace('_', ' ')}", v, None, "≈ 0.95")
     ref_json = next((e for e in epochs if e.epoch == ref), None)
     tone = (ref_json.tone if ref_json is not None else None) or {}
-    c_ref = float(next(iter(tone.values()), {}).get("contrast") or 0.0)
+    t_ref = next(iter(tone.values()), {})
+    c_ref = float(t_ref.get("contrast") or 0.0)
+    base = (
+        "" if t_ref.get("gamma") is None else f"; its base gamma {t_ref['gamma']} not applied here"
+    )
     t0b = Table(
         f"Detector size bias on the reference photos (detected / true perimeter − 1, %; "
         f"true corners projected with the true cameras): sRGB only vs the tone curve "
-        f"measured on the markers (contrast {c_ref:.3f})",
+        f"measured on the markers ({t_ref.get('label', '?')}: contrast {c_ref:.3f} on sRGB{base})",
         ["photos", "marker", "side px", "n", "sRGB only", "measured curve", "± s.e."],
     )
     before = {(r["group"], r["size_m"]): r for r in detector_size_bias(site, ref, contrast=0.0)}

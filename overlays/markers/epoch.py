@@ -235,7 +235,13 @@ def measure_epoch(
     if obs.n_images == 0:
         return na_epoch(obs, "no photos in this epoch"), None
     if not obs.images:
-        return na_epoch(obs, "no usable photo shows a declared marker"), None
+        why = "no usable photo shows a declared marker"
+        if obs.no_camera:
+            why = f"{len(obs.no_camera)} of {obs.n_images} photos skipped for their camera " + (
+                f"(e.g. {obs.no_camera[0]})"
+                + ("" if len(obs.no_camera) == obs.n_images else f"; {why} in the others")
+            )
+        return na_epoch(obs, why), None
     sizes = {m.id: m.size_m for m in cfg.markers.list}
     images, single = _multi_view(obs)
     warnings = list(obs.warnings)
@@ -247,6 +253,10 @@ def measure_epoch(
         na = na_epoch(obs, "no marker seen in two or more photos")
         return replace(na, single_view_ids=tuple(single), warnings=tuple(warnings)), None
     warnings += mmap.dropped
+    warnings += [
+        f"no calibration: {src} (run `fortezza calibrate` for a better one)"
+        for src in mmap.self_calibration_sigma
+    ]
     sfm_check = None
     if is_reference:
         mmap, sfm_check = _reference_map(site, cfg, images, sizes, mmap, reference_map)
@@ -271,12 +281,12 @@ def measure_epoch(
     measured = [
         _measure_pair(
             p.id,
-            p.crack,
+            p.crack or "",
             p.markers,
             m,
             reference,
             is_reference=is_reference,
-            polyline=polylines.get(p.crack, ()),
+            polyline=polylines.get(p.crack or "", ()),
         )
         for p in cfg.pairs
     ]
