@@ -48,6 +48,7 @@ OWNERS = {
     "publish/io.py": "lod/lod.json (write_lod_index / load_lod_index)",
     "publish/georef.py": "georef.json of an export folder (write_transform / load_transform)",
     "overlays/cracks/single.py": "its shipped crack-profile calibration (package data)",
+    "bench/markers.py": "its own resumable rows_*.json in its work folder (not a site file)",
     "bench/reconstruct.py": "reference data of /work/shared/data (not a site file)",
     "sample_site/generate.py": "ground_truth/manifest.json (idempotence)",
     "sample_site/reinspect.py": "ground_truth/manifest.json (only sample_site reads it)",

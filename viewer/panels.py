@@ -46,6 +46,11 @@ class DetailsPanels:
                 return describe.plain_sensor_text(self.data, obj_id)
             if kind == "pair":
                 crack = next(p.crack for p in self.data.cfg.pairs if p.id == obj_id)
+                if crack is None:  # a pair declared without a crack
+                    return (
+                        f"Marker pair {obj_id}: two markers glued on the wall, "
+                        "whose distance is measured at every survey."
+                    )
                 return describe.plain_crack_text(self.data, crack)
             return describe.plain_crack_text(self.data, obj_id)
         return {

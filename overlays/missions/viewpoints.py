@@ -283,6 +283,8 @@ class _Locator:
         if len(poses) == len(pair.markers):
             target = np.mean([p.center_site_m for p in poses], axis=0)
             return target, _unit(np.sum([p.normal_site for p in poses], axis=0))
+        if pair.crack is None:  # a pair declared without a crack: only its markers place it
+            return None
         return self.crack(pair.crack, use_pairs=False)
 
     def crack(
