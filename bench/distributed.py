@@ -15,7 +15,6 @@ of a first, untimed local run (which also maps the reference epoch), timings
 from __future__ import annotations
 
 import datetime as dt
-import json
 import os
 import shutil
 import sys
@@ -27,8 +26,9 @@ from typing import Any
 
 from bench.harness import Table, main_guard, write_tables
 from fortezza.engine import connect
-from fortezza.io import read_json
+from fortezza.io import dumps_json
 from fortezza.site import SiteFolder
+from overlays.markers.io import epoch_json, read_epoch
 
 TIMING_KEYS = {"seconds", "finished_at", "host"}
 
@@ -61,8 +61,10 @@ def _outputs(site: SiteFolder) -> str:
             return [strip(x) for x in v]
         return v
 
-    files = sorted((site.root / "markers").glob("*.json")) + [site.reports_dir / "markers.json"]
-    return json.dumps({f.name: strip(read_json(f)) for f in files}, sort_keys=True)
+    # each file read back through its owner, the record compared as it is written
+    out = {f.name: epoch_json(read_epoch(f)) for f in sorted(site.markers_dir.glob("*.json"))}
+    out["reports/markers.json"] = site.read_report("markers")
+    return dumps_json(strip(out))
 
 
 def _outputs_after(
