@@ -160,13 +160,15 @@ def marker_map(epoch_index: int) -> EpochMarkers:
                 crack="C1",
                 markers=(ref, mov),
                 distance_mm=500.0 + opening,
-                distance_sigma_mm=0.3,
+                # σ as the markers step reports them (tens of µm): the store judges the
+                # limits with σ, so 11-12's 1.2 mm is beyond 1.0 mm at its confidence
+                distance_sigma_mm=0.03,
                 delta_distance_mm=opening,
                 delta_distance_sigma_mm=None,
                 opening_mm=opening,
                 sliding_mm=0.02 * epoch_index,
                 out_of_plane_mm=-0.01 * epoch_index,
-                displacement_sigma_mm=(0.3, 0.3, 0.5),
+                displacement_sigma_mm=(0.03, 0.03, 0.05),
                 rotation_deg=(0.0, 0.0, 0.01 * epoch_index),
                 rotation_sigma_deg=(0.02, 0.02, 0.02),
             )
