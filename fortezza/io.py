@@ -10,6 +10,7 @@ import contextlib
 import datetime as dt
 import hashlib
 import json
+import logging
 import os
 import shutil
 import tempfile
@@ -20,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+logger = logging.getLogger(__name__)
 
 
 def _json_default(o: Any) -> Any:
@@ -69,6 +72,29 @@ def atomic_path(path: Path) -> Iterator[Path]:
             shutil.rmtree(tmp, ignore_errors=True)
         elif tmp.exists():
             tmp.unlink()
+
+
+def remove_stale_temporaries(path: Path) -> list[Path]:
+    """Remove what interrupted `atomic_path(path)` runs left beside `path` (a killed
+    process cannot clean up: `.<name>.tmp-<pid>-<ns>` and `.<name>.old-<pid>`), and
+    return what was removed. Call it under the site lock, which guarantees that no
+    other writer of `path` is running; each removal is logged."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    stale = sorted(
+        p
+        for pattern in (f".{path.name}.tmp-*", f".{path.name}.old-*")
+        for p in path.parent.glob(pattern)
+        if not p.name.startswith(f".{path.name}.tmp-{os.getpid()}-")
+    )
+    for p in stale:
+        logger.warning("%s: left by an interrupted run, removed", p)
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    return stale
 
 
 def _umask() -> int:

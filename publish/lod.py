@@ -32,7 +32,7 @@ import numpy as np
 from PIL import Image
 
 from fortezza.errors import UserError
-from fortezza.io import atomic_path, fingerprint
+from fortezza.io import atomic_path, fingerprint, remove_stale_temporaries
 from fortezza.progress import track
 from fortezza.site import SiteFolder, writes_site
 from publish.io import LodIndex, LodTile, load_lod_index, write_lod_index
@@ -354,6 +354,7 @@ def run(
     for p in (site.model_dir / n for n in MODEL_FILES):
         if not p.is_file():
             raise UserError(f"{p}: missing; run `fortezza reconstruct {site.root}` first")
+    remove_stale_temporaries(folder)  # what a killed run left (we hold the site lock)
     inputs = [full, obj, site.model_dir / "texture.png"]
     fp_in = model_fingerprint(site)
     fp = fingerprint(files=inputs, options={"cfg": cfg, "model": fp_in})

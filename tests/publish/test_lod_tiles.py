@@ -201,3 +201,20 @@ def test_export_static_with_tiles(lod_site, geo_site, tmp_path):
     with pytest.raises(UserError, match="no levels of detail"):
         export_static(geo_site, tmp_path / "p2", tiles=True, cesium_url="x")
     assert not (tmp_path / "p2").exists()
+
+
+def test_stale_temporaries_of_a_killed_run_are_removed(lod_site, caplog):
+    # what `atomic_path` leaves when build-lod is killed (SIGKILL: no finally runs)
+    stale = lod_site.root / ".lod.tmp-999999-12345"
+    (stale / "tiles").mkdir(parents=True)
+    (stale / "tiles" / "r.glb").write_bytes(b"half")
+    old = lod_site.root / ".lod.old-999999"
+    old.mkdir()
+    other = lod_site.root / ".lodge.tmp-1-2"  # not lod/'s: kept
+    other.mkdir()
+    before = load_lod_index(lod_site.root / "lod" / "lod.json")
+    with caplog.at_level("WARNING", logger="fortezza.io"):
+        res = lod.run(lod_site, show_progress=False)
+    assert res.skipped and res.index == before  # the built tiles are kept
+    assert not stale.exists() and not old.exists() and other.is_dir()
+    assert sum("left by an interrupted run, removed" in r.getMessage() for r in caplog.records) == 2
