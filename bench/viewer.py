@@ -179,10 +179,12 @@ def _close_up(page, a) -> float:
 
 def _web_texel_mm(site: SiteFolder) -> float:
     """Texel of mesh.glb's atlas on the surface: the full atlas's, times its downscale."""
-    from publish.lod import SourceTexture
     from reconstruct.export import WEB_TEXTURE_PX
+    from reconstruct.resample import SourceTexture
 
-    src = SourceTexture(site.model_dir / "mesh.obj")
+    src = SourceTexture.from_obj(
+        site.model_dir / "mesh.obj", needed_by="the bench measures its texel"
+    )
     return src.texel_m * 1000 * max(1.0, max(src.atlas.shape[:2]) / WEB_TEXTURE_PX)
 
 
