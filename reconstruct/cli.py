@@ -107,5 +107,82 @@ def reconstruct(
     )
 
 
+def import_model(
+    site: Path = typer.Argument(..., help="Site folder (see docs/site-folder.md)."),
+    sparse: Path | None = typer.Option(
+        None, "--sparse", help="COLMAP model folder (cameras, images, points3D; .bin or .txt)."
+    ),
+    mesh: Path | None = typer.Option(
+        None, "--mesh", help="Mesh file: .obj (+ .mtl + image), .ply, .glb (textured or not)."
+    ),
+    gcps: Path | None = typer.Option(
+        None,
+        "--gcps",
+        help="JSON of control points ({'points': [{'input', 'site'}]}) and/or camera centres "
+        "in the input frame ({'camera_centres': {photo: [x, y, z]}}, matched to model/sparse).",
+    ),
+    transform: Path | None = typer.Option(
+        None, "--transform", help="JSON similarity {scale, R, t}: x_site = scale·R·x + t."
+    ),
+    glb_up: str | None = typer.Option(
+        None,
+        "--glb-up",
+        help="Up axis of a GLB's coordinates: y (glTF, other software) or z (a Fortezza "
+        "mesh.glb) [default: y].",
+        show_default=False,
+    ),
+    faces: int | None = typer.Option(
+        None,
+        "--faces",
+        help="Face budget of the web mesh, mesh.glb [default: 100000].",
+        show_default=False,
+    ),
+) -> None:
+    """Use a model made elsewhere (Metashape, RealityCapture, OpenMVS, COLMAP, an
+    earlier Fortezza) as the site's model.
+
+    **Reads** a COLMAP sparse model (`--sparse`; its image names those of
+    `SITE/photos/<reference epoch>/`) and/or a mesh (`--mesh`, in the same frame, or
+    one `--gcps` ties to the site). **Places** it in the site frame by, in this order:
+    `--transform`, `--gcps`, or the markers detected in the photos the COLMAP model
+    registers (as `fortezza reconstruct` does). A model none of these places is refused.
+
+    **Writes** `SITE/model/` at once (the old one replaced only when all is written):
+    `sparse/`, `transform.json`, `mesh_full.ply`, `mesh.glb`, `mesh.obj` + `texture.png`
+    (when the mesh is textured), `import.json`; `reports/import-model.json` and
+    `reports/reconstruct.json`. Every later step uses it as if `reconstruct` had made
+    it; `fortezza reconstruct SITE` keeps it (`--force` rebuilds from the photos).
+
+    Examples:
+
+        fortezza import-model mysite --sparse metashape/colmap --mesh metashape/model.obj
+        fortezza import-model sceaux --mesh scene_mesh_refine.ply --gcps camera_centres.json
+    """
+    from fortezza.errors import UserError
+    from fortezza.options import override
+    from fortezza.site import SiteFolder
+    from reconstruct.import_model import ImportConfig, run
+
+    if glb_up not in (None, "y", "z"):
+        raise UserError(f"--glb-up {glb_up}: expected y or z")
+    cfg = override(
+        ImportConfig(sparse=sparse, mesh=mesh, gcps=gcps, transform=transform),
+        glb_up=glb_up,
+        web_faces=faces,
+    )
+    r = run(SiteFolder(site), config=cfg)
+    i = r.info
+    resid = (
+        f", GCP residual median {sorted(i.gcp_residuals_m)[len(i.gcp_residuals_m) // 2]:.4g}"
+        if i.gcp_residuals_m
+        else ""
+    )
+    typer.echo(
+        f"imported into {r.model_dir}: placed by {i.frame} ({i.source}{resid}), "
+        f"{i.faces_full} faces, {'textured' if i.textured else 'untextured'}"
+    )
+
+
 def register(app: typer.Typer) -> None:
     app.command("reconstruct")(reconstruct)
+    app.command("import-model")(import_model)

@@ -145,28 +145,47 @@ def glb_replace_image(glb: bytes, image: bytes, mime_type: str) -> bytes:
 def write_textured(model_dir: Path, tm) -> None:
     """mesh.glb (web: JPEG texture ≤ WEB_TEXTURE_PX), mesh.obj + mesh.mtl +
     texture.png (the full atlas, lossless) from a `TexturedMesh`."""
-    import trimesh
-
     png = io.BytesIO()
     Image.fromarray(tm.atlas).save(png, format="PNG", compress_level=3)
     atomic_write_bytes(model_dir / "texture.png", png.getvalue())
+    write_web_glb(model_dir / "mesh.glb", tm.vertices, tm.faces, tm.uv, tm.atlas)
+    write_obj(model_dir / "mesh.obj", tm.vertices, tm.uv, tm.faces)
+
+
+def write_web_glb(
+    path: Path,
+    V: np.ndarray,
+    F: np.ndarray,
+    UV: np.ndarray | None,
+    atlas: np.ndarray | None,
+    C: np.ndarray | None = None,
+) -> None:
+    """mesh.glb: the mesh in the site frame as is (z up), one PBR material with `atlas`
+    as a JPEG of at most WEB_TEXTURE_PX (UV: OBJ convention), atomically; without UV
+    and atlas, untextured with the vertex colours `C` ((N, 3) uint8)."""
+    import trimesh
+
+    if UV is None or atlas is None:
+        mesh = trimesh.Trimesh(vertices=V, faces=F, vertex_colors=C, process=False)
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(mesh.export(file_type="glb"))
+        return
     mat = trimesh.visual.material.PBRMaterial(
         name="fortezza_texture",
-        baseColorTexture=Image.fromarray(tm.atlas[:1, :1]),  # replaced below
+        baseColorTexture=Image.fromarray(atlas[:1, :1]),  # replaced below
         metallicFactor=0.0,
         roughnessFactor=1.0,
         doubleSided=True,
     )
     mesh = trimesh.Trimesh(
-        vertices=tm.vertices,
-        faces=tm.faces,
-        visual=trimesh.visual.TextureVisuals(uv=tm.uv, material=mat),
+        vertices=V,
+        faces=F,
+        visual=trimesh.visual.TextureVisuals(uv=UV, material=mat),
         process=False,
     )
-    with atomic_path(model_dir / "mesh.glb") as tmp:
+    with atomic_path(path) as tmp:
         glb = mesh.export(file_type="glb")
-        tmp.write_bytes(glb_replace_image(glb, web_texture_jpeg(tm.atlas), "image/jpeg"))
-    write_obj(model_dir / "mesh.obj", tm.vertices, tm.uv, tm.faces)
+        tmp.write_bytes(glb_replace_image(glb, web_texture_jpeg(atlas), "image/jpeg"))
 
 
 def write_obj(

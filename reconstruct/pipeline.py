@@ -40,7 +40,7 @@ from fortezza.io import Timer, atomic_path, atomic_write_json, fingerprint
 from fortezza.progress import bar
 from fortezza.site import SiteFolder, writes_site
 from reconstruct import dense as dense_mod
-from reconstruct import export
+from reconstruct import export, import_model
 from reconstruct.dense import DenseConfig
 from reconstruct.images import (
     GpsFix,
@@ -498,6 +498,30 @@ def _summary(job: _Job, ran: list[str], seconds: dict[str, float]) -> Reconstruc
     )
 
 
+def _keep_imported(site: SiteFolder, force: bool) -> ReconstructResult | None:
+    """The result for a model/ that `fortezza import-model` made and nobody changed
+    since (kept unless `force`); else None, and the stale import record removed."""
+    path = site.model_dir / import_model.IMPORT_JSON
+    if not path.is_file():
+        return None
+    info = None if force else import_model.imported(site)
+    summary = ReconstructReport.from_json(site.read_report("reconstruct") or {})
+    if info is not None and summary is not None:
+        logger.info(
+            "reconstruct: model/ was imported (%s, placed by %s) and is unchanged: kept "
+            "(`fortezza reconstruct %s --force` rebuilds it from the photos)",
+            " + ".join(x for x in (info.sparse, info.mesh) if x), info.frame, site.root,
+        )  # fmt: skip
+        return ReconstructResult(
+            model_dir=site.model_dir, report=site.report_path("reconstruct"),
+            summary=summary, skipped=True,
+        )  # fmt: skip
+    logger.info("reconstruct: %s: %s, rebuilding model/ from the photos", path,
+                "--force" if force else "the imported model was changed")  # fmt: skip
+    path.unlink()
+    return None
+
+
 @writes_site("reconstruct")
 def run(
     site: SiteFolder,
@@ -507,6 +531,9 @@ def run(
     show_progress: bool = True,
 ) -> ReconstructResult:
     """Build model/ from the reference epoch's photos; see the module docstring."""
+    kept = _keep_imported(site, force)
+    if kept is not None:
+        return kept
     job = _Job(site, config or ReconstructConfig(), show_progress)
     job.work.mkdir(parents=True, exist_ok=True)
     cache = site.cache

@@ -1,0 +1,224 @@
+"""`fortezza import-model`: a mesh or COLMAP model made elsewhere, placed in the site
+frame (a given similarity, GCPs or camera centres, the markers), used by the later steps
+(reconstruct keeps it, the viewer draws it with its overlays); bad input refused with
+nothing written."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from fortezza.errors import UserError
+from fortezza.site import SiteFolder
+from reconstruct import import_model
+from reconstruct.export import read_ply
+from reconstruct.import_model import ImportConfig
+from tests.conftest import shared_data
+from tests.viewer import site_builder as sb
+
+# a similarity taking the site frame to the "other software's" frame: x_in = s R x + t
+S_IN = 2.5
+R_IN = Rotation.from_euler("zyx", [40.0, -15.0, 7.0], degrees=True).as_matrix()
+T_IN = np.array([120.0, -43.0, 7.5])
+
+
+def _to_input(x: np.ndarray) -> np.ndarray:
+    return S_IN * x @ R_IN.T + T_IN
+
+
+def _site_from_input_json(path: Path) -> Path:
+    # the inverse: x_site = (1/s) Rᵀ (x_in - t)
+    s, R = 1 / S_IN, R_IN.T
+    path.write_text(json.dumps({"scale": s, "R": R.tolist(), "t": (-s * R @ T_IN).tolist()}))
+    return path
+
+
+def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    return {
+        p.relative_to(folder).as_posix(): (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture()
+def wall_site(tmp_path: Path) -> tuple[SiteFolder, trimesh.Trimesh, Path]:
+    """The viewer's test site (overlays, no model) and the wall mesh in another frame,
+    as a textured OBJ."""
+    site = sb.build_site(tmp_path / "site", model=False)
+    wall = sb.wall_mesh(subdivisions=3)
+    moved = wall.copy()
+    moved.vertices = _to_input(np.asarray(wall.vertices))
+    obj = tmp_path / "in" / "wall.obj"
+    obj.parent.mkdir()
+    moved.export(obj)
+    return site, wall, obj
+
+
+def test_textured_mesh_placed_by_a_similarity_is_what_the_viewer_shows(wall_site, tmp_path):
+    site, wall, obj = wall_site
+    cfg = ImportConfig(
+        mesh=obj, transform=_site_from_input_json(tmp_path / "T.json"), web_faces=300
+    )
+    res = import_model.run(site, config=cfg, show_progress=False)
+    assert res.info.frame == "transform" and res.info.textured
+    V, F, C = read_ply(site.model_dir / "mesh_full.ply")
+    assert len(F) == len(wall.faces) and np.abs(V - wall.vertices).max() < 1e-5  # float32
+    # the full texture kept as is; the web mesh decimated, its texture re-sampled from it
+    full = trimesh.load(site.model_dir / "mesh.obj", process=False, force="mesh")
+    assert np.array_equal(np.asarray(full.visual.material.image.convert("RGB")),
+                          np.asarray(sb.brick_texture()))  # fmt: skip
+    web = trimesh.load(site.model_dir / "mesh.glb", force="mesh")
+    assert len(web.faces) <= 300 and res.info.faces_web == len(web.faces)
+    # the web texture's colours where the front face's texture is known: the brick image
+    front = np.asarray(web.vertices)[:, 1] < sb.WALL_Y_M[0] + 1e-3
+    assert front.sum() > 10
+    src = np.asarray(sb.brick_texture()).astype(float)
+    v = np.asarray(web.vertices)[front]
+    u = (v[:, 0] - sb.WALL_X_M[0]) / (sb.WALL_X_M[1] - sb.WALL_X_M[0])
+    w = (v[:, 2] - sb.WALL_Z_M[0]) / (sb.WALL_Z_M[1] - sb.WALL_Z_M[0])
+    truth = src[
+        np.clip(((1 - w) * 512).astype(int), 0, 511), np.clip((u * 512).astype(int), 0, 511)
+    ]
+    got = np.asarray(web.visual.to_color().vertex_colors)[front, :3].astype(float)
+    assert np.median(np.abs(got - truth)) < 30  # bilinear, at chart borders: a few levels
+    # reconstruct keeps the imported model (fingerprints), and says so
+    from reconstruct.pipeline import run as reconstruct
+
+    before = _snapshot(site.model_dir)
+    r = reconstruct(site, show_progress=False)
+    assert r.skipped and r.summary.ran == ["import-model"] and r.summary.dense_method == "imported"
+    assert _snapshot(site.model_dir) == before
+    # the viewer draws it with the site's overlays on its surface
+    from viewer.app import start
+
+    app = start(site, port=0, mode="engineer")
+    try:
+        for name in ("/site/mesh", "/overlays/cracks/C1/line", "/overlays/pairs/27-20/link"):
+            assert app.server.scene.get_handle_by_name(name) is not None, name
+        assert np.allclose(app.cracks["C1"].polyline_site_m[:, 1], sb.WALL_Y_M[0], atol=1e-3)
+    finally:
+        app.stop()
+
+
+def test_glb_y_up_and_gcps(wall_site, tmp_path):
+    site, wall, _ = wall_site
+    # a GLB from other software: Y up, so its (x, y, z) are the input frame's (x, z, -y)
+    moved = wall.copy()
+    Vin = _to_input(np.asarray(wall.vertices))
+    moved.vertices = Vin @ import_model.GLB_Y_UP  # the inverse rotation (orthonormal)
+    glb = tmp_path / "wall.glb"
+    glb.write_bytes(moved.export(file_type="glb"))
+    corners = np.array([[-3.0, -0.4, 0.0], [3.0, -0.4, 0.0], [3.0, -0.4, 4.0], [-3, 0.4, 4.0]])
+    gcps = tmp_path / "gcps.json"
+    pts = [{"input": _to_input(c).tolist(), "site": c.tolist()} for c in corners]
+    gcps.write_text(json.dumps({"points": pts}))
+    res = import_model.run(site, config=ImportConfig(mesh=glb, gcps=gcps), show_progress=False)
+    assert res.info.frame == "gcps" and max(res.info.gcp_residuals_m) < 1e-6
+    V, _, _ = read_ply(site.model_dir / "mesh_full.ply")
+    assert np.abs(V - wall.vertices).max() < 1e-5
+
+
+def test_bad_input_is_refused_and_nothing_is_written(wall_site, tmp_path, monkeypatch):
+    site, wall, obj = wall_site
+    T = _site_from_input_json(tmp_path / "T.json")
+    import_model.run(site, config=ImportConfig(mesh=obj, transform=T), show_progress=False)
+    before = _snapshot(site.model_dir)
+
+    def refused(cfg: ImportConfig, match: str) -> None:
+        with pytest.raises(UserError, match=match):
+            import_model.run(site, config=cfg, show_progress=False)
+        assert _snapshot(site.model_dir) == before
+
+    refused(ImportConfig(), "nothing to import")
+    refused(ImportConfig(mesh=obj), "a mesh alone carries no frame")
+    bad = tmp_path / "wall.stl"
+    bad.write_text("solid x\nendsolid x\n")
+    refused(ImportConfig(mesh=bad, transform=T), "unknown mesh format")
+    line = tmp_path / "line.json"
+    line.write_text(
+        json.dumps({"points": [{"input": [k, 0, 0], "site": [k, 1, 0]} for k in range(4)]})
+    )
+    refused(ImportConfig(mesh=obj, gcps=line), "on a line")
+    refused(ImportConfig(mesh=obj, gcps=tmp_path / "T.json"), "1 control point|0 control point")
+    (tmp_path / "sparse").mkdir()
+    refused(ImportConfig(sparse=tmp_path / "sparse", transform=T), "no COLMAP model there")
+    # an interruption half-way (the web mesh fails): the old model/ stays whole
+    from reconstruct import export
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(export, "write_web_glb", boom)
+    with pytest.raises(RuntimeError, match="disk full"):
+        import_model.run(site, config=ImportConfig(mesh=obj, transform=T), show_progress=False)
+    assert _snapshot(site.model_dir) == before
+    assert not [p for p in site.root.iterdir() if p.name.startswith(".model.")]
+
+
+def test_mesh_without_uvs_is_imported_untextured_with_a_warning(wall_site, tmp_path, caplog):
+    site, wall, _ = wall_site
+    ply = tmp_path / "wall.ply"
+    trimesh.Trimesh(_to_input(np.asarray(wall.vertices)), wall.faces).export(ply)
+    T = _site_from_input_json(tmp_path / "T.json")
+    with caplog.at_level("WARNING"):
+        res = import_model.run(
+            site, config=ImportConfig(mesh=ply, transform=T), show_progress=False
+        )
+    assert not res.info.textured and "no texture coordinates" in res.info.warnings[0]
+    assert any("imported untextured" in r.getMessage() for r in caplog.records)
+    assert not (site.model_dir / "mesh.obj").exists()
+    from viewer.scene import load_model
+
+    assert not load_model(site).textured  # drawn in a flat colour, with its own warning
+    # the steps that need a texture say so in one line
+    from publish import lod
+
+    with pytest.raises(UserError, match="mesh.obj: missing"):
+        lod.run(site, show_progress=False)
+
+
+def _voxel(sparse: Path) -> float:
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(sparse)
+    C = np.array([rec.image(i).projection_center() for i in rec.reg_image_ids()])
+    return float(np.linalg.norm(C[:, None] - C[None], axis=2).max() / 500)
+
+
+def test_openmvs_sceaux_mesh_aligned_by_camera_centres(sceaux_site_small, copy_site):
+    mvs = shared_data("openmvs_sceaux")
+    site0, _ = sceaux_site_small
+    site = SiteFolder(copy_site(site0.root))
+    cfg = ImportConfig(mesh=mvs / "scene_mesh_refine.ply", gcps=mvs / "camera_centres.json")
+    res = import_model.run(site, config=cfg, show_progress=False)
+    voxel = _voxel(site.model_dir / "sparse")  # 1/500 of the camera spread
+    resid = np.array(res.info.gcp_residuals_m)
+    assert len(resid) == 11 and np.median(resid) <= voxel, (np.median(resid), voxel)
+    # the surface lands on Fortezza's own mesh of the same photos
+    import open3d as o3d
+
+    V0, F0, _ = read_ply(site0.model_dir / "mesh_full.ply")
+    V1, _, _ = read_ply(site.model_dir / "mesh_full.ply")
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(V0.astype(np.float32)), o3d.core.Tensor(F0.astype(np.uint32))
+    )
+    d = scene.compute_distance(o3d.core.Tensor(V1[::5].astype(np.float32))).numpy()
+    assert np.median(d) <= 2 * voxel, (np.median(d), voxel)
+    assert res.info.source == "local" and not res.info.textured
+
+
+def test_a_model_in_an_unknown_frame_is_refused(sceaux_site_small, copy_site):
+    site0, _ = sceaux_site_small
+    site = SiteFolder(copy_site(site0.root))
+    before = _snapshot(site.model_dir)
+    cfg = ImportConfig(sparse=site0.model_dir / "sparse", mesh=site0.model_dir / "mesh_full.ply")
+    with pytest.raises(UserError, match="frame is unknown.*--gcps"):
+        import_model.run(site, config=cfg, show_progress=False)
+    assert _snapshot(site.model_dir) == before
