@@ -262,6 +262,30 @@ class TourStop:
 
 
 @dataclass(frozen=True, kw_only=True, config=_STRICT)
+class TourText:
+    """One tour stop's title and text in another language."""
+
+    title: str
+    text: str = ""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
+class Translation:
+    """The public texts of `site.toml` in one more language: `[i18n.<code>]`, the code an
+    ISO 639-1 language (`it`). What is left out shows in the original (the fixed words
+    of the viewer are its own catalogue, `viewer/i18n.py`)."""
+
+    name: str | None = None
+    """The site's name."""
+    description: str | None = None
+    """The public description."""
+    tour: tuple[TourText, ...] = ()
+    """The `[[tour]]` stops' titles and texts, in the same order (`[[i18n.it.tour]]`)."""
+    cracks: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Crack id → its name (`[i18n.it.cracks]`, `C1 = "Lesione principale"`)."""
+
+
+@dataclass(frozen=True, kw_only=True, config=_STRICT)
 class SiteConfig:
     """Everything in `site.toml`."""
 
@@ -274,6 +298,8 @@ class SiteConfig:
     thresholds: Thresholds = dataclasses.field(default_factory=Thresholds)
     notify: Notify = dataclasses.field(default_factory=Notify)
     tour: tuple[TourStop, ...] = ()
+    i18n: dict[str, Translation] = dataclasses.field(default_factory=dict)
+    """The public texts in more languages, by language code (`[i18n.it]`)."""
 
     def __post_init__(self) -> None:
         ids = [m.id for m in self.markers.list]
@@ -290,6 +316,16 @@ class SiteConfig:
                     raise ValueError(f"pairs.{i}.markers: marker id {m} is not in markers.list")
             if p.crack is not None and p.crack not in known_cracks:
                 raise ValueError(f"pairs.{i}.crack: no crack with id {p.crack!r}")
+        for code, tr in self.i18n.items():
+            if not (len(code) == 2 and code.isascii() and code.isalpha() and code.islower()):
+                raise ValueError(f"i18n.{code}: expected a two-letter language code (it, fr)")
+            if len(tr.tour) > len(self.tour):
+                raise ValueError(
+                    f"i18n.{code}.tour: {len(tr.tour)} stops, but [[tour]] has {len(self.tour)}"
+                )
+            for cid in tr.cracks:
+                if cid not in known_cracks:
+                    raise ValueError(f"i18n.{code}.cracks: no crack with id {cid!r}")
         if self.site.reference_epoch is not None:
             try:
                 dt.date.fromisoformat(self.site.reference_epoch)
@@ -359,7 +395,7 @@ def _toml_tables(prefix: str, obj: dict[str, Any]) -> list[str]:
     out = [tomli_w.dumps(plain).rstrip()] if plain else []
     for k, v in obj.items():
         key = f"{prefix}.{k}" if prefix else k
-        if isinstance(v, dict):
+        if isinstance(v, dict) and v:
             out += ["", f"[{key}]", *_toml_tables(key, v)]
         elif is_aot(v):
             for item in v:
@@ -371,6 +407,8 @@ def config_to_toml(cfg: SiteConfig) -> str:
     data = dataclasses.asdict(cfg)
     if cfg.notify == Notify():
         del data["notify"]  # no targets: no section
+    if not cfg.i18n:
+        del data["i18n"]
     return "\n".join(_toml_tables("", _drop_none(data))).lstrip() + "\n"
 
 

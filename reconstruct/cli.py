@@ -137,6 +137,11 @@ def import_model(
         help="Face budget of the web mesh, mesh.glb [default: 100000].",
         show_default=False,
     ),
+    refine: bool = typer.Option(
+        False,
+        "--refine",
+        help="Refine the placement by ICP of the mesh onto the site's own model/mesh_full.ply.",
+    ),
 ) -> None:
     """Use a model made elsewhere (Metashape, RealityCapture, OpenMVS, COLMAP, an
     earlier Fortezza) as the site's model.
@@ -169,6 +174,7 @@ def import_model(
         ImportConfig(sparse=sparse, mesh=mesh, gcps=gcps, transform=transform),
         glb_up=glb_up,
         web_faces=faces,
+        refine=refine or None,
     )
     r = run(SiteFolder(site), config=cfg)
     i = r.info
@@ -180,6 +186,12 @@ def import_model(
     typer.echo(
         f"imported into {r.model_dir}: placed by {i.frame} ({i.source}{resid}), "
         f"{i.faces_full} faces, {'textured' if i.textured else 'untextured'}"
+        + (
+            f"; ICP: median distance to the site's mesh {i.refine_median_m[0]:.4g} → "
+            f"{i.refine_median_m[1]:.4g}"
+            if i.refine_median_m
+            else ""
+        )
     )
 
 

@@ -84,6 +84,13 @@ class ImportConfig:
     """Marker fitting, when the markers place the model."""
     max_texture_px: int = 4096
     """Largest side of mesh.glb's re-sampled atlas (before the web JPEG's own cap)."""
+    refine: bool = False
+    """After the placement, refine it by ICP (a similarity) of the mesh onto the site's
+    own `model/mesh_full.ply`, within 3× the GCP residual median (or 3 % of the mesh's
+    size without GCPs): for a mesh placed by camera centres that two SfM solutions
+    put slightly apart."""
+    refine_points: int = 30_000
+    """Points sampled on each surface for the ICP."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -109,6 +116,9 @@ class ImportInfo:
     faces_full: int
     faces_web: int
     warnings: list[str]
+    refine_median_m: tuple[float, float] | None = None
+    """Median distance of the mesh's vertices to the site's mesh before and after the
+    ICP refinement (None: not refined)."""
     format_version: int = FORMAT_VERSION
 
 
@@ -410,6 +420,56 @@ def _place(
     return T, "markers", []
 
 
+def _refine(
+    site: SiteFolder, mesh: _Mesh, T: SiteTransform, resid: list[float], n: int
+) -> tuple[SiteTransform, tuple[float, float]]:
+    """`T` refined by a scaled point-to-point ICP of the placed mesh onto the site's
+    `model/mesh_full.ply`; and the vertices' median distance to it before and after."""
+    import open3d as o3d
+
+    ref = site.model_dir / "mesh_full.ply"
+    if not ref.is_file():
+        raise UserError(f"{ref}: no mesh of the site to refine the placement on")
+    V0, F0, _ = export.read_ply(ref)
+    V1 = T.apply(mesh.V)
+
+    def cloud(V: np.ndarray, F: np.ndarray) -> o3d.geometry.PointCloud:
+        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F))
+        return m.sample_points_uniformly(n)
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(V0, dtype=np.float32)),
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(F0, dtype=np.uint32)),
+    )
+
+    def median_m(V: np.ndarray) -> float:
+        sub = np.ascontiguousarray(V[:: max(1, len(V) // n)], dtype=np.float32)
+        return float(np.median(scene.compute_distance(o3d.core.Tensor.from_numpy(sub)).numpy()))
+
+    radius = 3 * float(np.median(resid)) if resid else 0.03 * float(np.ptp(V1, axis=0).max())
+    reg = o3d.pipelines.registration
+    r = reg.registration_icp(
+        cloud(V1, mesh.F), cloud(V0, F0), radius, np.eye(4),
+        reg.TransformationEstimationPointToPoint(with_scaling=True),
+        reg.ICPConvergenceCriteria(max_iteration=50),
+    )  # fmt: skip
+    M = np.asarray(r.transformation)
+    s = float(np.cbrt(np.linalg.det(M[:3, :3])))
+    R = M[:3, :3] / s
+    T2 = SiteTransform(
+        scale=s * T.scale, R=R @ T.R, t=s * R @ T.t + M[:3, 3], source=T.source,
+        scale_error_pct=T.scale_error_pct, markers=T.markers,
+        notes=(*T.notes, f"refined by ICP on {ref.name} (fitness {r.fitness:.2f})"),
+    )  # fmt: skip
+    before, after = median_m(V1), median_m(T2.apply(mesh.V))
+    logger.info("ICP on %s: vertices' median distance %.4g → %.4g", ref.name, before, after)
+    if after > before:
+        logger.warning("ICP made the placement worse (%.4g → %.4g): kept the first", before, after)
+        return T, (before, before)
+    return T2, (before, after)
+
+
 @writes_site("import-model")
 def run(
     site: SiteFolder,
@@ -430,6 +490,11 @@ def run(
     # the photos the model registers (its cameras rescaled to their size)
     photos = _photo_infos(rec, site.photos_dir / site.reference_epoch()) if rec else ()
     T, frame, resid = _place(site, cfg, rec, photos, show_progress)
+    refined = None
+    if cfg.refine:
+        if mesh is None:
+            raise UserError("--refine aligns an imported mesh: give --mesh")
+        T, refined = _refine(site, mesh, T, resid, cfg.refine_points)
     old = site.model_dir
     if mesh is None and not (old / "mesh_full.ply").is_file():
         raise UserError(f"{old}: no mesh to keep beside the imported cameras; give --mesh as well")
@@ -490,6 +555,7 @@ def run(
             faces_full=n_full,
             faces_web=n_web,
             warnings=warnings,
+            refine_median_m=refined,
         )
         write_import_info(tmp / IMPORT_JSON, info)
     site.cache.store(CACHE_KEY, imported_fingerprint(site.model_dir))

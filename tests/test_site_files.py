@@ -45,6 +45,8 @@ OWNERS = {
     "reconstruct/export.py": "the JSON chunk of a GLB in memory (not a site file)",
     "reconstruct/pipeline.py": "model/ sidecars (transform.json, work/sfm.json, dense.json, "
     "texture.json): written and read by reconstruct alone",
+    "reconstruct/import_model.py": "model/import.json (write_import_info / load_import_info) "
+    "and the user's --gcps / --transform files",
     "publish/io.py": "lod/lod.json (write_lod_index / load_lod_index)",
     "publish/georef.py": "georef.json of an export folder (write_transform / load_transform)",
     "overlays/cracks/single.py": "its shipped crack-profile calibration (package data)",

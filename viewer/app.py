@@ -36,6 +36,7 @@ from overlays.scene.sensors import SensorOverlay
 from viewer import describe, streaming
 from viewer.choices import MODES, Mode
 from viewer.data import SiteData, load_site_data
+from viewer.i18n import PublicTexts
 from viewer.labels import Callout, layout_labels
 from viewer.panels import DetailsPanels, Kind
 from viewer.scene import SiteModel, SurfaceQuery, framing, load_model
@@ -131,6 +132,7 @@ class ViewerApp:
         self.light = LightTool()
         self.tour = Tour(stops=self.cfg.tour)
         self.panels = DetailsPanels(data=self.data, mode=mode)
+        self.public: PublicTexts | None = None
         self.server: viser.ViserServer | None = None
         self.camera = framing(self.model, towards=self._interest_direction())
 
@@ -201,9 +203,14 @@ class ViewerApp:
                 streamer.install(server)
             self.streamer = streamer
             self._install_overlays(server)
+        if self.mode == "public":  # per browser, in its language (viewer/i18n.py)
+            self.public = PublicTexts(
+                cfg=self.cfg, data=self.data, tour=self.tour, cracks=self.cracks,
+                lang=self.panels.lang, on_change=self.panels.close,
+            )  # fmt: skip
         self._install_gui(server)
         server.on_client_connect(self._on_connect)
-        server.on_client_disconnect(lambda c: self.panels.forget(c.client_id))
+        server.on_client_disconnect(self._on_disconnect)
 
     def _click(self, kind: Kind):
         def cb(obj_id: str, client: viser.ClientHandle | None) -> None:
@@ -313,7 +320,8 @@ class ViewerApp:
         gui = server.gui
         cfg = self.cfg
         desc = cfg.site.description or ""
-        gui.add_markdown(f"## {cfg.site.name}\n\n{desc}", order=0)
+        if self.public is None:  # public mode: per browser (PublicTexts)
+            gui.add_markdown(f"## {cfg.site.name}\n\n{desc}", order=0)
         notes = list(self.data.notes)
         if not self.model.textured:
             notes.append("The model has no texture: it is shown in a flat colour.")
@@ -393,9 +401,14 @@ class ViewerApp:
                 )
         self.panels.refresh(self.server.get_clients(), epoch)
 
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self.panels.forget(client.client_id)
+        if self.public is not None:
+            self.public.forget(client.client_id)
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        if self.mode == "public":
-            self.tour.install_for(client)
+        if self.public is not None:
+            self.public.install_for(client, self.server)
 
 
 def start(

@@ -14,13 +14,7 @@ from overlays.charts import Limit, Trace, history_chart
 from overlays.scene.cracks import crack_label
 from overlays.scene.sensors import sensor_label
 from viewer.data import SiteData, epoch_end
-
-_PLAIN_STATUS = {
-    "normal": "within its limits",
-    "watch": "being watched closely: it has moved more than usual",
-    "alert": "beyond its alert limit: the engineers have been told",
-    "unknown": "not measured yet",
-}
+from viewer.i18n import DEFAULT, tr, translated
 
 
 def crack_opening_mm(data: SiteData, crack_id: str, epoch: str | None) -> float | None:
@@ -47,25 +41,21 @@ def crack_text_label(data: SiteData, crack_id: str, epoch: str | None) -> str:
     )
 
 
-_PUBLIC_WORD = {
-    "normal": "stable",
-    "watch": "being watched",
-    "alert": "beyond its limit",
-    "unknown": "not measured yet",
-}
+def _public_name(data: SiteData, crack_id: str, lang: str) -> str:
+    crack = next(c for c in translated(data.cfg, lang).cracks if c.id == crack_id)
+    return crack.name or tr(lang, "crack", id=crack_id)
 
 
-def public_crack_label(data: SiteData, crack_id: str) -> str:
-    """ "Main crack · opened 1.2 mm · beyond its limit" (for the public mode)."""
-    crack = next(c for c in data.cfg.cracks if c.id == crack_id)
-    parts = [crack.name or f"Crack {crack_id}"]
+def public_crack_label(data: SiteData, crack_id: str, lang: str = DEFAULT) -> str:
+    """ "Main crack · opened 1.2 mm · beyond its limit" (for the public mode, in `lang`)."""
+    parts = [_public_name(data, crack_id, lang)]
     opening = crack_opening_mm(data, crack_id, None)
     if opening is not None:
-        parts.append(f"{'opened' if opening >= 0 else 'closed'} {abs(opening):.1f} mm")
+        parts.append(tr(lang, "opened" if opening >= 0 else "closed", mm=f"{abs(opening):.1f}"))
     width = crack_width_mm(data, crack_id, None)
     if width is not None:
-        parts.append(f"{width:.2f} mm wide")
-    parts.append(_PUBLIC_WORD[data.crack_status(crack_id, None)])
+        parts.append(tr(lang, "wide", mm=f"{width:.2f}"))
+    parts.append(tr(lang, f"status.{data.crack_status(crack_id, None)}"))
     return " · ".join(parts)
 
 
@@ -81,37 +71,34 @@ def sensor_text_label(data: SiteData, sensor_id: str, epoch: str | None) -> str:
     return sensor_label(sensor_id, readings, latest_t)
 
 
-def plain_crack_text(data: SiteData, crack_id: str) -> str:
-    """One or two sentences for the public."""
-    crack = next(c for c in data.cfg.cracks if c.id == crack_id)
-    name = crack.name or f"Crack {crack_id}"
+def plain_crack_text(data: SiteData, crack_id: str, lang: str = DEFAULT) -> str:
+    """One or two sentences for the public, in `lang`."""
     status = data.crack_status(crack_id, None)
-    parts = [f"**{name}** is {_PLAIN_STATUS[status]}."]
+    parts = [
+        tr(
+            lang,
+            "crack.is",
+            name=_public_name(data, crack_id, lang),
+            status=tr(lang, f"plain.{status}"),
+        )
+    ]
     opening = crack_opening_mm(data, crack_id, None)
     if opening is not None and data.epochs:
-        verb = "opened" if opening >= 0 else "closed"
-        parts.append(
-            f"Since the first survey ({data.epochs[0]}) it has {verb} by "
-            f"{abs(opening):.1f} mm (a millimetre is the thickness of a bank card)."
-        )
+        key = "crack.since.opened" if opening >= 0 else "crack.since.closed"
+        parts.append(tr(lang, key, epoch=data.epochs[0], mm=f"{abs(opening):.1f}"))
     width = crack_width_mm(data, crack_id, None)
     if width is not None:
-        parts.append(
-            f"It is {width:.2f} mm wide at its widest; the limit is "
-            f"{data.width_limit_mm(crack_id):.2f} mm."
-        )
+        limit = f"{data.width_limit_mm(crack_id):.2f}"
+        parts.append(tr(lang, "crack.width", mm=f"{width:.2f}", limit=limit))
     return " ".join(parts)
 
 
-def plain_sensor_text(data: SiteData, sensor_id: str) -> str:
+def plain_sensor_text(data: SiteData, sensor_id: str, lang: str = DEFAULT) -> str:
     sensor = next(s for s in data.cfg.sensors if s.id == sensor_id)
-    what = {
-        "temperature_humidity": "measures the air's temperature and humidity",
-        "crackmeter": "measures how much a crack opens, to a hundredth of a millimetre",
-        "tiltmeter": "measures whether the wall leans",
-        "other": "records measurements",
-    }[sensor.kind]
-    return f"**Sensor {sensor_id}** {what}. Latest: {sensor_text_label(data, sensor_id, None)}."
+    latest = sensor_text_label(data, sensor_id, None)
+    return tr(
+        lang, "sensor.text", id=sensor_id, what=tr(lang, f"sensor.{sensor.kind}"), latest=latest
+    )
 
 
 # --- engineer details -------------------------------------------------------------------

@@ -17,6 +17,7 @@ import viser
 from viewer import describe
 from viewer.choices import Mode
 from viewer.data import SiteData
+from viewer.i18n import DEFAULT, tr
 
 logger = logging.getLogger(__name__)
 
@@ -38,21 +39,20 @@ class DetailsPanels:
     data: SiteData
     mode: Mode
     selections: dict[int, Selection] = field(default_factory=dict)
+    lang: dict[int, str] = field(default_factory=dict)
+    """Client id → language of the public texts (`viewer.i18n.PublicTexts` sets it)."""
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def _text(self, kind: Kind, obj_id: str, epoch: str | None) -> str:
+    def _text(self, kind: Kind, obj_id: str, epoch: str | None, lang: str = DEFAULT) -> str:
         if self.mode == "public":
             if kind == "sensor":
-                return describe.plain_sensor_text(self.data, obj_id)
+                return describe.plain_sensor_text(self.data, obj_id, lang)
             if kind == "pair":
                 crack = next(p.crack for p in self.data.cfg.pairs if p.id == obj_id)
                 if crack is None:  # a pair declared without a crack
-                    return (
-                        f"Marker pair {obj_id}: two markers glued on the wall, "
-                        "whose distance is measured at every survey."
-                    )
-                return describe.plain_crack_text(self.data, crack)
-            return describe.plain_crack_text(self.data, obj_id)
+                    return tr(lang, "pair.plain", id=obj_id)
+                return describe.plain_crack_text(self.data, crack, lang)
+            return describe.plain_crack_text(self.data, obj_id, lang)
         return {
             "crack": describe.crack_details,
             "pair": describe.pair_details,
@@ -76,7 +76,8 @@ class DetailsPanels:
             panel = client.gui.add_panel()
             title = {"crack": "Crack", "pair": "Marker pair", "sensor": "Sensor"}[kind]
             with panel.add_tab(f"{title} {obj_id}", viser.Icon.CHART_LINE):
-                client.gui.add_markdown(self._text(kind, obj_id, epoch))
+                lang = self.lang.get(client.client_id, DEFAULT)
+                client.gui.add_markdown(self._text(kind, obj_id, epoch, lang))
                 if not figs:
                     client.gui.add_markdown(
                         "_No monitoring data for this yet: charts appear once it is measured._"

@@ -5,6 +5,7 @@ nothing written."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from fortezza.site import SiteFolder
 from reconstruct import import_model
 from reconstruct.export import read_ply
 from reconstruct.import_model import ImportConfig
+from reconstruct.scale import umeyama
 from tests.conftest import shared_data
 from tests.viewer import site_builder as sb
 
@@ -192,15 +194,22 @@ def _voxel(sparse: Path) -> float:
 
 
 def test_openmvs_sceaux_mesh_aligned_by_camera_centres(sceaux_site_small, copy_site):
+    """The small Sceaux site's SfM runs on 800 px images: its cameras and OpenMVS's
+    (full resolution) agree to ~1.6 voxels (the full-resolution SfM, to < 1: the slow test
+    below); the ICP refinement on the site's mesh then brings the surfaces together."""
     mvs = shared_data("openmvs_sceaux")
     site0, _ = sceaux_site_small
     site = SiteFolder(copy_site(site0.root))
-    cfg = ImportConfig(mesh=mvs / "scene_mesh_refine.ply", gcps=mvs / "camera_centres.json")
+    cfg = ImportConfig(
+        mesh=mvs / "scene_mesh_refine.ply", gcps=mvs / "camera_centres.json", refine=True
+    )
     res = import_model.run(site, config=cfg, show_progress=False)
     voxel = _voxel(site.model_dir / "sparse")  # 1/500 of the camera spread
     resid = np.array(res.info.gcp_residuals_m)
-    assert len(resid) == 11 and np.median(resid) <= voxel, (np.median(resid), voxel)
-    # the surface lands on Fortezza's own mesh of the same photos
+    assert len(resid) == 11 and np.median(resid) <= 2 * voxel, (np.median(resid), voxel)
+    assert res.info.source == "local" and not res.info.textured
+    # the surface lands on Fortezza's own mesh of the same photos (measured here, not the
+    # ICP's own figure)
     import open3d as o3d
 
     V0, F0, _ = read_ply(site0.model_dir / "mesh_full.ply")
@@ -209,9 +218,37 @@ def test_openmvs_sceaux_mesh_aligned_by_camera_centres(sceaux_site_small, copy_s
     scene.add_triangles(
         o3d.core.Tensor(V0.astype(np.float32)), o3d.core.Tensor(F0.astype(np.uint32))
     )
-    d = scene.compute_distance(o3d.core.Tensor(V1[::5].astype(np.float32))).numpy()
-    assert np.median(d) <= 2 * voxel, (np.median(d), voxel)
-    assert res.info.source == "local" and not res.info.textured
+    d = scene.compute_distance(o3d.core.Tensor(V1[::3].astype(np.float32))).numpy()
+    assert res.info.refine_median_m is not None
+    before, after = res.info.refine_median_m
+    assert after < before and np.median(d) <= 1.5 * voxel, (before, after, np.median(d), voxel)
+    # shown by the viewer (untextured: a flat colour)
+    from viewer.scene import load_model
+
+    assert len(load_model(site).mesh.faces) == res.info.faces_web
+
+
+@pytest.mark.slow
+def test_openmvs_cameras_agree_with_a_full_resolution_sfm_within_a_voxel(tmp_path, sceaux_photos):
+    """pycolmap's SfM of the 11 photos at full resolution (~5 min on 2 cores), and
+    OpenMVS's cameras mapped onto it by import-model's GCP fit: median ≤ 1 voxel."""
+    from reconstruct import pipeline
+    from tests.reconstruct.conftest import SCEAUX_TOML, make_photo_site
+
+    mvs = shared_data("openmvs_sceaux")
+    site = SiteFolder(make_photo_site(tmp_path / "s", sceaux_photos, SCEAUX_TOML))
+    cfg = pipeline.ReconstructConfig()
+    cfg = dataclasses.replace(cfg, images=dataclasses.replace(cfg.images, max_size_px=0))
+    job = pipeline._Job(site, cfg, False)
+    job.work.mkdir(parents=True)
+    for step in pipeline.SUBSTEPS[:3]:  # images, sfm, scale: model/sparse
+        step.build(job)
+    S, D, from_cameras = import_model._gcp_pairs(mvs / "camera_centres.json", site)
+    s, R, t = umeyama(S, D)
+    resid = np.linalg.norm(s * S @ R.T + t - D, axis=1)
+    voxel = _voxel(site.model_dir / "sparse")
+    assert from_cameras and len(resid) == 11
+    assert np.median(resid) <= voxel, (np.median(resid), voxel)
 
 
 def test_a_model_in_an_unknown_frame_is_refused(sceaux_site_small, copy_site):

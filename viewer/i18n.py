@@ -1,0 +1,254 @@
+"""The public mode in more than one language.
+
+Two sources of text:
+
+- the **site's own texts** (name, description, tour, crack names) from `site.toml`,
+  translated there under `[i18n.<code>]` (`fortezza.config.Translation`);
+- the **viewer's fixed words** (status words, sentences around the figures, buttons),
+  in the catalogue below: English is the source, each other language a table of the
+  same keys. A key missing in a language falls back to English.
+
+Each browser gets its own language: the one its `Accept-Language` header prefers
+among those the site offers (viser does not expose request headers; we read the
+websocket handshake's, and fall back to English when that is not possible), and a
+switch in its panel to change it.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from fortezza.config import SiteConfig, TourStop
+
+logger = logging.getLogger(__name__)
+
+DEFAULT = "en"
+NAMES = {"en": "English", "it": "Italiano"}
+"""The languages the catalogue has, by ISO 639-1 code, in their own words."""
+
+CATALOGUE: dict[str, dict[str, str]] = {
+    "en": {
+        "status.normal": "stable",
+        "status.watch": "being watched",
+        "status.alert": "beyond its limit",
+        "status.unknown": "not measured yet",
+        "plain.normal": "within its limits",
+        "plain.watch": "being watched closely: it has moved more than usual",
+        "plain.alert": "beyond its alert limit: the engineers have been told",
+        "plain.unknown": "not measured yet",
+        "crack": "Crack {id}",
+        "opened": "opened {mm} mm",
+        "closed": "closed {mm} mm",
+        "wide": "{mm} mm wide",
+        "crack.is": "**{name}** is {status}.",
+        "crack.since.opened": "Since the first survey ({epoch}) it has opened by {mm} mm "
+        "(a millimetre is the thickness of a bank card).",
+        "crack.since.closed": "Since the first survey ({epoch}) it has closed by {mm} mm "
+        "(a millimetre is the thickness of a bank card).",
+        "crack.width": "It is {mm} mm wide at its widest; the limit is {limit} mm.",
+        "sensor.temperature_humidity": "measures the air's temperature and humidity",
+        "sensor.crackmeter": "measures how much a crack opens, to a hundredth of a millimetre",
+        "sensor.tiltmeter": "measures whether the wall leans",
+        "sensor.other": "records measurements",
+        "sensor.text": "**Sensor {id}** {what}. Latest: {latest}.",
+        "pair.plain": "Marker pair {id}: two markers glued on the wall, whose distance is "
+        "measured at every survey.",
+        "tour": "Guided tour",
+        "tour.start": "{n} stops. Press **Next** to start.",
+        "previous": "Previous",
+        "next": "Next",
+        "language": "Language",
+    },
+    "it": {
+        "status.normal": "stabile",
+        "status.watch": "sotto osservazione",
+        "status.alert": "oltre il suo limite",
+        "status.unknown": "non ancora misurata",
+        "plain.normal": "entro i suoi limiti",
+        "plain.watch": "osservata con attenzione: si è mossa più del solito",
+        "plain.alert": "oltre il suo limite di allerta: gli ingegneri sono stati avvisati",
+        "plain.unknown": "non ancora misurata",
+        "crack": "Lesione {id}",
+        "opened": "aperta di {mm} mm",
+        "closed": "chiusa di {mm} mm",
+        "wide": "larga {mm} mm",
+        "crack.is": "**{name}**: {status}.",
+        "crack.since.opened": "Dal primo rilievo ({epoch}) si è aperta di {mm} mm "
+        "(un millimetro è lo spessore di una tessera bancomat).",
+        "crack.since.closed": "Dal primo rilievo ({epoch}) si è chiusa di {mm} mm "
+        "(un millimetro è lo spessore di una tessera bancomat).",
+        "crack.width": "Nel punto più largo misura {mm} mm; il limite è {limit} mm.",
+        "sensor.temperature_humidity": "misura la temperatura e l'umidità dell'aria",
+        "sensor.crackmeter": "misura quanto si apre una lesione, al centesimo di millimetro",
+        "sensor.tiltmeter": "misura se il muro si inclina",
+        "sensor.other": "registra misure",
+        "sensor.text": "**Sensore {id}**: {what}. Ultima lettura: {latest}.",
+        "pair.plain": "Coppia di marker {id}: due marker incollati sul muro, di cui si "
+        "misura la distanza a ogni rilievo.",
+        "tour": "Visita guidata",
+        "tour.start": "{n} tappe. Premi **Avanti** per iniziare.",
+        "previous": "Indietro",
+        "next": "Avanti",
+        "language": "Lingua",
+    },
+}
+
+
+def tr(lang: str, key: str, **values: Any) -> str:
+    """The catalogue's text for `key` in `lang` (else English), formatted with `values`."""
+    text = CATALOGUE.get(lang, {}).get(key) or CATALOGUE[DEFAULT][key]
+    return text.format(**values) if values else text
+
+
+def offered(cfg: SiteConfig) -> list[str]:
+    """The languages a site's public mode offers: English and those `site.toml`
+    translates that the catalogue also has (a site language without the fixed words
+    would show half in English: left out, with a warning)."""
+    langs = [DEFAULT]
+    for code in cfg.i18n:
+        if code in CATALOGUE and code != DEFAULT:
+            langs.append(code)
+        elif code not in CATALOGUE:
+            logger.warning(
+                "site.toml: [i18n.%s]: the viewer has no %r words (only %s); not offered",
+                code, code, ", ".join(CATALOGUE),
+            )  # fmt: skip
+    return langs
+
+
+def pick(accept_language: str | None, available: list[str]) -> str:
+    """The language of `available` that an `Accept-Language` header prefers
+    (`it-IT,it;q=0.9,en;q=0.8` → `it`); the first of `available` when none matches."""
+    ranked: list[tuple[float, int, str]] = []
+    for k, part in enumerate((accept_language or "").split(",")):
+        tag, _, params = part.strip().partition(";")
+        q = 1.0
+        if params.strip().startswith("q="):
+            try:
+                q = float(params.strip()[2:])
+            except ValueError:
+                q = 0.0
+        code = tag.strip().split("-")[0].lower()
+        if code:
+            ranked.append((-q, k, code))
+    for _, _, code in sorted(ranked):
+        if code in available:
+            return code
+    return available[0]
+
+
+def accept_language(server: Any, client_id: int) -> str | None:
+    """The `Accept-Language` header of a client's websocket handshake, or None.
+
+    viser 1.1 keeps the connection (the `websockets` `ServerConnection`, whose
+    `request.headers` are the handshake's) in a private map; when that changes, this
+    returns None and the browser starts in English (the switch still works)."""
+    try:
+        conn = server._websock_server._live_connections[client_id]
+        return conn.request.headers.get("Accept-Language")
+    except (AttributeError, KeyError, TypeError):
+        logger.debug("client %d: no Accept-Language from viser", client_id)
+        return None
+
+
+def translated(cfg: SiteConfig, lang: str) -> SiteConfig:
+    """`cfg` with its public texts in `lang` where `[i18n.<lang>]` gives them."""
+    t = cfg.i18n.get(lang)
+    if t is None:
+        return cfg
+    site = replace(
+        cfg.site,
+        name=t.name or cfg.site.name,
+        description=t.description if t.description is not None else cfg.site.description,
+    )
+    tour = tuple(
+        replace(stop, title=t.tour[i].title, text=t.tour[i].text) if i < len(t.tour) else stop
+        for i, stop in enumerate(cfg.tour)
+    )
+    cracks = tuple(replace(c, name=t.cracks[c.id]) if c.id in t.cracks else c for c in cfg.cracks)
+    return replace(cfg, site=site, tour=tour, cracks=cracks)
+
+
+def tour_stops(cfg: SiteConfig, lang: str) -> tuple[TourStop, ...]:
+    return translated(cfg, lang).tour
+
+
+@dataclass(kw_only=True)
+class PublicTexts:
+    """Per browser, the public mode's texts in its language: the site's name and
+    description, the tour, the cracks' 3D labels (client-side variants that shadow the
+    shared English ones), the details panels' words (through `lang`, which the panels
+    read), and a language switch when the site offers more than one."""
+
+    cfg: SiteConfig
+    data: Any
+    """`viewer.data.SiteData` (the figures in the labels)."""
+    tour: Any
+    """`viewer.tour.Tour`."""
+    cracks: dict[str, Any]
+    """Crack id → its installed `CrackOverlay`."""
+    lang: dict[int, str]
+    """Client id → language (shared with `viewer.panels.DetailsPanels`)."""
+    on_change: Any = None
+    """Called with the client after its language changed (e.g. to close its panel)."""
+    languages: list[str] = field(default_factory=list)
+    _handles: dict[int, list[Any]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.languages = offered(self.cfg)
+
+    def install_for(self, client: Any, server: Any) -> None:
+        lang = pick(accept_language(server, client.client_id), self.languages)
+        self.lang[client.client_id] = lang
+        if len(self.languages) > 1:
+            names = [NAMES[code] for code in self.languages]
+            switch = client.gui.add_dropdown(
+                " / ".join(tr(code, "language") for code in self.languages),
+                options=names,
+                initial_value=NAMES[lang],
+                order=0.5,
+            )
+            switch.on_update(
+                lambda e: self.set_language(client, self.languages[names.index(switch.value)])
+            )
+        self._show(client, lang)
+
+    def set_language(self, client: Any, lang: str) -> None:
+        """Show `client` the public texts in `lang`."""
+        if lang == self.lang.get(client.client_id):
+            return
+        self.lang[client.client_id] = lang
+        for h in self._handles.pop(client.client_id, []):
+            h.remove()
+        self.tour.remove_for(client.client_id)
+        self._show(client, lang)
+        if self.on_change is not None:
+            self.on_change(client)
+
+    def forget(self, client_id: int) -> None:
+        self.lang.pop(client_id, None)
+        self._handles.pop(client_id, None)
+
+    def _show(self, client: Any, lang: str) -> None:
+        from viewer import describe
+
+        c = translated(self.cfg, lang)
+        handles = [client.gui.add_markdown(f"## {c.site.name}\n\n{c.site.description}", order=0)]
+        if lang != DEFAULT:
+            with client.atomic():
+                for cid, ov in self.cracks.items():
+                    shared = ov.handles.get("label")
+                    if shared is None:
+                        continue
+                    handles.append(
+                        client.scene.add_label(
+                            f"{ov.root}/label",
+                            describe.public_crack_label(self.data, cid, lang),
+                            position=tuple(shared.position),
+                            anchor=ov.label_anchor,
+                        )
+                    )
+        self._handles[client.client_id] = handles
+        self.tour.install_for(client, stops=c.tour, lang=lang)
