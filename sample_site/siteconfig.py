@@ -17,6 +17,8 @@ from fortezza.config import (
     SiteConfig,
     Thresholds,
     TourStop,
+    TourText,
+    Translation,
 )
 from sample_site.camera import FOCAL_MM, SENSOR_H_MM, SENSOR_W_MM, Intrinsics
 from sample_site.geometry import MarkerPose, surface_point
@@ -26,6 +28,60 @@ DICTIONARY = "DICT_4X4_50"
 """4x4 bits: the coarsest cells of any ArUco family, so markers still decode when
 they span only ~20-25 px (0.1 m at 9 m in the quick preset); 50 ids hold every id
 of the reference study (3 ... 38) with a large inter-marker distance."""
+
+ITALIAN = Translation(
+    name="Bastione di esempio (generato)",
+    description=(
+        "Un bastione di una fortezza di mare del Cinquecento, in mattoni su una scarpa "
+        "inclinata con un cordone di pietra. Una lesione attraversa tutto il muro della "
+        "faccia principale: la parte verso lo spigolo si sta staccando lentamente. Sei "
+        "coppie di marker quadrati incollati a cavallo della lesione, fotografate ogni "
+        "mese, dicono agli ingegneri di quanti decimi di millimetro si apre, e dei "
+        "sensori registrano ogni ora temperatura e movimenti. (Un sito di esempio "
+        "generato: ogni numero qui ha una verità nota.)"
+    ),
+    tour=(
+        TourText(
+            title="Il bastione",
+            text=(
+                "Bastioni come questo sostituirono le torri medievali con l'arrivo dei "
+                "cannoni: bassi, spessi e angolati, perché nessuna parte del muro sfuggisse "
+                "ai cannoni dei difensori. Il suo spigolo punta verso l'approdo dal mare."
+            ),
+        ),
+        TourText(
+            title="Scarpa e cordone",
+            text=(
+                "Il muro in basso è inclinato all'indietro (la scarpa) per resistere alle "
+                "palle di cannone e alla spinta della terra retrostante. La fascia di "
+                "pietra arrotondata, il cordone, segna dove finisce la scarpa e comincia "
+                "il muro verticale."
+            ),
+        ),
+        TourText(
+            title="La lesione",
+            text=(
+                "Una lesione attraversa il muro dal piede al parapetto. È larga pochi "
+                "millimetri in basso e qualche centimetro in alto: la parte d'angolo del "
+                "bastione si inclina verso l'esterno, molto lentamente."
+            ),
+        ),
+        TourText(
+            title="Misurarne il movimento",
+            text=(
+                "I quadrati bianchi e neri sono marker incollati a coppie a cavallo della "
+                "lesione. Fotografati ogni mese da 3, 6,5 e 9 metri, danno la distanza tra "
+                "i due lati a pochi decimi di millimetro."
+            ),
+        ),
+        TourText(
+            title="La sommità del muro",
+            text="Dietro il parapetto il bastione è riempito di terra: un'ampia piazza per i cannoni.",
+        ),
+    ),
+    cracks={"C1": "Lesione passante della faccia principale"},
+)
+"""The public texts in Italian (`[i18n.it]` of the generated site.toml)."""
 
 DESCRIPTION = (
     "A bastion of a sixteenth-century sea fortress, in brick on a sloped scarp with a "
@@ -179,4 +235,5 @@ def build_config(
             seasonal_sigma=3.0,
         ),
         tour=tour,
+        i18n={"it": ITALIAN},
     )

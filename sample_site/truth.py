@@ -25,8 +25,9 @@ if TYPE_CHECKING:
     from fortezza.site import SiteFolder
     from sample_site.generate import SceneModel
 
-GENERATOR_VERSION = "1.4"
-"""Bumped whenever the generated site changes; part of the idempotence manifest."""
+GENERATOR_VERSION = "1.5"
+"""Bumped whenever the generated site changes; part of the idempotence manifest.
+1.5: site.toml carries the public texts in Italian too (`[i18n.it]`)."""
 
 
 def marker_truth(poses: list[MarkerPose], T_moving: np.ndarray) -> dict[str, Any]:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -259,3 +260,47 @@ def test_a_model_in_an_unknown_frame_is_refused(sceaux_site_small, copy_site):
     with pytest.raises(UserError, match="frame is unknown.*--gcps"):
         import_model.run(site, config=cfg, show_progress=False)
     assert _snapshot(site.model_dir) == before
+
+
+def test_colmap_model_written_by_pycolmap_round_trips_on_the_quick_site(processed_site, tmp_path):
+    """The quick site's own model (COLMAP text + OBJ) moved into an arbitrary frame, as
+    another program would hand it over; the markers in its photos put it back."""
+    import pycolmap
+
+
+    src = processed_site
+    rec = pycolmap.Reconstruction(src.model_dir / "sparse")
+    centres0 = {
+        rec.image(i).name: np.asarray(rec.image(i).projection_center()) for i in rec.reg_image_ids()
+    }
+    rec.transform(pycolmap.Sim3d(S_IN, pycolmap.Rotation3d(R_IN), T_IN.reshape(3, 1)))
+    sparse = tmp_path / "colmap"
+    sparse.mkdir()
+    rec.write_text(sparse)  # text, as other software writes it
+    mesh = trimesh.load(src.model_dir / "mesh.obj", process=False, force="mesh")
+    V0 = np.asarray(mesh.vertices).copy()
+    mesh.vertices = _to_input(V0)
+    obj = tmp_path / "mesh" / "model.obj"
+    obj.parent.mkdir()
+    mesh.export(obj)
+    epoch = src.reference_epoch()
+    photos = sorted(p for p in (src.photos_dir / epoch).rglob("*") if p.is_file())
+    dst = tmp_path / "site"
+    (dst / "photos" / epoch).mkdir(parents=True)
+    for p in photos:  # the same photos, same relative names
+        rel = p.relative_to(src.photos_dir / epoch)
+        (dst / "photos" / epoch / rel).parent.mkdir(parents=True, exist_ok=True)
+        (dst / "photos" / epoch / rel).symlink_to(p)
+    shutil.copy(src.config_path, dst / "site.toml")
+    site = SiteFolder(dst)
+    res = import_model.run(site, config=ImportConfig(sparse=sparse, mesh=obj), show_progress=False)
+    assert res.info.frame == "markers" and res.info.source == "markers+survey"
+    back = pycolmap.Reconstruction(site.model_dir / "sparse")
+    err = [
+        np.linalg.norm(np.asarray(back.image(i).projection_center()) - centres0[back.image(i).name])
+        for i in back.reg_image_ids()
+    ]
+    assert len(err) == len(centres0) and np.median(err) < 0.002, np.median(err)  # metres
+    V, _, _ = read_ply(site.model_dir / "mesh_full.ply")
+    assert np.median(np.linalg.norm(V - V0, axis=1)) < 0.002
+    assert res.info.textured and (site.model_dir / "texture.png").is_file()

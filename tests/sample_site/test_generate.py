@@ -44,6 +44,9 @@ def test_site_config_is_valid_and_complete(quick_site, gt) -> None:
     assert cfg.site.reference_epoch == quick_site.epochs()[0]
     assert {s.kind for s in cfg.sensors} >= {"temperature_humidity", "crackmeter", "tiltmeter"}
     assert 3 <= len(cfg.tour) <= 5
+    it = cfg.i18n["it"]  # the public texts in Italian too, every tour stop
+    assert len(it.tour) == len(cfg.tour) and it.description and it.name
+    assert set(it.cracks) == {c.id for c in cfg.cracks if c.name}
     assert cfg.cracks[0].id == "C1" and len(cfg.cracks[0].polyline) > 10
     # every crack is on the wall, the fine-crack panel's too (the viewer labels it, a
     # reinspection flight reaches it): its polyline lies on the true stable block
