@@ -5,9 +5,13 @@ Selection is the one 3D Tiles viewers make (REPLACE refinement): starting from t
 root, a tile whose geometric error would cover more than `max_error_px` pixels on
 the screen is replaced by its children, the largest on-screen error first, while the
 tiles chosen stay under `max_bytes` (what one browser holds). A client starts with
-the root alone (its first frame), then each camera update sends the tiles it now
-needs and removes those it does not (one `atomic` batch per update), under
-`/site/lod/<tile id>` in that client's own scene.
+the root alone (its first frame); each camera update sets the tiles it now needs,
+which a thread per client sends in batches of at most `batch_bytes`, coarse levels
+first, `batch_interval_s` apart (the browser decodes and draws one batch before the
+next arrives: viser gives no decode feedback), under `/site/lod/<tile id>` in that
+client's own scene. A tile no longer needed is removed only once the tiles replacing
+it (its needed descendants, or its needed ancestor) have been sent one interval
+before, so that the surface never has a hole while they decode.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import heapq
 import logging
 import math
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +44,13 @@ class StreamingConfig:
     """Most tile bytes one browser is sent to hold at once."""
     canvas_px: int = 800
     """Canvas height assumed for the screen-space error (browsers do not report it)."""
+    batch_bytes: int = 6_000_000
+    """Most tile bytes sent in one batch (at least one tile); the rest of a selection
+    follows in later batches, coarse levels first."""
+    batch_interval_s: float = 1.0
+    """Pause after each batch: a software-rendered browser (SwiftShader, 2 cores) takes
+    about this to decode and upload a few MB of tiles; sending everything at once kept
+    the first frame waiting for all of it (docs/bench/viewer.md)."""
 
 
 def box_distance_m(t: LodTile, p: np.ndarray) -> float:
@@ -85,6 +97,19 @@ class _ClientState:
     bytes_sent: int = 0
     sent: list[str] = field(default_factory=list)
     """Tile ids in the order they were sent."""
+    sent_at: dict[str, float] = field(default_factory=dict)
+    """Tile id → when it was last sent (monotonic seconds)."""
+    want: set[str] = field(default_factory=set)
+    """The tiles the client's camera needs (the latest selection)."""
+    wake: threading.Event = field(default_factory=threading.Event)
+    closed: bool = False
+    last_batch: float = -math.inf
+    """When the last tiles were sent (monotonic seconds)."""
+
+
+def _covers(a: str, b: str) -> bool:
+    """Whether tiles `a` and `b` overlap: one is the other's ancestor (ids are paths)."""
+    return a.startswith(b) or b.startswith(a)
 
 
 class TileStreamer:
@@ -98,26 +123,31 @@ class TileStreamer:
         self.cfg = config or StreamingConfig()
         self._tiles = index.by_id()
         self._glb: dict[str, bytes] = {}
+        self._glb_lock = threading.Lock()
         self._clients: dict[int, _ClientState] = {}
         self.peak_bytes: dict[int, int] = {}
         """Most tile bytes each client has held at once (after each batch)."""
 
     def _bytes(self, tid: str) -> bytes:
-        if tid not in self._glb:
-            self._glb[tid] = (self.lod_dir / self._tiles[tid].content).read_bytes()
-        return self._glb[tid]
+        with self._glb_lock:
+            if tid not in self._glb:
+                self._glb[tid] = (self.lod_dir / self._tiles[tid].content).read_bytes()
+            return self._glb[tid]
 
     def install(self, server: viser.ViserServer) -> None:
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
-        self._clients.pop(client.client_id, None)
+        st = self._clients.pop(client.client_id, None)
+        if st is not None:
+            st.closed = True
+            st.wake.set()
 
     def held_bytes(self, client_id: int) -> int:
         """Tile bytes the client holds now."""
         st = self._clients.get(client_id)
-        return 0 if st is None else sum(self._tiles[t].content_bytes for t in st.shown)
+        return 0 if st is None else sum(self._tiles[t].content_bytes for t in list(st.shown))
 
     def shown(self, client_id: int) -> set[str]:
         st = self._clients.get(client_id)
@@ -130,35 +160,88 @@ class TileStreamer:
 
     def _connect(self, client: viser.ClientHandle) -> None:
         st = self._clients.setdefault(client.client_id, _ClientState())
-        self._apply(client, st, {self.index.root.id})  # the first frame: the root alone
+        st.want = {self.index.root.id}
+        self._step(client, st)  # the first frame: the root alone, now
 
         @client.camera.on_update
         def _(cam: viser.CameraHandle) -> None:
-            want = select_tiles(
+            st.want = select_tiles(
                 self.index, np.asarray(cam.position, float), float(cam.fov), self.cfg
             )
-            self._apply(client, st, want)
+            st.wake.set()
 
-    def _apply(self, client: viser.ClientHandle, st: _ClientState, want: set[str]) -> None:
-        with st.lock:
-            add = sorted(want - st.shown.keys(), key=lambda t: (self._tiles[t].level, t))
-            drop = [t for t in st.shown if t not in want]
-            if not add and not drop:
+        threading.Thread(
+            target=self._run, args=(client, st), name=f"lod-client-{client.client_id}", daemon=True
+        ).start()
+
+    def _run(self, client: viser.ClientHandle, st: _ClientState) -> None:
+        """Send `client` its tiles, batch by batch, until it disconnects."""
+        while not st.closed:
+            st.wake.wait(timeout=self.cfg.batch_interval_s)
+            st.wake.clear()
+            if st.closed:
                 return
-            with client.atomic():
-                for tid in add:  # coarse first
-                    data = self._bytes(tid)
-                    st.shown[tid] = client.scene.add_glb(
-                        f"/site/lod/{tid}", data, wxyz=GLTF_Y_UP_WXYZ
-                    )
-                    st.bytes_sent += len(data)
-                    st.sent.append(tid)
-                for tid in drop:
-                    handle = st.shown.pop(tid)
-                    handle.remove()  # type: ignore[attr-defined]
+            try:
+                busy = self._step(client, st)
+            except Exception:  # a client gone mid-batch: its sends fail
+                logger.debug("client %d: streaming stopped", client.client_id, exc_info=True)
+                return
+            if busy:  # more to send, or tiles waiting to be dropped: look again shortly
+                time.sleep(min(0.2, self.cfg.batch_interval_s))
+                st.wake.set()
+
+    def _step(self, client: viser.ClientHandle, st: _ClientState) -> bool:
+        """Send one batch towards `st.want` and drop what it has replaced; True while
+        there is more to do."""
+        with st.lock:
+            want = set(st.want)
+            now = time.monotonic()
+            pending = sorted(want - st.shown.keys(), key=lambda t: (self._tiles[t].level, t))
+            add: list[str] = []
+            size = 0
+            if now - st.last_batch < self.cfg.batch_interval_s:
+                pending = []  # the last batch is still being decoded
+            for tid in pending:  # coarse first, within the batch's bytes
+                nbytes = self._tiles[tid].content_bytes
+                if add and size + nbytes > self.cfg.batch_bytes:
+                    break
+                add.append(tid)
+                size += nbytes
+            settled = {
+                t
+                for t in want
+                if t in st.shown and now - st.sent_at.get(t, now) >= self.cfg.batch_interval_s
+            }
             held = sum(self._tiles[t].content_bytes for t in st.shown)
-            self.peak_bytes[client.client_id] = max(self.peak_bytes.get(client.client_id, 0), held)
-            logger.debug("client %d: +%d −%d tiles", client.client_id, len(add), len(drop))
+            drop = [
+                t
+                for t in st.shown
+                if t not in want
+                and (
+                    held + size > self.cfg.max_bytes  # the budget first: drop them now
+                    or all(w in settled for w in want if _covers(w, t))
+                )
+            ]
+            if add or drop:
+                with client.atomic():
+                    for tid in add:
+                        data = self._bytes(tid)
+                        st.shown[tid] = client.scene.add_glb(
+                            f"/site/lod/{tid}", data, wxyz=GLTF_Y_UP_WXYZ
+                        )
+                        st.bytes_sent += len(data)
+                        st.sent.append(tid)
+                        st.sent_at[tid] = now
+                        st.last_batch = now
+                    for tid in drop:
+                        handle = st.shown.pop(tid)
+                        handle.remove()  # type: ignore[attr-defined]
+                held = sum(self._tiles[t].content_bytes for t in st.shown)
+                self.peak_bytes[client.client_id] = max(
+                    self.peak_bytes.get(client.client_id, 0), held
+                )
+                logger.debug("client %d: +%d −%d tiles", client.client_id, len(add), len(drop))
+            return bool(want - st.shown.keys()) or any(t not in want for t in st.shown)
 
 
 def for_site(site: SiteFolder, *, config: StreamingConfig | None = None) -> TileStreamer | None:

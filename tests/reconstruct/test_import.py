@@ -262,11 +262,12 @@ def test_a_model_in_an_unknown_frame_is_refused(sceaux_site_small, copy_site):
     assert _snapshot(site.model_dir) == before
 
 
+@pytest.mark.slow
 def test_colmap_model_written_by_pycolmap_round_trips_on_the_quick_site(processed_site, tmp_path):
     """The quick site's own model (COLMAP text + OBJ) moved into an arbitrary frame, as
-    another program would hand it over; the markers in its photos put it back."""
+    another program would hand it over; the markers in its photos put it back (~3 min
+    on 2 cores: marker detection in the 46 photos)."""
     import pycolmap
-
 
     src = processed_site
     rec = pycolmap.Reconstruction(src.model_dir / "sparse")
