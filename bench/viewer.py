@@ -5,6 +5,12 @@ build-lod), the streamed levels of detail side by side (first frame, then the ca
 memory); ten browsers on one server.
 
     python -m bench.viewer [--site SITE]
+    python -m bench.viewer --site SITE --first-frame [--runs N]
+
+`--first-frame` times only the first frame, the web mesh against the streamed `lod/`
+as it was sent before (the whole selection at once) and as it is sent now (paced
+batches), N runs each (default 5) in rotating order, with what the streamer had sent
+when the frame appeared (docs/bench/viewer_streaming.md).
 
 SITE defaults to the processed sample site in demo-site/ (`make demo`); without one,
 the viewer tests' wall (tests/viewer/site_builder.py) is used, its "full-resolution"
@@ -188,8 +194,125 @@ def _web_texel_mm(site: SiteFolder) -> float:
     return src.texel_m * 1000 * max(1.0, max(src.atlas.shape[:2]) / WEB_TEXTURE_PX)
 
 
+def _streamed_first_frame(ctx, a) -> tuple[float, float, int, float]:
+    """(wall s, Chromium CPU s, tiles sent, MB sent) when the first frame appears, for
+    a streaming app `a` (its newest client)."""
+    before = set(a.server.get_clients())
+    page = ctx.new_page()
+    cpu0 = _chromium_cpu_s(PROFILE)
+    t0 = time.perf_counter()
+    page.goto(a.url)
+    page.wait_for_selector("canvas", timeout=90_000)
+    from playwright.sync_api import Error as PlaywrightError
+
+    out = (float("nan"), float("nan"), 0, float("nan"))
+    while time.perf_counter() - t0 < 120:
+        try:
+            drawn = _drawn(_shot(page))
+        except PlaywrightError:
+            continue
+        if drawn:
+            dt, cpu = time.perf_counter() - t0, _chromium_cpu_s(PROFILE) - cpu0
+            new = [c for c in a.server.get_clients() if c not in before]
+            sent = a.streamer.sent(new[-1]) if new else []
+            nbytes = sum(a.streamer.index.by_id()[t].content_bytes for t in sent)
+            out = (dt, cpu, len(sent), nbytes / 1e6)
+            break
+    page.close()
+    return out
+
+
+def first_frame_main() -> None:
+    """`--first-frame`: the web mesh, streaming as before and as now, side by side."""
+    from playwright.sync_api import sync_playwright
+
+    from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
+    from viewer import streaming
+    from viewer.app import ViewerApp
+
+    args = sys.argv[1:]
+    runs = int(args[args.index("--runs") + 1]) if "--runs" in args else 5
+    site, _, _ = _site()
+    cfg = streaming.StreamingConfig()
+    before = streaming.StreamingConfig(batch_bytes=10**15, batch_interval_s=0.0)
+
+    def streamed(c: streaming.StreamingConfig) -> ViewerApp:
+        s = streaming.for_site(site, config=c)
+        if s is None:
+            raise SystemExit(f"{site.root}: no current lod/ (run `fortezza build-lod`)")
+        from unittest import mock
+
+        with mock.patch.object(streaming, "for_site", return_value=s):
+            return ViewerApp(site, mode="engineer").start(port=0)
+
+    from unittest import mock
+
+    with mock.patch.object(streaming, "for_site", return_value=None):
+        web = ViewerApp(site, mode="engineer").start(port=0)
+    apps = {
+        "web-budget mesh.glb (baseline)": web,
+        "streamed lod/, whole selection at once (before)": streamed(before),
+        f"streamed lod/, batches ≤ {cfg.batch_bytes / 1e6:.0f} MB every "
+        f"{cfg.batch_interval_s:g} s (now)": streamed(cfg),
+    }
+    res: dict[str, list[tuple[float, float, int, float]]] = {k: [] for k in apps}
+    loads = []
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            PROFILE, executable_path="/usr/bin/chromium", headless=True,
+            args=CHROMIUM_ARGS, viewport=VIEWPORT,
+        )  # fmt: skip
+        time_to_first_frame(ctx, web.url)  # warm Chromium's caches once
+        names = list(apps)
+        for r in range(runs):
+            for name in names[r % len(names) :] + names[: r % len(names)]:
+                a = apps[name]
+                if a.streamer is None:
+                    w, c = time_to_first_frame(ctx, a.url, timeout_s=120)
+                    res[name].append((w, c, 1, len(a.model.glb) / 1e6))
+                else:
+                    res[name].append(_streamed_first_frame(ctx, a))
+                loads.append(os.getloadavg()[0])
+                print(name, res[name][-1], flush=True)
+        ctx.close()
+    for a in apps.values():
+        a.stop()
+    t = Table(
+        "URL opened → first textured frame, streamed lod/ before and now",
+        ["mesh", "median s", "runs s", "Chromium CPU s (median)", "tiles sent by then",
+         "MB sent by then", "ratio vs baseline"],
+        note=f"{runs} runs each, in rotating order. Load average during the runs "
+        f"{min(loads):.0f}–{max(loads):.0f} on {os.cpu_count()} cores (shared machine: wall "
+        "times stretch with it; compare within the table). 'Tiles sent by then': what the "
+        "streamer had sent the client when its first frame appeared (the root is 1 tile).",
+    )  # fmt: skip
+    base = statistics.median(w for w, *_ in res[names[0]])
+    for name in names:
+        walls = [w for w, *_ in res[name]]
+        med = statistics.median(walls)
+        t.add(
+            name, med, " / ".join(f"{w:.1f}" for w in walls),
+            statistics.median(c for _, c, *_ in res[name]),
+            statistics.median(n for _, _, n, _ in res[name]),
+            statistics.median(m for *_, m in res[name]),
+            med / base,
+        )  # fmt: skip
+    site_arg = args[args.index("--site") + 1] if "--site" in args else None
+    write_tables(
+        "viewer_streaming",
+        [t],
+        command="python -m bench.viewer"
+        + (f" --site {site_arg}" if site_arg else "")
+        + f" --first-frame --runs {runs}",
+        intro=f"Site: {site.load_config().site.name}.",
+    )
+
+
 def main() -> None:
     main_guard("viewer")
+    if "--first-frame" in sys.argv:
+        first_frame_main()
+        return
     from unittest import mock
 
     from playwright.sync_api import Error as PlaywrightError
