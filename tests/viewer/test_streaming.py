@@ -88,3 +88,64 @@ def test_browser_gets_root_first_then_leaves_up_close(lod_site, chromium, artifa
         page.close()
     finally:
         app.stop()
+
+
+class _FakeClient:
+    """What the streamer uses of a viser client: its id, scene.add_glb, atomic()."""
+
+    def __init__(self) -> None:
+        import contextlib
+
+        self.client_id = 1
+        self.batches: list[list[str]] = []
+        self.removed: list[str] = []
+        self.scene = self
+        self._ctx = contextlib.nullcontext
+
+    def atomic(self):
+        self.batches.append([])
+        return self._ctx()
+
+    def add_glb(self, name: str, data: bytes, wxyz=None):
+        tid = name.rsplit("/", 1)[-1]
+        self.batches[-1].append(tid)
+        client = self
+
+        class _Handle:
+            def remove(self) -> None:
+                client.removed.append(tid)
+
+        return _Handle()
+
+
+def test_tiles_are_paced_coarse_first_and_nothing_is_dropped_before_its_replacement(lod_site):
+    import time
+
+    from viewer.streaming import TileStreamer, _ClientState
+
+    index = load_lod_index(lod_site.root / "lod" / "lod.json")
+    tiles = index.by_id()
+    cfg = StreamingConfig(batch_bytes=3 * index.root.content_bytes, batch_interval_s=0.05)
+    s = TileStreamer(lod_site.root / "lod", index, config=cfg)
+    client, st = _FakeClient(), _ClientState()
+    st.want = {index.root.id}
+    s._step(client, st)  # type: ignore[arg-type]
+    near = select_tiles(index, np.array([-2.0, WALL_Y_M[0] - 0.5, 1.0]), FOV, cfg)
+    assert len(near) > 4
+    st.want = near
+    held, t0 = [], time.monotonic()
+    while (set(st.shown) != near) and time.monotonic() - t0 < 20:
+        s._step(client, st)  # type: ignore[arg-type]
+        held.append(sum(tiles[t].content_bytes for t in st.shown))
+        # the surface has no hole: every wanted tile's area is covered by something shown
+        for w in near:
+            assert any(w.startswith(t) or t.startswith(w) for t in st.shown), w
+        time.sleep(0.01)
+    assert set(st.shown) == near and index.root.id in client.removed
+    sent = [t for b in client.batches for t in b]
+    assert sent[0] == index.root.id and sorted(sent[1:]) == sorted(near)
+    for b in client.batches[1:]:  # each batch within its bytes (or a single tile)
+        assert len(b) <= 1 or sum(tiles[t].content_bytes for t in b) <= cfg.batch_bytes
+    levels = [tiles[t].level for t in sent[1:]]
+    assert levels == sorted(levels)  # coarse first
+    assert max(held) <= cfg.max_bytes
