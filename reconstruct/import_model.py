@@ -483,6 +483,11 @@ def run(
     cfg = config or ImportConfig()
     if cfg.sparse is None and cfg.mesh is None:
         raise UserError("nothing to import: give --sparse (a COLMAP model) and/or --mesh")
+    if cfg.sparse is None and cfg.gcps is None and cfg.transform is None:
+        raise UserError(
+            "a mesh alone carries no frame: give --sparse (the COLMAP model of its photos, "
+            "placed by the markers), --gcps or --transform"
+        )
     site.load_config()
     warnings: list[str] = []
     rec = _read_sparse(cfg.sparse) if cfg.sparse is not None else None
