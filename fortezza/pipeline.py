@@ -16,6 +16,7 @@ from typing import Protocol
 
 import typer
 
+from fortezza.errors import UserError
 from fortezza.site import SiteFolder, writes_site
 from sample_site.choices import Preset
 
@@ -91,21 +92,27 @@ def process_sites(
     sites: list[SiteFolder],
     *,
     scheduler: str | None = None,
+    ship_inputs: bool = False,
     force: bool = False,
     show_progress: bool = True,
     only: list[StepName] | None = None,
 ) -> dict[Path, dict[StepName, Path]]:
     """`process_site` of every site, one after another; with `scheduler` (a Dask
     address, else $FORTEZZA_SCHEDULER) the steps' independent tasks (the markers
-    epochs) run on that cluster, checked before any work starts (fortezza.engine).
+    epochs) run on that cluster, checked before any work starts (fortezza.engine);
+    `ship_inputs`: the tasks carry their input files, for workers that do not see
+    the site folders.
 
     Returns {site root: its reports}.
     """
     from fortezza.engine import connect, scheduler_address
 
+    address = scheduler_address(scheduler)
+    if ship_inputs and address is None:
+        raise UserError("--ship-inputs needs a Dask scheduler (--scheduler or $FORTEZZA_SCHEDULER)")
     for s in sites:
         s.load_config()  # every site checked before any work starts
-    with connect(scheduler_address(scheduler), [s.root for s in sites]):
+    with connect(address, [s.root for s in sites], ship_inputs=ship_inputs):
         return {
             s.root: process_site(s, force=force, show_progress=show_progress, only=only)
             for s in sites
@@ -120,6 +127,12 @@ def process(
         help="Dask scheduler (tcp://HOST:8786) to run the tasks on "
         "(default: $FORTEZZA_SCHEDULER, else here).",
         show_default=False,
+    ),
+    ship_inputs: bool = typer.Option(
+        False,
+        "--ship-inputs",
+        help="Send each task the site files it reads, for Dask workers that do not see "
+        "the site folders (no shared file system).",
     ),
     force: bool = typer.Option(False, "--force", help="Redo every step even if unchanged."),
     only: list[StepName] = typer.Option(
@@ -138,9 +151,14 @@ def process(
         fortezza process mysite --only markers --only monitor   # after adding an epoch
         fortezza process mysite --force                         # redo everything
         fortezza process site1 site2 --scheduler tcp://head:8786  # on a Dask cluster
+        fortezza process site1 --scheduler tcp://head:8786 --ship-inputs  # workers without the disk
     """
     process_sites(
-        [SiteFolder(s) for s in sites], scheduler=scheduler, force=force, only=only or None
+        [SiteFolder(s) for s in sites],
+        scheduler=scheduler,
+        ship_inputs=ship_inputs,
+        force=force,
+        only=only or None,
     )
 
 

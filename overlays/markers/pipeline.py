@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from fortezza.config import SiteConfig
-from fortezza.engine import map_tasks
+from fortezza.engine import SiteFiles, map_tasks, ships_inputs
 from fortezza.errors import UserError
 from fortezza.formats import FormatError
 from fortezza.io import Timer, fingerprint
@@ -72,10 +72,13 @@ class MarkersResult:
 
 
 def _inputs(site: SiteFolder, epoch: str, is_reference: bool) -> list[Path]:
+    """The files an epoch's measure reads (its fingerprint; what a shipped task carries)."""
     files = list(site.epoch_photos(epoch)) + [site.config_path]
     cfg = site.load_config()
     files += [site.root / c.calibration for c in cfg.cameras if c.calibration]
-    files = [f for f in files if f.exists()]
+    # a declared response curve file ("srgb", "linear", "gamma 2.2" are not files)
+    files += [site.root / c.response for c in cfg.cameras if c.response]
+    files = [f for f in files if f.is_file()]
     sparse = site.model_dir / "sparse"
     # only the reference epoch uses model/sparse; later ones follow via its fingerprint
     if is_reference and sparse.is_dir():
@@ -164,6 +167,7 @@ def run(
                     tone_reference=ref_tone,
                     reference_map=reference_map,
                     show_progress=show_progress,
+                    files=_shipped(site, epoch) if ships_inputs() else None,
                 )
             )
         for job, (rec, seconds) in map_tasks(_run_job, jobs):
@@ -217,10 +221,38 @@ class _EpochJob:
     tone_reference: dict[str, dict]
     reference_map: ReferenceMap
     show_progress: bool
+    files: SiteFiles | None = None
+    """The site files the task reads, when the workers do not see the site folder
+    (`fortezza process --ship-inputs`); None: read from `site`."""
+
+
+def _shipped(site: SiteFolder, epoch: str) -> SiteFiles:
+    """What a task measuring `epoch` reads, packed (model/sparse too: the cameras'
+    SfM self-calibration and the reference epoch's cross-check read it)."""
+    files = _inputs(site, epoch, is_reference=True)
+    try:
+        packed = SiteFiles.pack(site.root, files)
+    except ValueError as e:  # relative_to: a calibration or curve file outside the site
+        raise UserError(
+            f"--ship-inputs: every file a task reads must be inside the site folder ({e}); "
+            "move the calibration / response files into it and name them relative to it"
+        ) from e
+    logger.debug(
+        "epoch %s: %d files, %.1f MB shipped", epoch, len(packed.files), packed.nbytes / 1e6
+    )
+    return packed
 
 
 def _run_job(job: _EpochJob) -> tuple[EpochMarkers, dict[str, float]]:
-    """`_measure` of one job, with its own timer: (the record, its timings)."""
+    """`_measure` of one job, with its own timer: (the record, its timings).
+
+    A job carrying its files measures a copy of them, unpacked in a temporary folder.
+    """
+    if job.files is not None:
+        with job.files.unpacked() as root:
+            site = SiteFolder(root)
+            here = replace(job, site=site, resolver=CameraResolver(site, job.cfg), files=None)
+            return _run_job(here)
     timer = Timer()
     rec = _measure(
         job.site,

@@ -184,6 +184,21 @@ def test_workers_with_another_fortezza_are_refused(tmp_path) -> None:
         check_workers(c, [tmp_path])
 
 
+def test_workers_with_edited_fortezza_code_are_refused(tmp_path) -> None:
+    """Same version, one source line changed (an edited checkout on the worker)."""
+    other = tmp_path / "other"
+    shutil.copytree(Path(__file__).parents[2] / "fortezza", other / "fortezza")
+    io = other / "fortezza" / "io.py"
+    io.write_text(io.read_text() + "\n# edited on the worker\n")
+    env = {**os.environ, "PYTHONPATH": f"{other}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    with (
+        _dask_cli_cluster(n_workers=1, env=env) as address,
+        distributed.Client(address) as c,
+        pytest.raises(UserError, match="other Fortezza code"),
+    ):
+        check_workers(c, [tmp_path])
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -193,9 +208,16 @@ def _free_port() -> int:
 class _dask_cli_cluster:  # noqa: N801 (used as a context manager)
     """`dask scheduler` and `dask worker` started as separate commands, stopped after."""
 
-    def __init__(self, n_workers: int, env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        n_workers: int,
+        env: dict[str, str] | None = None,
+        worker_prefix: tuple[str, ...] = (),
+    ) -> None:
         self.n_workers = n_workers
         self.env = env or dict(os.environ)
+        self.worker_prefix = worker_prefix
+        """Command line the `dask worker` command runs under (e.g. in a namespace)."""
         self.procs: list[subprocess.Popen[bytes]] = []
 
     def __enter__(self) -> str:
@@ -214,15 +236,22 @@ class _dask_cli_cluster:  # noqa: N801 (used as a context manager)
         )
         for _ in range(self.n_workers):
             self._start(
-                "worker", address, "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1"
+                "worker",
+                address,
+                "--nthreads",
+                "1",
+                "--no-dashboard",
+                "--host",
+                "127.0.0.1",
+                prefix=self.worker_prefix,
             )
         with distributed.Client(address, timeout=60) as c:
             c.wait_for_workers(self.n_workers, timeout=120)
 
-    def _start(self, *args: str) -> None:
+    def _start(self, *args: str, prefix: tuple[str, ...] = ()) -> None:
         self.procs.append(
             subprocess.Popen(
-                [*_dask_cmd(), *args],
+                [*prefix, *_dask_cmd(), *args],
                 env=self.env,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
@@ -244,6 +273,44 @@ def _dask_cmd() -> list[str]:
     dask = Path(sys.executable).with_name("dask")
     assert dask.exists(), f"{dask}: the `dask` command is not installed"
     return [str(dask)]
+
+
+def _hiding(path: Path) -> tuple[str, ...]:
+    """A command prefix that runs its command with an empty folder mounted over `path`
+    (a private mount namespace: the command cannot see what the driver has there), or
+    () when this machine does not allow unprivileged namespaces."""
+    prefix = ("unshare", "-Urm", "sh", "-c", f'mount -t tmpfs none "{path}" && exec "$@"', "-")
+    try:
+        ok = subprocess.run([*prefix, "test", "!", "-e", str(path / "site.toml")], timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return ()
+    return prefix if ok.returncode == 0 else ()
+
+
+def test_workers_without_the_drivers_disk_get_their_inputs_shipped(one_epoch) -> None:
+    """A worker that cannot see the site folder (an empty folder is mounted over it in
+    the worker's own mount namespace): refused without --ship-inputs, and with it the
+    tasks carry their files and the outputs equal the local run's."""
+    site, local = one_epoch
+    prefix = _hiding(site.root)
+    if not prefix:
+        pytest.skip("`unshare -Urm` (unprivileged mount namespaces) is not allowed here")
+    _forget_later(site)
+    with _dask_cli_cluster(n_workers=1, worker_prefix=prefix) as address:
+        with distributed.Client(address) as c, pytest.raises(UserError, match="--ship-inputs"):
+            check_workers(c, [site.root])
+        with connect(address, [site.root], ship_inputs=True):
+            markers(site, show_progress=False)
+    assert _same(_outputs(site), local)
+    assert not list(site.root.rglob(".*.tmp-*")), "half-written files left"
+
+
+def test_ship_inputs_needs_a_scheduler(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from fortezza.cli import main
+
+    (tmp_path / "site.toml").write_text('name = "x"\n')
+    assert main(["process", str(tmp_path), "--ship-inputs"]) == 2
+    assert "needs a Dask scheduler" in capsys.readouterr().err
 
 
 @pytest.mark.slow
