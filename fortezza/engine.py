@@ -150,7 +150,10 @@ def _probe(paths: list[str], packages: tuple[str, ...] = CODE_PACKAGES) -> dict[
     import os.path
     import pathlib
 
-    out: dict[str, Any] = {"missing": [p for p in paths if not os.path.isdir(p)]}
+    # a site folder is seen when its site.toml is (an empty mount point is not the site)
+    out: dict[str, Any] = {
+        "missing": [p for p in paths if not os.path.isfile(os.path.join(p, "site.toml"))]
+    }
     try:
         mod = importlib.import_module("fortezza")
         importlib.import_module("overlays.markers.pipeline")

@@ -163,10 +163,14 @@ def test_unreachable_scheduler_is_one_clear_message(tmp_path) -> None:
 
 
 def test_workers_that_cannot_see_the_site_are_refused(cluster, tmp_path) -> None:
+    (tmp_path / "site.toml").write_text('name = "x"\n')
+    (tmp_path / "empty").mkdir()
     with distributed.Client(cluster.scheduler_address) as client:
         assert check_workers(client, [tmp_path]) == 2
         with pytest.raises(UserError, match="does not see"):
             check_workers(client, [tmp_path / "nowhere"])
+        with pytest.raises(UserError, match="does not see"):
+            check_workers(client, [tmp_path / "empty"])  # a folder, but not the site
 
 
 def test_workers_with_another_fortezza_are_refused(tmp_path) -> None:
