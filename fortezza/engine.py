@@ -26,6 +26,7 @@ import logging
 import os
 import shutil
 import tempfile
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -128,7 +129,10 @@ def map_tasks(fn: Callable[[_T], _R], items: Sequence[_T]) -> Iterator[tuple[_T,
         return
     from distributed import as_completed
 
-    futures = client.map(fn, list(items), pure=False)
+    with warnings.catch_warnings():
+        if _ship.get():  # the tasks carry their files on purpose (logged by the step)
+            warnings.filterwarnings("ignore", "Sending large graph", UserWarning)
+        futures = client.map(fn, list(items), pure=False)
     index = {f.key: i for i, f in enumerate(futures)}
     try:
         for fut in as_completed(futures, loop=client.loop):
