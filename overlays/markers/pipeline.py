@@ -237,7 +237,7 @@ def _shipped(site: SiteFolder, epoch: str) -> SiteFiles:
             f"--ship-inputs: every file a task reads must be inside the site folder ({e}); "
             "move the calibration / response files into it and name them relative to it"
         ) from e
-    logger.debug(
+    logger.info(
         "epoch %s: %d files, %.1f MB shipped", epoch, len(packed.files), packed.nbytes / 1e6
     )
     return packed
