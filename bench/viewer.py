@@ -22,6 +22,7 @@ carry ~0.1 s of polling granularity).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import os
 import statistics
@@ -234,7 +235,8 @@ def first_frame_main() -> None:
     runs = int(args[args.index("--runs") + 1]) if "--runs" in args else 5
     site, _, _ = _site()
     cfg = streaming.StreamingConfig()
-    before = streaming.StreamingConfig(batch_bytes=10**15, batch_interval_s=0.0)
+    before = streaming.StreamingConfig(batch_bytes=10**15, batch_interval_s=0.0, ack_renders=False)
+    paced = dataclasses.replace(cfg, ack_renders=False)
 
     def streamed(c: streaming.StreamingConfig) -> ViewerApp:
         s = streaming.for_site(site, config=c)
@@ -253,7 +255,9 @@ def first_frame_main() -> None:
         "web-budget mesh.glb (baseline)": web,
         "streamed lod/, whole selection at once (before)": streamed(before),
         f"streamed lod/, batches ≤ {cfg.batch_bytes / 1e6:.0f} MB every "
-        f"{cfg.batch_interval_s:g} s (now)": streamed(cfg),
+        f"{cfg.batch_interval_s:g} s": streamed(paced),
+        "streamed lod/, root until drawn, then batches each after the browser's "
+        "render answer (now)": streamed(cfg),
     }
     res: dict[str, list[tuple[float, float, int, float]]] = {k: [] for k in apps}
     loads = []

@@ -48,9 +48,16 @@ class StreamingConfig:
     """Most tile bytes sent in one batch (at least one tile); the rest of a selection
     follows in later batches, coarse levels first."""
     batch_interval_s: float = 1.0
-    """Pause after each batch: a software-rendered browser (SwiftShader, 2 cores) takes
-    about this to decode and upload a few MB of tiles; sending everything at once kept
-    the first frame waiting for all of it (docs/bench/viewer.md)."""
+    """Least time between two batches."""
+    ack_renders: bool = True
+    """Pace the batches by the browser itself: after the root, refine only once a tiny
+    render the client returns (`get_render`, 16×16 px) shows the model; after each
+    batch, wait for such a render before the next (viser has no "decoded" callback, and
+    a render request is answered only when the browser's main thread is free again).
+    Sending the whole selection at once kept the first frame waiting for all of it
+    (docs/bench/viewer_streaming.md)."""
+    ack_timeout_s: float = 60.0
+    """Longest wait for one such render (then streaming goes on regardless)."""
 
 
 def box_distance_m(t: LodTile, p: np.ndarray) -> float:
@@ -174,15 +181,35 @@ class TileStreamer:
             target=self._run, args=(client, st), name=f"lod-client-{client.client_id}", daemon=True
         ).start()
 
+    def _ack(self, client: viser.ClientHandle, *, drawn: bool) -> None:
+        """Wait until `client` answers a tiny render (`drawn`: one showing the model)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < self.cfg.ack_timeout_s:
+            img = client.get_render(16, 16, timeout=self.cfg.ack_timeout_s)
+            if not drawn or (np.asarray(img)[..., :3].min(axis=2) < 245).mean() > 0.02:
+                return
+            time.sleep(0.2)
+        logger.info("client %d: no render within %.0f s; streaming on", client.client_id,
+                    self.cfg.ack_timeout_s)  # fmt: skip
+
     def _run(self, client: viser.ClientHandle, st: _ClientState) -> None:
         """Send `client` its tiles, batch by batch, until it disconnects."""
+        try:
+            if self.cfg.ack_renders:
+                self._ack(client, drawn=True)  # the root drawn: the first frame is there
+        except Exception:  # a client gone meanwhile
+            logger.debug("client %d: gone before its first frame", client.client_id)
+            return
         while not st.closed:
             st.wake.wait(timeout=self.cfg.batch_interval_s)
             st.wake.clear()
             if st.closed:
                 return
             try:
+                n_sent = len(st.sent)
                 busy = self._step(client, st)
+                if self.cfg.ack_renders and len(st.sent) > n_sent:
+                    self._ack(client, drawn=False)  # decoded: the browser answers again
             except Exception:  # a client gone mid-batch: its sends fail
                 logger.debug("client %d: streaming stopped", client.client_id, exc_info=True)
                 return
