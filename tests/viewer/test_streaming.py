@@ -149,3 +149,18 @@ def test_tiles_are_paced_coarse_first_and_nothing_is_dropped_before_its_replacem
     levels = [tiles[t].level for t in sent[1:]]
     assert levels == sorted(levels)  # coarse first
     assert max(held) <= cfg.max_bytes
+
+
+def test_refinement_waits_for_a_render_showing_the_root(lod_site):
+    from viewer.streaming import TileStreamer
+
+    index = load_lod_index(lod_site.root / "lod" / "lod.json")
+    s = TileStreamer(lod_site.root / "lod", index, config=StreamingConfig(ack_timeout_s=5.0))
+    renders = [np.full((16, 16, 3), 255, np.uint8)] * 2 + [np.zeros((16, 16, 3), np.uint8)]
+    client = _FakeClient()
+    client.get_render = lambda h, w, timeout=None: renders.pop(0)  # type: ignore[attr-defined]
+    s._ack(client, drawn=True)  # type: ignore[arg-type]
+    assert renders == []  # two blank answers, then the model: refinement may start
+    renders[:] = [np.full((16, 16, 3), 255, np.uint8)]
+    s._ack(client, drawn=False)  # type: ignore[arg-type]
+    assert renders == []  # after a batch, any answer will do
