@@ -20,6 +20,7 @@ import io
 import logging
 import socket
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -33,15 +34,17 @@ from overlays.scene.cracks import CrackOverlay
 from overlays.scene.markers import MarkerPairOverlay, pair_label
 from overlays.scene.pilot import PilotOverlay
 from overlays.scene.sensors import SensorOverlay
-from viewer import describe, streaming
+from viewer import access, describe, streaming
 from viewer.choices import MODES, Mode
 from viewer.data import SiteData, load_site_data
 from viewer.labels import Callout, layout_labels
+from viewer.live import DEFAULT_REFRESH_S, Change, LiveRefresh
 from viewer.panels import DetailsPanels, Kind
 from viewer.scene import SiteModel, SurfaceQuery, framing, load_model
 from viewer.tools import LightTool, MeasureTool, SectionTool
 from viewer.tour import Tour
 from viewer.viewpoints import areas_of, fov_of, plan
+from viewer.views import View
 
 logger = logging.getLogger(__name__)
 
@@ -111,28 +114,76 @@ def crack_geometry(
 
 
 class ViewerApp:
-    """One viser server showing one site. `start()` is non-blocking; `serve()` blocks."""
+    """One viser server showing one site. `start()` is non-blocking; `serve()` blocks.
 
-    def __init__(self, site: SiteFolder, *, mode: Mode = "engineer") -> None:
+    presenter: in engineer mode, one epoch and one set of tools shared by every
+        browser (one engineer showing the others); by default each browser has its own.
+    refresh_s: how often a started viewer looks for new data (`viewer.live`); 0: never.
+    """
+
+    def __init__(
+        self,
+        site: SiteFolder,
+        *,
+        mode: Mode = "engineer",
+        presenter: bool = False,
+        refresh_s: float = DEFAULT_REFRESH_S,
+    ) -> None:
         if mode not in MODES:
             raise UserError(f"--mode: {mode!r} is not one of {', '.join(MODES)}")
+        if refresh_s < 0:
+            raise UserError(f"--refresh: {refresh_s} s; give 0 (off) or a positive number")
         self.site, self.mode = site, mode
+        self.per_browser = mode == "engineer" and not presenter
+        """Each browser its own epoch and tools (engineer mode without --presenter)."""
+        self.refresh_s = refresh_s
         self.cfg = site.load_config()
         self.model = load_model(site)
         self.data = load_site_data(site, self.cfg)
         self.surface = SurfaceQuery(self.model.mesh)
-        self.epoch: str | None = self.data.epochs[-1] if self.data.epochs else None
-        self.cracks: dict[str, CrackOverlay] = {}
-        self.pairs: dict[str, MarkerPairOverlay] = {}
-        self.sensors: dict[str, SensorOverlay] = {}
+        self.shared = View()
+        """What every browser sees (per browser, the starting point it shadows)."""
+        self.views: dict[int, View] = {}
+        """Each browser's own view by client id (engineer mode without --presenter)."""
         self.pilot: PilotOverlay | None = None
-        self.measure: MeasureTool | None = None
-        self.section: SectionTool | None = None
         self.light = LightTool()
         self.tour = Tour(stops=self.cfg.tour)
         self.panels = DetailsPanels(data=self.data, mode=mode)
         self.server: viser.ViserServer | None = None
+        self.live: LiveRefresh | None = None
+        self._lock = threading.RLock()
         self.camera = framing(self.model, towards=self._interest_direction())
+
+    # The shared view's state, by its former names.
+    @property
+    def epoch(self) -> str | None:
+        return self.shared.epoch
+
+    @property
+    def cracks(self) -> dict[str, CrackOverlay]:
+        return self.shared.cracks
+
+    @property
+    def pairs(self) -> dict[str, MarkerPairOverlay]:
+        return self.shared.pairs
+
+    @property
+    def sensors(self) -> dict[str, SensorOverlay]:
+        return self.shared.sensors
+
+    @property
+    def measure(self) -> MeasureTool | None:
+        return self.shared.measure
+
+    @property
+    def section(self) -> SectionTool | None:
+        return self.shared.section
+
+    def view_of(self, client: viser.ClientHandle | None) -> View:
+        """The view a browser sees: its own, or the shared one."""
+        if client is None:
+            return self.shared
+        return self.views.get(client.client_id, self.shared)
 
     def _interest_direction(self) -> np.ndarray | None:
         """Mean outward normal of the surface at the cracks and sensors (the side of
@@ -157,18 +208,48 @@ class ViewerApp:
         shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
         return f"http://{shown}:{self.server.get_port()}/"
 
-    def start(self, *, host: str = "127.0.0.1", port: int = 8080) -> ViewerApp:
+    def start(
+        self, *, host: str = "127.0.0.1", port: int = 8080, password: str | None = None
+    ) -> ViewerApp:
+        """Bind and serve in the background. Engineer and pilot modes ask for a login
+        when `password` (default: $FORTEZZA_VIEW_PASSWORD) is set, and need one on a
+        non-local host (`viewer.access`)."""
+        secret = password if password is not None else access.required_secret(self.mode, host)
+        if self.mode == "public":
+            secret = None
         check_port_free(host, port)
-        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL
+        gate = access.Gate(secret=secret) if secret else None
+        with (
+            access.gated_server(gate, host, port) as gated,
+            contextlib.redirect_stdout(io.StringIO()),  # viser's banner; we print the URL
+        ):
             server = viser.ViserServer(host=host, port=port, verbose=False)
+        if not gated():  # never serve the engineer tools unguarded
+            server.stop()
+            raise UserError(
+                f"this viser ({viser.__version__}) cannot be put behind a login: bind "
+                "127.0.0.1 and put a reverse proxy that asks for one in front"
+            )
         if port != 0 and server.get_port() != port:  # taken between the check and now
             server.stop()
             raise UserError(f"port {port} on {host} is in use: pass another one with --port")
         self.server = server
+        self.gate = gate
         self.build(server)
+        if self.refresh_s > 0:
+            self.live = LiveRefresh(
+                self.site,
+                self.cfg,
+                self.data,
+                interval_s=self.refresh_s,
+                on_change=self.show_new_data,
+            ).start()
         return self
 
     def stop(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
         if self.server is not None:
             self.server.stop()
             self.server = None
@@ -193,6 +274,7 @@ class ViewerApp:
         server.initial_camera.look_at = cam.look_at
         server.initial_camera.near = max(0.01, self.model.size_m / 2000)
         server.initial_camera.far = self.model.size_m * 50
+        self.shared.target = server
         with server.atomic():
             self.light.install(server)
             if (streamer := streaming.for_site(self.site)) is None:
@@ -200,59 +282,65 @@ class ViewerApp:
             else:  # the levels of detail of lod/, per browser
                 streamer.install(server)
             self.streamer = streamer
-            self._install_overlays(server)
+            self._install_overlays(server, self.shared)
         self._install_gui(server)
         server.on_client_connect(self._on_connect)
-        server.on_client_disconnect(lambda c: self.panels.forget(c.client_id))
+        server.on_client_disconnect(self._on_disconnect)
 
     def _click(self, kind: Kind):
         def cb(obj_id: str, client: viser.ClientHandle | None) -> None:
             if client is not None:
-                self.panels.show(client, kind, obj_id, self.epoch)
+                self.panels.show(client, kind, obj_id, self.view_of(client).epoch)
 
         return cb
 
-    def _install_overlays(self, server: viser.ViserServer) -> None:
-        cfg, data, e = self.cfg, self.data, self.epoch
+    def _crack_label(self, crack_id: str, epoch: str | None) -> str:
+        if self.mode == "public":
+            return describe.public_crack_label(self.data, crack_id)
+        return describe.crack_text_label(self.data, crack_id, epoch)
+
+    def _pair_overlay(self, pair_id: str, epoch: str | None) -> MarkerPairOverlay | None:
+        """The pair's overlay at `epoch`, or None while it has no measured frames."""
+        data = self.data
+        s = data.pair_state(pair_id, epoch)
+        if s is None or s.T_site_ref is None or s.T_site_moving is None:
+            return None
+        pair = next(p for p in self.cfg.pairs if p.id == pair_id)
+        marker = self.cfg.marker(pair.markers[0])
+        return MarkerPairOverlay(
+            pair_id=pair_id,
+            T_site_ref=s.T_site_ref,
+            T_site_moving=s.T_site_moving,
+            marker_size_m=marker.size_m if marker else 0.1,
+            status=data.pair_status(pair_id, epoch),
+            label=pair_label(pair_id, distance_mm=s.distance_mm, sigma_mm=s.distance_sigma_mm),
+            on_click=self._click("pair"),
+        )
+
+    def _install_overlays(self, target: viser.ViserServer | viser.ClientHandle, view: View) -> None:
+        """Build the overlays of `view` at its epoch and draw them on `target` (the
+        server, or one browser for its own view)."""
+        cfg, data, e = self.cfg, self.data, view.epoch
         for crack in cfg.cracks:
             geo = crack_geometry(cfg, data, self.model, self.surface, crack.id)
             if geo is None:
                 logger.info("crack %s: no polyline nor marker pair, not drawn", crack.id)
                 continue
-            ov = CrackOverlay(
+            view.cracks[crack.id] = CrackOverlay(
                 crack_id=crack.id,
                 polyline_site_m=geo.points_site_m,
                 normal_site=geo.normal_site,
                 status=data.crack_status(crack.id, e),
-                label=(
-                    describe.public_crack_label(data, crack.id)
-                    if self.mode == "public"
-                    else describe.crack_text_label(data, crack.id, e)
-                ),
+                label=self._crack_label(crack.id, e),
                 tube_radius_m=max(0.008, self.model.size_m / 300),
                 on_click=self._click("crack"),
             )
-            self.cracks[crack.id] = ov
         if self.mode == "engineer":
             for pair in cfg.pairs:
-                s = data.pair_state(pair.id, e)
-                if s is None or s.T_site_ref is None or s.T_site_moving is None:
-                    continue
-                marker = cfg.marker(pair.markers[0])
-                ov = MarkerPairOverlay(
-                    pair_id=pair.id,
-                    T_site_ref=s.T_site_ref,
-                    T_site_moving=s.T_site_moving,
-                    marker_size_m=marker.size_m if marker else 0.1,
-                    status=data.pair_status(pair.id, e),
-                    label=pair_label(
-                        pair.id, distance_mm=s.distance_mm, sigma_mm=s.distance_sigma_mm
-                    ),
-                    on_click=self._click("pair"),
-                )
-                self.pairs[pair.id] = ov
+                if (ov := self._pair_overlay(pair.id, e)) is not None:
+                    view.pairs[pair.id] = ov
         for sensor in cfg.sensors:
-            ov = SensorOverlay(
+            view.sensors[sensor.id] = SensorOverlay(
                 sensor_id=sensor.id,
                 kind=sensor.kind,
                 position_site_m=np.asarray(sensor.position, dtype=float),
@@ -261,14 +349,13 @@ class ViewerApp:
                 size_m=max(0.05, self.model.size_m / 60),
                 on_click=self._click("sensor"),
             )
-            self.sensors[sensor.id] = ov
-        self._layout_labels()
-        for ov in self._labelled_overlays:
-            ov.install(server)
-        if self.mode == "pilot":
+        self._layout_labels(view)
+        for ov in view.labelled_overlays:
+            ov.install(target)
+        if self.mode == "pilot" and view is self.shared:
             pp = plan(self.site, data, self.model.mesh)
             fov, aspect = fov_of(pp.viewpoints)
-            crack_pts = {cid: ov.polyline_site_m for cid, ov in self.cracks.items()}
+            crack_pts = {cid: ov.polyline_site_m for cid, ov in view.cracks.items()}
             self.pilot = PilotOverlay(
                 areas=areas_of(pp.viewpoints, crack_pts),
                 viewpoints=pp.viewpoints,
@@ -282,13 +369,13 @@ class ViewerApp:
 
     @property
     def _labelled_overlays(self) -> list[CrackOverlay | MarkerPairOverlay | SensorOverlay]:
-        """Cracks, then pairs, then sensors: the order their labels keep their place."""
-        return [*self.cracks.values(), *self.pairs.values(), *self.sensors.values()]
+        """The shared view's overlays in label order (`View.labelled_overlays`)."""
+        return self.shared.labelled_overlays
 
-    def _layout_labels(self) -> None:
+    def _layout_labels(self, view: View) -> None:
         """Move the labels that would cover each other in the opening view (cracks
         keep their place first, then pairs, then sensors), with a leader line."""
-        overlays = self._labelled_overlays
+        overlays = view.labelled_overlays
         callouts = [
             Callout(
                 key=ov.root,
@@ -325,7 +412,7 @@ class ViewerApp:
             self.pilot.install(server)
         objects = [("crack", c.id) for c in cfg.cracks if c.id in self.cracks]
         if self.mode == "engineer":
-            objects += [("pair", p) for p in self.pairs]
+            objects += [("pair", p.id) for p in cfg.pairs]
         objects += [("sensor", s.id) for s in cfg.sensors]
         if objects:
             with gui.add_folder("Cracks and sensors", order=10):
@@ -334,83 +421,191 @@ class ViewerApp:
                     label = {"crack": "Crack", "pair": "Pair", "sensor": "Sensor"}[kind]
                     b = gui.add_button(f"{label} {oid}", icon=viser.Icon.CHART_LINE)
                     b.on_click(self._button_click(kind, oid))
-        if self.mode != "public" and len(self.data.epochs) > 1:
-            self._install_epoch_slider(server)
-        if self.mode == "engineer":
-            with gui.add_folder("Engineer tools", order=30):
-                self.measure = MeasureTool(surface=self.surface)
-                self.measure.install(server)
-                self.section = SectionTool(model=self.model)
-                self.section.install(server)
-                self.light.install_gui(server)
+        if not self.per_browser:  # one epoch and one set of tools for everyone
+            if self.mode != "public" and len(self.data.epochs) > 1:
+                self._install_epoch_slider(server, self.shared)
+            if self.mode == "engineer":
+                self._install_tools(server, self.shared)
+
+    def _install_tools(self, target: viser.ViserServer | viser.ClientHandle, view: View) -> None:
+        """Measure, section plane and light, for `view` (shared, or one browser's)."""
+        with target.gui.add_folder("Engineer tools", order=30):
+            view.measure = MeasureTool(surface=self.surface)
+            view.measure.install(target)
+            view.section = SectionTool(model=self.model)
+            view.section.install(target)
+            view.light = self.light if view is self.shared else LightTool()
+            view.light.install_gui(target)
 
     def _button_click(self, kind: Kind, oid: str):
         def cb(event: viser.GuiEvent) -> None:
             if event.client is not None:
-                self.panels.show(event.client, kind, oid, self.epoch)
+                self.panels.show(event.client, kind, oid, self.view_of(event.client).epoch)
 
         return cb
 
-    def _install_epoch_slider(self, server: viser.ViserServer) -> None:
+    def _install_epoch_slider(
+        self, target: viser.ViserServer | viser.ClientHandle, view: View
+    ) -> None:
         epochs = self.data.epochs
-        with server.gui.add_folder("Epoch", order=20):
-            slider = server.gui.add_slider(
+        with target.gui.add_folder("Epoch", order=20):
+            slider = target.gui.add_slider(
                 "Acquisition", min=0, max=len(epochs) - 1, step=1, initial_value=len(epochs) - 1
             )
-            shown = server.gui.add_markdown(f"State at **{epochs[-1]}**")
+            view.slider = slider
+            view.slider_text = target.gui.add_markdown(self._epoch_text(view.epoch))
 
         @slider.on_update
         def _(_: object) -> None:
-            epoch = epochs[int(slider.value)]
-            shown.content = f"State at **{epoch}**"
-            self.set_epoch(epoch)
+            epochs = self.data.epochs  # as now: new epochs arrive while the viewer runs
+            i = min(int(slider.value), len(epochs) - 1)
+            self.set_epoch(None if i == len(epochs) - 1 else epochs[i], view)
 
-    def set_epoch(self, epoch: str) -> None:
-        """Show every overlay (and open panel) as it was at `epoch`."""
-        self.epoch = epoch
-        data = self.data
-        assert self.server is not None
-        with self.server.atomic():
-            for cid, ov in self.cracks.items():
-                ov.update(
-                    status=data.crack_status(cid, epoch),
-                    label=describe.crack_text_label(data, cid, epoch),
-                )
-            for pid, ov in self.pairs.items():
-                s = data.pair_state(pid, epoch)
-                if s is None:
+    def _epoch_text(self, epoch: str | None) -> str:
+        if epoch is not None or not self.data.epochs:
+            return f"State at **{epoch}**"
+        return f"State at **{self.data.epochs[-1]}** (latest; sensors: latest readings)"
+
+    def set_epoch(self, epoch: str | None, view: View | None = None) -> None:
+        """Show every overlay (and open panel) of `view` (default: the shared one) as
+        it was at `epoch`; None: the latest state."""
+        view = view or self.shared
+        with self._lock:
+            if epoch is not None and self.data.epochs and epoch >= self.data.epochs[-1]:
+                epoch = None
+            view.epoch = epoch
+            data = self.data
+            target = view.target
+            assert target is not None
+            with target.atomic():
+                for cid, ov in view.cracks.items():
+                    ov.update(
+                        status=data.crack_status(cid, epoch), label=self._crack_label(cid, epoch)
+                    )
+                for pid, ov in view.pairs.items():
+                    s = data.pair_state(pid, epoch)
+                    if s is None:
+                        continue
+                    ov.update(
+                        status=data.pair_status(pid, epoch),
+                        label=pair_label(
+                            pid, distance_mm=s.distance_mm, sigma_mm=s.distance_sigma_mm
+                        ),
+                        T_site_ref=s.T_site_ref,
+                        T_site_moving=s.T_site_moving,
+                    )
+                if self.mode == "engineer":  # pairs measured for the first time
+                    for pair in self.cfg.pairs:
+                        if pair.id not in view.pairs and (ov := self._pair_overlay(pair.id, epoch)):
+                            view.pairs[pair.id] = ov
+                            ov.install(target)
+                for sid, sov in view.sensors.items():
+                    sov.update(
+                        label=describe.sensor_text_label(data, sid, epoch),
+                        status=data.sensor_status(sid, epoch),
+                    )
+            if view.slider_text is not None:
+                view.slider_text.content = self._epoch_text(epoch)
+            assert self.server is not None
+            clients = self.server.get_clients()
+            if view.client_id is not None:
+                clients = {k: c for k, c in clients.items() if k == view.client_id}
+            elif self.per_browser:
+                clients = {k: c for k, c in clients.items() if k not in self.views}
+            self.panels.refresh(clients, epoch)
+
+    def show_new_data(self, data: SiteData, changes: list[Change]) -> None:
+        """Show newly read data in every view (`viewer.live` calls this): labels,
+        colours, the epoch slider's range, open panels; then tell every browser what
+        changed. A view at the latest state stays there; one on an earlier epoch stays
+        on it."""
+        with self._lock:
+            self.data = data
+            self.panels.data = data
+            for view in [self.shared, *self.views.values()]:
+                if view.target is None:
                     continue
-                ov.update(
-                    status=data.pair_status(pid, epoch),
-                    label=pair_label(pid, distance_mm=s.distance_mm, sigma_mm=s.distance_sigma_mm),
-                    T_site_ref=s.T_site_ref,
-                    T_site_moving=s.T_site_moving,
-                )
-            for sid, ov in self.sensors.items():
-                ov.update(
-                    label=describe.sensor_text_label(data, sid, epoch),
-                    status=data.sensor_status(sid, epoch),
-                )
-        self.panels.refresh(self.server.get_clients(), epoch)
+                n = len(data.epochs)
+                if view.slider is not None and n > 1:
+                    view.slider.max = n - 1
+                    if view.epoch is None:
+                        view.slider.value = n - 1
+                elif view.slider is None and n > 1 and self._has_slider(view):
+                    self._install_epoch_slider(view.target, view)
+                self.set_epoch(view.epoch, view)
+        if changes and self.server is not None:
+            self.notify(changes)
+
+    def _has_slider(self, view: View) -> bool:
+        """Whether `view` gets an epoch slider (once there are two epochs)."""
+        if self.mode == "public":
+            return False
+        return view.client_id is not None or not self.per_browser
+
+    def notify(self, changes: list[Change]) -> None:
+        """A notification in every browser saying what changed (a few lines)."""
+        assert self.server is not None
+        lines = [c.text for c in changes[:6]]
+        if len(changes) > 6:
+            lines.append(f"... and {len(changes) - 6} more")
+        title = "New data" if not any(c.kind == "epoch" for c in changes) else "New epoch"
+        for client in self.server.get_clients().values():
+            client.add_notification(title, "\n".join(lines), auto_close_seconds=20.0, color="blue")
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         if self.mode == "public":
             self.tour.install_for(client)
+        if not self.per_browser:
+            return
+        with self._lock:
+            view = View(target=client)
+            with client.atomic():
+                self._install_overlays(client, view)
+            if len(self.data.epochs) > 1:
+                self._install_epoch_slider(client, view)
+            self._install_tools(client, view)
+            self.views[client.client_id] = view
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self.panels.forget(client.client_id)
+        self.views.pop(client.client_id, None)
 
 
 def start(
-    site: SiteFolder, *, host: str = "127.0.0.1", port: int = 8080, mode: Mode = "engineer"
+    site: SiteFolder,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    mode: Mode = "engineer",
+    presenter: bool = False,
+    refresh_s: float = DEFAULT_REFRESH_S,
+    password: str | None = None,
 ) -> ViewerApp:
     """Build the viewer and start serving in the background; returns the app."""
-    return ViewerApp(site, mode=mode).start(host=host, port=port)
+    app = ViewerApp(site, mode=mode, presenter=presenter, refresh_s=refresh_s)
+    return app.start(host=host, port=port, password=password)
 
 
 def serve(
-    site: SiteFolder, *, host: str = "127.0.0.1", port: int = 8080, mode: Mode = "engineer"
+    site: SiteFolder,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    mode: Mode = "engineer",
+    presenter: bool = False,
+    refresh_s: float = DEFAULT_REFRESH_S,
 ) -> None:
     """Serve `site` until interrupted (Ctrl-C); prints the URL to open."""
-    app = start(SiteFolder(site.root), host=host, port=port, mode=mode)
-    sys.stdout.write(f"Fortezza viewer ({mode} mode): {app.url}\n")
+    app = start(
+        SiteFolder(site.root),
+        host=host,
+        port=port,
+        mode=mode,
+        presenter=presenter,
+        refresh_s=refresh_s,
+    )
+    login = " (login: the password of $" + access.PASSWORD_ENV + ")" if app.gate else ""
+    sys.stdout.write(f"Fortezza viewer ({mode} mode): {app.url}{login}\n")
     sys.stdout.flush()
     try:
         while True:

@@ -21,20 +21,44 @@ def view(
         "epoch slider, measure, section plane, light; pilot: areas beyond their limits "
         "and the drone viewpoints.",
     ),
+    refresh: float | None = typer.Option(
+        None,
+        "--refresh",
+        help="Look for new data (epochs, readings, alerts) every SECONDS and show it "
+        "without a reload (default 10); 0: never.",
+        metavar="SECONDS",
+    ),
+    presenter: bool = typer.Option(
+        False,
+        "--presenter",
+        help="Engineer mode: one epoch and one set of tools shared by every browser "
+        "(presenting to others); by default each browser has its own.",
+    ),
 ) -> None:
     """Serve the site in the browser (viser): the textured model, cracks, marker
     pairs, sensors, their histories as charts, and the mode's tools.
 
     Reads `model/mesh.glb`, `site.toml`, `markers/*.json`, `cracks/*/*.json`, `sensors/*.csv`
-    and `monitoring.sqlite` (whatever exists). Writes nothing. Prints the URL to open;
-    Ctrl-C stops it.
+    and the monitoring store (whatever exists), and keeps looking for new data while it
+    runs. Writes nothing. Prints the URL to open; Ctrl-C stops it.
+
+    Engineer and pilot modes ask for a login when FORTEZZA_VIEW_PASSWORD is set, and
+    refuse to start on a --host other than localhost without it.
 
     Example: `fortezza view demo-site --mode public --port 8081`
     """
     from fortezza.site import SiteFolder
     from viewer.app import serve
+    from viewer.live import DEFAULT_REFRESH_S
 
-    serve(SiteFolder(site), host=host, port=port, mode=mode)
+    serve(
+        SiteFolder(site),
+        host=host,
+        port=port,
+        mode=mode,
+        presenter=presenter,
+        refresh_s=DEFAULT_REFRESH_S if refresh is None else refresh,
+    )
 
 
 def export_static(

@@ -32,7 +32,7 @@ class MeasureTool:
     _enabled: Any = None
     _result: Any = None
 
-    def install(self, server: viser.ViserServer) -> None:
+    def install(self, server: viser.ViserServer | viser.ClientHandle) -> None:
         self._server = server
         with server.gui.add_folder("Measure", expand_by_default=False):
             self._enabled = server.gui.add_checkbox(
@@ -122,7 +122,7 @@ class SectionTool:
     _pending: threading.Event = field(default_factory=threading.Event)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def install(self, server: viser.ViserServer) -> None:
+    def install(self, server: viser.ViserServer | viser.ClientHandle) -> None:
         self._server = server
         lo, hi = self.model.bounds_site_m
         g = self._gui
@@ -168,11 +168,15 @@ class SectionTool:
         """Cut (or restore) the model: plane ⟂ site `axis` at `offset_m` from the
         model's minimum along it; the kept side is +axis unless `flip`."""
         s = self._server
+        own = isinstance(s, viser.ClientHandle)  # one browser's tool: its own mesh variant
         if not enabled:
             self.origin = self.normal = None
             with s.atomic():
                 s.scene.remove_by_name("/tools/section/outline")
-                s.scene.add_glb("/site/mesh", self.model.glb)
+                if own:  # the shared mesh shows again
+                    s.scene.remove_by_name("/site/mesh")
+                else:
+                    s.scene.add_glb("/site/mesh", self.model.glb)
             return
         lo = self.model.bounds_site_m[0]
         origin = self.model.centre_site_m.copy()
@@ -184,8 +188,8 @@ class SectionTool:
         self.origin, self.normal = origin, normal
         self.n_outline_segments = len(outline)
         with s.atomic():
-            if cut is None:
-                s.scene.remove_by_name("/site/mesh")
+            if cut is None:  # all cut away; an empty node, so a shared mesh does not show
+                s.scene.add_frame("/site/mesh", show_axes=False)
             else:
                 s.scene.add_mesh_trimesh("/site/mesh", cut)
             if len(outline):
@@ -241,8 +245,16 @@ class LightTool:
             position=sun_position(self.azimuth_deg, self.elevation_deg),
         )
 
-    def install_gui(self, server: viser.ViserServer) -> None:
-        """Sliders for the sun's direction and strength (engineer mode)."""
+    def install_gui(self, server: viser.ViserServer | viser.ClientHandle) -> None:
+        """Sliders for the sun's direction and strength (engineer mode). On a tool not
+        installed (one browser's own), the sun is that browser's alone: a
+        client-scoped ``/lights/sun`` that shadows the shared one."""
+        if self._light is None:
+            self._light = server.scene.add_light_directional(
+                "/lights/sun",
+                intensity=self.intensity,
+                position=sun_position(self.azimuth_deg, self.elevation_deg),
+            )
         g = self._gui
         with server.gui.add_folder("Light", expand_by_default=False):
             g["az"] = server.gui.add_slider(

@@ -249,14 +249,19 @@ def load_all(site: SiteFolder, *, warnings: list[str] | None = None) -> list[Cra
     when given).
     """
     out: list[CrackMeasurement] = []
-    if not site.cracks_dir.is_dir():
-        return out
-    for d in sorted(p for p in site.cracks_dir.iterdir() if p.is_dir() and is_epoch_name(p.name)):
-        for path in sorted(d.glob("*.json")):
-            try:
-                out.append(read_record(path))
-            except FormatError as e:
-                logger.warning("%s; skipped", e)
-                if warnings is not None:
-                    warnings.append(f"{e}; skipped")
+    for path in record_files(site):
+        try:
+            out.append(read_record(path))
+        except FormatError as e:
+            logger.warning("%s; skipped", e)
+            if warnings is not None:
+                warnings.append(f"{e}; skipped")
     return out
+
+
+def record_files(site: SiteFolder) -> list[Path]:
+    """The cracks/<YYYY-MM-DD>/*.json files of the site, oldest epoch first, then by name."""
+    if not site.cracks_dir.is_dir():
+        return []
+    epochs = sorted(p for p in site.cracks_dir.iterdir() if p.is_dir() and is_epoch_name(p.name))
+    return [path for d in epochs for path in sorted(d.glob("*.json"))]

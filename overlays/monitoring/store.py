@@ -542,6 +542,28 @@ class Store:
                 ).scalar_one(),
             }
 
+    def revision(self) -> tuple[int, ...]:
+        """A cheap token that changes whenever the site's measurements or verdicts do:
+        (last measurement row id, measurement count, last assessment row id, assessment
+        count). A viewer polls it to know when to read the store again; a value
+        rewritten in place (same time and source) does not change it."""
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return (0, 0, 0, 0)
+            subs = select(SubjectRow.id).where(SubjectRow.site_id == sid)
+            m = conn.execute(
+                select(func.max(MeasurementRow.id), func.count()).where(
+                    MeasurementRow.subject_id.in_(subs)
+                )
+            ).one()
+            a = conn.execute(
+                select(func.max(AssessmentRow.id), func.count()).where(
+                    AssessmentRow.subject_id.in_(subs)
+                )
+            ).one()
+            return (m[0] or 0, m[1], a[0] or 0, a[1])
+
     # --- writes ----------------------------------------------------------------------
     @contextlib.contextmanager
     def transaction(self, *, site_name: str = "") -> Iterator[Transaction]:

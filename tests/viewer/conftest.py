@@ -142,3 +142,74 @@ def dismiss_notifications(page) -> None:
     for btn in page.locator(".mantine-Notification-root button").all():
         with contextlib.suppress(Exception):
             btn.click(timeout=1000)
+
+
+class FakeBrowser:
+    """A viser client without a browser: a real websocket to the server that reports
+    a camera (viser counts a client as connected from its first camera message),
+    moves GUI inputs as the web client does, and keeps what the server sends."""
+
+    def __init__(self, url: str, *, headers: dict[str, str] | None = None) -> None:
+        import threading
+
+        import viser
+        from websockets.sync.client import connect
+
+        self.ws = connect(
+            url.replace("http://", "ws://"),
+            subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+            additional_headers=headers,
+            max_size=None,
+        )
+        self.received: list[dict] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        from viser import _messages as m
+
+        self.send(
+            m.ViewerCameraMessage(
+                wxyz=(1.0, 0.0, 0.0, 0.0),
+                position=(0.0, -6.0, 2.0),
+                fov=1.0,
+                near=0.01,
+                far=100.0,
+                image_height=700,
+                image_width=1000,
+                look_at=(0.0, 0.0, 2.0),
+                up_direction=(0.0, 0.0, 1.0),
+            )
+        )
+
+    def _read(self) -> None:
+        """Decode viser's frames: two little-endian uint64 sizes, zstd-compressed
+        msgpack {"messages": [...]}, then raw binary buffers (ignored here)."""
+        import msgspec
+        import zstandard
+
+        unzstd = zstandard.ZstdDecompressor()
+        with contextlib.suppress(Exception):
+            for raw in self.ws:
+                if not isinstance(raw, bytes):
+                    continue
+                size = int.from_bytes(raw[0:8], "little")
+                n = int.from_bytes(raw[8:16], "little")
+                inner = unzstd.decompress(raw[16 : 16 + n], max_output_size=size)
+                batch = msgspec.msgpack.decode(inner).get("messages", [])
+                self.received.extend(x for x in batch if isinstance(x, dict))
+
+    def send(self, message) -> None:
+        import msgspec
+
+        self.ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+
+    def set_gui(self, handle, value) -> None:
+        """Move a GUI input as the user would in the page."""
+        from viser import _messages as m
+
+        self.send(m.GuiUpdateMessage(uuid=handle._impl.uuid, updates={"value": value}))
+
+    def notifications(self) -> list[dict]:
+        return [m["props"] for m in self.received if m.get("type") == "NotificationShowMessage"]
+
+    def close(self) -> None:
+        self.ws.close()

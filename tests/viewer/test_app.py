@@ -19,7 +19,9 @@ from tests.viewer import site_builder as sb
 def app(viewer_site):
     from viewer.app import start
 
-    a = start(viewer_site, port=0, mode="engineer")
+    # --presenter: the tools and the epoch on the server, where the tests reach them
+    # (each browser's own view: tests/viewer/test_live.py).
+    a = start(viewer_site, port=0, mode="engineer", presenter=True, refresh_s=0)
     yield a
     a.stop()
 

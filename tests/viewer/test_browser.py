@@ -52,7 +52,9 @@ def _wait_drawn(page, *, timeout_s: float = 30) -> np.ndarray:
 def engineer(viewer_site):
     from viewer.app import start
 
-    app = start(viewer_site, port=0, mode="engineer")
+    # --presenter: the labels and tools the test drives are the shared ones (each
+    # browser's own: test_live_viewer_in_the_browser).
+    app = start(viewer_site, port=0, mode="engineer", presenter=True, refresh_s=0)
     yield app
     app.stop()
 
