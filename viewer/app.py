@@ -23,6 +23,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import viser
@@ -37,7 +38,7 @@ from overlays.scene.sensors import SensorOverlay
 from viewer import access, describe, streaming
 from viewer.choices import MODES, Mode
 from viewer.data import SiteData, load_site_data
-from viewer.labels import Callout, layout_labels
+from viewer.labels import Anchor, Callout, layout_labels
 from viewer.live import DEFAULT_REFRESH_S, Change, LiveRefresh
 from viewer.panels import DetailsPanels, Kind
 from viewer.scene import SiteModel, SurfaceQuery, framing, load_model
@@ -350,12 +351,12 @@ class ViewerApp:
                 on_click=self._click("sensor"),
             )
         self._layout_labels(view)
-        for ov in view.labelled_overlays:
-            ov.install(target)
+        for item in view.labelled_overlays:
+            item.install(target)
         if self.mode == "pilot" and view is self.shared:
             pp = plan(self.site, data, self.model.mesh)
             fov, aspect = fov_of(pp.viewpoints)
-            crack_pts = {cid: ov.polyline_site_m for cid, ov in view.cracks.items()}
+            crack_pts = {cid: c.polyline_site_m for cid, c in view.cracks.items()}
             self.pilot = PilotOverlay(
                 areas=areas_of(pp.viewpoints, crack_pts),
                 viewpoints=pp.viewpoints,
@@ -381,7 +382,7 @@ class ViewerApp:
                 key=ov.root,
                 position_site_m=ov.label_position,
                 text=ov.label or ov.root.rsplit("/", 1)[-1],
-                anchor=ov.label_anchor,
+                anchor=cast(Anchor, ov.label_anchor),
             )
             for ov in overlays
         ]
@@ -410,9 +411,11 @@ class ViewerApp:
             gui.add_markdown("_No monitoring data yet._", order=1)
         if self.mode == "pilot" and self.pilot is not None:
             self.pilot.install(server)
-        objects = [("crack", c.id) for c in cfg.cracks if c.id in self.cracks]
+        objects: list[tuple[Kind, str]] = [
+            ("crack", c.id) for c in cfg.cracks if c.id in self.cracks
+        ]
         if self.mode == "engineer":
-            objects += [("pair", p.id) for p in cfg.pairs]
+            objects += [("pair", p) for p in self.pairs]
         objects += [("sensor", s.id) for s in cfg.sensors]
         if objects:
             with gui.add_folder("Cracks and sensors", order=10):
@@ -478,15 +481,15 @@ class ViewerApp:
             target = view.target
             assert target is not None
             with target.atomic():
-                for cid, ov in view.cracks.items():
-                    ov.update(
+                for cid, cov in view.cracks.items():
+                    cov.update(
                         status=data.crack_status(cid, epoch), label=self._crack_label(cid, epoch)
                     )
-                for pid, ov in view.pairs.items():
+                for pid, pov in view.pairs.items():
                     s = data.pair_state(pid, epoch)
                     if s is None:
                         continue
-                    ov.update(
+                    pov.update(
                         status=data.pair_status(pid, epoch),
                         label=pair_label(
                             pid, distance_mm=s.distance_mm, sigma_mm=s.distance_sigma_mm
@@ -496,9 +499,10 @@ class ViewerApp:
                     )
                 if self.mode == "engineer":  # pairs measured for the first time
                     for pair in self.cfg.pairs:
-                        if pair.id not in view.pairs and (ov := self._pair_overlay(pair.id, epoch)):
-                            view.pairs[pair.id] = ov
-                            ov.install(target)
+                        new = None if pair.id in view.pairs else self._pair_overlay(pair.id, epoch)
+                        if new is not None:
+                            view.pairs[pair.id] = new
+                            new.install(target)
                 for sid, sov in view.sensors.items():
                     sov.update(
                         label=describe.sensor_text_label(data, sid, epoch),
@@ -550,7 +554,7 @@ class ViewerApp:
             lines.append(f"... and {len(changes) - 6} more")
         title = "New data" if not any(c.kind == "epoch" for c in changes) else "New epoch"
         for client in self.server.get_clients().values():
-            client.add_notification(title, "\n".join(lines), auto_close_seconds=20.0, color="blue")
+            client.add_notification(title, "; ".join(lines), auto_close_seconds=20.0, color="blue")
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         if self.mode == "public":
@@ -564,11 +568,14 @@ class ViewerApp:
             if len(self.data.epochs) > 1:
                 self._install_epoch_slider(client, view)
             self._install_tools(client, view)
-            self.views[client.client_id] = view
+            assert self.server is not None
+            if client.client_id in self.server.get_clients():  # not gone meanwhile
+                self.views[client.client_id] = view
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self.panels.forget(client.client_id)
-        self.views.pop(client.client_id, None)
+        with self._lock:
+            self.views.pop(client.client_id, None)
 
 
 def start(

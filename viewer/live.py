@@ -105,34 +105,20 @@ def describe_changes(old: SiteData, new: SiteData) -> list[Change]:
     def n_readings(d: SiteData, sid: str) -> int:
         return sum(len(s.times) for s in d.sensors.get(sid, []))
 
+    def state(d: SiteData, kind: ChangeKind, oid: str) -> tuple[str, str]:
+        """(status, label) of one object at the latest state."""
+        if kind == "crack":
+            return d.crack_status(oid, None), describe.crack_text_label(d, oid, None)
+        if kind == "pair":
+            return d.pair_status(oid, None), pair_text(d, oid)
+        return d.sensor_status(oid, None), describe.sensor_text_label(d, oid, None)
+
     cfg = new.cfg
-    subjects: list[tuple[ChangeKind, str, Callable[[SiteData], tuple[str, str]]]] = []
-    for c in cfg.cracks:
-        subjects.append(
-            (
-                "crack",
-                c.id,
-                lambda d, i=c.id: (
-                    d.crack_status(i, None),
-                    describe.crack_text_label(d, i, None),
-                ),
-            )
-        )
-    for p in cfg.pairs:
-        subjects.append(("pair", p.id, lambda d, i=p.id: (d.pair_status(i, None), pair_text(d, i))))
-    for s in cfg.sensors:
-        subjects.append(
-            (
-                "sensor",
-                s.id,
-                lambda d, i=s.id: (
-                    d.sensor_status(i, None),
-                    describe.sensor_text_label(d, i, None),
-                ),
-            )
-        )
-    for kind, oid, state in subjects:
-        (s0, label0), (s1, label1) = state(old), state(new)
+    subjects: list[tuple[ChangeKind, str]] = [("crack", c.id) for c in cfg.cracks]
+    subjects += [("pair", p.id) for p in cfg.pairs]
+    subjects += [("sensor", s.id) for s in cfg.sensors]
+    for kind, oid in subjects:
+        (s0, label0), (s1, label1) = state(old, kind, oid), state(new, kind, oid)
         if kind == "sensor":
             arrived = n_readings(new, oid) - n_readings(old, oid)
             if arrived == 0 and (s0, label0) == (s1, label1):

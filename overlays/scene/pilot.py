@@ -29,23 +29,34 @@ from overlays.scene.geometry import look_at_axes
 logger = logging.getLogger(__name__)
 
 
+# Read-only members (properties), so that the planner's frozen dataclasses match.
 class ViewpointLike(Protocol):
-    position: Any
-    look_at: Any
-    standoff_m: float
-    gsd_mm_per_px: float
-    reason: str
+    @property
+    def position(self) -> Any: ...
+    @property
+    def look_at(self) -> Any: ...
+    @property
+    def standoff_m(self) -> float: ...
+    @property
+    def gsd_mm_per_px(self) -> float: ...
+    @property
+    def reason(self) -> str: ...
 
 
 class WaypointLike(Protocol):
-    position: Any
-    clearance_m: float
+    @property
+    def position(self) -> Any: ...
+    @property
+    def clearance_m(self) -> float: ...
 
 
 class FlightLike(Protocol):
-    number: int
-    duration_s: float
-    waypoints: Sequence[Any]
+    @property
+    def number(self) -> int: ...
+    @property
+    def duration_s(self) -> float: ...
+    @property
+    def waypoints(self) -> Sequence[Any]: ...
 
     @property
     def n_photos(self) -> int: ...

@@ -315,3 +315,78 @@ def test_processed_sample_site_end_to_end(processed_site, chromium, artifacts_di
         page.close()
     finally:
         app.stop()
+
+
+def test_live_viewer_in_the_browser(tmp_path, chromium, artifacts_dir, monkeypatch):
+    """Behind its login, a running viewer shows what arrives while a page is open:
+    sensor readings ingested into the store change the sensor's label and its chart,
+    a new epoch the crack's label and the slider, each with a notification."""
+    import base64
+
+    from overlays.monitoring.pipeline import run as monitor
+    from tests.viewer import site_builder as sb
+    from tests.viewer.test_live import NEW_EPOCH, ingest_crackmeter, write_new_epoch
+    from viewer.app import start
+
+    site = sb.build_site(tmp_path / "s", subdivisions=2)
+    monitor(site, show_progress=False)
+    monkeypatch.setenv("FORTEZZA_VIEW_PASSWORD", "s3cret")
+    app = start(site, port=0, mode="engineer", refresh_s=2.0)
+    try:
+        page = chromium.new_page()
+        # No password: the 401's challenge goes unanswered (headless: no login dialog).
+        with pytest.raises(Exception, match="ERR_INVALID_AUTH_CREDENTIALS"):
+            page.goto(app.url)
+        assert not app.server.get_clients()
+        page.close()
+        token = base64.b64encode(b"engineer:s3cret").decode()
+        before = set(app.server.get_clients())
+        page = chromium.new_page()
+        # The page's own requests carry the password; its websocket, the cookie it got.
+        page.set_extra_http_headers({"Authorization": f"Basic {token}"})
+        page.goto(app.url)
+        page.wait_for_selector("canvas", timeout=30_000)
+        view = wait_for(
+            lambda: next((v for c, v in app.views.items() if c not in before), None),
+            timeout_s=30,
+            what="the page's own view",
+        )
+        dismiss_notifications(page)
+        page.get_by_role("button", name="Sensor CM1").click()
+        page.wait_for_selector(".js-plotly-plot", timeout=30_000)
+        n_points = "() => document.querySelector('.js-plotly-plot').data[0].x.length"
+        n0 = page.evaluate(n_points)
+        old_label = view.sensors["CM1"].label
+        page.get_by_text(old_label).first.wait_for(timeout=10_000)
+
+        t0 = time.monotonic()
+        ingest_crackmeter(site, 3, opening_mm=3.5)
+        new_label = wait_for(
+            lambda: view.sensors["CM1"].label if "3.5 mm" in view.sensors["CM1"].label else None,
+            timeout_s=30,
+            what="the new label",
+        )
+        page.get_by_text(new_label).first.wait_for(timeout=30_000)
+        t_label = time.monotonic() - t0
+        wait_for(
+            lambda: page.evaluate(n_points) == n0 + 3, timeout_s=30, what="the chart's new points"
+        )
+        t_chart = time.monotonic() - t0
+        page.get_by_text("Sensor CM1: 3 new readings").first.wait_for(timeout=10_000)
+        assert page.get_by_text(old_label).count() == 0
+        page.screenshot(path=str(artifacts_dir / "viewer-live-readings.png"))
+
+        t0 = time.monotonic()
+        write_new_epoch(site)
+        page.get_by_text(f"New epoch {NEW_EPOCH}").first.wait_for(timeout=30_000)
+        t_epoch = time.monotonic() - t0
+        page.get_by_text("C1 · opening +1.70 mm").first.wait_for(timeout=10_000)
+        assert view.slider.max == len(sb.EPOCHS)
+        page.screenshot(path=str(artifacts_dir / "viewer-live-epoch.png"))
+        print(
+            f"with --refresh 2: ingest → label in page {t_label:.1f} s, chart {t_chart:.1f} s;"
+            f" new epoch → notification {t_epoch:.1f} s"
+        )
+        page.close()
+    finally:
+        app.stop()

@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from tests.overlays.monitoring.conftest import store_url  # noqa: F401 — SQLite, and PostgreSQL when up
 from tests.viewer import site_builder as sb
 from tests.viewer.conftest import FakeBrowser, wait_for
 
@@ -44,9 +45,9 @@ def write_new_epoch(site, *, extra_opening_mm: float = 0.5) -> None:
     pairs = tuple(
         dataclasses.replace(
             p,
-            opening_mm=p.opening_mm + extra_opening_mm,
-            distance_mm=p.distance_mm + extra_opening_mm,
-            delta_distance_mm=p.delta_distance_mm + extra_opening_mm,
+            opening_mm=(p.opening_mm or 0.0) + extra_opening_mm,
+            distance_mm=(p.distance_mm or 0.0) + extra_opening_mm,
+            delta_distance_mm=(p.delta_distance_mm or 0.0) + extra_opening_mm,
         )
         for p in last.pairs
     )
@@ -62,12 +63,14 @@ def monitored_site(tmp_path):
     return site
 
 
-def test_change_detection_sees_epochs_readings_and_alerts(monitored_site):
+def test_change_detection_sees_epochs_readings_and_alerts(tmp_path, store_url, monkeypatch):  # noqa: F811
     from overlays.monitoring.pipeline import run as monitor
     from viewer.data import load_site_data
     from viewer.live import LiveRefresh
 
-    site = monitored_site
+    monkeypatch.setenv("FORTEZZA_STORE_URL", store_url)
+    site = sb.build_site(tmp_path / "s", model=False)
+    monitor(site, show_progress=False)
     seen = []
     live = LiveRefresh(
         site,
@@ -171,6 +174,9 @@ def test_each_browser_has_its_own_epoch_unless_presenting(viewer_site):
         sent_b = [m for m in b.received if m.get("type") == "SceneNodeUpdateMessage"]
         assert any("normal" in str(m) or "+0.00" in str(m) for m in sent_a)
         assert not any("+0.00" in str(m) for m in sent_b)
+        for browser in (a, b):  # its own slider and tools (public mode sends none)
+            kinds = {m.get("type") for m in browser.received}
+            assert {"GuiSliderMessage", "GuiCheckboxMessage"} <= kinds
     finally:
         a.close()
         b.close()

@@ -1,0 +1,162 @@
+"""Live viewer benchmark: what a running viewer's polling costs, and how long new
+sensor readings take to reach a connected browser.
+
+    python -m bench.viewer_live [--site SITE] [--trials N]
+
+Table 1, the cost of one look for new data when nothing changed (the fingerprint:
+stats of the files the viewer reads plus one store query, `viewer.live`) against
+re-reading the whole site every time (`load_site_data`, what a poll without the
+fingerprint would do), medians of repeated calls.
+
+Table 2, per `--refresh` setting: readings are written to the monitoring store
+(`Store.transaction`, as `fortezza monitor` does) while a websocket client is
+connected (tests.viewer.conftest.FakeBrowser: the protocol of viser's web client,
+no rendering); the time from the commit to the client receiving the sensor label
+with the new value, median and worst of N trials started at random moments of the
+polling period. The browser test (tests/viewer/test_browser.py,
+test_live_viewer_in_the_browser) checks the same in Chromium, label and chart.
+
+SITE: a copy is made (the bench writes readings into its store); by default the
+viewer tests' wall (tests/viewer/site_builder.py), monitored first.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import random
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench.harness import Table, main_guard, write_tables
+from fortezza.site import SiteFolder
+
+
+def _arg(name: str, default: str | None) -> str | None:
+    args = sys.argv[1:]
+    return args[args.index(name) + 1] if name in args else default
+
+
+def _site(tmp: Path) -> SiteFolder:
+    from overlays.monitoring.pipeline import run as monitor
+
+    src = _arg("--site", None)
+    if src is None:
+        from tests.viewer import site_builder
+
+        site = site_builder.build_site(tmp / "site", subdivisions=3)
+    else:
+        shutil.copytree(src, tmp / "site", symlinks=True)
+        site = SiteFolder(tmp / "site")
+    monitor(site, show_progress=False)
+    return site
+
+
+def _ingest(site: SiteFolder, sensor: str, quantity: str, unit: str, t: dt.datetime, v: float):
+    from overlays.monitoring.store import open_store
+    from overlays.monitoring.transaction import NewMeasurement
+
+    with open_store(site) as store, store.transaction() as tx:
+        tx.add_measurements(
+            "sensor",
+            sensor,
+            quantity,
+            [NewMeasurement(time=t, value=v)],
+            unit=unit,
+            source="bench",
+        )
+
+
+def main() -> None:
+    main_guard("viewer_live")
+    from tests.viewer.conftest import FakeBrowser
+    from viewer.app import start
+    from viewer.data import load_site_data
+    from viewer.live import LiveRefresh
+
+    trials = int(_arg("--trials", "5") or 5)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-live-"))
+    try:
+        site = _site(tmp)
+        cfg = site.load_config()
+        data = load_site_data(site, cfg)
+        sensor = next(s.id for s in cfg.sensors if data.sensors.get(s.id))
+        series = data.sensors[sensor][0]
+        last_t = max(series.times)
+
+        live = LiveRefresh(site, cfg, data, interval_s=3600, on_change=lambda d, c: None)
+        poll_times, reload_times = [], []
+        for _ in range(20):
+            t0 = time.perf_counter()
+            assert live.poll() == []
+            poll_times.append(time.perf_counter() - t0)
+        for _ in range(5):
+            t0 = time.perf_counter()
+            load_site_data(site, cfg)
+            reload_times.append(time.perf_counter() - t0)
+        live.stop()
+        t1 = Table(
+            "One look for new data, nothing changed (median ms)",
+            ["method", "ms", "ratio to re-reading"],
+        )
+        re_ms = 1000 * statistics.median(reload_times)
+        t1.add("re-read the site (load_site_data) — baseline", re_ms, 1.0)
+        fp_ms = 1000 * statistics.median(poll_times)
+        t1.add("fingerprint (file stats + Store.revision)", fp_ms, fp_ms / re_ms)
+
+        t2 = Table(
+            f"Ingest → label received by a connected client ({trials} trials each, s)",
+            ["--refresh s", "median s", "worst s", "bound (refresh + re-read)"],
+        )
+        rng = random.Random(0)
+        for refresh in (2.0, 10.0):
+            app = start(site, port=0, mode="engineer", refresh_s=refresh)
+            browser = FakeBrowser(app.url)
+            try:
+                t_wait = time.monotonic()
+                while not app.views and time.monotonic() - t_wait < 30:
+                    time.sleep(0.05)
+                got = []
+                for k in range(trials):
+                    time.sleep(rng.uniform(0, refresh))  # a random moment of the period
+                    last_t += dt.timedelta(hours=1)
+                    value = 1000.0 + 10 * k + refresh  # unique: the label says which
+                    shown = f"{value:.3g} {series.unit}".strip()
+                    n_before = len(browser.received)
+                    _ingest(site, sensor, series.name, series.unit, last_t, value)
+                    t0 = time.monotonic()
+                    while time.monotonic() - t0 < 3 * refresh + 30:
+                        if any(shown in str(m) for m in browser.received[n_before:]):
+                            got.append(time.monotonic() - t0)
+                            break
+                        time.sleep(0.02)
+                    else:
+                        got.append(float("nan"))
+                t2.add(
+                    refresh,
+                    statistics.median(got),
+                    max(got),
+                    refresh + re_ms / 1000,
+                )
+            finally:
+                browser.close()
+                app.stop()
+        site_arg = _arg("--site", None)
+        write_tables(
+            "viewer_live",
+            [t1, t2],
+            command="python -m bench.viewer_live"
+            + (f" --site {site_arg}" if site_arg else "")
+            + (f" --trials {trials}" if "--trials" in sys.argv else ""),
+            intro=f"Site: {cfg.site.name} ({len(data.epochs)} epochs, "
+            f"{sum(len(s.times) for v in data.sensors.values() for s in v)} sensor readings).",
+        )
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
