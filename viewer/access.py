@@ -167,7 +167,7 @@ def gated_server(gate: Gate | None, host: str, port: int) -> Iterator[Callable[[
         original = ws_server.serve
 
         def serve(handler: Any, h: Any = None, p: Any = None, **kw: Any) -> Any:
-            if (h, p) == (host, port) or (port == 0 and h == host):
+            if h == host:  # viser's server (it may try port + 1, + 2 ... when taken)
                 kw["process_request"] = gate.process_request(kw.get("process_request"))
                 installed.set()
             return original(handler, h, p, **kw)

@@ -469,9 +469,16 @@ class ViewerApp:
             return f"State at **{epoch}**"
         return f"State at **{self.data.epochs[-1]}** (latest; sensors: latest readings)"
 
-    def set_epoch(self, epoch: str | None, view: View | None = None) -> None:
+    def set_epoch(
+        self,
+        epoch: str | None,
+        view: View | None = None,
+        *,
+        panels: set[tuple[str, str]] | None = None,
+    ) -> None:
         """Show every overlay (and open panel) of `view` (default: the shared one) as
-        it was at `epoch`; None: the latest state."""
+        it was at `epoch`; None: the latest state. `panels`: redraw only the open
+        panels of these (kind, id) (new data that leaves the others as they were)."""
         view = view or self.shared
         with self._lock:
             if epoch is not None and self.data.epochs and epoch >= self.data.epochs[-1]:
@@ -516,13 +523,18 @@ class ViewerApp:
                 clients = {k: c for k, c in clients.items() if k == view.client_id}
             elif self.per_browser:
                 clients = {k: c for k, c in clients.items() if k not in self.views}
-            self.panels.refresh(clients, epoch)
+            self.panels.refresh(clients, epoch, only=panels)
 
     def show_new_data(self, data: SiteData, changes: list[Change]) -> None:
         """Show newly read data in every view (`viewer.live` calls this): labels,
         colours, the epoch slider's range, open panels; then tell every browser what
         changed. A view at the latest state stays there; one on an earlier epoch stays
         on it."""
+        # The panels that show what changed: a crack's shows its pairs' charts too.
+        touched = {(c.kind, c.id) for c in changes}
+        touched |= {("crack", p.crack) for p in self.cfg.pairs if ("pair", p.id) in touched}
+        touched |= {("crack", s.crack) for s in self.cfg.sensors if ("sensor", s.id) in touched}
+        redraw = None if any(c.kind in ("epoch", "config") for c in changes) else touched
         with self._lock:
             self.data = data
             self.panels.data = data
@@ -536,7 +548,7 @@ class ViewerApp:
                         view.slider.value = n - 1
                 elif view.slider is None and n > 1 and self._has_slider(view):
                     self._install_epoch_slider(view.target, view)
-                self.set_epoch(view.epoch, view)
+                self.set_epoch(view.epoch, view, panels=redraw)
         if changes and self.server is not None:
             self.notify(changes)
 

@@ -103,7 +103,8 @@ def describe_changes(old: SiteData, new: SiteData) -> list[Change]:
         return pair_label(pid, distance_mm=s.distance_mm, sigma_mm=s.distance_sigma_mm)
 
     def n_readings(d: SiteData, sid: str) -> int:
-        return sum(len(s.times) for s in d.sensors.get(sid, []))
+        """Times read (a reading of temperature and humidity counts once)."""
+        return max((len(s.times) for s in d.sensors.get(sid, [])), default=0)
 
     def state(d: SiteData, kind: ChangeKind, oid: str) -> tuple[str, str]:
         """(status, label) of one object at the latest state."""

@@ -101,11 +101,18 @@ class DetailsPanels:
         if sel is not None:
             sel.panel.remove()
 
-    def refresh(self, clients: dict[int, viser.ClientHandle], epoch: str | None) -> None:
-        """Redraw every open panel for another epoch."""
+    def refresh(
+        self,
+        clients: dict[int, viser.ClientHandle],
+        epoch: str | None,
+        *,
+        only: set[tuple[str, str]] | None = None,
+    ) -> None:
+        """Redraw the open panels of `clients` for another epoch (or new data); with
+        `only`, just the panels showing one of these (kind, id)."""
         for cid, sel in list(self.selections.items()):
             client = clients.get(cid)
-            if client is not None:
+            if client is not None and (only is None or (sel.kind, sel.id) in only):
                 self.show(client, sel.kind, sel.id, epoch)
 
     def forget(self, client_id: int) -> None:

@@ -123,6 +123,13 @@ def test_running_viewer_shows_new_data_to_each_browser(monitored_site):
         browsers[1].set_gui(old_view.slider, 0)
         wait_for(lambda: old_view.epoch == sb.EPOCHS[0], what="the second browser's epoch")
         before_old = old_view.sensors["CM1"].handles["label"].text
+        # Open panels: TH1's in the first browser, CM1's in the second.
+        handles = app.server.get_clients()
+        assert live_view.client_id is not None and old_view.client_id is not None
+        app.panels.show(handles[live_view.client_id], "sensor", "TH1", None)
+        app.panels.show(handles[old_view.client_id], "sensor", "CM1", old_view.epoch)
+        th1_panel = app.panels.selections[live_view.client_id]
+        cm1_panel = app.panels.selections[old_view.client_id]
 
         t0 = time.monotonic()
         ingest_crackmeter(site, 3, opening_mm=3.5)
@@ -130,6 +137,12 @@ def test_running_viewer_shows_new_data_to_each_browser(monitored_site):
         wait_for(lambda: "3.5 mm" in label.text, timeout_s=30, what="the new reading's label")
         dt_ingest = time.monotonic() - t0
         assert old_view.sensors["CM1"].handles["label"].text == before_old  # stays on its epoch
+        # CM1's chart is redrawn with the new readings; TH1's, untouched, is left alone.
+        wait_for(
+            lambda: app.panels.selections.get(old_view.client_id) not in (None, cm1_panel),
+            what="CM1's panel redrawn",
+        )
+        assert app.panels.selections[live_view.client_id] is th1_panel
         for b in browsers:
             wait_for(
                 lambda b=b: any(
