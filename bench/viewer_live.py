@@ -49,7 +49,9 @@ def _site(tmp: Path) -> SiteFolder:
 
         site = site_builder.build_site(tmp / "site", subdivisions=3)
     else:
-        shutil.copytree(src, tmp / "site", symlinks=True)
+        # What the viewer reads (not the photos nor the ground truth).
+        skip = shutil.ignore_patterns("photos", "ground_truth", "closeups")
+        shutil.copytree(src, tmp / "site", symlinks=True, ignore=skip)
         site = SiteFolder(tmp / "site")
     monitor(site, show_progress=False)
     return site

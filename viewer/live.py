@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 from fortezza.config import SiteConfig
-from fortezza.errors import UserError
 from fortezza.site import SiteFolder
 from overlays.cracks.io import record_files
 from overlays.markers.io import epoch_files
@@ -139,29 +138,41 @@ def describe_changes(old: SiteData, new: SiteData) -> list[Change]:
 
 class StoreRevision:
     """The monitoring store's `revision()`, kept open between polls (opening runs the
-    migrations check); reopened when it appears, moves or fails."""
+    migrations check).
+
+    None while there is no store. Once a store has been read, one that cannot be read
+    any more (moved, locked, its server down) sets `unavailable`: the viewer then
+    keeps what it shows (rather than falling back to the files as if the store had
+    never been) and tries again at the next look, with one warning in the log.
+    """
 
     def __init__(self, site: SiteFolder) -> None:
         self.site = site
         self._store: Store | None = None
-        self._failed = False
+        self._seen = False
+        self.unavailable = False
 
     def __call__(self) -> tuple[int, ...] | None:
         try:
             if self._store is None:
                 self._store = open_store(self.site, create=False)
             rev = self._store.revision()
-        except UserError as e:  # no store yet, or a URL that cannot be used
-            logger.debug("monitoring store: %s", e)
+        except Exception as e:  # noqa: BLE001 — UserError (absent, unusable) or a DB error
             self.close()
+            if self._seen:
+                if not self.unavailable:
+                    logger.warning(
+                        "monitoring store: cannot read it any more (%s); showing what was "
+                        "read last, trying again",
+                        str(e).splitlines()[0],
+                    )
+                self.unavailable = True
+            else:
+                logger.debug("monitoring store: %s", e)
             return None
-        except Exception as e:  # noqa: BLE001 — a moved or locked database: try next time
-            if not self._failed:
-                logger.warning("monitoring store: cannot read it (%s); trying again", e)
-            self._failed = True
-            self.close()
-            return None
-        self._failed = False
+        if self.unavailable:
+            logger.warning("monitoring store: readable again")
+        self._seen, self.unavailable = True, False
         return rev
 
     def close(self) -> None:
@@ -203,7 +214,7 @@ class LiveRefresh:
         with self._lock:
             self.n_polls += 1
             fp = self.fingerprint()  # before reading, so a write meanwhile is seen next time
-            if fp == self._last:
+            if fp == self._last or self._store.unavailable:
                 return []
             config_changed = fp.stamp("site.toml") != self._last.stamp("site.toml")
             self._last = fp

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import logging
 import time
 
 import pytest
@@ -63,7 +64,7 @@ def monitored_site(tmp_path):
     return site
 
 
-def test_change_detection_sees_epochs_readings_and_alerts(tmp_path, store_url, monkeypatch):  # noqa: F811
+def test_change_detection_sees_epochs_readings_and_alerts(tmp_path, store_url, monkeypatch, caplog):  # noqa: F811
     from overlays.monitoring.pipeline import run as monitor
     from viewer.data import load_site_data
     from viewer.live import LiveRefresh
@@ -102,6 +103,24 @@ def test_change_detection_sees_epochs_readings_and_alerts(tmp_path, store_url, m
     changes = live.poll()
     moved = {c.id: c.text for c in changes}
     assert "Pair 27-20: alert (was watch)" in moved["27-20"]
+
+    # The store cannot be read for a while (locked, moved, server down): what is shown
+    # stays (not the CSV files as if there were no store), one warning, then back.
+    from overlays.monitoring.store import Store
+
+    real = Store.revision
+
+    def broken(self):
+        raise RuntimeError("database is locked")
+
+    monkeypatch.setattr(Store, "revision", broken)
+    live._store.close()
+    with caplog.at_level(logging.WARNING, logger="viewer.live"):
+        assert live.poll() == [] and live.poll() == []
+    assert caplog.text.count("cannot read it any more (database is locked)") == 1
+    assert live.data.store_statuses and live.data.sensors["CM1"][0].values[-1] == 3.5
+    monkeypatch.setattr(Store, "revision", real)
+    assert live.poll() == []  # readable again, nothing new
 
     # site.toml edited: said, not applied (the overlays are built from it).
     toml = site.config_path
