@@ -152,6 +152,7 @@ class ViewerApp:
         self.panels = DetailsPanels(data=self.data, mode=mode)
         self.server: viser.ViserServer | None = None
         self.live: LiveRefresh | None = None
+        self.gate: access.Gate | None = None
         self._lock = threading.RLock()
         self.camera = framing(self.model, towards=self._interest_direction())
 
@@ -601,6 +602,8 @@ def start(
     password: str | None = None,
 ) -> ViewerApp:
     """Build the viewer and start serving in the background; returns the app."""
+    if password is None:  # refuse before loading the model, not after
+        password = access.required_secret(mode, host)
     app = ViewerApp(site, mode=mode, presenter=presenter, refresh_s=refresh_s)
     return app.start(host=host, port=port, password=password)
 

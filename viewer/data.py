@@ -267,9 +267,12 @@ def read_store(
         assessed = {(a.kind, a.subject_id) for a in store.current()}
         watched_cracks = {p.crack for p in cfg.pairs if ("pair", p.id) in assessed}
         watched_cracks |= {s.crack for s in cfg.sensors if ("sensor", s.id) in assessed}
-        for kind, sid in subjects:
-            if (kind, sid) in assessed or (kind == "crack" and sid in watched_cracks):
-                statuses[(kind, sid)] = store.status(kind, sid)  # type: ignore[arg-type]
+        judged = [
+            (kind, sid)
+            for kind, sid in subjects
+            if (kind, sid) in assessed or (kind == "crack" and sid in watched_cracks)
+        ]
+        statuses.update(store.statuses(judged))  # type: ignore[arg-type]
         for sensor in cfg.sensors:
             quantities = store.quantities("sensor", sensor.id)
             series = []

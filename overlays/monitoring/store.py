@@ -31,7 +31,7 @@ import datetime as dt
 import json
 import logging
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
@@ -198,6 +198,25 @@ def open_store(
             )
         store.site_key = keys[0] if keys else None
     return store
+
+
+def _rolled_up(
+    current: list[Alert],
+    subjects: list[Subject],
+    kind: str,
+    subject_id: str,
+    quantity: str | None,
+) -> Status:
+    """The worst of the `current` verdicts of one subject (or of one quantity); a
+    crack's also rolls up the `subjects` that watch it."""
+    members = {(kind, subject_id)}
+    if kind == "crack" and quantity is None:
+        members |= {(s.kind, s.id) for s in subjects if s.crack == subject_id}
+    return worst(
+        a.status
+        for a in current
+        if (a.kind, a.subject_id) in members and (quantity is None or a.quantity == quantity)
+    )
 
 
 class MeasurementRecord(NamedTuple):
@@ -442,15 +461,14 @@ class Store:
         A crack's status (without `quantity`) also rolls up the pairs and sensors that
         watch it (their `crack`), so a viewer can colour the crack by one call.
         """
-        members = {(kind, str(subject_id))}
-        if kind == "crack" and quantity is None:
-            members |= {(s.kind, s.id) for s in self.subjects() if s.crack == str(subject_id)}
-        latest = [
-            a
-            for a in self.current()
-            if (a.kind, a.subject_id) in members and (quantity is None or a.quantity == quantity)
-        ]
-        return worst(a.status for a in latest)
+        subjects = self.subjects() if kind == "crack" and quantity is None else []
+        return _rolled_up(self.current(), subjects, kind, str(subject_id), quantity)
+
+    def statuses(self, wanted: Iterable[tuple[SubjectKind, str]]) -> dict[tuple[str, str], Status]:
+        """`status(kind, id)` of each of `wanted`, from one read of the verdicts (a
+        viewer colouring every object at once)."""
+        current, subjects = self.current(), self.subjects()
+        return {(k, str(i)): _rolled_up(current, subjects, k, str(i), None) for k, i in wanted}
 
     def alerts(self, *, current_only: bool = False, include_watch: bool = False) -> list[Alert]:
         """Alerts, oldest first.

@@ -226,3 +226,14 @@ def test_each_browser_has_its_own_epoch_unless_presenting(viewer_site):
         a.close()
         b.close()
         app.stop()
+
+
+def test_refresh_option_on_the_command_line(viewer_site, capsys):
+    from fortezza.cli import main
+
+    assert main(["view", str(viewer_site.root), "--refresh", "-5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--refresh" in err and len(err.splitlines()) == 1
+    assert main(["view", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--refresh" in out and "--presenter" in out
