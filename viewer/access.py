@@ -74,8 +74,7 @@ def required_secret(mode: Mode, host: str) -> str | None:
 class Gate:
     """Checks one HTTP request or websocket handshake against the secret."""
 
-    secret: str
-    n_refused: int = 0
+    secret: str = field(repr=False)
     _token: str = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -102,16 +101,15 @@ class Gate:
                 return True
         return False
 
-    def check(self, headers: Any) -> tuple[bool, bool]:
-        """(allowed, set the cookie) for a request's headers (a `Headers` or a dict)."""
+    def check(self, headers: Any) -> tuple[bool, bool, bool]:
+        """(allowed, set the cookie, a wrong password was given) for a request's
+        headers (a `Headers` or a dict)."""
         basic = self._basic_ok(headers.get("Authorization"))
         if basic:
-            return True, True
+            return True, True, False
         if self._cookie_ok(headers.get("Cookie")):
-            return True, False
-        if basic is False:
-            self.n_refused += 1
-        return False, False
+            return True, False, False
+        return False, False, basic is False
 
     def cookie_header(self) -> str:
         return f"{COOKIE}={self._token}; Path=/; HttpOnly; SameSite=Strict"
@@ -121,9 +119,9 @@ class Gate:
         to `inner` (viser's own: its web client's files)."""
 
         def hook(connection: Any, request: Any) -> Any:
-            allowed, set_cookie = self.check(request.headers)
+            allowed, set_cookie, wrong = self.check(request.headers)
             if not allowed:
-                if self._basic_ok(request.headers.get("Authorization")) is False:
+                if wrong:
                     logger.warning("viewer: wrong password from %s", _peer(connection))
                 response = connection.respond(http.HTTPStatus.UNAUTHORIZED, "Login required.\n")
                 response.headers["WWW-Authenticate"] = f'Basic realm="{REALM}", charset="UTF-8"'

@@ -22,7 +22,7 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import cast
 
 import numpy as np
@@ -562,6 +562,16 @@ class ViewerApp:
     def notify(self, changes: list[Change]) -> None:
         """A notification in every browser saying what changed (a few lines)."""
         assert self.server is not None
+        if self.mode == "public":  # what the public page shows: no pair, no site.toml
+            changes = [
+                replace(c, text=describe.public_crack_label(self.data, c.id))
+                if c.kind == "crack"
+                else c
+                for c in changes
+                if c.kind in ("epoch", "crack", "sensor")
+            ]
+            if not changes:
+                return
         lines = [c.text for c in changes[:6]]
         if len(changes) > 6:
             lines.append(f"... and {len(changes) - 6} more")

@@ -66,10 +66,14 @@ def test_right_password_opens_page_and_websocket(guarded):
     cookie = headers["Set-Cookie"].split(";")[0]
     assert cookie.startswith("fortezza_view=") and SECRET not in headers["Set-Cookie"]
     # The page's websocket carries the cookie (browsers do not always resend basic auth).
+    server = guarded.server
     for h in ({"Cookie": cookie}, _basic(SECRET)):
+        before = set(server.get_clients())
         b = FakeBrowser(guarded.url, headers=h)
-        try:
-            wait_for(lambda: guarded.server.get_clients(), what="the client")
+        try:  # a client of its own (viser: connected once its camera arrives)
+            wait_for(
+                lambda seen=before: set(server.get_clients()) - seen or None, what="the client"
+            )
         finally:
             b.close()
     assert _get(guarded.url + "index.html", {"Cookie": cookie})[0] == 200
@@ -115,8 +119,20 @@ def test_public_mode_needs_no_login_and_serves_no_site_file(viewer_site, monkeyp
         # No engineer control: no slider, no tool, no marker frame.
         b = FakeBrowser(app.url)
         try:
-            wait_for(lambda: app.server.get_clients(), what="the client")
+            wait_for(lambda: app.server.get_clients() or None, what="the client")
             wait_for(lambda: any(m.get("type") == "ReplayDoneMessage" for m in b.received))
+            # What changed is told in the public's words, marker pairs left out.
+            from viewer import describe
+            from viewer.live import Change
+
+            app.notify(
+                [
+                    Change(kind="pair", id="27-20", text="Pair 27-20: 27-20 · 500.70 ± 0.03 mm"),
+                    Change(kind="crack", id="C1", text="Crack C1: C1 · opening +1.20 mm"),
+                ]
+            )
+            told = wait_for(lambda: b.notifications() or None, what="the notification")
+            assert told[0]["body"] == describe.public_crack_label(app.data, "C1")
         finally:
             b.close()
         kinds = {m.get("type") for m in b.received}
