@@ -532,9 +532,10 @@ class ViewerApp:
         changed. A view at the latest state stays there; one on an earlier epoch stays
         on it."""
         # The panels that show what changed: a crack's shows its pairs' charts too.
-        touched = {(c.kind, c.id) for c in changes}
-        touched |= {("crack", p.crack) for p in self.cfg.pairs if ("pair", p.id) in touched}
-        touched |= {("crack", s.crack) for s in self.cfg.sensors if ("sensor", s.id) in touched}
+        touched: set[tuple[str, str]] = {(c.kind, c.id) for c in changes}
+        watchers = [("pair", p.id, p.crack) for p in self.cfg.pairs]
+        watchers += [("sensor", s.id, s.crack) for s in self.cfg.sensors]
+        touched |= {("crack", crack) for k, i, crack in watchers if crack and (k, i) in touched}
         redraw = None if any(c.kind in ("epoch", "config") for c in changes) else touched
         with self._lock:
             self.data = data
