@@ -17,6 +17,7 @@ switch in its panel to change it.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -187,8 +188,8 @@ class PublicTexts:
     """`viewer.data.SiteData` (the figures in the labels)."""
     tour: Any
     """`viewer.tour.Tour`."""
-    cracks: dict[str, Any]
-    """Crack id → its installed `CrackOverlay`."""
+    cracks: Callable[[], dict[str, Any]]
+    """Crack id → its installed (shared) `CrackOverlay`, as the app holds them now."""
     lang: dict[int, str]
     """Client id → language (shared with `viewer.panels.DetailsPanels`)."""
     on_change: Any = None
@@ -238,7 +239,7 @@ class PublicTexts:
         handles = [client.gui.add_markdown(f"## {c.site.name}\n\n{c.site.description}", order=0)]
         if lang != DEFAULT:
             with client.atomic():
-                for cid, ov in self.cracks.items():
+                for cid, ov in self.cracks().items():
                     shared = ov.handles.get("label")
                     if shared is None:
                         continue
