@@ -559,6 +559,8 @@ class ViewerApp:
                 elif view.slider is None and n > 1 and self._has_slider(view):
                     self._install_epoch_slider(view.target, view)
                 self.set_epoch(view.epoch, view, panels=redraw)
+            if self.public is not None:  # the labels in other languages (viewer/i18n.py)
+                self.public.refresh(data)
         if changes and self.server is not None:
             self.notify(changes)
 

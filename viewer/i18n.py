@@ -196,6 +196,8 @@ class PublicTexts:
     """Called with the client after its language changed (e.g. to close its panel)."""
     languages: list[str] = field(default_factory=list)
     _handles: dict[int, list[Any]] = field(default_factory=dict)
+    _labels: dict[int, dict[str, Any]] = field(default_factory=dict)
+    """Client id → crack id → its client-side label (languages other than English)."""
 
     def __post_init__(self) -> None:
         self.languages = offered(self.cfg)
@@ -231,25 +233,38 @@ class PublicTexts:
     def forget(self, client_id: int) -> None:
         self.lang.pop(client_id, None)
         self._handles.pop(client_id, None)
+        self._labels.pop(client_id, None)
+
+    def refresh(self, data: Any) -> None:
+        """New figures (the live refresh): every client-side label says them."""
+        from viewer import describe
+
+        self.data = data
+        for client_id, labels in list(self._labels.items()):
+            lang = self.lang.get(client_id, DEFAULT)
+            for cid, handle in labels.items():
+                handle.text = describe.public_crack_label(data, cid, lang)
 
     def _show(self, client: Any, lang: str) -> None:
         from viewer import describe
 
         c = translated(self.cfg, lang)
         handles = [client.gui.add_markdown(f"## {c.site.name}\n\n{c.site.description}", order=0)]
+        labels: dict[str, Any] = {}
         if lang != DEFAULT:
             with client.atomic():
                 for cid, ov in self.cracks().items():
                     shared = ov.handles.get("label")
                     if shared is None:
                         continue
-                    handles.append(
-                        client.scene.add_label(
-                            f"{ov.root}/label",
-                            describe.public_crack_label(self.data, cid, lang),
-                            position=tuple(shared.position),
-                            anchor=ov.label_anchor,
-                        )
+                    label = client.scene.add_label(
+                        f"{ov.root}/label",
+                        describe.public_crack_label(self.data, cid, lang),
+                        position=tuple(shared.position),
+                        anchor=ov.label_anchor,
                     )
+                    handles.append(label)
+                    labels[cid] = label
         self._handles[client.client_id] = handles
+        self._labels[client.client_id] = labels
         self.tour.install_for(client, stops=c.tour, lang=lang)

@@ -109,6 +109,11 @@ def test_italian_browser_then_the_switch_to_english(it_site, chromium):
         handles = app.public._handles[client.client_id]
         assert any(getattr(h, "text", "").startswith("Lesione principale") for h in handles)
         assert app.cracks["C1"].handles["label"].text.startswith("Main crack")  # shared: English
+        # new figures (the live refresh) reach the client-side label in its language
+        label = app.public._labels[client.client_id]["C1"]
+        label.text = "stale"
+        app.public.refresh(app.data)
+        assert label.text.startswith("Lesione principale · aperta di 1.2 mm")
         page.get_by_role("button", name="Avanti").click()
         page.get_by_text("Il bastione").first.wait_for(timeout=10_000)
         # the switch: English for this browser
