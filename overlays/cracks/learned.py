@@ -32,6 +32,7 @@ import logging
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -87,28 +88,49 @@ class CrackMLP:
     high: float = 0.6
     """Hysteresis thresholds chosen at training (on training images)."""
     low: float = 0.35
+    context: CrackMLP | None = None
+    """Next stage (auto-context), or None: an MLP over the features followed by
+    `context_features` of this stage's probability map, whose output replaces it
+    (and may have a next stage in turn); its ``high``/``low`` are unused (the first
+    stage's are)."""
 
     def predict(self, feats: np.ndarray) -> np.ndarray:
-        """Crack probability for (N, F) features."""
+        """Crack probability for (N, F) features (this stage only: see `probability`)."""
         z = np.tanh(((feats - self.mean) / self.std) @ self.w1 + self.b1)
         return 1.0 / (1.0 + np.exp(-(z @ self.w2 + self.b2)))
+
+    @property
+    def n_features(self) -> int:
+        """Filter-bank features the model reads (the first ones of `features`)."""
+        return int(self.mean.size)
+
+    def _arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        a = {"mean": self.mean, "std": self.std, "w1": self.w1, "b1": self.b1, "w2": self.w2,
+             "b2": np.float32(self.b2), "high": np.float32(self.high), "low": np.float32(self.low)}  # fmt: skip
+        out = {prefix + k: np.asarray(v) for k, v in a.items()}
+        if self.context is not None:
+            out.update(self.context._arrays(prefix + "ctx_"))
+        return out
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(
-            tmp, mean=self.mean, std=self.std, w1=self.w1, b1=self.b1, w2=self.w2,
-            b2=np.float32(self.b2), high=np.float32(self.high), low=np.float32(self.low),
-        )  # fmt: skip
+        np.savez_compressed(tmp, **self._arrays())  # type: ignore[arg-type]
         tmp.replace(path)
+
+    @classmethod
+    def _from(cls, z: Any, prefix: str = "") -> CrackMLP:
+        return cls(
+            mean=z[prefix + "mean"], std=z[prefix + "std"], w1=z[prefix + "w1"],
+            b1=z[prefix + "b1"], w2=z[prefix + "w2"], b2=float(z[prefix + "b2"]),
+            high=float(z[prefix + "high"]), low=float(z[prefix + "low"]),
+            context=cls._from(z, prefix + "ctx_") if prefix + "ctx_mean" in z else None,
+        )  # fmt: skip
 
     @classmethod
     def load(cls, path: Path) -> CrackMLP:
         with np.load(path) as z:
-            return cls(
-                mean=z["mean"], std=z["std"], w1=z["w1"], b1=z["b1"], w2=z["w2"],
-                b2=float(z["b2"]), high=float(z["high"]), low=float(z["low"]),
-            )  # fmt: skip
+            return cls._from(z)
 
 
 def load_model(path: Path | None = None) -> CrackMLP | None:
@@ -183,21 +205,82 @@ def _pattern_features(c: np.ndarray, valid: np.ndarray | None) -> list[np.ndarra
         z = np.sum(wgt * np.exp(1j * k * theta)) / max(float(np.sum(wgt)), 1e-9)
         dom, phase = float(np.abs(z)), float(np.angle(z))
         out.append((dom * np.cos(k * theta - phase)).astype(np.float32))
-    n_dir, half = 12, 20
-    resp = []
-    for i in range(n_dir):
-        a = np.pi * i / n_dir
-        kern = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
-        t = np.arange(-half, half + 1)
-        kern[
-            np.round(half + t * np.sin(a)).astype(int), np.round(half + t * np.cos(a)).astype(int)
-        ] = 1.0
-        resp.append(cv2.filter2D(c, cv2.CV_32F, kern / kern.sum(), borderType=cv2.BORDER_REFLECT))
-    r = np.stack(resp)
+    r = _line_means(c, 20)
     best = r.max(axis=0)
     out.append(np.clip(best / (np.abs(r).mean(axis=0) + 1e-3), 0, 10))
     out.append(_norm(best, valid))
     return out
+
+
+@lru_cache(maxsize=8)
+def _line_kernels(half: int, n_dir: int = 12) -> tuple[np.ndarray, ...]:
+    """Averaging kernels along straight lines of 2·half + 1 px at `n_dir` directions."""
+    t = np.arange(-half, half + 1)
+    out = []
+    for i in range(n_dir):
+        a = np.pi * i / n_dir
+        kern = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+        kern[
+            np.round(half + t * np.sin(a)).astype(int), np.round(half + t * np.cos(a)).astype(int)
+        ] = 1.0
+        out.append(kern / kern.sum())
+    return tuple(out)
+
+
+def _line_means(x: np.ndarray, half: int) -> np.ndarray:
+    """(12, H, W) means of `x` along lines of 2·half + 1 px through each pixel."""
+    return np.stack(
+        [cv2.filter2D(x, cv2.CV_32F, k, borderType=cv2.BORDER_REFLECT) for k in _line_kernels(half)]
+    )
+
+
+CONTEXT_LINE_HALVES_PX = (7, 15, 30)
+
+
+def context_features(prob: np.ndarray) -> np.ndarray:
+    """(H, W, 11) context of a first-stage crack probability map (auto-context): the
+    map, blurred (σ = 2, 6 px) and its local maximum (5, 15 px), and its mean along
+    15-, 31- and 61-px lines (best of 12 directions, and that best over the
+    directions' mean): a crack continues, a speck does not; a joint is a long
+    straight line, a crack wanders off any one direction."""
+    p = prob.astype(np.float32)
+    fs = [
+        p,
+        cv2.GaussianBlur(p, (0, 0), 2.0),
+        cv2.GaussianBlur(p, (0, 0), 6.0),
+        cv2.dilate(p, np.ones((5, 5), np.uint8)),
+        cv2.dilate(p, np.ones((15, 15), np.uint8)),
+    ]
+    for half in CONTEXT_LINE_HALVES_PX:
+        r = _line_means(p, half)
+        best = r.max(axis=0)
+        fs += [best, best / (r.mean(axis=0) + 0.02)]
+    return np.stack(fs, axis=-1)
+
+
+def probability(
+    feats: np.ndarray, model: CrackMLP, *, exclude: np.ndarray | None = None
+) -> np.ndarray:
+    """(H, W) crack probability of the (H, W, F) filter bank `feats` (`features`):
+    the model's first stage, then each of its context stages."""
+    h, w, nf = feats.shape
+    if model.n_features > nf:
+        raise UserError(
+            f"the crack model wants {model.n_features} features, this code makes {nf}: retrain it"
+        )
+    # A model trained on an earlier feature bank uses its first features (new ones are appended).
+    f = feats[..., : model.n_features].reshape(-1, model.n_features)
+    prob = model.predict(f).reshape(h, w).astype(np.float32)
+    if exclude is not None:
+        prob[exclude] = 0.0
+    stage = model.context
+    while stage is not None:
+        ctx = context_features(prob).reshape(h * w, -1)
+        prob = stage.predict(np.concatenate([f, ctx], axis=1)).reshape(h, w).astype(np.float32)
+        if exclude is not None:
+            prob[exclude] = 0.0
+        stage = stage.context
+    return prob
 
 
 def segment_learned(
@@ -210,16 +293,7 @@ def segment_learned(
     """Crack pixels of `image` by the learned classifier (hysteresis on its probability)."""
     p = params or LearnedParams()
     f, seg = features(image, p, exclude=exclude)
-    h, w, nf = f.shape
-    if model.mean.size > nf:
-        raise UserError(
-            f"the crack model wants {model.mean.size} features, this code makes {nf}: retrain it"
-        )
-    # A model trained on an earlier feature bank uses its first features (new ones are appended).
-    f = f[..., : model.mean.size]
-    prob = model.predict(f.reshape(-1, model.mean.size)).reshape(h, w).astype(np.float32)
-    if exclude is not None:
-        prob[exclude] = 0.0
+    prob = probability(f, model, exclude=exclude)
     high = model.high if p.high is None else p.high
     low = model.low if p.low is None else p.low
     m = apply_hysteresis_threshold(prob, min(low, high), high)

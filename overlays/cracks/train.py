@@ -31,6 +31,7 @@ import hashlib
 import logging
 import os
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
@@ -38,13 +39,29 @@ import numpy as np
 from skimage.filters import apply_hysteresis_threshold
 
 from fortezza.errors import UserError
-from overlays.cracks.learned import MODEL_PATH, CrackMLP, LearnedParams, features, segment_learned
+from overlays.cracks.learned import (
+    MODEL_PATH,
+    CrackMLP,
+    LearnedParams,
+    context_features,
+    features,
+    probability,
+)
 
 logger = logging.getLogger(__name__)
 
 TOL_PX = 2
 DISTRACTOR_LABEL = 204  # uav75: planking pattern
-SAMPLES_PER_IMAGE = 600
+SAMPLES_PER_IMAGE = 1000
+"""Pixels sampled per training image, half of them crack."""
+HIDDEN = 32
+"""Hidden units of each stage's MLP."""
+N_STAGES = 3
+"""Most stages tried (auto-context); the number kept is the best on the tuning images."""
+PRIOR_POWER = 0.0
+"""Samples weigh (stratum size / samples) ** PRIOR_POWER: 1 keeps each image's real
+crack prior in the probabilities, 0 balances crack and non-crack (chosen on the
+tuning images: the real prior starves uav75's sparse, faint cracks)."""
 
 
 def default_data_dir() -> Path:
@@ -123,30 +140,41 @@ def f1_tolerant(preds, gts, tol_px: int = TOL_PX) -> tuple[float, float, float]:
     return prec, rec, 2 * prec * rec / max(prec + rec, 1e-12)
 
 
-def sample_image(img, gt, rng, params: LearnedParams, distractor: np.ndarray | None = None):
-    """Features of up to SAMPLES_PER_IMAGE/2 crack pixels and as many non-crack ones:
-    a third (half when there is no distractor label) among the classical method's
-    false positives, a third on the distractor (e.g. formwork joints), the rest at
-    random."""
-    f, seg = features(img, params)
+def _sample(
+    feats: np.ndarray,
+    gt: np.ndarray,
+    cls: np.ndarray,
+    distractor: np.ndarray | None,
+    rng: np.random.Generator,
+    n: int = SAMPLES_PER_IMAGE // 2,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(features, label, weight) of up to `n` crack pixels and `n` non-crack ones: a
+    third (half without a distractor label) among the classical method's false
+    positives `cls`, a third on the distractor (e.g. formwork joints), the rest among
+    the other pixels. Each sample weighs (stratum size / samples) ** `PRIOR_POWER`."""
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * TOL_PX + 1, 2 * TOL_PX + 1))
     band = cv2.dilate(gt.astype(np.uint8), k) > 0
+    dis = np.zeros_like(gt) if distractor is None else distractor
     pos = np.flatnonzero(gt)
-    neg_all = np.flatnonzero(~band)
-    hard = np.flatnonzero(seg.mask & ~band)
-    dis = np.flatnonzero(distractor & ~band) if distractor is not None else hard[:0]
-    n = SAMPLES_PER_IMAGE // 2
-    pos = rng.choice(pos, min(n, len(pos)), replace=False) if len(pos) else pos
-    n_dis = min(n // 3, len(dis))
+    hard = np.flatnonzero(cls & ~band)
+    on_dis = np.flatnonzero(dis & ~band & ~cls)
+    rest = np.flatnonzero(~band & ~cls & ~dis)
+    n_dis = min(n // 3, len(on_dis))
     n_hard = min(n // 3 if n_dis else n // 2, len(hard))
-    neg = np.concatenate([
-        rng.choice(hard, n_hard, replace=False) if n_hard else hard[:0],
-        rng.choice(dis, n_dis, replace=False) if n_dis else dis[:0],
-        rng.choice(neg_all, n - n_hard - n_dis, replace=False),
-    ])  # fmt: skip
-    idx = np.concatenate([pos, neg])
-    y = np.concatenate([np.ones(len(pos)), np.zeros(len(neg))])
-    return f.reshape(-1, f.shape[-1])[idx], y
+    idx, ys, ws = [], [], []
+    for pool, m, label in (
+        (pos, min(n, len(pos)), 1.0),
+        (hard, n_hard, 0.0),
+        (on_dis, n_dis, 0.0),
+        (rest, min(n - n_hard - n_dis, len(rest)), 0.0),
+    ):
+        if m > 0:
+            idx.append(rng.choice(pool, m, replace=False))
+            ys.append(np.full(m, label))
+            ws.append(np.full(m, (len(pool) / m) ** PRIOR_POWER))
+    flat = feats.reshape(-1, feats.shape[-1])
+    i = np.concatenate(idx)
+    return flat[i].astype(np.float32), np.concatenate(ys), np.concatenate(ws)
 
 
 def fit_mlp(x, y, w, *, hidden: int = 24, epochs: int = 60, seed: int = 0) -> CrackMLP:
@@ -203,73 +231,182 @@ def _post(prob: np.ndarray, high: float, low: float, min_length_px: int) -> np.n
     return keep[lab]
 
 
-def choose_thresholds(model, train_imgs, params: LearnedParams) -> LearnedParams:
-    """Hysteresis thresholds with the best (min + mean) F1 over the sets, on training
-    images. (Training is balanced, so the probabilities overstate the crack prior and
-    the best thresholds are high.)"""
-    probs = {
-        name: [segment_learned(im, model, params).ridge for im in imgs]
-        for name, (imgs, _) in train_imgs.items()
-    }
-    best, best_f = params, -1.0
-    for high in (0.8, 0.9, 0.95, 0.97, 0.98, 0.99):
-        for low_rel in (0.8, 0.9, 1.0):
+HIGHS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.998)
+LOWS_REL = (0.5, 0.7, 0.85, 1.0)
+
+
+def choose_thresholds(
+    probs: dict[str, list[np.ndarray]], gts: dict[str, list[np.ndarray]], min_length_px: int
+) -> tuple[float, float]:
+    """(high, low) hysteresis thresholds with the best min + mean F1 over the sets."""
+    best, best_f = (0.5, 0.5), -1.0
+    for high in HIGHS:
+        for low_rel in LOWS_REL:
             low = round(high * low_rel, 4)
-            fs = []
-            for name, (_, gts) in train_imgs.items():
-                pred = [_post(pr, high, low, params.min_length_px) for pr in probs[name]]
-                fs.append(f1_tolerant(pred, gts)[2])
-            logger.info("high %.2f low %.3f: F1 %s", high, low, [round(v, 3) for v in fs])
-            if min(fs) + np.mean(fs) > best_f:
-                best = dataclasses.replace(params, high=high, low=low)
-                best_f = min(fs) + np.mean(fs)
+            fs = [
+                f1_tolerant([_post(pr, high, low, min_length_px) for pr in probs[name]], gts[name])[
+                    2
+                ]
+                for name in probs
+            ]
+            logger.debug("high %.3f low %.3f: F1 %s", high, low, [round(v, 3) for v in fs])
+            if min(fs) + float(np.mean(fs)) > best_f:
+                best, best_f = (high, low), min(fs) + float(np.mean(fs))
     return best
 
 
-def train(data: Path | None = None, out: Path = MODEL_PATH, *, seed: int = 0) -> CrackMLP:
+def is_tuning(name: str) -> bool:
+    """Whether the training image `name` only chooses the thresholds (about a quarter
+    of the training images, by a second hash: the validation split carved from the
+    training half)."""
+    return hashlib.sha1(f"tune:{name}".encode()).digest()[0] < 64
+
+
+def _fold(name: str) -> int:
+    return hashlib.sha1(f"fold:{name}".encode()).digest()[0] % 2
+
+
+@dataclasses.dataclass
+class _Image:
+    name: str
+    feats: np.ndarray
+    """(H, W, F) float16 filter bank."""
+    gt: np.ndarray
+    cls: np.ndarray
+    distractor: np.ndarray
+
+
+def _load_features(
+    set_name: str, pair: tuple[Path, Path], params: LearnedParams, cache: Path | None
+) -> _Image:
+    """The image's filter bank (from `cache` when it holds it), labels, classical mask."""
+    name = f"{pair[0].parent.name}/{pair[0].name}"
+    hit = cache / f"{set_name}__{pair[0].parent.name}__{pair[0].stem}.npz" if cache else None
+    img, gt, dis = load_labels(pair)
+    if hit is not None and hit.is_file():
+        with np.load(hit) as z:
+            return _Image(name, z["x"], gt, z["cls"], dis)
+    f, seg = features(img, params)
+    out = _Image(name, f.astype(np.float16), gt, seg.mask, dis)
+    if hit is not None:
+        hit.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(hit, x=out.feats, cls=out.cls)
+    return out
+
+
+def _training_set(
+    images: dict[str, list[_Image]],
+    rng: np.random.Generator,
+    extra: Callable[[_Image], np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples of every image, each set weighing the same in total."""
+    xs, ys, ws = [], [], []
+    for imgs in images.values():
+        wset = []
+        for im in imgs:
+            f = im.feats if extra is None else np.concatenate([im.feats, extra(im)], axis=-1)
+            x, y, w = _sample(f, im.gt, im.cls, im.distractor, rng)
+            xs.append(x)
+            ys.append(y)
+            wset.append(w)
+        total = sum(float(w.sum()) for w in wset)
+        ws += [w / total for w in wset]
+    w = np.concatenate(ws)
+    return np.concatenate(xs), np.concatenate(ys), w / w.mean()
+
+
+def train(
+    data: Path | None = None, out: Path = MODEL_PATH, *, seed: int = 0, cache: Path | None = None
+) -> CrackMLP:
+    """Fit the cascade on the training images minus the tuning ones, choose its
+    number of stages and thresholds on the tuning ones, save it to `out`.
+
+    Stage 1: an MLP over `features`. Each next stage (auto-context): an MLP over the
+    features and `context_features` of the stage before's probability, trained on
+    out-of-fold maps of that stage (two folds by image), as it will see them on new
+    images. Up to `N_STAGES`; the number kept is the best on the tuning images.
+    """
     sets = real_sets(data)
     if not sets:
         raise SystemExit(f"no training data under {data or default_data_dir()}")
     rng = np.random.default_rng(seed)
     params = LearnedParams()
-    xs, ys, ws, tune = [], [], [], {}
     t0 = time.perf_counter()
+    fit: dict[str, list[_Image]] = {}
+    tune: dict[str, list[_Image]] = {}
     for name, pairs in sets.items():
         tr = split(pairs, training=True)
-        logger.info("%s: %d training images of %d", name, len(tr), len(pairs))
-        n0 = sum(len(v) for v in ys)
-        imgs, gts = [], []
-        for pair in tr:
-            img, gt, dis = load_labels(pair)
-            x, y = sample_image(img, gt, rng, params, dis)
-            xs.append(x)
-            ys.append(y)
-            imgs.append(img)
-            gts.append(gt)
-        n = sum(len(v) for v in ys) - n0
-        ws += [np.full(len(v), 1.0 / n) for v in ys[len(ws) :]]
-        sub = np.linspace(0, len(imgs) - 1, min(40, len(imgs))).round().astype(int)
-        tune[name] = ([imgs[i] for i in sub], [gts[i] for i in sub])
-    x, y, w = np.concatenate(xs), np.concatenate(ys), np.concatenate(ws)
-    w = w / w.mean()
-    logger.info("%d samples, %d features (%.0f s)", len(y), x.shape[1], time.perf_counter() - t0)
-    model = fit_mlp(x, y, w, seed=seed)
-    logger.info("fitted (%.0f s)", time.perf_counter() - t0)
-    best = choose_thresholds(model, tune, params)
-    model = dataclasses.replace(model, high=best.high, low=best.low)
+        fit[name] = [_load_features(name, p, params, cache) for p in tr if not is_tuning(p[0].name)]
+        tune[name] = [_load_features(name, p, params, cache) for p in tr if is_tuning(p[0].name)]
+        logger.info("%s: %d training images of %d (%d fit, %d choose the thresholds) (%.0f s)",
+                    name, len(tr), len(pairs), len(fit[name]), len(tune[name]),
+                    time.perf_counter() - t0)  # fmt: skip
+    gts = {n: [im.gt for im in ims] for n, ims in tune.items()}
+    chain: list[CrackMLP] = []
+    prev: dict[str, np.ndarray] = {}  # out-of-fold probability of the last stage, by image
+    best: tuple[float, CrackMLP] | None = None
+    for stage in range(1, N_STAGES + 1):
+        extra = (lambda im, prev=prev: context_features(prev[im.name])) if chain else None
+        x, y, w = _training_set(fit, rng, extra)
+        chain.append(fit_mlp(x, y, w, hidden=HIDDEN, seed=seed))
+        model = _nest(chain)
+        probs = {n: [probability(im.feats.astype(np.float32), model) for im in ims] for n, ims in tune.items()}  # fmt: skip
+        high, low = choose_thresholds(probs, gts, params.min_length_px)
+        fs = [f1_tolerant([_post(p, high, low, params.min_length_px) for p in probs[n]], gts[n])[2] for n in probs]  # fmt: skip
+        score = min(fs) + float(np.mean(fs))
+        logger.info("%d stage(s), %d samples of %d features: tuning images' F1 %s at %.3f/%.3f (%.0f s)",
+                    stage, len(y), x.shape[1], {n: round(f, 3) for n, f in zip(probs, fs, strict=True)},
+                    high, low, time.perf_counter() - t0)  # fmt: skip
+        if best is None or score > best[0]:
+            best = (score, dataclasses.replace(model, high=high, low=low))
+        if stage == N_STAGES:
+            break
+        # The next stage learns from this stage's maps as it will meet them on new
+        # images: each fit image's map comes from this stage refitted without its fold.
+        nxt: dict[str, np.ndarray] = {}
+        for k in (0, 1):
+            part = {n: [im for im in ims if _fold(im.name) != k] for n, ims in fit.items()}
+            mk = fit_mlp(*_training_set(part, rng, extra), hidden=HIDDEN, seed=seed)
+            for ims in fit.values():
+                for im in ims:
+                    if _fold(im.name) == k:
+                        f = im.feats.astype(np.float32)
+                        if extra is not None:
+                            f = np.concatenate([f, extra(im)], axis=-1)
+                        nxt[im.name] = mk.predict(f.reshape(-1, f.shape[-1])).reshape(im.gt.shape)
+        prev = nxt
+    assert best is not None
+    model = best[1]
     model.save(out)
-    logger.info("thresholds high %.2f low %.2f; saved %s (%.0f s)", best.high, best.low, out,
-                time.perf_counter() - t0)  # fmt: skip
+    n = 1 + sum(1 for _ in _stages(model.context))
+    logger.info("kept %d stage(s), thresholds %.3f/%.3f; saved %s (%.0f s)",
+                n, model.high, model.low, out, time.perf_counter() - t0)  # fmt: skip
     return model
+
+
+def _nest(chain: list[CrackMLP]) -> CrackMLP:
+    """The stages as one model (each the `context` of the one before)."""
+    model = chain[-1]
+    for m in reversed(chain[:-1]):
+        model = dataclasses.replace(m, context=model)
+    return model
+
+
+def _stages(m: CrackMLP | None) -> Iterator[CrackMLP]:
+    while m is not None:
+        yield m
+        m = m.context
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=None, help="shared data folder")
     ap.add_argument("--out", type=Path, default=MODEL_PATH, help="model file (.npz)")
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="folder keeping each image's filter bank between runs")  # fmt: skip
     a = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    train(a.data, a.out)
+    train(a.data, a.out, cache=a.cache)
 
 
 if __name__ == "__main__":

@@ -86,3 +86,39 @@ def test_uav75_val_formwork_joints_are_not_cracks() -> None:
         )
 
     assert on_joints(ours) < 0.5 * on_joints(classical)
+
+
+def _crack_and_joints(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A concrete-like wall with a straight formwork joint every 64 px (dark, 3 px,
+    full height) and a thin meandering crack across them: (image, crack, joints)."""
+    rng = np.random.default_rng(seed)
+    h = w = 256
+    img = 160 + 6 * cv2.GaussianBlur(rng.standard_normal((h, w)), (0, 0), 1.5)
+    img += 3 * rng.standard_normal((h, w))
+    joints = np.zeros((h, w), np.uint8)
+    for x in range(30, w, 64):
+        joints[:, x : x + 3] = 1
+    img[joints > 0] -= 55
+    crack = np.zeros((h, w), np.uint8)
+    ys = np.arange(10, h - 10)
+    xs = 40 + 0.6 * ys + 9 * np.sin(ys / 9.0) + 4 * np.sin(ys / 3.7)
+    cv2.polylines(crack, [np.column_stack([xs, ys]).round().astype(np.int32)], False, 1, 1)
+    img[crack > 0] -= 45
+    img = cv2.GaussianBlur(img, (0, 0), 0.7)
+    return img.clip(0, 255).astype(np.uint8), crack > 0, joints > 0
+
+
+def test_shipped_model_tells_a_crack_from_straight_joints() -> None:
+    """The shipped model (no data needed) loads, finds most of a thin meandering crack
+    and leaves periodic straight joints of the same darkness alone."""
+    model = learned.load_model()
+    assert model is not None, "the model file ships with the package"
+    img, crack, joints = _crack_and_joints()
+    mask = learned.segment_learned(img, model).mask
+    k = np.ones((5, 5), np.uint8)
+    near_crack = cv2.dilate(crack.astype(np.uint8), k) > 0
+    recall = (cv2.dilate(mask.astype(np.uint8), k)[crack] > 0).mean()
+    on_joints = (mask & joints & ~near_crack).sum() / (joints & ~near_crack).sum()
+    assert recall > 0.6, recall
+    assert on_joints < 0.1, on_joints
+    assert (mask & ~near_crack).sum() < 0.5 * (mask & near_crack).sum()
