@@ -16,14 +16,17 @@ cheap filter responses instead of fixed thresholds:
   against the mean);
 
 every response normalised by an image-level statistic, so that one model serves
-photos of different exposure and texture. The model is an MLP with one hidden
-layer (tanh), trained by `overlays.cracks.train` with numpy only and shipped as a
-small ``.npz`` (`model/crack_mlp.npz`). Its probability map is thresholded with
+photos of different exposure and texture. The model is a cascade of MLPs with one
+hidden layer (tanh) (auto-context, Tu & Bai 2010): the first reads the bank, each
+next one the bank and `context_features` of the previous probability map (does
+the crack continue along a line, is that line ruler-straight over 61 px). Trained
+by `overlays.cracks.train` with numpy only and shipped as a small ``.npz``
+(`model/crack_mlp.npz`); a one-stage file still loads. Its probability map is thresholded with
 hysteresis and short components are removed; the result is a `Segmentation` like
 the classical one, so `crack_paths` (skeleton, longest path) works unchanged.
 
-When the model file is absent, `load_model` returns None and callers fall back to
-the classical method (`segment_auto`).
+When the model file is absent, `load_model` warns and returns None, and callers
+fall back to the classical method (`segment_auto`).
 """
 
 from __future__ import annotations
@@ -134,15 +137,15 @@ class CrackMLP:
 
 
 def load_model(path: Path | None = None) -> CrackMLP | None:
-    """The model at `path` (default `MODEL_PATH`), or None when the file is absent
-    (classical fallback)."""
+    """The model at `path` (default `MODEL_PATH`), or None, with a warning (once per
+    path), when the file is absent (classical fallback)."""
     return _load_cached(Path(path or MODEL_PATH))
 
 
 @lru_cache(maxsize=4)
 def _load_cached(path: Path) -> CrackMLP | None:
     if not path.is_file():
-        logger.info("no crack model at %s: classical segmentation", path)
+        logger.warning("no crack model at %s: the classical segmentation instead", path)
         return None
     return CrackMLP.load(path)
 
@@ -317,9 +320,7 @@ def segment_auto(
     """Segment with the learned model when `method` is "learned", or "auto" and the
     model file is present; else the classical ridge method."""
     p = params or LearnedParams()
-    model = load_model() if method in ("auto", "learned") else None
+    model = load_model() if method in ("auto", "learned") else None  # warns when absent
     if model is None:
-        if method == "learned":
-            logger.warning("no crack model at %s: classical segmentation instead", MODEL_PATH)
         return segment_cracks(image, p.classical, exclude=exclude)
     return segment_learned(image, model, p, exclude=exclude)
