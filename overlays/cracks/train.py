@@ -1,6 +1,6 @@
 """Train the learned crack classifier (`learned.CrackMLP`) on real crack images.
 
-    python -m overlays.cracks.train [--data DIR] [--out PATH]
+    python -m overlays.cracks.train [--data DIR] [--out PATH] [--cache DIR]
 
 Data: masonry_cracks (240 brick/stone patches, 224×224), crackforest (118
 concrete images with masks, 480×320) and uav75 (60 drone photos 512×512 of
@@ -13,14 +13,17 @@ the SHA-1 of its file name (e.g. ``a_0_10.png``, ``001.png``) is below 128, else
 is held out (`is_training`); uav75 keeps its own train_/val_ split. About half of
 each set trains (50 of uav75's 60); the rest is used only for evaluation (`bench/cracks.py`, `tests/overlays/cracks/test_learned.py`).
 
-Training: per training image, every crack pixel (up to a cap) and as many non-crack
-pixels — half drawn at random, half among the classical method's false positives
-(the hard cases: joint shadows, brick edges) —; pixels within 2 px of a true crack
-but outside it carry no label (the evaluation tolerates them either way). One
-model for both sets: each set is weighted equally. A one-hidden-layer MLP (tanh,
-cross-entropy, Adam, a fixed seed) is fitted with numpy; the hysteresis thresholds
-are then chosen on the *training* images (best pooled F1 over both sets). Takes
-a few minutes on two cores.
+The training images are split again (`is_tuning`, a second hash): about a quarter
+only choose the hysteresis thresholds and the number of stages; the rest fit.
+
+Training: per fit image, up to 500 crack pixels and as many non-crack pixels — a
+third among the classical method's false positives (the hard cases: joint shadows,
+brick edges), a third on the distractor label, the rest elsewhere —; pixels within
+2 px of a true crack but outside it carry no label (the evaluation tolerates them
+either way). One model for all sets: each set is weighted equally. A cascade of
+one-hidden-layer MLPs (tanh, cross-entropy, Adam, a fixed seed) is fitted with
+numpy (`train`). Takes 3.5 min of CPU (``--cache DIR`` keeps the filter banks,
+a third of it, between runs).
 """
 
 from __future__ import annotations
