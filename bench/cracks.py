@@ -22,10 +22,10 @@ from bench.harness import Table, main_guard, write_tables
 from overlays.cracks.learned import MODEL_PATH
 from overlays.cracks.train import f1_tolerant, real_sets
 
-PREVIOUS_MODELS = {
-    "learned, one stage (2026-12-18)": MODEL_PATH.with_name("crack_mlp_2026-12-18.npz"),
+CANDIDATE_MODELS = {
+    "learned, 3-stage cascade (not shipped)": MODEL_PATH.with_name("crack_mlp_cascade.npz"),
 }
-"""Earlier shipped models, kept for the side-by-side table."""
+"""Models trained but not shipped, kept for the side-by-side table."""
 
 #: The study's distances (Kye et al.: 0.2–2 m), from where the panel fits the frame,
 #: continued to 4 m to find where each method's 10 % range ends.
@@ -264,7 +264,7 @@ def segmentation_table(limit: int | None = None) -> Table | None:
     if not sets:
         return None
     model = load_model()
-    previous = {label: load_model(path) for label, path in PREVIOUS_MODELS.items()}
+    candidates = {label: load_model(path) for label, path in CANDIDATE_MODELS.items()}
     t = Table("Crack segmentation on real images, held-out half (2 px tolerance, one parameter set)",
               ["data set", "images", "method", "precision", "recall", "F1", "ms/image"])  # fmt: skip
     for name, pairs in sets.items():
@@ -277,13 +277,13 @@ def segmentation_table(limit: int | None = None) -> Table | None:
             ("Otsu (Kye et al.)", otsu_baseline),
             ("Fortezza ridge (classical)", lambda im: segment_cracks(im).mask),
         ]
-        for label, m in previous.items():
-            if m is not None:
-                methods.append((label, lambda im, m=m: segment_learned(im, m).mask))
         if model is not None:
             methods.append(
-                ("Fortezza learned (two-stage MLP)", lambda im: segment_learned(im, model).mask)
+                ("Fortezza learned (shipped)", lambda im: segment_learned(im, model).mask)
             )
+        for label, m in candidates.items():
+            if m is not None:
+                methods.append((label, lambda im, m=m: segment_learned(im, m).mask))
         for label, fn in methods:
             t0 = time.perf_counter()
             preds = [fn(im) for im in imgs]
@@ -292,8 +292,9 @@ def segmentation_table(limit: int | None = None) -> Table | None:
             t.add(name, len(imgs), label, p, r, f, ms)
     t.note = (
         "held-out images only: those whose SHA-1 of the file name starts with a byte ≥ 128, and uav75's val_img/ "
-        "(overlays/cracks/train.py trains on the others); one stage: the model shipped before the context "
-        "stage (overlays/cracks/model/crack_mlp_2026-12-18.npz)"
+        "(overlays/cracks/train.py trains on the others); shipped: the one-stage MLP (model/crack_mlp.npz); "
+        "cascade: model/crack_mlp_cascade.npz, made by `python -m overlays.cracks.train --out "
+        "overlays/cracks/model/crack_mlp_cascade.npz`"
     )
     return t
 
