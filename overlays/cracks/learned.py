@@ -16,12 +16,12 @@ cheap filter responses instead of fixed thresholds:
   against the mean);
 
 every response normalised by an image-level statistic, so that one model serves
-photos of different exposure and texture. The model is a cascade of MLPs with one
-hidden layer (tanh) (auto-context, Tu & Bai 2010): the first reads the bank, each
-next one the bank and `context_features` of the previous probability map (does
-the crack continue along a line, is that line ruler-straight over 61 px). Trained
-by `overlays.cracks.train` with numpy only and shipped as a small ``.npz``
-(`model/crack_mlp.npz`); a one-stage file still loads. Its probability map is thresholded with
+photos of different exposure and texture. The model is an MLP with one hidden
+layer (tanh), optionally followed by context stages (auto-context, Tu & Bai 2010):
+each next MLP reads the bank and `context_features` of the previous probability map
+(does the crack continue along a line, is that line ruler-straight over 61 px).
+Trained by `overlays.cracks.train` with numpy only and shipped as a small ``.npz``
+(`model/crack_mlp.npz`, one stage). Its probability map is thresholded with
 hysteresis and short components are removed; the result is a `Segmentation` like
 the classical one, so `crack_paths` (skeleton, longest path) works unchanged.
 

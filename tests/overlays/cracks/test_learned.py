@@ -3,6 +3,8 @@ classical fallback when the model file is absent."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -108,10 +110,12 @@ def _crack_and_joints(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return img.clip(0, 255).astype(np.uint8), crack > 0, joints > 0
 
 
-def test_shipped_model_tells_a_crack_from_straight_joints() -> None:
-    """The shipped model (no data needed) loads, finds most of a thin meandering crack
-    and leaves periodic straight joints of the same darkness alone."""
-    model = learned.load_model()
+@pytest.mark.parametrize("file", ["crack_mlp.npz", "crack_mlp_cascade.npz"])
+def test_shipped_model_tells_a_crack_from_straight_joints(file: str) -> None:
+    """The shipped model and the 3-stage cascade (no data needed) load, find most of
+    a thin meandering crack and leave periodic straight joints of the same darkness
+    alone."""
+    model = learned.load_model(learned.MODEL_PATH.with_name(file))
     assert model is not None, "the model file ships with the package"
     img, crack, joints = _crack_and_joints()
     mask = learned.segment_learned(img, model).mask
@@ -122,3 +126,51 @@ def test_shipped_model_tells_a_crack_from_straight_joints() -> None:
     assert recall > 0.6, recall
     assert on_joints < 0.1, on_joints
     assert (mask & ~near_crack).sum() < 0.5 * (mask & near_crack).sum()
+
+
+def test_cascade_round_trip(tmp_path) -> None:
+    """A cascade saves and loads with its stages; its probability is the last stage's
+    over the features and the previous stage's context."""
+    model = learned.load_model(learned.MODEL_PATH.with_name("crack_mlp_cascade.npz"))
+    assert model is not None and model.context is not None and model.context.context is not None
+    model.save(tmp_path / "m.npz")
+    back = learned.CrackMLP.load(tmp_path / "m.npz")
+    assert back.context is not None and back.context.context is not None
+    assert back.context.context.context is None
+    assert np.array_equal(back.context.context.w1, model.context.context.w1)
+    assert (back.high, back.low) == pytest.approx((model.high, model.low), abs=1e-6)
+    img, _, _ = _crack_and_joints(1)
+    f, _ = learned.features(img)
+    p1 = learned.probability(f, dataclasses.replace(model, context=None))
+    two = dataclasses.replace(model, context=dataclasses.replace(model.context, context=None))
+    p2 = learned.probability(f, two)
+    ctx = learned.context_features(p1)
+    assert ctx.shape == (*p1.shape, 11)
+    want = model.context.predict(np.concatenate([f, ctx], -1).reshape(-1, f.shape[-1] + 11))
+    assert np.allclose(p2.ravel(), want, atol=1e-6)
+
+
+def test_train_cascade_on_a_tiny_set(tmp_path, monkeypatch) -> None:
+    """`train` end to end on six synthetic wall patches (the masonry_cracks layout):
+    fit and tuning images drawn by the split, stages chosen, a model that loads."""
+    from overlays.cracks import train
+
+    root = tmp_path / "masonry_cracks" / "dataset"
+    (root / "crack_detection_224_images").mkdir(parents=True)
+    (root / "crack_detection_224_masks").mkdir(parents=True)
+    names = [n for n in (f"t_{i}.png" for i in range(200)) if train.is_training(n)]
+    fit = [n for n in names if not train.is_tuning(n)][:4]
+    tune = [n for n in names if train.is_tuning(n)][:2]
+    for i, n in enumerate(fit + tune):
+        img, crack, _ = _crack_and_joints(i)
+        img, crack = img[:96, :96], crack[:96, :96]
+        cv2.imwrite(str(root / "crack_detection_224_images" / n), img)
+        cv2.imwrite(str(root / "crack_detection_224_masks" / n), crack.astype(np.uint8) * 255)
+    monkeypatch.setattr(train, "N_STAGES", 2)
+    out = tmp_path / "m.npz"
+    model = train.train(tmp_path, out, cache=tmp_path / "cache")
+    assert out.is_file() and len(list((tmp_path / "cache").glob("*.npz"))) == 6
+    back = learned.CrackMLP.load(out)
+    assert back.n_features == model.n_features
+    assert (back.high, back.low) == pytest.approx((model.high, model.low), abs=1e-6)
+    assert 0.0 < back.high <= 1.0
