@@ -24,6 +24,12 @@ either way). One model for all sets: each set is weighted equally. A cascade of
 one-hidden-layer MLPs (tanh, cross-entropy, Adam, a fixed seed) is fitted with
 numpy (`train`). Takes 3.5 min of CPU (``--cache DIR`` keeps the filter banks,
 a third of it, between runs).
+
+The shipped `model/crack_mlp.npz` is still the one-stage model this script made at
+commit 28102f9 (600 samples per image, 24 hidden units, thresholds on the training
+images): the cascade it makes now (`model/crack_mlp_cascade.npz`, made with
+``--out overlays/cracks/model/crack_mlp_cascade.npz``) is not better on the held-out
+images (docs/cracks.md). Mind ``--out``: the default replaces the shipped model.
 """
 
 from __future__ import annotations
