@@ -10,7 +10,7 @@ oblique, saturated, no crack) gets a "failed" record with the reason and no widt
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from fortezza.config import Crack, SiteConfig
+from fortezza.engine import SiteFiles, map_tasks, ships_inputs
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_bytes, fingerprint
 from fortezza.progress import track
@@ -32,7 +33,7 @@ from overlays.cracks.io import (
     write_record,
 )
 from overlays.cracks.measure import MeasureParams, PhotoMeasurement, draw_overlay, measure_photo
-from overlays.markers.cameras import CameraResolver
+from overlays.markers.cameras import CameraResolver, camera_files
 
 logger = logging.getLogger(__name__)
 
@@ -221,21 +222,23 @@ def run(
         return CracksResult(report=report, n_photos=0, n_ok=0, n_failed=0, n_skipped=0, records=())
     cache = site.cache
     resolver = CameraResolver(site, cfg)
-    not_undistorted: dict[str, str] = {}
     items = [(e, p) for e, ps in photos.items() for p in ps]
+    ship = ships_inputs()
     n_ok = n_failed = n_skipped = 0
-    written: list[Path] = []
-    summary: list[dict[str, Any]] = []
-    for epoch, photo in track(items, "crack widths", show=show_progress):
+    written: dict[str, Path] = {}
+    summary: dict[str, dict[str, Any]] = {}
+    not_undistorted: dict[str, str] = {}
+    fps: dict[str, str] = {}
+    jobs: list[_CloseupJob] = []
+    for epoch, photo in items:
         rel = photo.relative_to(site.root).as_posix()
         crack = _crack_for(cfg, photo)
         limit = (
             crack.width_limit_mm if crack and crack.width_limit_mm else None
         ) or cfg.thresholds.width_alert_mm
         out_json = record_path(site, epoch, photo)
-        out_png = out_json.with_suffix(".png")
-        fp = fingerprint(
-            files=[photo],
+        fps[rel] = fingerprint(
+            files=[photo, *camera_files(site, cfg)],
             options={
                 "params": params,
                 "markers": cfg.markers,
@@ -245,44 +248,51 @@ def run(
                 "cameras": cfg.cameras,
             },
         )
-        key = f"cracks:{rel}"
-        if not force and cache.is_fresh(key, fp, [out_json]):
+        if not force and cache.is_fresh(f"cracks:{rel}", fps[rel], [out_json]):
             n_skipped += 1
-            written.append(out_json)
+            written[rel] = out_json
             old = load_record(out_json)
             if old is not None:
-                summary.append({"photo": rel, "status": old.status, "max_width_mm": old.max_width_mm,
-                                "reason": old.reason})  # fmt: skip
+                summary[rel] = {"photo": rel, "status": old.status, "max_width_mm": old.max_width_mm,
+                                "reason": old.reason}  # fmt: skip
             continue
-        with timer("measure"):
-            image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
-            note = ""
-            try:
-                if image is None:
-                    raise UserError(f"{rel}: not a readable image")
-                image, done, note = undistort_closeup(image, photo, resolver)
-                if not done:
-                    not_undistorted[rel] = note
-                m = measure_with_site_marker(image, cfg, params)
-                reason = ""
-            except UserError as e:
-                m, reason = None, str(e)
-        overlay_rel = out_png.relative_to(site.root).as_posix() if m is not None else None
-        rec = record(m, photo=rel, epoch=epoch, crack=crack.id if crack else None, limit_mm=limit,
-                     overlay=overlay_rel, reason=reason, undistortion=note)  # fmt: skip
+        jobs.append(
+            _CloseupJob(
+                site=site,
+                cfg=cfg,
+                params=params,
+                epoch=epoch,
+                photo=photo,
+                crack=crack,
+                limit_mm=limit,
+                resolver=resolver,
+                files=_shipped(site, cfg, photo) if ship else None,
+            )  # fmt: skip
+        )
+    # every close-up is an independent task (fortezza.engine: here, or on a Dask
+    # cluster); the results come back and are written here, atomically
+    done = map_tasks(_measure_job, jobs)
+    for job, res in track(done, "crack widths", total=len(jobs), show=show_progress):
+        rel, rec = res.record.photo, res.record
+        for name, sec in res.seconds.items():
+            timer.seconds[name] = timer.seconds.get(name, 0.0) + sec
+        out_json = record_path(site, job.epoch, job.photo)
         with timer("write"):
-            if m is not None and image is not None:
-                atomic_write_bytes(out_png, _overlay_png(image, m, limit))
+            if res.overlay_png is not None:
+                atomic_write_bytes(out_json.with_suffix(".png"), res.overlay_png)
             write_record(out_json, rec)
-        cache.store(key, fp)
-        written.append(out_json)
-        if m is None:
-            n_failed += 1
-            logger.warning("cracks: %s: %s", rel, reason)
-        else:
+        cache.store(f"cracks:{rel}", fps[rel])
+        written[rel] = out_json
+        if res.not_undistorted is not None:
+            not_undistorted[rel] = res.not_undistorted
+        if rec.status == "ok":
             n_ok += 1
-        summary.append({"photo": rel, "status": rec.status, "max_width_mm": rec.max_width_mm,
-                        "reason": reason})  # fmt: skip
+        else:
+            n_failed += 1
+            logger.warning("cracks: %s: %s", rel, rec.reason)
+        summary[rel] = {"photo": rel, "status": rec.status, "max_width_mm": rec.max_width_mm,
+                        "reason": rec.reason}  # fmt: skip
+    order = [p.relative_to(site.root).as_posix() for _, p in items]  # the report's order
     report = site.write_report(
         "cracks",
         {
@@ -292,8 +302,8 @@ def run(
             "n_ok": n_ok,
             "n_failed": n_failed,
             "n_skipped": n_skipped,
-            "photos": summary,
-            "not_undistorted": not_undistorted,
+            "photos": [summary[r] for r in order if r in summary],
+            "not_undistorted": {r: not_undistorted[r] for r in order if r in not_undistorted},
         },
     )
     return CracksResult(
@@ -302,5 +312,87 @@ def run(
         n_ok=n_ok,
         n_failed=n_failed,
         n_skipped=n_skipped,
-        records=tuple(written),
+        records=tuple(written[r] for r in order if r in written),
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class _CloseupJob:
+    """One close-up to measure: a task of `fortezza.engine.map_tasks` (it pickles)."""
+
+    site: SiteFolder
+    cfg: SiteConfig
+    params: MeasureParams
+    epoch: str
+    photo: Path
+    crack: Crack | None
+    limit_mm: float | None
+    resolver: CameraResolver
+    files: SiteFiles | None = None
+    """The site files the task reads, when the workers do not see the site folder
+    (`fortezza process --ship-inputs`); None: read from `site`."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class _CloseupResult:
+    record: CrackMeasurement
+    overlay_png: bytes | None
+    """The overlay picture to write next to the record (None: no measurement)."""
+    not_undistorted: str | None
+    """Why the photo could not be undistorted (None: it was, or it was unreadable)."""
+    seconds: dict[str, float]
+
+
+def _shipped(site: SiteFolder, cfg: SiteConfig, photo: Path) -> SiteFiles:
+    """What a task measuring `photo` reads, packed: the photo, site.toml, the cameras'
+    files, and model/sparse (whose SfM self-calibration a camera may use)."""
+    sparse = site.model_dir / "sparse"
+    files = [photo, site.config_path, *camera_files(site, cfg)]
+    files += sorted(p for p in sparse.rglob("*") if p.is_file()) if sparse.is_dir() else []
+    try:
+        return SiteFiles.pack(site.root, files)
+    except ValueError as e:  # relative_to: a calibration or curve file outside the site
+        raise UserError(
+            f"--ship-inputs: every file a task reads must be inside the site folder ({e}); "
+            "move the calibration / response files into it and name them relative to it"
+        ) from e
+
+
+def _measure_job(job: _CloseupJob) -> _CloseupResult:
+    """One close-up measured: its record and overlay picture, written by the caller.
+
+    A job carrying its files measures a copy of them, unpacked in a temporary folder.
+    """
+    if job.files is not None:
+        with job.files.unpacked() as root:
+            site = SiteFolder(root)
+            photo = root / job.photo.relative_to(job.site.root)
+            here = replace(job, site=site, photo=photo, resolver=CameraResolver(site, job.cfg))
+            return _measure_job(replace(here, files=None))
+    timer = Timer()
+    rel = job.photo.relative_to(job.site.root).as_posix()
+    not_undistorted = None
+    with timer("measure"):
+        image = cv2.imread(str(job.photo), cv2.IMREAD_COLOR)
+        note = ""
+        try:
+            if image is None:
+                raise UserError(f"{rel}: not a readable image")
+            image, undistorted, note = undistort_closeup(image, job.photo, job.resolver)
+            if not undistorted:
+                not_undistorted = note
+            m = measure_with_site_marker(image, job.cfg, job.params)
+            reason = ""
+        except UserError as e:
+            m, reason = None, str(e)
+    out_png = record_path(job.site, job.epoch, job.photo).with_suffix(".png")
+    rec = record(m, photo=rel, epoch=job.epoch, crack=job.crack.id if job.crack else None,
+                 limit_mm=job.limit_mm, overlay=out_png.relative_to(job.site.root).as_posix()
+                 if m is not None else None, reason=reason, undistortion=note)  # fmt: skip
+    png = None
+    if m is not None and image is not None:
+        with timer("overlay"):
+            png = _overlay_png(image, m, job.limit_mm)
+    return _CloseupResult(
+        record=rec, overlay_png=png, not_undistorted=not_undistorted, seconds=timer.seconds
     )

@@ -54,6 +54,14 @@ def match_camera(cfg: SiteConfig, make_model: str, width: int, height: int) -> C
     return cands[0] if cands else None
 
 
+def camera_files(site: SiteFolder, cfg: SiteConfig) -> list[Path]:
+    """The files site.toml's cameras name that exist: calibrations and response-curve
+    files (a response "srgb", "linear" or "gamma 2.2" is not a file)."""
+    names = [c.calibration for c in cfg.cameras if c.calibration]
+    names += [c.response for c in cfg.cameras if c.response]
+    return [site.root / n for n in names if (site.root / n).is_file()]
+
+
 class CameraResolver:
     """Resolves (and caches) the calibration of each photo of a site."""
 

@@ -33,7 +33,7 @@ from fortezza.errors import UserError
 from fortezza.formats import FormatError
 from fortezza.io import Timer, fingerprint
 from fortezza.site import SiteFolder, writes_site
-from overlays.markers.cameras import CameraResolver
+from overlays.markers.cameras import CameraResolver, camera_files
 from overlays.markers.choices import ReferenceMap
 from overlays.markers.epoch import (
     SiteMap,
@@ -74,10 +74,7 @@ class MarkersResult:
 def _inputs(site: SiteFolder, epoch: str, is_reference: bool) -> list[Path]:
     """The files an epoch's measure reads (its fingerprint; what a shipped task carries)."""
     files = list(site.epoch_photos(epoch)) + [site.config_path]
-    cfg = site.load_config()
-    files += [site.root / c.calibration for c in cfg.cameras if c.calibration]
-    # a declared response curve file ("srgb", "linear", "gamma 2.2" are not files)
-    files += [site.root / c.response for c in cfg.cameras if c.response]
+    files += camera_files(site, site.load_config())
     files = [f for f in files if f.is_file()]
     sparse = site.model_dir / "sparse"
     # only the reference epoch uses model/sparse; later ones follow via its fingerprint

@@ -30,6 +30,7 @@ from fortezza.engine import check_workers, connect, map_tasks  # noqa: E402
 from fortezza.errors import UserError  # noqa: E402
 from fortezza.io import read_json  # noqa: E402
 from fortezza.site import SiteFolder  # noqa: E402
+from overlays.cracks.pipeline import run as cracks  # noqa: E402
 from overlays.markers.pipeline import run as markers  # noqa: E402
 
 TIMING_KEYS = {"seconds", "finished_at", "host"}
@@ -149,6 +150,29 @@ def test_markers_on_worker_processes_match_the_local_run(one_epoch, cluster) -> 
         result = markers(site, show_progress=False)
     assert [result.epochs[e] for e in later] == ["ok"]  # measured on a worker
     assert _same(_outputs(site), local)
+
+
+def _crack_outputs(site: SiteFolder) -> dict[str, Any]:
+    """The crack step's records, overlay pictures and report, timings left out."""
+    out: dict[str, Any] = {"report": _without_timings(read_json(site.reports_dir / "cracks.json"))}
+    for f in sorted((site.root / "cracks").rglob("*")):
+        if f.suffix == ".json":
+            out[f.relative_to(site.root).as_posix()] = _without_timings(read_json(f))
+        elif f.suffix == ".png":
+            out[f.relative_to(site.root).as_posix()] = f.read_bytes()
+    return out
+
+
+def test_closeups_on_worker_processes_match_the_local_run(one_epoch, cluster) -> None:
+    """The crack step: every close-up a task; records and pictures as a local run's."""
+    site, _ = one_epoch
+    here = cracks(site, force=True, show_progress=False)
+    assert here.n_ok >= 3, "the quick site's close-ups are measurable"
+    local = _crack_outputs(site)
+    with connect(cluster.scheduler_address, [site.root]):
+        there = cracks(site, force=True, show_progress=False)
+    assert (there.n_ok, there.n_failed) == (here.n_ok, here.n_failed)
+    assert _same(_crack_outputs(site), local)
 
 
 def test_unreachable_scheduler_is_one_clear_message(tmp_path) -> None:
@@ -294,7 +318,8 @@ def _hiding(path: Path) -> tuple[str, ...]:
 def test_workers_without_the_drivers_disk_get_their_inputs_shipped(one_epoch) -> None:
     """A worker that cannot see the site folder (an empty folder is mounted over it in
     the worker's own mount namespace): refused without --ship-inputs, and with it the
-    tasks carry their files and the outputs equal the local run's."""
+    tasks (marker epochs, close-ups) carry their files and the outputs equal the local
+    run's."""
     site, local = one_epoch
     prefix = _hiding(site.root)
     if not prefix:
@@ -303,9 +328,13 @@ def test_workers_without_the_drivers_disk_get_their_inputs_shipped(one_epoch) ->
     with _dask_cli_cluster(n_workers=1, worker_prefix=prefix) as address:
         with distributed.Client(address) as c, pytest.raises(UserError, match="--ship-inputs"):
             check_workers(c, [site.root])
+        cracks(site, force=True, show_progress=False)
+        local_cracks = _crack_outputs(site)
         with connect(address, [site.root], ship_inputs=True):
             markers(site, show_progress=False)
+            cracks(site, force=True, show_progress=False)
     assert _same(_outputs(site), local)
+    assert _same(_crack_outputs(site), local_cracks)
     assert not list(site.root.rglob(".*.tmp-*")), "half-written files left"
 
 
