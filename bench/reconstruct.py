@@ -270,6 +270,7 @@ def _dense_and_mesh(sparse: str, images: str, dense_cfg, out_ply: str, q) -> Non
             "dense_s": t1 - t0,
             "mesh_s": t2 - t1,
             "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
+            "cpu_s": (lambda u: u.ru_utime + u.ru_stime)(resource.getrusage(resource.RUSAGE_SELF)),
             "raw_faces": len(d.faces),
             "faces": len(m.full_faces),
             "web_faces": len(m.web_faces),
@@ -341,13 +342,53 @@ def compare_openmvs(ply: Path, sparse: Path) -> dict[str, float]:
     ref = trimesh.load(ref_dir / "scene_mesh_refine.ply", process=False, force="mesh")
     Vr, Fr = np.asarray(ref.vertices, np.float64), np.asarray(ref.faces, np.int64)
     rng = np.random.default_rng(0)
-    d_prec = _distances(Vr, Fr, _sample(V, F, 200_000, rng))
-    d_comp = _distances(V, F, _sample(Vr, Fr, 200_000, rng))
+    p_prec = _sample(V, F, 200_000, rng)
+    p_comp = _sample(Vr, Fr, 200_000, rng)
+    d_prec = _distances(Vr, Fr, p_prec)
+    d_comp = _distances(V, F, p_comp)
+    # development / held-out halves: split by the plane through the reference mesh's
+    # median along its longest horizontal axis (parameters were tuned on "dev" only)
+    axis = int(np.argmax(np.ptp(Vr[:, :2], axis=0)))
+    cut = float(np.median(Vr[:, axis]))
     out = {"voxel": voxel}
+    for part, sel_p, sel_c in (
+        ("", slice(None), slice(None)),
+        ("dev_", p_prec[:, axis] < cut, p_comp[:, axis] < cut),
+        ("test_", p_prec[:, axis] >= cut, p_comp[:, axis] >= cut),
+    ):
+        for k in (1, 2, 4):
+            out[f"{part}precision_{k}"] = 100 * float((d_prec[sel_p] < k * voxel).mean())
+            out[f"{part}completeness_{k}"] = 100 * float((d_comp[sel_c] < k * voxel).mean())
+    # the two SfM models' camera centres differ by ~1 voxel (median): a similarity
+    # refined by ICP of our surface onto OpenMVS's separates the dense geometry's
+    # error from the sparse models' disagreement (shape only, a diagnostic)
+    T_icp = _icp_similarity(p_prec, p_comp, 4 * voxel)
+    V2 = V @ T_icp[:3, :3].T + T_icp[:3, 3]
+    rng = np.random.default_rng(1)
+    d_prec = _distances(Vr, Fr, _sample(V2, F, 200_000, rng))
+    d_comp = _distances(V2, F, p_comp)
     for k in (1, 2, 4):
-        out[f"precision_{k}"] = 100 * float((d_prec < k * voxel).mean())
-        out[f"completeness_{k}"] = 100 * float((d_comp < k * voxel).mean())
+        out[f"icp_precision_{k}"] = 100 * float((d_prec < k * voxel).mean())
+        out[f"icp_completeness_{k}"] = 100 * float((d_comp < k * voxel).mean())
     return out
+
+
+def _icp_similarity(src: np.ndarray, dst: np.ndarray, max_dist: float) -> np.ndarray:
+    """4×4 similarity taking points `src` onto `dst` (point-to-point ICP with scale)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
+    b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))
+    r = reg.registration_icp(
+        a,
+        b,
+        max_dist,
+        np.eye(4),
+        reg.TransformationEstimationPointToPoint(with_scaling=True),
+        reg.ICPConvergenceCriteria(max_iteration=50),
+    )
+    return np.asarray(r.transformation)
 
 
 DENSE_METHODS = ("sgbm", "patchmatch")
@@ -368,10 +409,14 @@ def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
             "dense s",
             "mesh s",
             "× SGBM time",
+            "CPU s",
             "peak GB",
             "full faces",
             "prec 1/2/4 vox %",
             "compl 1/2/4 vox %",
+            "dev half prec / compl 2 vox %",
+            "held-out half prec / compl 2 vox %",
+            "after ICP: prec 1/2/4 | compl 1/2/4 vox %",
         ],
         note="Each method in its own process on the same sparse model (Fortezza's, 1600 px "
         "SfM, K.txt fixed). OpenMVS: DensifyPointCloud + ReconstructMesh + RefineMesh of the "
@@ -412,16 +457,25 @@ def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
                 r["dense_s"],
                 r["mesh_s"],
                 (r["dense_s"] + r["mesh_s"]) / base,
+                r["cpu_s"],
                 r["peak_gb"],
                 r["faces"],
                 " / ".join(f"{c[f'precision_{k}']:.1f}" for k in (1, 2, 4)),
                 " / ".join(f"{c[f'completeness_{k}']:.1f}" for k in (1, 2, 4)),
+                f"{c['dev_precision_2']:.1f} / {c['dev_completeness_2']:.1f}",
+                f"{c['test_precision_2']:.1f} / {c['test_completeness_2']:.1f}",
+                " / ".join(f"{c[f'icp_precision_{k}']:.1f}" for k in (1, 2, 4))
+                + " | "
+                + " / ".join(f"{c[f'icp_completeness_{k}']:.1f}" for k in (1, 2, 4)),
             )
         import trimesh
 
         ref = trimesh.load(DATA / "openmvs_sceaux" / "scene_mesh_refine.ply", process=False)
         t.add(
-            "OpenMVS refined mesh (reference)", None, None, None, None, len(ref.faces), "100", "100"
+            "OpenMVS refined mesh (reference)",
+            *([None] * 5),
+            len(ref.faces),
+            *(["100"] * 5),
         )
     finally:
         shutil.rmtree(work, ignore_errors=True)

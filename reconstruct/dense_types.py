@@ -58,6 +58,10 @@ class MvsConfig:
     11 px into a flat area, then stops (a documented hole)."""
     fusion_min_views: int = 2
     """Other views that must agree with a depth for it to become a point."""
+    fusion_neighbours: int = 3
+    """Views each depth is checked against in the fusion (best by the sparse model,
+    and the views that chose it as a source): more than the matching's `neighbours`
+    lets a surface seen by several photos gather its support from all of them."""
     fusion_depth_rel: float = 0.01
     """Relative depth difference for two views to agree."""
     fusion_normal_deg: float = 20.0

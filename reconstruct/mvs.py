@@ -417,7 +417,12 @@ def run_mvs(
     t0 = time.perf_counter()
     depths, normals = depth_maps(views, neighbours, ranges, m, show_progress=show_progress)
     t1 = time.perf_counter()
-    P, N, C = fuse(views, depths, normals, neighbours, m, show_progress=show_progress)
+    fuse_nb = (
+        choose_neighbours(score, m.fusion_neighbours)
+        if m.fusion_neighbours != m.neighbours
+        else neighbours
+    )
+    P, N, C = fuse(views, depths, normals, fuse_nb, m, show_progress=show_progress)
     t2 = time.perf_counter()
     n_px = int(sum((d > 0).sum() for d in depths))
     if len(P) < 100:

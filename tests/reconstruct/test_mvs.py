@@ -96,6 +96,18 @@ def test_patchmatch_depth_normals_fusion_and_mesh_on_a_rendered_plane():
     # the blank square: few points, carried in by propagation, still on the wall
     assert in_blank.sum() < 0.1 * len(P) and np.median(off[in_blank]) < gsd
     assert np.median(np.abs(N @ PLANE_N)) > 0.98
+    # fusion against every other view (`fusion_neighbours`), not just the matching's
+    # sources: agreeing pixels of more views merge into one point, so fewer points,
+    # covering as much of the wall, still on it
+
+    def cells(Q: np.ndarray) -> int:
+        return len(np.unique(np.floor(Q[:, :2] / gsd).astype(np.int64), axis=0))
+
+    P4, _, _ = mvs.fuse(
+        views, depths, normals, mvs.choose_neighbours(score, 4), CFG, show_progress=False
+    )
+    assert cells(P4) >= 0.95 * cells(P)
+    assert np.percentile(np.abs((P4 - PLANE_P) @ PLANE_N), 95) < gsd
     V, Fc, _ = mvs.poisson_mesh(P, N, C, 2 * gsd, CFG, threads=2)
     assert len(Fc) > 1000
     assert np.percentile(np.abs((V - PLANE_P) @ PLANE_N), 95) < 0.02
