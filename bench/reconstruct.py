@@ -416,7 +416,7 @@ def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
             "compl 1/2/4 vox %",
             "dev half prec / compl 2 vox %",
             "held-out half prec / compl 2 vox %",
-            "after ICP: prec 1/2/4 | compl 1/2/4 vox %",
+            "after ICP: prec 1/2/4 ; compl 1/2/4 vox %",
         ],
         note="Each method in its own process on the same sparse model (Fortezza's, 1600 px "
         "SfM, K.txt fixed). OpenMVS: DensifyPointCloud + ReconstructMesh + RefineMesh of the "
@@ -465,7 +465,7 @@ def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
                 f"{c['dev_precision_2']:.1f} / {c['dev_completeness_2']:.1f}",
                 f"{c['test_precision_2']:.1f} / {c['test_completeness_2']:.1f}",
                 " / ".join(f"{c[f'icp_precision_{k}']:.1f}" for k in (1, 2, 4))
-                + " | "
+                + " ; "
                 + " / ".join(f"{c[f'icp_completeness_{k}']:.1f}" for k in (1, 2, 4)),
             )
         import trimesh
