@@ -2,15 +2,15 @@
 call, scored on the development half of the OpenMVS comparison (parameters are
 chosen there; the held-out half and the whole are printed for the report only).
 
-    python -m bench.mvs_dev '{"size": 800, "fusion_neighbours": 6}' --sceaux-site SITE
+    python -m bench.mvs_dev size=800 fusion_neighbours=6 --sceaux-site SITE
 
-The argument is a JSON object of `MvsConfig` fields (plus "size", the dense long
-side). Depth maps are cached per (size, depth-map options) in the temporary folder,
+The arguments are `MvsConfig` fields as KEY=VALUE (plus size, the dense long side). Depth maps are cached per (size, depth-map options) in the temporary folder,
 so variants of the fusion and mesh options reuse them. Prints one line "RESULT {...}".
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import logging
@@ -44,7 +44,10 @@ FUSION_KEYS = {
 
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    given = json.loads(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1].startswith("{") else {}
+    given = {
+        k: ast.literal_eval(v)
+        for k, v in (a.split("=", 1) for a in sys.argv[1:] if "=" in a and not a.startswith("-"))
+    }
     over = dict(given)
     size = int(over.pop("size", 600))
     site = Path(sys.argv[sys.argv.index("--sceaux-site") + 1])
