@@ -285,9 +285,9 @@ class SiteConfig:
                 raise ValueError(f"markers.list.{i}.surveyed_corners: expected 4 corners")
         known_cracks = {c.id for c in self.cracks}
         for i, p in enumerate(self.pairs):
-            for m in p.markers:
-                if m not in ids:
-                    raise ValueError(f"pairs.{i}.markers: marker id {m} is not in markers.list")
+            for mid in p.markers:
+                if mid not in ids:
+                    raise ValueError(f"pairs.{i}.markers: marker id {mid} is not in markers.list")
             if p.crack is not None and p.crack not in known_cracks:
                 raise ValueError(f"pairs.{i}.crack: no crack with id {p.crack!r}")
         if self.site.reference_epoch is not None:

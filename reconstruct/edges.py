@@ -13,6 +13,7 @@ their covariance. `detect.py` explains why (the size bias of OpenCV's corners).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -147,6 +148,8 @@ def fit_edge_line(
             J[:, 4] = -g * z * q[4] / sig
             return J
 
+        fun: Callable[[np.ndarray], np.ndarray]
+        fjac: Callable[[np.ndarray], np.ndarray]
         if fixed_blur is not None:
             x0_[4] = fixed_blur
             w_prior = 1e3

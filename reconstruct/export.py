@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from fortezza.errors import UserError
 from fortezza.io import atomic_path, atomic_write_bytes, atomic_write_text
 
 
@@ -71,6 +72,8 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     import trimesh
 
     m = trimesh.load(path, process=False, force="mesh")
+    if not isinstance(m, trimesh.Trimesh):
+        raise UserError(f"{path}: not a triangle mesh")
     V = np.asarray(m.vertices, np.float64)
     F = np.asarray(m.faces, np.int64)
     vc = getattr(m.visual, "vertex_colors", None)
@@ -95,7 +98,9 @@ def web_texture_jpeg(atlas: np.ndarray, *, max_px: int = WEB_TEXTURE_PX) -> byte
     im = Image.fromarray(atlas).convert("RGB")
     k = max_px / max(im.size)
     if k < 1:
-        im = im.resize((max(1, round(im.width * k)), max(1, round(im.height * k))), Image.LANCZOS)
+        im = im.resize(
+            (max(1, round(im.width * k)), max(1, round(im.height * k))), Image.Resampling.LANCZOS
+        )
     buf = io.BytesIO()
     im.save(buf, format="JPEG", quality=WEB_JPEG_QUALITY)
     return buf.getvalue()
@@ -165,6 +170,7 @@ def write_textured(model_dir: Path, tm) -> None:
     )
     with atomic_path(model_dir / "mesh.glb") as tmp:
         glb = mesh.export(file_type="glb")
+        assert isinstance(glb, bytes)  # trimesh types export() for every format
         tmp.write_bytes(glb_replace_image(glb, web_texture_jpeg(tm.atlas), "image/jpeg"))
     write_obj(model_dir / "mesh.obj", tm.vertices, tm.uv, tm.faces)
 

@@ -7,7 +7,24 @@ screenshots): no OpenGL context needed. Frames: mesh in the site frame;
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+
+def mesh_scene(vertices: np.ndarray, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
+    """Open3D ray-casting scene of one triangle mesh: vertices (V, 3), faces (F, 3)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, np.float32)),
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(faces, np.uint32)),
+    )
+    return scene
 
 
 def render(
@@ -32,14 +49,13 @@ def render(
     W, H = size
     V = np.asarray(vertices, np.float64)
     F = np.asarray(faces, np.int64)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+    scene = mesh_scene(V, F)
     R, t = T_cam_site[:3, :3], T_cam_site[:3, 3]
     C = -R.T @ t
     u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
     d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1) @ R
     rays = np.concatenate([np.broadcast_to(C, d.shape), d], -1).astype(np.float32)
-    ans = scene.cast_rays(o3d.core.Tensor(rays))
+    ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
     tid = ans["primitive_ids"].numpy().astype(np.int64)
     hit = tid != scene.INVALID_ID
     b = ans["primitive_uvs"].numpy()[hit].astype(np.float64)

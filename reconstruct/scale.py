@@ -32,6 +32,7 @@ from fortezza.config import GeodeticOrigin, SiteConfig
 from fortezza.progress import track
 from reconstruct.detect import detect_markers
 from reconstruct.images import PhotoInfo
+from reconstruct.sfm import image_camera
 
 logger = logging.getLogger(__name__)
 
@@ -129,7 +130,7 @@ def detect_in_photos(
         gray = cv2.imread(str(photo_dir / img.name), cv2.IMREAD_GRAYSCALE)
         if gray is None:
             continue
-        cam = img.camera
+        cam = image_camera(img)
         if (gray.shape[1], gray.shape[0]) != (cam.width, cam.height):
             logger.warning("%s: size differs from the model's camera, skipped", img.name)
             continue
@@ -165,8 +166,8 @@ def fit_marker(
     poses = []
     for image_id, _ in views:
         img = rec.image(image_id)
-        poses.append((img.camera, img.cam_from_world().matrix()))
-    corners0 = []
+        poses.append((image_camera(img), img.cam_from_world().matrix()))
+    corner_list = []
     for k in range(4):
         o, d = [], []
         for (cam, M), (_, px) in zip(poses, views, strict=True):
@@ -175,8 +176,8 @@ def fit_marker(
             o.append(-R.T @ t)
             dw = R.T @ ray
             d.append(dw / np.linalg.norm(dw))
-        corners0.append(_triangulate(np.array(o), np.array(d)))
-    corners0 = np.array(corners0)
+        corner_list.append(_triangulate(np.array(o), np.array(d)))
+    corners0 = np.array(corner_list)
     c0 = corners0.mean(0)
     x = (corners0[1] - corners0[0] + corners0[2] - corners0[3]) / 2
     y = (corners0[0] - corners0[3] + corners0[1] - corners0[2]) / 2
@@ -333,10 +334,15 @@ def estimate_transform(
             "no marker was seen in 2+ registered photos: scale not from markers "
             f"(markers detected: {seen or 'none'})"
         )
-    surveyed = [f for f in fits if (m := cfg.marker(f.id)) and m.surveyed_corners is not None]
+    corners = {
+        f.id: m.surveyed_corners
+        for f in fits
+        if (m := cfg.marker(f.id)) and m.surveyed_corners is not None
+    }
+    surveyed = [f for f in fits if f.id in corners]
     if surveyed:
         src = np.concatenate([f.corners_sfm for f in surveyed])
-        dst = np.concatenate([np.array(cfg.marker(f.id).surveyed_corners) for f in surveyed])
+        dst = np.concatenate([np.array(corners[f.id]) for f in surveyed])
         extent = np.ptp(dst, axis=0).max()
         wide = extent > 10 * max(f.size_m for f in surveyed)
         s, R, t = umeyama(src, dst, with_scale=wide or marker_scale is None)

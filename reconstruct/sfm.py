@@ -75,6 +75,15 @@ class SfmResult:
     seconds: dict[str, float]
 
 
+def image_camera(img: pycolmap.Image) -> pycolmap.Camera:
+    """The camera of a model's image (pycolmap types it optional: an image read from
+    a model always has one)."""
+    cam = img.camera
+    if cam is None:
+        raise ValueError(f"{img.name}: the model has no camera for this image")
+    return cam
+
+
 def choose_matching(cfg: SfmConfig, photos: tuple[PhotoInfo, ...]) -> str:
     if cfg.matching != "auto":
         return cfg.matching
@@ -178,25 +187,25 @@ def match(db_path: Path, method: str, photos: tuple[PhotoInfo, ...], cfg: SfmCon
     if method == "exhaustive":
         pycolmap.match_exhaustive(db_path, mopts, verification_options=verify, device=dev)
     elif method == "sequential":
-        po = pycolmap.SequentialPairingOptions()
-        po.overlap = cfg.sequential_overlap
-        pycolmap.match_sequential(db_path, mopts, po, verify, device=dev)
+        seq = pycolmap.SequentialPairingOptions()
+        seq.overlap = cfg.sequential_overlap
+        pycolmap.match_sequential(db_path, mopts, seq, verify, device=dev)
     elif method == "spatial":
         if _write_pose_priors(db_path, photos) < 3:
             raise UserError("spatial matching needs GPS in at least 3 photos; use --matching")
-        po = pycolmap.SpatialPairingOptions()
-        po.ignore_z = False
-        po.max_num_neighbors = cfg.spatial_neighbours
-        pycolmap.match_spatial(db_path, mopts, po, verify, device=dev)
+        spatial = pycolmap.SpatialPairingOptions()
+        spatial.ignore_z = False
+        spatial.max_num_neighbors = cfg.spatial_neighbours
+        pycolmap.match_spatial(db_path, mopts, spatial, verify, device=dev)
     elif method == "vocabtree":
         if cfg.vocab_tree_path is None or not Path(cfg.vocab_tree_path).is_file():
             raise UserError(
                 "vocabulary-tree matching needs a COLMAP vocabulary tree file "
                 "(SfmConfig.vocab_tree_path); none is shipped with Fortezza"
             )
-        po = pycolmap.VocabTreePairingOptions()
-        po.vocab_tree_path = str(cfg.vocab_tree_path)
-        pycolmap.match_vocabtree(db_path, mopts, po, verify, device=dev)
+        vocab = pycolmap.VocabTreePairingOptions()
+        vocab.vocab_tree_path = str(cfg.vocab_tree_path)
+        pycolmap.match_vocabtree(db_path, mopts, vocab, verify, device=dev)
     else:
         raise UserError(f"unknown matching method {method!r}")
 

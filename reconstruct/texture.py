@@ -37,6 +37,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import lsqr
 
 from fortezza.progress import track
+from reconstruct.render import mesh_scene
+from reconstruct.sfm import image_camera
 
 logger = logging.getLogger(__name__)
 
@@ -105,7 +107,7 @@ def load_views(rec: pycolmap.Reconstruction, image_dir: Path) -> list[View]:
         rgb = cv2.imread(str(image_dir / img.name), cv2.IMREAD_COLOR)
         if rgb is None:
             continue
-        cam = pycolmap.Camera(img.camera.todict())
+        cam = pycolmap.Camera(image_camera(img).todict())
         cam.rescale(rgb.shape[1], rgb.shape[0])
         T = np.eye(4)
         T[:3] = img.cam_from_world().matrix()
@@ -130,8 +132,7 @@ def select_views(
     """Top-4 candidate photos per face: (F, 4) view index (-1 none), (F, 4) quality."""
     import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+    scene = mesh_scene(V, F)
     tri = V[F]
     cen = tri.mean(1)
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -153,7 +154,7 @@ def select_views(
         rays = np.column_stack(
             [np.broadcast_to(view.centre, (len(idx), 3)), d[idx] / dist[idx, None]]
         ).astype(np.float32)
-        hit = scene.cast_rays(o3d.core.Tensor(rays))
+        hit = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
         t_hit = hit["t_hit"].numpy()
         prim = hit["primitive_ids"].numpy()
         vis = (prim == idx) | (np.abs(t_hit - dist[idx]) < 1e-4 * dist[idx] + 1e-4)

@@ -134,6 +134,10 @@ def look_at(position: np.ndarray, target: np.ndarray, roll_deg: float = 0.0) -> 
     return T
 
 
+ShotGroup = Literal["survey", "d3m", "d6.5m", "d9m"]
+"""The survey, or the monitoring photos at 3, 6.5 and 9 m."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class Shot:
     name: str
@@ -143,7 +147,7 @@ class Shot:
     intrinsics: Intrinsics
     T_site_camera: np.ndarray
     time: dt.datetime
-    group: Literal["survey", "d3m", "d6.5m", "d9m"]
+    group: ShotGroup
     distance_m: float | None
     """Horizontal distance from the crack (monitoring shots)."""
     blur_sigma_px: float
@@ -168,7 +172,7 @@ def plan_shots(
     for ei, ep in enumerate(layout.epochs):
         rng = np.random.default_rng([layout.seed, 4242, ei])
         t = ep.start
-        poses: list[tuple[str, str, Intrinsics, np.ndarray, str, float | None, float]] = []
+        poses: list[tuple[ShotGroup, str, Intrinsics, np.ndarray, str, float | None, float]] = []
         if ep.survey:
             for pos, tgt in _survey_viewpoints(layout, rng):
                 poses.append(
@@ -182,7 +186,8 @@ def plan_shots(
                         8.0,
                     )
                 )
-        for dist, group in ((3.0, "d3m"), (6.5, "d6.5m"), (9.0, "d9m")):
+        groups: tuple[tuple[float, ShotGroup], ...] = ((3.0, "d3m"), (6.5, "d6.5m"), (9.0, "d9m"))
+        for dist, group in groups:
             yaws = np.linspace(-30, 30, 6) + rng.uniform(-3, 3, 6)
             for k, yaw in enumerate(yaws):
                 if dist < 4:
@@ -207,7 +212,7 @@ def plan_shots(
                         15.0,
                     )
                 )
-        for group, cam_id, intr, T, sub, dist, dt_s in poses:
+        for group, cam_id, intr, T, sub, dist_m, dt_s in poses:
             counter += 1
             shots.append(
                 Shot(
@@ -217,8 +222,8 @@ def plan_shots(
                     intrinsics=intr,
                     T_site_camera=T,
                     time=t,
-                    group=group,  # type: ignore[arg-type]
-                    distance_m=dist,
+                    group=group,
+                    distance_m=dist_m,
                     blur_sigma_px=float(rng.uniform(0.5, 0.8)),
                     iso=int(rng.choice([100, 200, 400])) if group != "survey" else 100,
                     seed=int(rng.integers(0, 2**31 - 1)),

@@ -416,7 +416,10 @@ def render_closeup(
         _Shot(focal_mm=focal_mm, distance_m=distance_m, tilt_deg=tilt_deg), seed=seed, ideal=ideal
     )
     data = _jpeg(image, quality=100 if ideal else 92, focal_mm=focal_mm)
-    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR), truth
+    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if decoded is None:
+        raise RuntimeError("the close-up's own JPEG did not decode")
+    return decoded, truth
 
 
 def shots(preset: str) -> list[_Shot]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -39,9 +40,12 @@ def load_truth(site: SiteFolder) -> dict[str, dict[int, np.ndarray]]:
     data = json.loads(path.read_text(encoding="utf-8"))
     epochs = data.get("epochs", data)
     out: dict[str, dict[int, np.ndarray]] = {}
-    items = epochs.items() if isinstance(epochs, dict) else ((e["epoch"], e) for e in epochs)
+    items: Iterable[tuple[Any, Any]] = (
+        epochs.items() if isinstance(epochs, dict) else ((e["epoch"], e) for e in epochs)
+    )
     for epoch, body in items:
         markers = body.get("markers", body) if isinstance(body, dict) else body
+        pairs: Iterable[tuple[Any, Any]]
         if isinstance(markers, dict):
             pairs = markers.items()
         else:
@@ -92,7 +96,11 @@ def evaluate_against(
             }
             z_all.append(row["distance_z"])
             z_parts["distance"].append(row["distance_z"])
-            if e.epoch != ref_epoch and p.opening_mm is not None:
+            if (
+                e.epoch != ref_epoch
+                and p.opening_mm is not None
+                and p.displacement_sigma_mm is not None
+            ):
                 got = np.array([p.delta_distance_mm, p.opening_mm, p.sliding_mm, p.out_of_plane_mm])
                 sig = np.array([p.delta_distance_sigma_mm, *p.displacement_sigma_mm])
                 err = got - tm[1:5]

@@ -9,13 +9,19 @@ shape from georeferencing).
 from __future__ import annotations
 
 import json
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from reconstruct.export import read_ply
+from reconstruct.render import mesh_scene
 from reconstruct.scale import umeyama
+
+if TYPE_CHECKING:
+    import open3d as o3d
 
 
 def _sample_surface(V: np.ndarray, F: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -28,11 +34,16 @@ def _sample_surface(V: np.ndarray, F: np.ndarray, n: int, rng: np.random.Generat
     return (tri[idx] * w[..., None]).sum(1)
 
 
-def _load_mesh(path):
-    import trimesh
+def _load_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    V, F, _ = read_ply(path)
+    return V, F
 
-    m = trimesh.load(path, process=False, force="mesh")
-    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+
+def _points(p: np.ndarray) -> o3d.core.Tensor:
+    """(N, 3) float32 tensor of query points."""
+    import open3d as o3d
+
+    return o3d.core.Tensor.from_numpy(np.ascontiguousarray(p, np.float32))
 
 
 def evaluate(site: SiteFolder) -> dict[str, Any]:
@@ -49,14 +60,16 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
     prefix = f"photos/{epoch}/"
     truth = {c["path"].removeprefix(prefix): c for c in cams if c["path"].startswith(prefix)}
     rec = pycolmap.Reconstruction(sparse)
-    names, est, tru = [], [], []
+    names: list[str] = []
+    centres: list[np.ndarray] = []
+    true_centres: list[np.ndarray] = []
     for i in rec.reg_image_ids():
         img = rec.image(i)
         if img.name in truth:
             names.append(img.name)
-            est.append(img.projection_center())
-            tru.append(np.array(truth[img.name]["T_site_camera"])[:3, 3])
-    est, tru = np.array(est), np.array(tru)
+            centres.append(img.projection_center())
+            true_centres.append(np.array(truth[img.name]["T_site_camera"])[:3, 3])
+    est, tru = np.array(centres), np.array(true_centres)
     if len(est) < 3:
         raise UserError("fewer than 3 registered photos match the ground truth")
     err = np.linalg.norm(est - tru, axis=1)
@@ -74,7 +87,8 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
             Vt, Ft = _load_mesh(p)
             true_parts.append((Vt, Ft))
             scene.add_triangles(
-                o3d.core.Tensor(Vt.astype(np.float32)), o3d.core.Tensor(Ft.astype(np.uint32))
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(Vt, np.float32)),
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(Ft, np.uint32)),
             )
     out: dict[str, Any] = {
         "images_in_truth": len(truth),
@@ -92,21 +106,18 @@ def evaluate(site: SiteFolder) -> dict[str, Any]:
             continue
         V, F = _load_mesh(path)
         pts = _sample_surface(V, F, 200_000, rng)
-        d = scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
+        d = scene.compute_distance(_points(pts)).numpy()
         out[f"{key}_surface_error_median_m"] = float(np.median(d))
         out[f"{key}_surface_error_p95_m"] = float(np.percentile(d, 95))
         if key == "mesh_full":
             # completeness: true wall surface (stable + moving) within 2 cm of ours
-            ours = o3d.t.geometry.RaycastingScene()
-            ours.add_triangles(
-                o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32))
-            )
+            ours = mesh_scene(V, F)
             walls = [p for p in true_parts[:2]]
             if walls:
                 Vt = np.concatenate([w[0] for w in walls])
                 off = np.cumsum([0] + [len(w[0]) for w in walls[:-1]])
                 Ft = np.concatenate([w[1] + o for w, o in zip(walls, off, strict=True)])
                 tp = _sample_surface(Vt, Ft, 100_000, rng)
-                dt = ours.compute_distance(o3d.core.Tensor(tp.astype(np.float32))).numpy()
+                dt = ours.compute_distance(_points(tp)).numpy()
                 out["wall_completeness_2cm"] = float((dt < 0.02).mean())
     return out

@@ -52,7 +52,7 @@ from sample_site.motion import (
 )
 from sample_site.photo import contact_sheet, develop, encode_photo, exif_bytes, photo_path
 from sample_site.render import EpochScene, Lighting, Renderer
-from sample_site.siteconfig import DICTIONARY, _r, build_config
+from sample_site.siteconfig import DICTIONARY, _r3, build_config
 from sample_site.texture import Atlas, WallTexture, ground_atlas, load_atlas, save_atlas
 from sample_site.workers import ray_threads, spawn_pool
 
@@ -502,7 +502,7 @@ def _panel_polyline(layout: Layout) -> tuple[tuple[float, float, float], ...]:
         min(y0 for _, y0, _ in CRACK_SEGMENTS), max(y1 for *_, y1 in CRACK_SEGMENTS), 5
     )
     pts = geo.surface_point(layout, np.full(len(y_mm), s), PANEL_Z_M + y_mm / 1000.0)
-    return tuple(_r(p, 4) for p in pts)
+    return tuple(_r3(p, 4) for p in pts)
 
 
 def _closeups(

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from sample_site.layout import Layout, MarkerPlacement
+from sample_site.layout import Layout, MarkerBlock, MarkerPlacement
 
 WALL_THICKNESS_M = 1.5
 PLATE_MARGIN = 0.25
@@ -36,10 +37,14 @@ class Material(enum.IntEnum):
     DEVICE = 7  # attrs: (albedo, 0): sensor housings
 
 
+Block = Literal["stable", "moving", "static"]
+"""What a part moves with: a marker block, or neither (terrain, fill)."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class Part:
     name: str
-    block: Literal["stable", "moving", "static"]
+    block: Block
     material: Material
     vertices: np.ndarray
     """(N, 3) float32, metres, block frame."""
@@ -54,7 +59,7 @@ class Part:
 class MarkerPose:
     id: int
     size_m: float
-    block: Literal["stable", "moving"]
+    block: MarkerBlock
     T_block_marker: np.ndarray
     """4x4; marker frame: origin at the square's centre on the plate's face, x along
     the top edge, y up, z outward (towards the camera)."""
@@ -69,7 +74,9 @@ class MarkerPose:
 # --- the surface -----------------------------------------------------------------
 
 
-def _plan(layout: Layout, s: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _plan(
+    layout: Layout, s: np.ndarray, offset: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Plan points (x, y) of the wall line offset outward by `offset`, and the
     outward normal, for arc lengths s (mitred at the salient corner)."""
     a = np.radians(layout.flank_angle_deg)
@@ -145,11 +152,11 @@ def _flip_if_needed(tris: np.ndarray, verts: np.ndarray, outward: np.ndarray) ->
 
 def _grid_part(
     name: str,
-    block: str,
+    block: Block,
     material: Material,
     points: np.ndarray,
     attrs: np.ndarray,
-    outward: np.ndarray,
+    outward: np.ndarray | Sequence[float],
 ) -> Part:
     """A part meshing a (rows, cols, 3) grid of points (block frame) with (rows, cols,
     2) vertex attributes, its triangles facing `outward` (3, or one per vertex)."""
@@ -160,7 +167,7 @@ def _grid_part(
     tris = _flip_if_needed(tris, P, out.reshape(-1, 3)[tris[:, 0]] if out.ndim > 1 else out)
     return Part(
         name=name,
-        block=block,  # type: ignore[arg-type]
+        block=block,
         material=material,
         vertices=P.astype(np.float32),
         triangles=tris,
@@ -198,7 +205,11 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
         ],
         axis=1,
     )
-    for name, block, Sg in (("front_stable", "stable", S), ("front_moving", "moving", S2)):
+    fronts: tuple[tuple[str, Block, np.ndarray], ...] = (
+        ("front_stable", "stable", S),
+        ("front_moving", "moving", S2),
+    )
+    for name, block, Sg in fronts:
         Z = np.broadcast_to(z[:, None], Sg.shape)
         P = surface_point(layout, Sg, Z)
         out = np.zeros_like(P)
@@ -207,10 +218,11 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
 
     # Crack faces: each edge extruded straight into the wall (through crack).
     depths = np.array([0.0, 0.004, 0.01, 0.025, 0.06, 0.15, 0.4, WALL_THICKNESS_M])
-    for name, block, edge, sign in (
+    faces: tuple[tuple[str, Block, np.ndarray, float], ...] = (
         ("crack_stable", "stable", edge_st, 1.0),
         ("crack_moving", "moving", edge_mv, -1.0),
-    ):
+    )
+    for name, block, edge, sign in faces:
         front = surface_point(layout, edge, z)
         _, n = _plan(layout, edge, 0.0)
         n3 = np.concatenate([n, np.zeros((len(z), 1))], 1)
@@ -222,10 +234,11 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
 
     # Coping (top of the parapet), cut by the crack.
     H = layout.height_m
-    for name, block, s_a, s_b in (
+    tops: tuple[tuple[str, Block, float, float], ...] = (
         ("top_stable", "stable", layout.s_min_m, float(edge_st[-1])),
         ("top_moving", "moving", float(edge_mv[-1]), layout.s_max_m),
-    ):
+    )
+    for name, block, s_a, s_b in tops:
         s = np.unique(
             np.r_[
                 np.arange(s_a, s_b, 0.1),
@@ -237,10 +250,11 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
         parts.append(_grid_part(name, block, Material.STONE_CAP, P, P[..., :2], [0.0, 0.0, 1.0]))
 
     # End caps (the wall is cut off beyond the bastion).
-    for name, block, s_end, out_sign in (
+    ends: tuple[tuple[str, Block, float, float], ...] = (
         ("end_west", "stable", layout.s_min_m, -1.0),
         ("end_east", "moving", layout.s_max_m, 1.0),
-    ):
+    )
+    for name, block, s_end, out_sign in ends:
         zz = np.linspace(0, H, 14)
         P = _through_wall(layout, np.full_like(zz, s_end), zz)
         outward = np.cross(P[0, 1] - P[0, 0], [0, 0, 1.0]) * out_sign
@@ -343,11 +357,11 @@ def plate_parts(poses: list[MarkerPose]) -> list[Part]:
             )
         )
         V = np.concatenate([F, B])
-        side = []
+        quads: list[list[int]] = []
         for i in range(4):
             j = (i + 1) % 4
-            side += [[i, j, 4 + j], [i, 4 + j, 4 + i]]
-        side = np.array(side, np.uint32)
+            quads += [[i, j, 4 + j], [i, 4 + j, 4 + i]]
+        side = np.array(quads, np.uint32)
         parts.append(
             Part(
                 name=f"plate_edge_{mp.id}",
@@ -370,7 +384,7 @@ def transformed(part: Part, T: np.ndarray) -> Part:
 def _box(
     layout: Layout,
     name: str,
-    block: str,
+    block: Block,
     s_m: float,
     z_m: float,
     size_m: tuple[float, float, float],
@@ -385,12 +399,14 @@ def _box(
     x = np.cross([0.0, 0.0, 1.0], n)
     y = np.array([0.0, 0.0, 1.0])
     a, b, d = size_m
-    V = []
-    for k in (-0.01 + standoff_m, standoff_m + d):
-        for j in (-b / 2, b / 2):
-            for i in (-a / 2, a / 2):
-                V.append(c + i * x + j * y + k * n)
-    V = np.array(V)
+    V = np.array(
+        [
+            c + i * x + j * y + k * n
+            for k in (-0.01 + standoff_m, standoff_m + d)
+            for j in (-b / 2, b / 2)
+            for i in (-a / 2, a / 2)
+        ]
+    )
     # Vertex index = 4 * out + 2 * up + along.
     quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
     tris = np.array([t for q in quads for t in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))], np.uint32)
@@ -399,7 +415,7 @@ def _box(
         name=name,
         block=block,
         material=Material.DEVICE,
-        vertices=V.astype(np.float32),  # type: ignore[arg-type]
+        vertices=V.astype(np.float32),
         triangles=tris,
         attrs=attrs.astype(np.float32),
     )

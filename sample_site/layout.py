@@ -40,13 +40,16 @@ ORIGIN_ALT_M = 2.0
 
 REFERENCE_DATE = dt.date(2025, 12, 15)
 
+MarkerBlock = Literal["stable", "moving"]
+"""The block a marker is glued on."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class MarkerPlacement:
     id: int
     size_m: float
     """Side of the black square, metres."""
-    block: Literal["stable", "moving"]
+    block: MarkerBlock
     s_m: float
     """Position of the centre along the wall (arc length), metres."""
     z_m: float
@@ -230,7 +233,17 @@ def make_layout(preset: Preset = "quick", seed: int = 0) -> Layout:
     height = 6.5
     s0 = float(rng.uniform(-1.8, -0.4))
     path = _crack_path(rng, height, s0)
-    probe = Layout(preset=preset, seed=seed, crack_s0_m=s0, crack_path=path, motion=None)  # type: ignore[arg-type]
+    # the geometry alone, to place markers and sensors on; its motion is drawn below
+    still = Motion(
+        k_open_mm_per_degc=0.0,
+        k_rot_deg_per_degc=0.0,
+        trend_mm_per_year=(0.0, 0.0, 0.0),
+        anomaly_time=dt.datetime.combine(REFERENCE_DATE, dt.time(), dt.UTC),
+        anomaly_mm=(0.0, 0.0, 0.0),
+        anomaly_rot_deg=(0.0, 0.0, 0.0),
+        thermal_tau_days=1.0,
+    )
+    probe = Layout(preset=preset, seed=seed, crack_s0_m=s0, crack_path=path, motion=still)
 
     # Six pairs stacked along the crack, the highest about 3.3 m up, four on the
     # sloped scarp and two above the cordon (so the markers are not coplanar).
@@ -246,7 +259,11 @@ def make_layout(preset: Preset = "quick", seed: int = 0) -> Layout:
         half = dist / 2
         dz = float(rng.uniform(-0.05, 0.05))
         shift = float(rng.uniform(-0.03, 0.03))
-        for mk_id, block, sign in ((sid, "stable", -1.0), (mid, "moving", 1.0)):
+        sides: tuple[tuple[int, MarkerBlock, float], ...] = (
+            (sid, "stable", -1.0),
+            (mid, "moving", 1.0),
+        )
+        for mk_id, block, sign in sides:
             markers.append(
                 MarkerPlacement(
                     id=mk_id,

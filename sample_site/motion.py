@@ -132,14 +132,15 @@ def write_sensor_csvs(
     x_axis = T_sc[:3, 0]
     p = anchors["CM1"]
     tl = anchors["TL1"]
-    open_true, tilt_true = [], []
+    openings: list[float] = []
+    tilts: list[np.ndarray] = []
     for t in times:
         T = T_site_moving(layout, weather, t)
-        open_true.append(1000.0 * float(((T[:3, :3] @ p + T[:3, 3]) - p) @ x_axis))
+        openings.append(1000.0 * float(((T[:3, :3] @ p + T[:3, 3]) - p) @ x_axis))
         rv = Rotation.from_matrix(T[:3, :3]).as_rotvec(degrees=True)
-        tilt_true.append(rv[:2])
-    open_true = np.array(open_true)
-    tilt_true = np.array(tilt_true)
+        tilts.append(rv[:2])
+    open_true = np.array(openings)
+    tilt_true = np.array(tilts)
     cm = open_true + rng.normal(0, 0.005, len(times))
     write_sensor_csv(sensors_dir / "CM1.csv", times, [("opening", "mm", ".3f")], cm[:, None])
     truth["CM1"] = {

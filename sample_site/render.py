@@ -59,7 +59,8 @@ class EpochScene:
         for p in parts:
             q = transformed(p, T_site_moving) if p.block == "moving" else p
             gid = self.scene.add_triangles(
-                o3d.core.Tensor(q.vertices), o3d.core.Tensor(q.triangles)
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(q.vertices)),
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(q.triangles)),
             )
             assert gid == len(self.parts)
             self.parts.append(q)
@@ -268,8 +269,8 @@ class Renderer:
         R, o = T_site_camera[:3, :3].astype(np.float32), T_site_camera[:3, 3].astype(np.float32)
         spread = 1.0 / intr.fx
         img = np.empty((H * W, 3), np.float32)
-        gid = np.empty(H * W, np.int32)
-        t = np.empty(H * W, np.float32)
+        gid: np.ndarray = np.empty(H * W, np.int32)
+        t: np.ndarray = np.empty(H * W, np.float32)
         c0 = time.process_time()
         rays = intr.pixel_rays  # cached per camera
         # Bands of ~3 Mpx bound the memory at full resolution (18 Mpx photos).

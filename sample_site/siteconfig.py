@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from fortezza.config import (
@@ -37,8 +39,14 @@ DESCRIPTION = (
 )
 
 
-def _r(v, nd: int = 5) -> tuple[float, ...]:
+def _r(v: np.ndarray | Sequence[float], nd: int = 5) -> tuple[float, ...]:
     return tuple(round(float(x), nd) for x in np.asarray(v).ravel())
+
+
+def _r3(v: np.ndarray | Sequence[float], nd: int = 5) -> tuple[float, float, float]:
+    """A 3-vector rounded to `nd` decimals."""
+    x, y, z = _r(v, nd)
+    return (x, y, z)
 
 
 def camera_entry(cam_id: str, intr: Intrinsics) -> Camera:
@@ -70,7 +78,7 @@ def build_config(
                 size_m=mp.size_m,
                 side="west" if mp.block == "stable" else "east",
                 stable=mp.block == "stable",
-                surveyed_corners=tuple(_r(c, 5) for c in mp.corners_block())
+                surveyed_corners=tuple(_r3(c, 5) for c in mp.corners_block())
                 if mp.id in surveyed
                 else None,
             )
@@ -83,27 +91,27 @@ def build_config(
         id="C1",
         name="Through crack of the main face",
         kind="through",
-        polyline=tuple(_r(p, 4) for p in poly),
+        polyline=tuple(_r3(p, 4) for p in poly),
         width_limit_mm=30.0,
     )
     sensors = (
         Sensor(
             id="TH1",
             kind="temperature_humidity",
-            position=_r(sensor_positions["TH1"], 3),
+            position=_r3(sensor_positions["TH1"], 3),
             csv="sensors/TH1.csv",
         ),
         Sensor(
             id="CM1",
             kind="crackmeter",
-            position=_r(sensor_positions["CM1"], 3),
+            position=_r3(sensor_positions["CM1"], 3),
             csv="sensors/CM1.csv",
             crack="C1",
         ),
         Sensor(
             id="TL1",
             kind="tiltmeter",
-            position=_r(sensor_positions["TL1"], 3),
+            position=_r3(sensor_positions["TL1"], 3),
             csv="sensors/TL1.csv",
         ),
     )

@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sample_site.choices import Preset
 from sample_site.layout import Layout
 
 # Linear-RGB palettes (from sRGB swatches of Livorno brick, panchina and limestone).
@@ -111,7 +112,7 @@ class Grid:
         return np.meshgrid(s, z)
 
 
-def _hash01(*ints: np.ndarray) -> np.ndarray:
+def _hash01(*ints: np.ndarray | int) -> np.ndarray:
     """A cheap deterministic hash of integer lattice indices to [0, 1)."""
     acc = np.zeros(np.broadcast(*ints).shape, np.float64)
     for k, i in enumerate(ints):
@@ -159,7 +160,7 @@ class Atlas:
             put_rows(out, sel, mixed.reshape(-1, 3)[:m])
         return out
 
-    def _bilinear(self, k: int, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def _bilinear(self, k: int | np.integer, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Linear albedo at level k, folded (rows, _FOLD, 3) float32 (see `_folded`)."""
         sc = np.float32(0.5**k / self.texel_m)
         mx = _folded(x, sc, np.float32(-self.x0 * sc - 0.5))
@@ -175,7 +176,7 @@ def take_rows(a: np.ndarray, idx: np.ndarray | slice) -> np.ndarray:
     return a[idx] if isinstance(idx, slice) else np.take(a, idx, axis=0)
 
 
-def put_rows(dst: np.ndarray, idx: np.ndarray | slice, src: np.ndarray) -> None:
+def put_rows(dst: np.ndarray, idx: np.ndarray | slice, src: np.ndarray | float) -> None:
     """dst[idx] = src for (N, C) arrays, through a one-item-per-row view (NumPy's
     fancy assignment of rows is ~2x slower)."""
     if isinstance(idx, slice) or dst.ndim == 1:
@@ -216,7 +217,9 @@ def _encode(albedo: np.ndarray) -> np.ndarray:
     return (np.sqrt(np.clip(albedo, 0, 1)) * 255.0 + 0.5).astype(np.uint8)
 
 
-def _smooth_step(e0: float | np.ndarray, e1: float | np.ndarray, x: np.ndarray) -> np.ndarray:
+def _smooth_step(
+    e0: float | np.floating | np.ndarray, e1: float | np.floating | np.ndarray, x: np.ndarray
+) -> np.ndarray:
     t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
     return t * t * (3 - 2 * t)
 
@@ -420,11 +423,11 @@ class WallTexture:
 _JOB: WallTexture | None = None
 
 
-def _init_strips(preset: str, seed: int) -> None:
+def _init_strips(preset: Preset, seed: int) -> None:
     global _JOB
     from sample_site.layout import make_layout
 
-    _JOB = WallTexture(make_layout(preset, seed))  # type: ignore[arg-type]
+    _JOB = WallTexture(make_layout(preset, seed))
 
 
 def _strip_job(g: Grid) -> np.ndarray:

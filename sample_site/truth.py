@@ -119,7 +119,7 @@ def write_meshes(gt: Path, parts: list[Part]) -> dict[str, str]:
             o3d.utility.Vector3iVector(np.concatenate(tris).astype(np.int32)),
         )
         path = gt / "meshes" / f"{block}.ply"
-        o3d.io.write_triangle_mesh(str(path), m, write_ascii=False, compressed=False)
+        o3d.io.write_triangle_mesh(path, m, write_ascii=False, compressed=False)
         files[block] = f"meshes/{block}.ply"
     return files
 

@@ -188,8 +188,11 @@ def calibrate_charuco(
         raise UserError(f"{photos}: no images found")
     board = _board(board_cfg)
     det = cv2.aruco.CharucoDetector(board)
-    obj_pts, img_pts, used, skipped = [], [], [], []
-    size = None
+    obj_pts: list[np.ndarray] = []
+    img_pts: list[np.ndarray] = []
+    used: list[str] = []
+    skipped: list[tuple[str, str]] = []
+    size: tuple[int, int] | None = None
     for p in track(paths, "ChArUco corners", show=show_progress):
         img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
         if img is None:
@@ -200,18 +203,21 @@ def calibrate_charuco(
         if n < min_corners:
             skipped.append((p.name, f"{n} board corners (< {min_corners})"))
             continue
+        wh = (img.shape[1], img.shape[0])
         if size is None:
-            size = img.shape[::-1]
-        elif img.shape[::-1] != size:
-            skipped.append((p.name, f"size {img.shape[::-1]} differs from {size}"))
+            size = wh
+        elif wh != size:
+            skipped.append((p.name, f"size {wh} differs from {size}"))
             continue
-        o, i = board.matchImagePoints(ch_corners, ch_ids)
+        # opencv stubs: detectedCorners is typed Sequence[MatLike]; a ChArUco board
+        # takes its corners as one (N, 1, 2) array
+        o, i = board.matchImagePoints(ch_corners, ch_ids)  # type: ignore[call-overload]
         obj_pts.append(o.reshape(-1, 3).astype(np.float32))
         img_pts.append(i.reshape(-1, 2).astype(np.float32))
         used.append(p.name)
     for name, why in skipped:
         logger.warning("calibration: %s skipped: %s", name, why)
-    if len(used) < 3:
+    if len(used) < 3 or size is None:
         raise UserError(
             f"only {len(used)} photo(s) show the board well enough (need ≥ 3, from "
             "different angles); check --squares/--square/--marker/--dictionary"
@@ -222,8 +228,9 @@ def calibrate_charuco(
     # 466 ± 7 px with square pixels; the shipped calibration says 453).
     flags = cv2.CALIB_FIX_K3 | (0 if free_aspect else cv2.CALIB_FIX_ASPECT_RATIO)
     K0 = np.eye(3)
+    # dist in: zeros, which is what OpenCV starts from without CALIB_USE_INTRINSIC_GUESS
     rms, K, dist, rvecs, tvecs, std_int, _, per_view = cv2.calibrateCameraExtended(
-        obj_pts, img_pts, size, K0, None, flags=flags
+        obj_pts, img_pts, size, K0, np.zeros(5), flags=flags
     )
     std = np.asarray(std_int, float).ravel()
     if std[1] > 0.02 * K[1, 1] or std[3] > 0.05 * size[1]:

@@ -70,7 +70,7 @@ def crack_frame(
             if L2 == 0:
                 continue
             u = np.clip((mid - a) @ ab / L2, 0, 1)
-            dist = np.linalg.norm(a + u * ab - mid)
+            dist = float(np.linalg.norm(a + u * ab - mid))
             if dist < best:
                 best, tangent = dist, ab
         if tangent is not None:
@@ -171,7 +171,7 @@ def pair_measure(
         J[:, k] = (f(e, z) - f(-e, z)) / (2 * h)
         J0[:, k] = 0 if same else (f(z, e) - f(z, -e)) / (2 * h)
     C = J @ cov @ J.T
-    if not same:
+    if cov0 is not None:
         C = C + J0 @ cov0 @ J0.T
     sig = np.sqrt(np.clip(np.diag(C), 0, None))
     return PairMeasure(
