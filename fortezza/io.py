@@ -110,18 +110,38 @@ def read_json(path: Path) -> Any:
 # --- fingerprints: skip unchanged work -------------------------------------------
 
 
+SITE_MARKER = "site.toml"
+"""The file that makes a folder a site folder (`fortezza.site.SiteFolder`)."""
+
+
 def fingerprint(*, files: Iterable[Path] = (), options: Any = None) -> str:
     """Hash of input files (path, size, mtime) and options (JSON).
 
     Size+mtime rather than content keeps a re-run over thousands of photos in
-    seconds; touching a file re-runs its step, as make does.
+    seconds; touching a file re-runs its step, as make does. A file inside a site
+    folder is named relative to the site's root, so a site copied with its times
+    (`cp -a`, `shutil.copytree`) or moved keeps its fingerprints and skips its work;
+    a file outside any site (a vocabulary tree, say) by its absolute path.
     """
     h = hashlib.sha256()
+    roots: dict[Path, Path | None] = {}
     for f in sorted(Path(p) for p in files):
         st = f.stat()
-        h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+        h.update(f"{_site_relative(f.absolute(), roots)}|{st.st_size}|{st.st_mtime_ns}\n".encode())
     h.update(dumps_json(options).encode())
     return h.hexdigest()[:32]
+
+
+def _site_relative(path: Path, roots: dict[Path, Path | None]) -> str:
+    """`path` relative to the innermost site folder above it ("site:" prefixed), else
+    the absolute path; `roots` memoises the site root of each folder."""
+    folder = path.parent
+    if folder not in roots:
+        roots[folder] = next(
+            (d for d in (folder, *folder.parents) if (d / SITE_MARKER).is_file()), None
+        )
+    root = roots[folder]
+    return str(path) if root is None else "site:" + path.relative_to(root).as_posix()
 
 
 class StepCache:

@@ -38,7 +38,7 @@ from typing import Any, ParamSpec, TypeVar
 from fortezza import __version__
 from fortezza.config import SiteConfig, load_config, save_config
 from fortezza.errors import UserError
-from fortezza.io import StepCache, atomic_write_json, read_json
+from fortezza.io import SITE_MARKER, StepCache, atomic_write_json, read_json
 
 logger = logging.getLogger(__name__)
 
@@ -139,7 +139,7 @@ class SiteFolder:
     # --- layout -------------------------------------------------------------------
     @property
     def config_path(self) -> Path:
-        return self.root / "site.toml"
+        return self.root / SITE_MARKER
 
     @property
     def photos_dir(self) -> Path:

@@ -48,3 +48,35 @@ def test_atomic_write_has_normal_permissions(tmp_path: Path) -> None:
     mask = os.umask(0)
     os.umask(mask)
     assert (tmp_path / "r.json").stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_fingerprint_names_site_files_relative_to_the_site(tmp_path: Path) -> None:
+    """A site copied with its times (or moved) keeps its fingerprints; a file outside
+    any site is named by its absolute path, so moving it is a change."""
+    import shutil
+
+    site = tmp_path / "a" / "site"
+    (site / "photos" / "2026-01-01").mkdir(parents=True)
+    (site / "site.toml").write_text('[site]\nname = "x"\n')
+    photo = site / "photos" / "2026-01-01" / "p.jpg"
+    photo.write_bytes(b"jpeg")
+    outside = tmp_path / "vocab.bin"
+    outside.write_bytes(b"tree")
+    rel = ["photos/2026-01-01/p.jpg", "site.toml"]
+
+    def fp(root: Path, extra: Path = outside) -> str:
+        return fingerprint(files=[root / r for r in rel] + [extra], options={"k": 1})
+
+    before = fp(site)
+    copy = tmp_path / "b" / "copy"
+    shutil.copytree(site, copy)  # keeps modification times, as `cp -a` does
+    assert fp(copy) == before
+    moved = tmp_path / "moved"
+    site.rename(moved)
+    assert fp(moved) == before
+    photo_moved = moved / rel[0]
+    photo_moved.write_bytes(b"jpeg2")  # content (size) changed: a change
+    assert fp(moved) != before
+    other = tmp_path / "elsewhere.bin"
+    shutil.copy2(outside, other)
+    assert fp(copy, other) != fp(copy)  # outside the site: the path counts

@@ -53,3 +53,26 @@ def test_a_site_of_plain_photos_goes_on_through_every_later_step(
     assert any("no close-ups" in m for m in said)
     assert any("no reinspection flight needed" in m for m in said)
     assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
+@pytest.mark.slow
+def test_a_copied_processed_site_skips_every_step(
+    processed_site: SiteFolder, tmp_path: Path
+) -> None:
+    """Fingerprints name site files relative to the site: a copy (times kept, as
+    `cp -a` does) redoes nothing, and no step's outputs are rewritten."""
+    import shutil
+
+    copy = SiteFolder(shutil.copytree(processed_site.root, tmp_path / "copy"))
+    outputs = ["model", "markers", "cracks", "missions"]
+
+    def stamps() -> dict[str, int]:
+        files = [p for d in outputs for p in (copy.root / d).rglob("*") if p.is_file()]
+        files += [p for p in copy.root.glob("*.sqlite")]
+        return {p.relative_to(copy.root).as_posix(): p.stat().st_mtime_ns for p in files}
+
+    before = stamps()
+    assert any(k.startswith("markers/") for k in before) and "model/mesh.glb" in before
+    reports = process_site(copy, show_progress=False)
+    assert read_json(reports[StepName.reconstruct])["ran"] == []
+    assert stamps() == before

@@ -79,8 +79,7 @@ def test_unchanged_epochs_are_skipped_and_failures_isolated(processed, tmp_path)
     from fortezza.site import SiteFolder
 
     site = SiteFolder(site_copy)
-    run(site, show_progress=False)  # paths changed: recomputed once
-    again = run(site, show_progress=False)
+    again = run(site, show_progress=False)  # a copied site keeps its fingerprints
     assert set(again.epochs.values()) == {"unchanged"}
     before = (site.markers_dir / f"{EPOCHS[0]}.json").read_text()
     # corrupt the later epoch's photos: it becomes n.a., the reference is untouched

@@ -65,9 +65,7 @@ def test_rerun_is_idempotent_and_new_epochs_append(synthetic, tmp_path):
     from fortezza.site import SiteFolder
 
     site = SiteFolder(root)
-    first = run(site, show_progress=False)  # moved folder: fingerprints name paths, so it re-runs
-    assert first.counts["new_measurements"] == 0
-    assert run(site, show_progress=False).skipped  # unchanged
+    assert run(site, show_progress=False).skipped  # a copied site keeps its fingerprints
     again = run(site, force=True, show_progress=False)
     assert again.counts["new_measurements"] == 0
     n0 = again.counts["measurements"]
