@@ -6,10 +6,14 @@ FORTEZZA_TEST_POSTGRES_URL; each PostgreSQL test gets a fresh database on it.
 
 from __future__ import annotations
 
+import datetime as dt
 import os
 import uuid
+from collections.abc import Callable, Sequence
 
 import pytest
+
+from overlays.monitoring.alerts import Alert, Status
 
 PG_ENV = "FORTEZZA_TEST_POSTGRES_URL"
 
@@ -46,3 +50,28 @@ def store_url(request, tmp_path):
     with admin.connect() as conn:
         conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
     admin.dispose()
+
+
+@pytest.fixture
+def opening_verdicts() -> Callable[..., list[Alert]]:
+    """Verdicts on pair P's opening_mm, one a month from 2026-01-01 (noon UTC): call
+    with the values and their statuses (and Alert fields, e.g. message); a verdict is
+    an onset where its status leaves "normal"."""
+
+    def make(values: Sequence[float], statuses: Sequence[Status], **fields) -> list[Alert]:
+        times = [dt.datetime(2026, 1 + i, 1, 12, tzinfo=dt.UTC) for i in range(len(values))]
+        return [
+            Alert(
+                kind="pair",
+                subject_id="P",
+                quantity="opening_mm",
+                time=t,
+                value=v,
+                status=s,
+                onset=s != "normal" and (i == 0 or statuses[i - 1] == "normal"),
+                **fields,
+            )
+            for i, (t, v, s) in enumerate(zip(times, values, statuses, strict=True))
+        ]
+
+    return make

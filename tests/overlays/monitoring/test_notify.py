@@ -11,7 +11,6 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import pytest
 
 from fortezza.config import EmailTarget, Notify, WebhookTarget
-from overlays.monitoring.alerts import Alert
 from overlays.monitoring.notify import events, send_pending
 from overlays.monitoring.store import open_store
 
@@ -72,22 +71,13 @@ def hook():
     server.server_close()
 
 
-def _store_with_an_episode(url: str):
-    times = [dt.datetime(2026, m, 1, 12, tzinfo=UTC) for m in (1, 2, 3, 4)]
-    statuses = ("normal", "alert", "alert", "normal")
-    verdicts = [
-        Alert(
-            kind="pair",
-            subject_id="P",
-            quantity="opening_mm",
-            time=t,
-            value=v,
-            status=s,
-            onset=i == 1,
-            message="opening +2 mm: beyond the alert limit 1 mm",
-        )  # fmt: skip
-        for i, (t, v, s) in enumerate(zip(times, (0.1, 2.0, 2.1, 0.3), statuses, strict=True))
-    ]
+def _store_with_an_episode(url: str, opening_verdicts):
+    """A store whose pair P went into alert in February and back in April."""
+    verdicts = opening_verdicts(
+        (0.1, 2.0, 2.1, 0.3),
+        ("normal", "alert", "alert", "normal"),
+        message="opening +2 mm: beyond the alert limit 1 mm",
+    )
     store = open_store(url, site_key="S")
     with store.transaction(site_name="S") as tx:
         tx.replace_assessments("pair", "P", "opening_mm", verdicts)
@@ -104,10 +94,12 @@ def _notify(smtp_port: int, hook_url: str, **kw) -> Notify:
     )  # fmt: skip
 
 
-def test_onset_and_end_are_sent_once_by_mail_and_webhook(store_url, smtp, hook, monkeypatch):
+def test_onset_and_end_are_sent_once_by_mail_and_webhook(
+    store_url, opening_verdicts, smtp, hook, monkeypatch
+):
     monkeypatch.setenv(TOKEN_ENV, TOKEN)
     (port, mails), (url, state) = smtp, hook
-    with _store_with_an_episode(store_url) as store:
+    with _store_with_an_episode(store_url, opening_verdicts) as store:
         assert [e.what for e in events(store, max_age_days=365)] == ["onset", "end"]
         notify = _notify(port, url)
         rep = send_pending(store, notify, site="Bastion")
@@ -124,11 +116,13 @@ def test_onset_and_end_are_sent_once_by_mail_and_webhook(store_url, smtp, hook, 
         assert len(mails) == 2 and len(state["posts"]) == 2
 
 
-def test_a_failed_target_is_retried_reported_and_sent_later(store_url, smtp, hook, monkeypatch):
+def test_a_failed_target_is_retried_reported_and_sent_later(
+    store_url, opening_verdicts, smtp, hook, monkeypatch
+):
     monkeypatch.setenv(TOKEN_ENV, TOKEN)
     (port, mails), (url, state) = smtp, hook
     state["fail"] = True
-    with _store_with_an_episode(store_url) as store:
+    with _store_with_an_episode(store_url, opening_verdicts) as store:
         notify = _notify(port, url, attempts=2)
         rep = send_pending(store, notify, site="Bastion")
         assert rep.sent == 2 and len(rep.failed) == 2  # mail delivered, webhook not
@@ -143,9 +137,9 @@ def test_a_failed_target_is_retried_reported_and_sent_later(store_url, smtp, hoo
         assert len(mails) == 2 and [p[1]["event"] for p in state["posts"]] == ["onset", "end"]
 
 
-def test_target_down_or_secret_missing_is_a_clear_failure(store_url, monkeypatch):
+def test_target_down_or_secret_missing_is_a_clear_failure(store_url, opening_verdicts, monkeypatch):
     monkeypatch.delenv(TOKEN_ENV, raising=False)
-    with _store_with_an_episode(store_url) as store:
+    with _store_with_an_episode(store_url, opening_verdicts) as store:
         notify = _notify(_free_port(), f"http://127.0.0.1:{_free_port()}/hook", attempts=1)
         rep = send_pending(store, notify, site="Bastion")
         assert rep.sent == 0 and len(rep.failed) == 4
@@ -154,9 +148,11 @@ def test_target_down_or_secret_missing_is_a_clear_failure(store_url, monkeypatch
         assert f"environment variable {TOKEN_ENV} is not set" in errors["webhook"]
 
 
-def test_old_history_is_not_sent_on_first_configuration(store_url, smtp, hook, monkeypatch):
+def test_old_history_is_not_sent_on_first_configuration(
+    store_url, opening_verdicts, smtp, hook, monkeypatch
+):
     monkeypatch.setenv(TOKEN_ENV, TOKEN)
     (port, mails), (url, _) = smtp, hook
-    with _store_with_an_episode(store_url) as store:
+    with _store_with_an_episode(store_url, opening_verdicts) as store:
         rep = send_pending(store, _notify(port, url, max_age_days=45), site="Bastion")
         assert rep.sent == 2 and "alert ended" in mails[0][1]  # the end only (1 month old)

@@ -88,21 +88,10 @@ def test_failed_transaction_changes_nothing(store_url):
         assert store.subjects() == [store.subjects()[0]] and store.subjects()[0].id == "TH1"
 
 
-def test_status_and_alerts_follow_latest_verdicts(store_url):
+def test_status_and_alerts_follow_latest_verdicts(store_url, opening_verdicts):
     with open_store(store_url, site_key="S") as store:
-        times = [dt.datetime(2026, m, 1, 12, tzinfo=UTC) for m in (1, 2, 3)]
-        verdicts = [
-            Alert(
-                kind="pair",
-                subject_id="P",
-                quantity="opening_mm",
-                time=t,
-                value=v,
-                status=s,
-                onset=s != "normal",
-            )
-            for t, v, s in zip(times, (0.1, 2.0, 0.2), ("normal", "alert", "normal"), strict=True)
-        ]
+        verdicts = opening_verdicts((0.1, 2.0, 0.2), ("normal", "alert", "normal"))
+        times = [v.time for v in verdicts]
         rot = [
             Alert(
                 kind="pair",
