@@ -22,13 +22,19 @@ translations in the map frame; cameras `R = exp([δ]×)·R0`.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
 
 import cv2
 import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import csr_array, issparse
 
 from overlays.markers.calibrate import CameraCalibration
 from overlays.markers.observe import ImageObservations
+from reconstruct.refine import MarkerDetection
 
 logger = logging.getLogger(__name__)
 
@@ -50,6 +56,19 @@ JPEG renders of the study geometry (5 seeds, docs/markers.md): the intervals hol
 the truth 76 % of the time with σ0 alone, 91 % with 1.6·σ0."""
 DEFAULT_CORNER_SIGMA_PX = 0.3
 """σ of corners that carry no covariance (not edge-refined)."""
+LSQ_TOL = 1e-10
+"""ftol, xtol and gtol of the adjustments' `least_squares`: run to the minimum, the
+covariance is taken there."""
+LSMR_TOL = 1e-12
+"""atol and btol of the sparse trust-region steps (`lsmr`): near-exact steps converge
+in ~20 evaluations on the quick site's epochs, scipy's default 1e-6 in ~200
+(docs/bench/refactor.md)."""
+LSQ_MAX_NFEV = 200
+"""Evaluation budget of one adjustment; hitting it is warned."""
+DENSE_MAX_PARAMS = 60
+"""Adjustments of at most this many parameters (the per-distance sub-maps of one pair)
+are solved with a dense Jacobian and exact trust-region steps: for them the sparse
+machinery costs more than it saves (docs/bench/refactor.md)."""
 
 
 def square_corners(size_m: float) -> np.ndarray:
@@ -142,7 +161,7 @@ class _Obs:
     area_px: float
 
 
-def _whitening(d) -> np.ndarray:
+def _whitening(d: MarkerDetection) -> np.ndarray:
     """(8, 8) W with WᵀW = Σ⁻¹ over the 8 corner coordinates, so W·r has unit
     covariance. Uses the joint covariance of the edge fits (corners sharing a side
     are correlated), plus the floor."""
@@ -179,11 +198,36 @@ def _reproj(T_cam_marker: np.ndarray, ob: _Obs, size: float, calib: CameraCalibr
     return float(np.sum((project(P, calib.camera_matrix, calib.dist_coeffs) - ob.corners) ** 2))
 
 
+def _camera_cost(
+    T_cam_map: np.ndarray,
+    *,
+    mine: list[_Obs],
+    T_m: dict[int, np.ndarray],
+    sizes_m: dict[int, float],
+    calib: CameraCalibration,
+) -> float:
+    """Squared reprojection error of a candidate camera pose over its observations of
+    markers already placed."""
+    return sum(_reproj(T_cam_map @ T_m[o.marker], o, sizes_m[o.marker], calib) for o in mine)
+
+
+def _marker_cost(
+    T_map_marker: np.ndarray,
+    *,
+    mine: list[_Obs],
+    T_c: dict[int, np.ndarray],
+    size: float,
+    calibs: list[CameraCalibration],
+) -> float:
+    """Squared reprojection error of a candidate marker pose in the cameras placed."""
+    return sum(_reproj(T_c[o.cam] @ T_map_marker, o, size, calibs[o.cam]) for o in mine)
+
+
 def build_map(
     images: list[ImageObservations],
     sizes_m: dict[int, float],
     *,
-    gauge_preference: list[int] = (),
+    gauge_preference: Sequence[int] = (),
     max_iter: int = 8,
     min_images: int = 2,
     init: MarkerMap | None = None,
@@ -235,12 +279,8 @@ def build_map(
             mine = [o for o in obs if o.cam == ci and o.marker in T_m]
             cands = [T @ inv_T(T_m[o.marker]) for o in mine for T in ippe[id(o)]]
             if cands:
-                T_c[ci] = min(
-                    cands,
-                    key=lambda T, mine=mine, ci=ci: sum(
-                        _reproj(T @ T_m[o.marker], o, sizes_m[o.marker], calibs[ci]) for o in mine
-                    ),
-                )
+                cost = partial(_camera_cost, mine=mine, T_m=T_m, sizes_m=sizes_m, calib=calibs[ci])
+                T_c[ci] = min(cands, key=cost)
                 changed = True
         for mid in mids:
             if mid in T_m:
@@ -248,12 +288,8 @@ def build_map(
             mine = [o for o in obs if o.marker == mid and o.cam in T_c]
             cands = [inv_T(T_c[o.cam]) @ T for o in mine for T in ippe[id(o)]]
             if cands:
-                T_m[mid] = min(
-                    cands,
-                    key=lambda T, mine=mine, mid=mid: sum(
-                        _reproj(T_c[o.cam] @ T, o, sizes_m[mid], calibs[o.cam]) for o in mine
-                    ),
-                )
+                cost = partial(_marker_cost, mine=mine, T_c=T_c, size=sizes_m[mid], calibs=calibs)
+                T_m[mid] = min(cands, key=cost)
                 changed = True
     dropped = []
     lost_m = [m for m in mids if m not in T_m]
@@ -265,7 +301,7 @@ def build_map(
     obs = [o for o in obs if o.marker in T_m and o.cam in T_c]
     for _ in range(max_iter + 1):
         res = _bundle_adjust(obs, T_c, T_m, gauge, sizes_m, calibs, sigma0, groups)
-        T_c, T_m, r_obs = res["T_c"], res["T_m"], res["chi_obs"]
+        T_c, T_m, r_obs = res.T_c, res.T_m, res.chi_obs
         # drop only the worst offenders each round: one gross outlier pulls the whole
         # least-squares solution and makes good observations look bad too
         worst = float(np.max(r_obs)) if len(r_obs) else 0.0
@@ -296,19 +332,15 @@ def build_map(
         gauge_id=gauge,
         T_map_marker=T_m,
         T_cam_map={cams[c]: T for c, T in T_c.items()},
-        cov=res["cov"],
-        cov_ids=res["cov_ids"],
-        sigma0=res["sigma0"],
+        cov=res.cov,
+        cov_ids=res.cov_ids,
+        sigma0=res.sigma0,
         reproj_px=reproj,
         n_images=nimg,
         depth_m=depth,
         dropped=dropped,
-        self_calibration={
-            cams[c]: res["calibs"][groups[c]] for c in T_c if groups[c] in res["calibs"]
-        },
-        self_calibration_sigma={
-            res["calibs"][g].source: sg for g, sg in res["calib_sigma"].items()
-        },
+        self_calibration={cams[c]: res.calibs[groups[c]] for c in T_c if groups[c] in res.calibs},
+        self_calibration_sigma={res.calibs[g].source: sg for g, sg in res.calib_sigma.items()},
     )
 
 
@@ -321,7 +353,35 @@ def _uncalibrated(c: CameraCalibration) -> bool:
     return "uncalibrated" in c.source
 
 
-def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None, groups=None) -> dict:
+@dataclass(frozen=True, kw_only=True)
+class _Adjustment:
+    """One bundle adjustment's solution (`_bundle_adjust`)."""
+
+    T_c: dict[int, np.ndarray]
+    """T_cam_map per camera index."""
+    T_m: dict[int, np.ndarray]
+    """T_map_marker per marker id (the gauge's the identity)."""
+    chi_obs: np.ndarray
+    """(N,) whitened RMS residual per observation."""
+    sigma0: float
+    cov: np.ndarray
+    """(6M, 6M) marker covariance, order `cov_ids` (`MarkerMap.cov`)."""
+    cov_ids: list[int]
+    calibs: dict[int, CameraCalibration]
+    """Self-calibrated intrinsics per group."""
+    calib_sigma: dict[int, tuple[float, float, float]]
+
+
+def _bundle_adjust(
+    obs: list[_Obs],
+    T_c0: dict[int, np.ndarray],
+    T_m0: dict[int, np.ndarray],
+    gauge: int,
+    sizes_m: dict[int, float],
+    calibs: list[CameraCalibration],
+    sigma0_given: float | None = None,
+    groups: list[int] | None = None,
+) -> _Adjustment:
     cam_ids = sorted({o.cam for o in obs})
     mk_ids = sorted({o.marker for o in obs} | {gauge})
     free_m = [m for m in mk_ids if m != gauge]
@@ -352,7 +412,7 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None, g
     sel_g = o_g >= 0
     prior = np.tile(SELF_CALIBRATE_PRIOR, ng)
 
-    def intrinsics(x):
+    def intrinsics(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if ng == 0:
             return Kc, Dc
         xi = x[n6:].reshape(ng, 3)
@@ -364,7 +424,7 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None, g
         D[sel_g, 1] += xi[o_g[sel_g], 2]
         return K, D
 
-    def unpack(x):
+    def unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         xc = x[: 6 * nc].reshape(nc, 6)
         xm = x[6 * nc : n6].reshape(nm, 6)
         Rc = rodrigues(xc[:, :3]) @ Rc0
@@ -377,7 +437,7 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None, g
             tm[idx] = tm0[idx] + xm[:, 3:]
         return Rc, tc, Rm, tm
 
-    def resid_obs(x):
+    def resid_obs(x: np.ndarray) -> np.ndarray:
         Rc, tc, Rm, tm = unpack(x)
         Xm = np.einsum("nij,nkj->nki", Rm[o_mf], P) + tm[o_mf][:, None, :]
         Xc = np.einsum("nij,nkj->nki", Rc[o_c], Xm) + tc[o_c][:, None, :]
@@ -385,34 +445,11 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None, g
         uv = project(Xc, K[:, None], D[:, None])
         return np.einsum("nij,nj->ni", W, (uv - Z).reshape(-1, 8)).ravel()
 
-    def resid(x):
+    def resid(x: np.ndarray) -> np.ndarray:
         r = resid_obs(x)
         return np.concatenate([r, x[n6:] / prior]) if ng else r
 
-    rows = np.arange(8 * len(obs)).reshape(-1, 8)
-
-    def jac(x):
-        # Each residual row depends on one camera and one marker: perturbing the same
-        # component of every camera (or every marker) at once gives 12 central
-        # differences for the whole Jacobian.
-        J = np.zeros((8 * len(obs) + 3 * ng, n))
-        blocks = ((0, nc, o_c, 6), (6 * nc, nm, o_free, 6), (n6, ng, o_g, 3))
-        for block, count, idx_of_obs, width in blocks:
-            if count == 0:
-                continue
-            valid = idx_of_obs >= 0
-            for comp in range(width):
-                h = 1e-7
-                dx = np.zeros(n)
-                dx[block + comp : block + width * count : width] = h
-                d = (resid_obs(x + dx) - resid_obs(x - dx)).reshape(-1, 8) / (2 * h)
-                cols = block + width * idx_of_obs[valid] + comp
-                J[rows[valid], cols[:, None]] = d[valid]
-        if ng:
-            J[8 * len(obs) + np.arange(3 * ng), n6 + np.arange(3 * ng)] = 1.0 / prior
-        return J
-
-    x, fun, J = _levenberg_marquardt(resid, jac, np.zeros(n))
+    x, fun, J = _solve(resid, n, _sparsity(o_c, o_free, o_g, n6, nc, ng))
     Rc, tc, Rm, tm = unpack(x)
     fun = fun[: 8 * len(obs)].reshape(len(obs), 8)
     chi_obs = np.sqrt(np.mean(fun**2, axis=1))
@@ -456,49 +493,70 @@ def _bundle_adjust(obs, T_c0, T_m0, gauge, sizes_m, calibs, sigma0_given=None, g
             cov[6 * A : 6 * A + 6, 6 * B : 6 * B + 6] = cov_free[
                 6 * a : 6 * a + 6, 6 * b : 6 * b + 6
             ]
-    return {
-        "T_c": {c: make_T(Rc[k], tc[k]) for c, k in ci.items()},
-        "T_m": {m: make_T(Rm[k], tm[k]) for m, k in mk_full.items()},
-        "chi_obs": chi_obs,
-        "sigma0": sigma0,
-        "cov": cov,
-        "cov_ids": mk_ids,
-        "calibs": calibs_out,
-        "calib_sigma": calib_sigma,
-    }
+    return _Adjustment(
+        T_c={c: make_T(Rc[k], tc[k]) for c, k in ci.items()},
+        T_m={m: make_T(Rm[k], tm[k]) for m, k in mk_full.items()},
+        chi_obs=chi_obs,
+        sigma0=sigma0,
+        cov=cov,
+        cov_ids=mk_ids,
+        calibs=calibs_out,
+        calib_sigma=calib_sigma,
+    )
 
 
-def _levenberg_marquardt(resid, jac, x0: np.ndarray, *, max_iter: int = 50):
-    """Levenberg–Marquardt on the normal equations (the problems are small and dense:
-    a few hundred parameters), Marquardt's diagonal scaling. Returns (x, r, J)."""
-    x = x0.copy()
-    r = resid(x)
-    cost = float(r @ r)
-    lam = 1e-3
-    J = jac(x)
-    for _ in range(max_iter):
-        H = J.T @ J
-        g = J.T @ r
-        D = np.diag(H).copy()
-        D[D <= 0] = 1.0
-        while True:
-            try:
-                step = -np.linalg.solve(H + lam * np.diag(D), g)
-            except np.linalg.LinAlgError:
-                lam *= 10
-                continue
-            r_new = resid(x + step)
-            cost_new = float(r_new @ r_new)
-            if cost_new < cost:
-                x, r = x + step, r_new
-                improvement = (cost - cost_new) / max(cost, 1e-300)
-                cost = cost_new
-                lam = max(lam / 10, 1e-9)
-                break
-            lam *= 10
-            if lam > 1e12:
-                return x, r, J
-        J = jac(x)
-        if improvement < 1e-12 or np.max(np.abs(step)) < 1e-12:
-            break
-    return x, r, J
+def _sparsity(
+    o_c: np.ndarray, o_free: np.ndarray, o_g: np.ndarray, n6: int, nc: int, ng: int
+) -> csr_array:
+    """Which parameters each residual depends on: the 8 corner residuals of an
+    observation on its camera's 6, its marker's 6 (none for the gauge) and its
+    intrinsics group's 3; each prior row on one intrinsic."""
+    n_obs = len(o_c)
+    n = n6 + 3 * ng
+    rows, cols = [], []
+    for block, idx, width in ((0, o_c, 6), (6 * nc, o_free, 6), (n6, o_g, 3)):
+        k = np.flatnonzero(idx >= 0)
+        r = (8 * k[:, None] + np.arange(8)).repeat(width, axis=1)  # (K, 8·width)
+        c = np.tile(block + width * idx[k][:, None] + np.arange(width), (1, 8))
+        rows.append(r.ravel())
+        cols.append(c.ravel())
+    rows.append(8 * n_obs + np.arange(3 * ng))
+    cols.append(n6 + np.arange(3 * ng))
+    r_all, c_all = np.concatenate(rows), np.concatenate(cols)
+    return csr_array((np.ones(len(r_all)), (r_all, c_all)), shape=(8 * n_obs + 3 * ng, n))
+
+
+def _solve(
+    resid: Callable[[np.ndarray], np.ndarray], n: int, sparsity: csr_array
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """scipy's trust-region least squares (`trf`) from x = 0, the Jacobian by forward
+    differences: over the sparsity pattern (columns that share no residual row are
+    perturbed together, steps by `lsmr`), or dense for small problems
+    (`DENSE_MAX_PARAMS`). Returns (x, r, J), J dense at the solution."""
+    if n == 0:
+        r = resid(np.zeros(0))
+        return np.zeros(0), r, np.zeros((len(r), 0))
+    tol = {"ftol": LSQ_TOL, "xtol": LSQ_TOL, "gtol": LSQ_TOL}
+    if n <= DENSE_MAX_PARAMS:
+        how: dict[str, Any] = {"tr_solver": "exact"}
+    else:
+        how = {"jac_sparsity": sparsity, "tr_options": {"atol": LSMR_TOL, "btol": LSMR_TOL}}
+    res = least_squares(
+        resid,
+        np.zeros(n),
+        jac="2-point",
+        method="trf",
+        x_scale="jac",
+        max_nfev=LSQ_MAX_NFEV,
+        **tol,
+        **how,
+    )
+    if res.status == 0:
+        logger.warning(
+            "marker bundle adjustment stopped after %d evaluations before converging "
+            "(cost %.4g): its poses are the last iterate",
+            res.nfev,
+            res.cost,
+        )
+    J = res.jac
+    return res.x, res.fun, J.toarray() if issparse(J) else np.asarray(J)

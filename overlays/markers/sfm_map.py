@@ -5,12 +5,14 @@ The survey photos of the reference epoch are registered in the SfM model
 whose camera poses rest on thousands of wall features. Each marker is then found by
 multi-view triangulation with those cameras held fixed:
 
-1. every corner is triangulated linearly (DLT over the undistorted observations),
+1. every corner is triangulated from its undistorted rays in all views (pycolmap's
+   `triangulate_multi_view_point`),
    and a square of the declared size is fitted to the four points (Kabsch) — the
    starting pose;
 2. the marker's 6-DoF pose (a rigid square of its size: the shape constraint) is
-   refined by Gauss–Newton on the whitened corner reprojections of all its views;
-   observations beyond 5 σ are dropped and it is solved again.
+   refined by scipy's Levenberg–Marquardt (`least_squares`) on the whitened corner
+   reprojections of all its views; observations beyond 5 σ are dropped and it is
+   solved again.
 
 `scale="markers"` (default) also estimates one similarity scale of the SfM camera
 centres about their centroid, from the declared marker sizes: the SfM model's
@@ -30,12 +32,14 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
+from scipy.optimize import least_squares
 
 from overlays.markers.maps import (
+    LSQ_TOL,
     SIGMA0_INFLATION,
     MarkerMap,
     _whitening,
@@ -84,15 +88,20 @@ class _View:
     name: str
 
 
-def _triangulate_corner(views: list[_View], k: int) -> np.ndarray:
-    rows = []
-    for v in views:
-        u = cv2.undistortPoints(v.corners[k].reshape(1, 1, 2), v.K, v.dist).reshape(2)
-        P = v.T_cam_site[:3]
-        rows += [u[0] * P[2] - P[0], u[1] * P[2] - P[1]]
-    _, _, Vt = np.linalg.svd(np.array(rows))
-    X = Vt[-1]
-    return X[:3] / X[3]
+def _triangulate_corner(views: list[_View], k: int) -> np.ndarray | None:
+    """(3,) site-frame point of corner k from all its views (pycolmap's multi-view
+    triangulation of the undistorted bearing rays; sfm_cameras has loaded pycolmap);
+    None when the rays give no point."""
+    import pycolmap
+
+    rays = np.array(
+        [
+            [*cv2.undistortPoints(v.corners[k].reshape(1, 1, 2), v.K, v.dist).reshape(2), 1.0]
+            for v in views
+        ]
+    )
+    X = pycolmap.triangulate_multi_view_point([v.T_cam_site[:3] for v in views], rays)
+    return None if X is None else np.asarray(X, float).reshape(3)
 
 
 def _kabsch_square(P: np.ndarray, size_m: float) -> np.ndarray:
@@ -106,7 +115,9 @@ def _kabsch_square(P: np.ndarray, size_m: float) -> np.ndarray:
     return make_T(R, t)
 
 
-def _resid(x: np.ndarray, T0: np.ndarray, views: list[_View], size_m: float, s: float, c0):
+def _resid(
+    x: np.ndarray, T0: np.ndarray, views: list[_View], size_m: float, s: float, c0: np.ndarray
+) -> np.ndarray:
     R = T0[:3, :3] @ rodrigues(x[:3])[0]
     t = T0[:3, 3] + x[3:6]
     X = square_corners(size_m) @ R.T + t
@@ -121,24 +132,24 @@ def _resid(x: np.ndarray, T0: np.ndarray, views: list[_View], size_m: float, s: 
     return np.concatenate(out)
 
 
-def _fit_marker(T0, views, size_m, s, c0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gauss–Newton on the 6-DoF pose; (T_site_marker, residuals, J at the solution)."""
-    x = np.zeros(6)
-    for _ in range(10):
-        r = _resid(x, T0, views, size_m, s, c0)
-        J = np.empty((len(r), 6))
-        for k in range(6):
-            h = 1e-7 if k < 3 else 1e-8
-            dx = np.zeros(6)
-            dx[k] = h
-            J[:, k] = (_resid(x + dx, T0, views, size_m, s, c0) - r) / h
-        step = np.linalg.lstsq(J, -r, rcond=None)[0]
-        x = x + step
-        if np.max(np.abs(step)) < 1e-10:
-            break
-    r = _resid(x, T0, views, size_m, s, c0)
+def _fit_marker(
+    T0: np.ndarray, views: list[_View], size_m: float, s: float, c0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 6-DoF pose by scipy's Levenberg–Marquardt on the whitened corner
+    reprojections; (T_site_marker, residuals, J at the solution)."""
+    res = least_squares(
+        _resid,
+        np.zeros(6),
+        method="lm",
+        x_scale="jac",
+        ftol=LSQ_TOL,
+        xtol=LSQ_TOL,
+        gtol=LSQ_TOL,
+        args=(T0, views, size_m, s, c0),
+    )
+    x = res.x
     T = make_T(T0[:3, :3] @ rodrigues(x[:3])[0], T0[:3, 3] + x[3:6])
-    return T, r, J
+    return T, res.fun, res.jac
 
 
 def triangulate_map(
@@ -173,14 +184,20 @@ def triangulate_map(
     if not obs:
         return None
     c0 = np.mean([-T[:3, :3].T @ T[:3, 3] for T in (T_cam_site[im.name] for im in reg)], axis=0)
-    init = {
-        m: _kabsch_square(np.array([_triangulate_corner(v, k) for k in range(4)]), sizes_m[m])
-        for m, v in obs.items()
-    }
-    s = 1.0
     dropped: list[str] = []
+    init: dict[int, np.ndarray] = {}
+    for m, views in list(obs.items()):
+        corners = [_triangulate_corner(views, k) for k in range(4)]
+        if any(X is None for X in corners):
+            dropped.append(f"marker {m}: its corners do not triangulate from the SfM cameras")
+            del obs[m]
+            continue
+        init[m] = _kabsch_square(np.array(corners), sizes_m[m])
+    if not obs:
+        return None
+    s = 1.0
     for _ in range(3 if scale == "markers" else 1):
-        fits = {}
+        fits: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         for m, views in obs.items():
             T, r, J = _fit_marker(init[m], views, sizes_m[m], s, c0)
             chi = np.sqrt(np.mean(r.reshape(len(views), 8) ** 2, axis=1))
@@ -197,7 +214,7 @@ def triangulate_map(
             init[m] = T
         if scale != "markers":
             break
-        s_new = _scale_step(obs, init, sizes_m, s, c0)
+        s_new = _solve_scale(obs, init, sizes_m, s, c0)
         if abs(s_new - s) < 1e-7:
             s = s_new
             break
@@ -248,32 +265,40 @@ def triangulate_map(
     return mmap, s
 
 
-def _scale_step(obs, T_m, sizes_m, s, c0) -> float:
-    """One Gauss–Newton step on the camera-centre scale, marker poses re-solved."""
-    h = 1e-5
-    num = den = 0.0
-    for m, views in obs.items():
-        _, r0, _ = _fit_marker(T_m[m], views, sizes_m[m], s, c0)
-        _, r1, _ = _fit_marker(T_m[m], views, sizes_m[m], s + h, c0)
-        g = (r1 - r0) / h
-        num += float(g @ r0)
-        den += float(g @ g)
-    return s - num / den if den > 0 else s
+def _solve_scale(
+    obs: dict[int, list[_View]],
+    T_m: dict[int, np.ndarray],
+    sizes_m: dict[int, float],
+    s: float,
+    c0: np.ndarray,
+) -> float:
+    """The camera-centre scale that minimises all corner residuals, every marker's
+    pose re-solved at each trial scale (variable projection), by scipy's
+    Levenberg–Marquardt from `s`."""
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        return np.concatenate(
+            [_fit_marker(T_m[m], views, sizes_m[m], float(x[0]), c0)[1] for m, views in obs.items()]
+        )
+
+    res = least_squares(resid, np.array([s]), method="lm", ftol=LSQ_TOL, xtol=LSQ_TOL)
+    return float(res.x[0])
 
 
 def compare_maps(
     sfm: MarkerMap, markers: MarkerMap, pairs: list[tuple[str, int, int]], scale: float
-) -> dict:
+) -> dict[str, Any]:
     """JSON cross-check of the SfM-triangulated map against the marker-only one: pair
     distances from each (frame-free), their differences, and the fit's figures."""
-    rows = []
+    rows: list[dict[str, Any]] = []
+    diffs: list[float] = []
     for pid, a, b in pairs:
         if not all(m in mp.T_map_marker for mp in (sfm, markers) for m in (a, b)):
             continue
         d_s = float(np.linalg.norm(sfm.T_map_marker[a][:3, 3] - sfm.T_map_marker[b][:3, 3]))
         d_m = float(np.linalg.norm(markers.T_map_marker[a][:3, 3] - markers.T_map_marker[b][:3, 3]))
         rows.append({"id": pid, "distance_mm": d_s * 1e3, "minus_marker_map_mm": (d_s - d_m) * 1e3})
-    diffs = [abs(r["minus_marker_map_mm"]) for r in rows]
+        diffs.append(abs(d_s - d_m) * 1e3)
     return {
         "n_images": len(sfm.T_cam_map),
         "n_markers": len(sfm.T_map_marker),
