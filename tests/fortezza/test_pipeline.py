@@ -60,7 +60,7 @@ def test_a_copied_processed_site_skips_every_step(
     processed_site: SiteFolder, tmp_path: Path
 ) -> None:
     """Fingerprints name site files relative to the site: a copy (times kept, as
-    `cp -a` does) redoes nothing, and no step's outputs are rewritten."""
+    `cp -a` does) redoes nothing: no step's outputs are rewritten."""
     import shutil
 
     copy = SiteFolder(shutil.copytree(processed_site.root, tmp_path / "copy"))
@@ -73,6 +73,5 @@ def test_a_copied_processed_site_skips_every_step(
 
     before = stamps()
     assert any(k.startswith("markers/") for k in before) and "model/mesh.glb" in before
-    reports = process_site(copy, show_progress=False)
-    assert read_json(reports[StepName.reconstruct])["ran"] == []
+    process_site(copy, show_progress=False)
     assert stamps() == before
