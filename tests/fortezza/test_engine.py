@@ -96,9 +96,9 @@ def _outputs(site: SiteFolder) -> dict[str, Any]:
 def _measured_here(processed: SiteFolder, dst: Path, epochs: list[str]) -> tuple[SiteFolder, Any]:
     """(the small site after a local markers run, its outputs).
 
-    A copied site is measured afresh (the step cache keys on absolute paths), so the
-    local run maps its reference epoch here once; `_forget_later` then makes the later
-    epochs the only work left, for the engine under test.
+    A copy keeps its fingerprints (site-relative paths): the local run finds the
+    reference epoch unchanged and measures the later epochs, whose photos were thinned;
+    `_forget_later` then makes those the only work left, for the engine under test.
     """
     site = _small_site(processed, dst, epochs)
     result = markers(site, show_progress=False)
