@@ -28,6 +28,7 @@ class StepName(StrEnum):
     reconstruct = "reconstruct"
     markers = "markers"
     cracks = "cracks"
+    crackmap = "crackmap"
     monitor = "monitor"
     mission = "mission"
 
@@ -48,6 +49,7 @@ def steps() -> dict[StepName, Step]:
     OpenCV (seconds), which `fortezza --help` does not need. A missing dependency
     fails here, loudly.
     """
+    from overlays.cracks.crackmap import run as crackmap
     from overlays.cracks.pipeline import run as cracks
     from overlays.markers.pipeline import run as markers
     from overlays.missions.pipeline import run as mission
@@ -58,6 +60,7 @@ def steps() -> dict[StepName, Step]:
         StepName.reconstruct: reconstruct,
         StepName.markers: markers,
         StepName.cracks: cracks,
+        StepName.crackmap: crackmap,
         StepName.monitor: monitor,
         StepName.mission: mission,
     }
@@ -126,7 +129,7 @@ def process(
         [], "--only", help="Run only these steps (repeatable).", show_default=False
     ),
 ) -> None:
-    """Run every step on a site folder: reconstruct → markers → cracks → monitor → mission.
+    """Run every step on a site folder: reconstruct → markers → cracks → crackmap → monitor → mission.
 
     Unchanged work is skipped, so running it again after adding an epoch only
     processes the new photos. A step with nothing to do (a site of plain photos has no

@@ -19,7 +19,7 @@ from fortezza.site import SiteFolder
 
 logger = logging.getLogger(__name__)
 
-TOPICS: tuple[str, ...] = ("reconstruct", "markers", "cracks", "monitoring")
+TOPICS: tuple[str, ...] = ("reconstruct", "markers", "cracks", "crackmap", "monitoring")
 
 
 def evaluate_site(root: Path | SiteFolder) -> dict[str, Any]:

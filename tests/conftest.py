@@ -50,8 +50,9 @@ def quick_site(tmp_path_factory: pytest.TempPathFactory):
 
 @pytest.fixture(scope="session")
 def processed_site(quick_site):
-    """The quick sample site after `fortezza process` (every step that exists)."""
-    from fortezza.pipeline import process_site
+    """The quick sample site after `fortezza process` (every step but the façade crack
+    map: minutes of segmentation, tested on a synthetic wall and, slow, on its own)."""
+    from fortezza.pipeline import StepName, process_site
 
-    process_site(quick_site, show_progress=False)
+    process_site(quick_site, show_progress=False, only=[n for n in StepName if n != "crackmap"])
     return quick_site

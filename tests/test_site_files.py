@@ -39,6 +39,8 @@ OWNERS = {
     "fortezza/config.py": "site.toml",
     "overlays/markers/io.py": "markers/<epoch>.json (write_epoch / read_epoch)",
     "overlays/cracks/io.py": "cracks/<epoch>/<stem>.json (write_record / read_record)",
+    "overlays/cracks/crackmap.py": "cracks/map.json and cracks/map/<epoch>/*.npz "
+    "(write_map / read_map, write_view / read_view)",
     "overlays/markers/calibrate.py": "calibration JSON written by `fortezza calibrate`",
     "overlays/monitoring/sensors.py": "sensors/<id>.csv (read_sensor_csv / write_sensor_csv)",
     "overlays/monitoring/store.py": "a JSON column of the store (not a file)",
@@ -55,6 +57,7 @@ OWNERS = {
     "sample_site/closeups.py": "ground_truth/closeups.json (idempotence)",
     "sample_site/texture.py": "its own texture cache (atlas.json)",
     "sample_site/evaluate_cracks.py": "ground_truth/ (only the evaluation reads it)",
+    "sample_site/evaluate_crackmap.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_markers.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_monitoring.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_reconstruct.py": "ground_truth/ (only the evaluation reads it)",

@@ -29,6 +29,8 @@ import viser
 from fortezza.config import SiteConfig
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.cracks.crackmap import load_map
+from overlays.scene.crackmap import CrackMapLayer
 from overlays.scene.cracks import CrackOverlay
 from overlays.scene.markers import MarkerPairOverlay, pair_label
 from overlays.scene.pilot import PilotOverlay
@@ -126,6 +128,7 @@ class ViewerApp:
         self.pairs: dict[str, MarkerPairOverlay] = {}
         self.sensors: dict[str, SensorOverlay] = {}
         self.pilot: PilotOverlay | None = None
+        self.crack_map: CrackMapLayer | None = None
         self.measure: MeasureTool | None = None
         self.section: SectionTool | None = None
         self.light = LightTool()
@@ -265,6 +268,12 @@ class ViewerApp:
         self._layout_labels()
         for ov in self._labelled_overlays:
             ov.install(server)
+        if self.mode == "engineer" and (cmap := load_map(self.site)) is not None:
+            n = self._interest_direction()
+            self.crack_map = CrackMapLayer(
+                crack_map=cmap, normal_site=np.array([0.0, -1.0, 0.0]) if n is None else n
+            )
+            self.crack_map.install(server)
         if self.mode == "pilot":
             pp = plan(self.site, data, self.model.mesh)
             fov, aspect = fov_of(pp.viewpoints)
@@ -343,6 +352,8 @@ class ViewerApp:
                 self.section = SectionTool(model=self.model)
                 self.section.install(server)
                 self.light.install_gui(server)
+                if self.crack_map is not None:
+                    self.crack_map.install_switch(server)
 
     def _button_click(self, kind: Kind, oid: str):
         def cb(event: viser.GuiEvent) -> None:

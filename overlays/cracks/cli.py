@@ -14,7 +14,9 @@ logger = logging.getLogger(__name__)
 
 def cracks(
     target: list[str] = typer.Argument(
-        ..., help="SITE (a site folder), or `measure PHOTO` for a single close-up."
+        ...,
+        help="SITE (a site folder), `map SITE` for the façade crack map, or `measure PHOTO` "
+        "for a single close-up.",
     ),
     force: bool = typer.Option(False, "--force", help="SITE: redo every close-up, even unchanged."),
     marker_size_mm: float | None = typer.Option(
@@ -43,6 +45,13 @@ def cracks(
     exceeds the crack's width_limit_mm or thresholds.width_alert_mm), PHOTO.png (the
     overlay) and SITE/reports/cracks.json. Unchanged photos are skipped.
 
+    **fortezza cracks map SITE** maps the cracks of the whole façade: it segments the
+    reference epoch's photos, casts their crack centre lines onto the model through the
+    SfM poses, keeps what at least two photos agree on, and writes the polylines (site
+    frame, with an approximate width from the photos' pixel footprint) to
+    SITE/cracks/map.json; the viewer shows them as a layer (docs/cracks.md). Photos
+    without a pose, unreadable or saturated are skipped with a warning.
+
     **fortezza cracks measure PHOTO --marker-size-mm 40** measures one close-up and
     prints its widths (add --chessboard and --marker-size-mm 20 for a 3×3 chessboard
     of 20 mm squares; --out DIR to keep the JSON and overlay).
@@ -50,13 +59,23 @@ def cracks(
     A photo without the marker, with the marker too small (< 40 px) or too oblique
     (> 60°), saturated, or without a visible crack is reported as such, with no width.
 
-    Examples: `fortezza cracks demo-site` ·
+    Examples: `fortezza cracks demo-site` · `fortezza cracks map demo-site` ·
     `fortezza cracks measure IMG_0042.JPG --marker-size-mm 20 --chessboard`
     """
     if target and target[0] == "measure":
         if len(target) != 2:
             raise UserError("usage: fortezza cracks measure PHOTO --marker-size-mm SIZE")
         _measure_one(Path(target[1]), marker_size_mm, chessboard, dictionary, limit_mm, out)
+        return
+    if target and target[0] == "map":
+        if len(target) != 2:
+            raise UserError("usage: fortezza cracks map SITE")
+        from fortezza.site import SiteFolder
+        from overlays.cracks.crackmap import run as run_map
+
+        r = run_map(SiteFolder(Path(target[1])), force=force)
+        logger.info("crack map: %d crack(s), %.2f m; %d of %d photos skipped (reports/crackmap.json)",
+                    r.n_cracks, r.length_m, r.n_skipped, r.n_photos)  # fmt: skip
         return
     if len(target) != 1:
         raise UserError("usage: fortezza cracks SITE  (or: fortezza cracks measure PHOTO ...)")
