@@ -5,6 +5,7 @@ segmentation F1 on real crack images vs the Otsu baseline.
     python -m bench.cracks --quick    # f = 50 mm only (a few minutes)
     python -m bench.cracks --profiles # single real profiles only (docs/bench/cracks_profiles.md)
     python -m bench.cracks --segmentation  # real-image segmentation only (docs/bench/cracks_segmentation.md)
+    python -m bench.cracks --facade [SITE ...]  # façade crack map on quick sample sites (docs/bench/cracks_facade.md)
 
 Both methods run on the same photos in the same process. Close-ups come from
 `sample_site.closeups.render_closeup` (analytic pixel coverage, lens PSF, noise,
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -294,8 +296,89 @@ def segmentation_table(limit: int | None = None) -> Table | None:
     return t
 
 
+# --- façade crack map -------------------------------------------------------------------
+
+FACADE_SEEDS = (0, 2)
+"""Quick sample sites the façade bench builds when given none (seed 0: development)."""
+
+
+def facade_sites(paths: list[str]) -> list[Path]:
+    """The given sample-site folders, else quick sites of FACADE_SEEDS built (and
+    reconstructed) under bench/work/facade (tens of minutes each on 2 cores)."""
+    if paths:
+        return [Path(p) for p in paths]
+    from fortezza.pipeline import StepName, process_site
+    from sample_site.generate import generate_site
+
+    out = []
+    for seed in FACADE_SEEDS:
+        site = generate_site(Path("bench/work/facade") / f"quick-seed{seed}", preset="quick",
+                             seed=seed, show_progress=True)  # fmt: skip
+        process_site(site, only=[StepName.reconstruct])
+        out.append(site.root)
+    return out
+
+
+def facade_table(paths: list[str]) -> Table:
+    """The map against the through crack, per site, with the same segmented photos
+    merged without the photos' vote (one photo suffices) and without the crease test."""
+    import dataclasses
+
+    from fortezza.site import SiteFolder
+    from overlays.cracks.crackmap import CrackMap, build_map, run, segment_site
+    from overlays.cracks.mapping import CrackMapConfig, MeshRays
+    from overlays.missions.safety import load_site_mesh
+    from sample_site.evaluate_crackmap import TOLERANCE_M, score, through_crack
+
+    t = Table(
+        "Façade crack map vs the through crack (quick sample site)",
+        ["site", "merging", "recall of the crack's length", "false m per 10 m²", "mapped m",
+         "covered wall m²", "width / true median", "photos", "s"],
+    )  # fmt: skip
+    base = CrackMapConfig()
+    variants = [
+        ("Fortezza: ≥ 2 photos agree, off creases", base),
+        ("one photo suffices (no vote)", dataclasses.replace(base, min_views=1, min_agreement=0.0)),
+        ("vote, no crease test", dataclasses.replace(base, crease_deg=90.0)),
+    ]
+    for root in facade_sites(paths):
+        site = SiteFolder(root)
+        t0 = time.perf_counter()
+        run(site, show_progress=False)
+        first = time.perf_counter() - t0
+        seg = segment_site(site, base, show_progress=False)
+        V, F, _ = load_site_mesh(site)
+        mesh = MeshRays(V, F)
+        truth, gap = through_crack(site)
+        label = f"{root.name}"
+        for name, cfg in variants:
+            t1 = time.perf_counter()
+            cracks, n_straight, covered = build_map(seg.views, seg.posed, mesh, cfg)
+            cmap = CrackMap(epoch=seg.epoch, segmentation="", cracks=cracks,
+                            photos=tuple(v.name for v in seg.views), covered_wall_m2=covered,
+                            n_dropped_straight=n_straight)  # fmt: skip
+            r = score(cmap, truth, gap)
+            secs = first if cfg is base else time.perf_counter() - t1
+            t.add(label, name, r["recall_through_crack"], r["false_m_per_10m2"], r["mapped_m"],
+                  r["covered_wall_m2"], r["width_ratio_median"], len(seg.views), secs)  # fmt: skip
+    t.note = (
+        f"tolerance {TOLERANCE_M * 100:g} cm (3D); targets: recall ≥ 0.80, ≤ 0.5 m of false crack per "
+        "10 m² of covered wall (wall seen by ≥ 2 photos); the three rows of a site merge the same "
+        "segmented photos (learned model); s: the step's wall time (segmentation included when not "
+        "cached) for the first row, the merging alone for the others; seed 0 is the development site "
+        "(the options were chosen on it), other seeds are held out"
+    )
+    return t
+
+
 def main() -> None:
     main_guard("cracks")
+    if "--facade" in sys.argv:
+        paths = [a for a in sys.argv[1:] if not a.startswith("--")]
+        write_tables("cracks_facade", [facade_table(paths)],
+                     command="python -m bench.cracks --facade " + " ".join(paths),
+                     intro="Façade crack map on quick sample sites, against the through crack.")  # fmt: skip
+        return
     if "--segmentation" in sys.argv:
         seg = segmentation_table()
         write_tables("cracks_segmentation", [seg] if seg else [], command="python -m bench.cracks --segmentation",

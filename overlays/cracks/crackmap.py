@@ -298,35 +298,46 @@ def _no_map(site: SiteFolder, status: str) -> CrackMapResult:
     )
 
 
-@writes_site("crackmap")
-def run(
+SEGMENTATION_FIELDS = ("method", "max_side_px", "saturated_fraction", "marker_card", "contrast")
+"""The options a photo's segmentation depends on (its cache key); the others only merge."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SegmentedSite:
+    """The reference epoch's photos, segmented, with their cameras."""
+
+    epoch: str
+    views: list[ViewCracks]
+    posed: list[PosedView]
+    """`posed[i]` is the camera of `views[i]`."""
+    photos: list[Path]
+    """Every photo of the epoch."""
+    skipped: dict[str, str]
+    """{photo relative to the site: why it was not used}."""
+
+
+def segment_site(
     site: SiteFolder,
+    cfg: CrackMapConfig,
     *,
-    config: CrackMapConfig | None = None,
     force: bool = False,
     show_progress: bool = True,
-) -> CrackMapResult:
-    """Map the cracks of the whole façade (see the module docstring)."""
-    from overlays.missions.safety import MESH_FILES, load_site_mesh
-
-    cfg = config or CrackMapConfig()
+    timer: Timer | None = None,
+) -> SegmentedSite:
+    """Segment every posed photo of the reference epoch (unchanged ones read back from
+    cracks/map/<epoch>/*.npz)."""
     site_cfg = site.load_config()
-    sparse = site.model_dir / "sparse"
-    if not sparse.is_dir() or not any(sparse.iterdir()):
-        return _no_map(site, "no model/sparse (run the reconstruct step first)")
-    if not any((site.model_dir / n).is_file() for n in MESH_FILES):
-        return _no_map(site, "no model mesh (run the reconstruct step first)")
+    timer = timer or Timer()
     epoch = site.reference_epoch(site_cfg)
     photo_dir = site.photos_dir / epoch
-    timer = Timer()
-    posed = posed_views(sparse)
+    posed = posed_views(site.model_dir / "sparse")
     photos = site.epoch_photos(epoch)
     skipped: dict[str, str] = {}
     model_files = [MODEL_PATH] if cfg.method != "classical" and MODEL_PATH.is_file() else []
     dictionary = site_cfg.markers.dictionary if site_cfg.markers.list else None
+    options = {k: getattr(cfg, k) for k in SEGMENTATION_FIELDS}
     views: list[ViewCracks] = []
     used: list[PosedView] = []
-    fps: list[str] = []
     for photo in track(photos, "crack map: segmenting", show=show_progress):
         rel = photo.relative_to(site.root).as_posix()
         name = photo.relative_to(photo_dir).as_posix()
@@ -336,7 +347,7 @@ def run(
         out = view_path(site, epoch, name)
         fp = fingerprint(
             files=[photo, *model_files],
-            options={"cfg": asdict(cfg), "markers": dictionary, "v": MAP_FORMAT_VERSION},
+            options={"seg": options, "markers": dictionary, "v": MAP_FORMAT_VERSION},
         )
         key = f"crackmap:{rel}"
         v = read_view(out) if not force and site.cache.is_fresh(key, fp, [out]) else None
@@ -364,15 +375,39 @@ def run(
             site.cache.store(key, fp)
         views.append(v)
         used.append(posed[name])
-        fps.append(fp)
     for rel, why in skipped.items():
         logger.warning("crack map: %s skipped: %s", rel, why)
+    return SegmentedSite(epoch=epoch, views=views, posed=used, photos=photos, skipped=skipped)
+
+
+@writes_site("crackmap")
+def run(
+    site: SiteFolder,
+    *,
+    config: CrackMapConfig | None = None,
+    force: bool = False,
+    show_progress: bool = True,
+) -> CrackMapResult:
+    """Map the cracks of the whole façade (see the module docstring)."""
+    from overlays.missions.safety import MESH_FILES, load_site_mesh
+
+    cfg = config or CrackMapConfig()
+    site.load_config()
+    sparse = site.model_dir / "sparse"
+    if not sparse.is_dir() or not any(sparse.iterdir()):
+        return _no_map(site, "no model/sparse (run the reconstruct step first)")
+    if not any((site.model_dir / n).is_file() for n in MESH_FILES):
+        return _no_map(site, "no model mesh (run the reconstruct step first)")
+    timer = Timer()
+    seg = segment_site(site, cfg, force=force, show_progress=show_progress, timer=timer)
+    epoch, views, skipped, photos = seg.epoch, seg.views, seg.skipped, seg.photos
+    photo_dir = site.photos_dir / epoch
     with timer("mesh"):
         V, F, mesh_file = load_site_mesh(site)
         mesh = MeshRays(V, F)
     try:
         with timer("map"):
-            cracks, n_straight, covered = build_map(views, used, mesh, cfg)
+            cracks, n_straight, covered = build_map(views, seg.posed, mesh, cfg)
     except UserError as e:
         raise UserError(f"crack map: {e}") from None
     cmap = CrackMap(
