@@ -363,7 +363,7 @@ def facade_table(paths: list[str]) -> Table:
                   r["covered_wall_m2"], r["width_ratio_median"], len(seg.views), secs)  # fmt: skip
     t.note = (
         f"tolerance {TOLERANCE_M * 100:g} cm (3D); targets: recall ≥ 0.80, ≤ 0.5 m of false crack per "
-        "10 m² of covered wall (wall seen by ≥ 2 photos); the three rows of a site merge the same "
+        "10 m² of covered wall (wall seen by ≥ 3 photos, the vote's minimum); the three rows of a site merge the same "
         "segmented photos (learned model); s: the step's wall time (segmentation included when not "
         "cached) for the first row, the merging alone for the others; seed 0 is the development site "
         "(the options were chosen on it), other seeds are held out"

@@ -90,7 +90,7 @@ class CrackMap:
     skipped: dict[str, str] = field(default_factory=dict)
     """{photo: why it was not used}."""
     covered_wall_m2: float = 0.0
-    """Wall area seen by at least `min_views` of the photos, m²."""
+    """Wall area seen by at least `min_views` of the photos (unoccluded, facing them), m²."""
     n_dropped_straight: int = 0
     """Polylines dropped as ruler-straight (joints, shadow lines, model edges)."""
     config: dict[str, Any] = field(default_factory=dict)

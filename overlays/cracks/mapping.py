@@ -13,9 +13,12 @@
    which turns the width in pixels into millimetres.
 3. *Merging* (`vote`): the hits are pooled on a voxel grid; a voxel is a crack when at
    least `min_views` photos see it as crack *and* at least `min_agreement` of the
-   photos that see that spot unoccluded, facing them, agree (their crack mask, dilated
-   by `agree_px`, covers its projection). A leaf, a shadow edge or a glint is in one
-   photo's mask, not in the others'.
+   photos that see that spot unoccluded, facing them and fine enough (`coarse_ratio`),
+   agree (their crack mask, dilated by `agree_px`, covers its projection). A leaf, a
+   shadow edge or a glint is in one photo's mask, not in the others'. Centre-line
+   pixels next to a depth edge of the model in their photo (sky, silhouettes) are not
+   cast, and a voxel on a crease of the model (`on_crease`: a cordon's underside, a
+   corner) is not a crack.
 4. *Chaining* (`chain`): the crack voxels, linked within `link_m`, are trees (minimum
    spanning); each tree's longest path is a polyline, its branches are more; a
    polyline shorter than `min_length_m` goes, and so does a *straight* one (RMS
@@ -62,20 +65,28 @@ class CrackMapConfig:
     by this fraction of its side on every side."""
     min_cos: float = 0.2
     """Hits and votes at a steeper incidence than acos(min_cos) are not used."""
-    min_views: int = 2
+    min_views: int = 3
     """A crack point must be in the crack mask of at least this many photos ..."""
     min_agreement: float = 0.3
     """... and of at least this share of the photos that see it."""
     agree_px: float = 2.0
     """Tolerance of the agreement, pixels of the segmentation (mask dilation radius)."""
+    coarse_ratio: float = 2.5
+    """A photo whose pixel footprint at a point is coarser than this many times the
+    finest that saw it crack there has no say on it unless it agrees (a 3 mm crack
+    seen at 1.3 mm/px from 3 m is invisible at 7 mm/px from 10 m)."""
+    edge_px: float = 4.0
+    """Centre-line pixels within this distance (segmentation pixels) of a depth edge
+    of the model in the photo (sky, a silhouette, a jump of more than 10 % in range) are
+    not used: the edge's contrast is not a crack."""
     occlusion_m: float = 0.03
     """A point is hidden from a photo when the photo's ray hits the model this much
     before it, metres."""
     voxel_m: float = 0.01
     """Grid on which the photos' hits are pooled, metres."""
-    link_m: float = 0.035
+    link_m: float = 0.06
     """Crack voxels closer than this are chained, metres."""
-    min_length_m: float = 0.10
+    min_length_m: float = 0.20
     """Shortest polyline kept, metres."""
     straight_min_m: float = 0.4
     """Length from which the straightness test applies, metres ..."""
@@ -253,9 +264,15 @@ def project_views(
             continue
         d = p.rays(v.centre_px)
         t, n = mesh.cast(p.centre, d)
+        r = cfg.edge_px / v.scale
+        edge = np.zeros(len(t), bool)
+        for off in ((r, 0.0), (-r, 0.0), (0.0, r), (0.0, -r)):
+            t2, _ = mesh.cast(p.centre, p.rays(v.centre_px + np.array(off)))
+            with np.errstate(invalid="ignore"):
+                edge |= ~np.isfinite(t2) | (np.abs(t2 - t) > 0.1 * t)
         cos = -np.einsum("ij,ij->i", d, n)
         steep = np.abs(n[:, 2]) <= np.sin(np.radians(cfg.max_tilt_deg))
-        ok = np.isfinite(t) & (np.abs(cos) >= cfg.min_cos) & steep
+        ok = np.isfinite(t) & (np.abs(cos) >= cfg.min_cos) & steep & ~edge
         n = np.where((cos < 0)[:, None], -n, n)  # normals towards the camera
         f = 0.5 * (float(p.camera.focal_length_x) + float(p.camera.focal_length_y))
         foot = 1000.0 * t / f / np.sqrt(np.abs(cos).clip(cfg.min_cos, 1.0))
@@ -345,12 +362,17 @@ def vote(
             continue
         t, _ = mesh.cast(p.centre, d[cand])
         seen = cand[t >= dist[cand] - cfg.occlusion_m]
-        n_seen[seen] += 1
         dil = cv2.dilate(v.mask.astype(np.uint8), disk).astype(bool)
         q = np.round((px[seen] + 0.5) * v.scale - 0.5).astype(int)
         q[:, 0] = q[:, 0].clip(0, dil.shape[1] - 1)
         q[:, 1] = q[:, 1].clip(0, dil.shape[0] - 1)
-        n_agree[seen[dil[q[:, 1], q[:, 0]]]] += 1
+        agree = dil[q[:, 1], q[:, 0]]
+        f = 0.5 * (float(p.camera.focal_length_x) + float(p.camera.focal_length_y))
+        cos = (-np.einsum("ij,ij->i", d[seen], nrm[seen])).clip(cfg.min_cos, 1.0)
+        foot_j = 1000.0 * dist[seen] / f / np.sqrt(cos)
+        say = agree | (foot_j <= cfg.coarse_ratio * foot[seen])
+        n_seen[seen[say]] += 1
+        n_agree[seen[agree]] += 1
     return Voxels(points=pts, width_mm=width, footprint_mm=foot, n_agree=n_agree, n_seen=n_seen,
                   crease=on_crease(pts, nrm, mesh, cfg))  # fmt: skip
 
