@@ -37,9 +37,9 @@ def test_the_viewer_shows_the_map_as_a_layer_switched_off_at_first(tmp_path, vie
     shutil.copytree(viewer_site.root, root)
     site = SiteFolder(root)
     write_map(map_path(site), _map())
-    app = start(site, port=0, mode="engineer")
+    app = start(site, port=0, mode="engineer", presenter=True, refresh_s=0)
     try:
-        layer = app.crack_map
+        layer = app.crack_map_layers[None]
         assert isinstance(layer, CrackMapLayer)
         lines = app.server.scene.get_handle_by_name("/overlays/crackmap/lines")
         assert lines is not None and layer.handles["lines"] is lines
@@ -54,6 +54,6 @@ def test_the_viewer_shows_the_map_as_a_layer_switched_off_at_first(tmp_path, vie
         app.stop()
     public = start(site, port=0, mode="public")
     try:
-        assert public.crack_map is None
+        assert public.crack_map is None and not public.crack_map_layers
     finally:
         public.stop()
