@@ -337,7 +337,7 @@ def facade_table(paths: list[str]) -> Table:
     )  # fmt: skip
     base = CrackMapConfig()
     variants = [
-        ("Fortezza: ≥ 2 photos agree, off creases", base),
+        ("Fortezza: ≥ 3 photos agree, off creases", base),
         ("one photo suffices (no vote)", dataclasses.replace(base, min_views=1, min_agreement=0.0)),
         ("vote, no crease test", dataclasses.replace(base, crease_deg=90.0)),
     ]

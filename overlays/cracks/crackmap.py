@@ -275,8 +275,8 @@ def build_map(
     vox = mapping.vote(hits, views, posed, mesh, cfg)
     keep = np.nonzero(mapping.confirmed(vox, cfg))[0]
     paths, n_straight = mapping.chain(vox.points[keep], cfg)
-    cracks = []
-    for path in sorted(paths, key=lambda p: -mapping._length(vox.points[keep][p])):
+    cracks: list[MappedCrack] = []
+    for path in sorted(paths, key=lambda p: -mapping.polyline_length(vox.points[keep][p])):
         j = keep[path]
         cracks.append(
             MappedCrack(

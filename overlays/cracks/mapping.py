@@ -226,7 +226,7 @@ def segment_view(
     skel = skeletonize(mask)
     ys, xs = np.nonzero(skel)
     # Darkness deficit per pixel of centre line, in a 7×7 window around each.
-    deficit = cv2.boxFilter((seg.darkness * cv2.dilate(mask.astype(np.uint8), None)).astype(
+    deficit = cv2.boxFilter((seg.darkness * cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8))).astype(
         np.float32), -1, (7, 7), normalize=False)  # fmt: skip
     count = cv2.boxFilter(skel.astype(np.float32), -1, (7, 7), normalize=False)
     width_small = deficit[ys, xs] / np.maximum(count[ys, xs], 1.0) / cfg.contrast
@@ -316,7 +316,7 @@ def pool(hits: Hits, voxel_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
     m = int(inv.max()) + 1 if len(inv) else 0
     cnt = np.bincount(inv, minlength=m).astype(float)
     pts = np.column_stack([np.bincount(inv, hits.points[:, k], m) for k in range(3)]) / cnt[:, None]
-    nrm = np.column_stack([np.bincount(inv, hits.normals[:, k], m) for k in range(3)])
+    nrm = np.column_stack([np.bincount(inv, hits.normals[:, k], m) for k in range(3)]).astype(float)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     foot = np.full(m, np.inf)
     np.minimum.at(foot, inv, hits.footprint_mm)
@@ -422,7 +422,7 @@ def _tree_path(tree: csr_matrix, nodes: np.ndarray) -> np.ndarray:
     return nodes[np.array(path[::-1])]
 
 
-def _length(p: np.ndarray) -> float:
+def polyline_length(p: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
 
@@ -457,14 +457,15 @@ def split_straight(path: np.ndarray, points: np.ndarray, cfg: CrackMapConfig) ->
     straight = straight_nodes(points[path], cfg)
     if not straight.any():
         return [path]
-    pieces, cur = [], []
+    pieces: list[np.ndarray] = []
+    cur: list[int] = []
     for k, st in zip(path, straight, strict=True):
         if st:
             if cur:
                 pieces.append(np.array(cur))
             cur = []
         else:
-            cur.append(k)
+            cur.append(int(k))
     if cur:
         pieces.append(np.array(cur))
     return pieces
@@ -507,7 +508,7 @@ def chain(points: np.ndarray, cfg: CrackMapConfig) -> tuple[list[np.ndarray], in
             path = _tree_path(sym, comp)
             pieces = split_straight(path, points, cfg)
             straight += int(len(pieces) != 1 or len(pieces[0]) != len(path))
-            out += [q for q in pieces if _length(points[q]) >= cfg.min_length_m]
+            out += [q for q in pieces if polyline_length(points[q]) >= cfg.min_length_m]
             rest = np.setdiff1d(comp, path)
             # Branches: what is left of the tree once its longest path is taken.
             if len(rest) >= 2 and _extent(points[rest]) >= cfg.min_length_m:
