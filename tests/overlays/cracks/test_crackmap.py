@@ -148,3 +148,27 @@ def test_a_site_without_a_model_has_nothing_to_map(tmp_path) -> None:
     res = crackmap.run(SiteFolder(tmp_path), show_progress=False)
     assert res.map is None and res.n_cracks == 0
     assert "no model/sparse" in res.report.read_text()
+
+
+@pytest.mark.slow
+def test_the_quick_site_map_finds_most_of_the_through_crack(processed_site, tmp_path) -> None:
+    """The map of the quick site (seed 0) against its ground truth, through `fortezza
+    evaluate`'s topic. Bounds below the figures measured on 2026-12-18 (recall 0.78,
+    0.68 m of false crack per 10 m², docs/bench/cracks_facade.md): a regression check,
+    not the issue's targets (≥ 0.80, ≤ 0.5), which the map does not meet yet."""
+    import shutil
+
+    from overlays.cracks.crackmap import run
+    from sample_site import evaluate_crackmap
+    from sample_site.evaluate import TOPICS
+
+    skip = shutil.ignore_patterns("dense", "work", "mesh_full.ply", "mesh.obj", "texture.png",
+                                  "closeups", "cracks", "missions", "lod")  # fmt: skip
+    site = SiteFolder(shutil.copytree(processed_site.root, tmp_path / "site", ignore=skip))
+    res = run(site, show_progress=False)
+    assert res.n_skipped == 0 and res.n_cracks > 0
+    assert "crackmap" in TOPICS  # `fortezza evaluate` reports it
+    topic = evaluate_crackmap.evaluate(site)
+    assert topic["recall_through_crack"] >= 0.7
+    assert topic["false_m_per_10m2"] <= 1.0
+    assert 0.2 < topic["width_ratio_median"] < 1.5
