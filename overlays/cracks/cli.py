@@ -47,7 +47,7 @@ def cracks(
 
     **fortezza cracks map SITE** maps the cracks of the whole façade: it segments the
     reference epoch's photos, casts their crack centre lines onto the model through the
-    SfM poses, keeps what at least two photos agree on, and writes the polylines (site
+    SfM poses, keeps what at least three photos agree on, and writes the polylines (site
     frame, with an approximate width from the photos' pixel footprint) to
     SITE/cracks/map.json; the viewer shows them as a layer (docs/cracks.md). Photos
     without a pose, unreadable or saturated are skipped with a warning.
