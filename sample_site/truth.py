@@ -25,8 +25,9 @@ if TYPE_CHECKING:
     from fortezza.site import SiteFolder
     from sample_site.generate import SceneModel
 
-GENERATOR_VERSION = "1.4"
-"""Bumped whenever the generated site changes; part of the idempotence manifest."""
+GENERATOR_VERSION = "1.5"
+"""Bumped whenever the generated site changes; part of the idempotence manifest.
+1.5: site.toml carries the public texts in Italian too (`[i18n.it]`)."""
 
 
 def marker_truth(poses: list[MarkerPose], T_moving: np.ndarray) -> dict[str, Any]:
@@ -119,7 +120,7 @@ def write_meshes(gt: Path, parts: list[Part]) -> dict[str, str]:
             o3d.utility.Vector3iVector(np.concatenate(tris).astype(np.int32)),
         )
         path = gt / "meshes" / f"{block}.ply"
-        o3d.io.write_triangle_mesh(str(path), m, write_ascii=False, compressed=False)
+        o3d.io.write_triangle_mesh(path, m, write_ascii=False, compressed=False)
         files[block] = f"meshes/{block}.ply"
     return files
 

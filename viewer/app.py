@@ -40,6 +40,7 @@ from overlays.scene.sensors import SensorOverlay
 from viewer import access, describe, streaming
 from viewer.choices import MODES, Mode
 from viewer.data import SiteData, load_site_data
+from viewer.i18n import PublicTexts
 from viewer.labels import Anchor, Callout, layout_labels
 from viewer.live import DEFAULT_REFRESH_S, Change, LiveRefresh
 from viewer.panels import DetailsPanels, Kind
@@ -156,6 +157,7 @@ class ViewerApp:
         self.light = LightTool()
         self.tour = Tour(stops=self.cfg.tour)
         self.panels = DetailsPanels(data=self.data, mode=mode)
+        self.public: PublicTexts | None = None
         self.server: viser.ViserServer | None = None
         self.live: LiveRefresh | None = None
         self.gate: access.Gate | None = None
@@ -291,6 +293,11 @@ class ViewerApp:
                 streamer.install(server)
             self.streamer = streamer
             self._install_overlays(server, self.shared)
+        if self.mode == "public":  # per browser, in its language (viewer/i18n.py)
+            self.public = PublicTexts(
+                cfg=self.cfg, data=self.data, tour=self.tour, cracks=lambda: self.cracks,
+                lang=self.panels.lang, on_change=self.panels.close,
+            )  # fmt: skip
         self._install_gui(server)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -408,7 +415,8 @@ class ViewerApp:
         gui = server.gui
         cfg = self.cfg
         desc = cfg.site.description or ""
-        gui.add_markdown(f"## {cfg.site.name}\n\n{desc}", order=0)
+        if self.public is None:  # public mode: per browser (PublicTexts)
+            gui.add_markdown(f"## {cfg.site.name}\n\n{desc}", order=0)
         notes = list(self.data.notes)
         if not self.model.textured:
             notes.append("The model has no texture: it is shown in a flat colour.")
@@ -564,6 +572,8 @@ class ViewerApp:
                 elif view.slider is None and n > 1 and self._has_slider(view):
                     self._install_epoch_slider(view.target, view)
                 self.set_epoch(view.epoch, view, panels=redraw)
+            if self.public is not None:  # the labels in other languages (viewer/i18n.py)
+                self.public.refresh(data)
         if changes and self.server is not None:
             self.notify(changes)
 
@@ -594,8 +604,8 @@ class ViewerApp:
             client.add_notification(title, "; ".join(lines), auto_close_seconds=20.0, color="blue")
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        if self.mode == "public":
-            self.tour.install_for(client)
+        if self.public is not None:
+            self.public.install_for(client, self.server)
         if not self.per_browser:
             return
         with self._lock:
@@ -611,6 +621,8 @@ class ViewerApp:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self.panels.forget(client.client_id)
+        if self.public is not None:
+            self.public.forget(client.client_id)
         with self._lock:
             self.views.pop(client.client_id, None)
 
