@@ -31,6 +31,8 @@ import viser
 from fortezza.config import SiteConfig
 from fortezza.errors import UserError
 from fortezza.site import SiteFolder
+from overlays.cracks.crackmap import load_map
+from overlays.scene.crackmap import CrackMapLayer
 from overlays.scene.cracks import CrackOverlay
 from overlays.scene.markers import MarkerPairOverlay, pair_label
 from overlays.scene.pilot import PilotOverlay
@@ -148,6 +150,10 @@ class ViewerApp:
         self.views: dict[int, View] = {}
         """Each browser's own view by client id (engineer mode without --presenter)."""
         self.pilot: PilotOverlay | None = None
+        self.crack_map = load_map(site) if mode == "engineer" else None
+        """The façade crack map (cracks/map.json), a layer of each engineer view."""
+        self.crack_map_layers: dict[int | None, CrackMapLayer] = {}
+        """Its layer per view (client id; None: the shared view)."""
         self.light = LightTool()
         self.tour = Tour(stops=self.cfg.tour)
         self.panels = DetailsPanels(data=self.data, mode=mode)
@@ -448,6 +454,13 @@ class ViewerApp:
             view.section.install(target)
             view.light = self.light if view is self.shared else LightTool()
             view.light.install_gui(target)
+            if self.crack_map is not None:
+                n = self._interest_direction()
+                layer = CrackMapLayer(crack_map=self.crack_map,
+                                      normal_site=np.array([0.0, -1.0, 0.0]) if n is None else n)  # fmt: skip
+                layer.install(target)
+                layer.install_switch(target)
+                self.crack_map_layers[view.client_id] = layer
 
     def _button_click(self, kind: Kind, oid: str):
         def cb(event: viser.GuiEvent) -> None:
