@@ -1,4 +1,4 @@
-"""`fortezza export-georef`, `fortezza build-lod`, `fortezza export-tiles`."""
+"""`fortezza export-georef`, `fortezza build-lod`, `fortezza export-tiles`, `fortezza report`."""
 
 from __future__ import annotations
 
@@ -112,7 +112,38 @@ def export_tiles(
     typer.echo(f"3D Tiles: {res.tiles} tiles ({res.bytes / 1e6:.1f} MB) written to {res.out}")
 
 
+def report(
+    site: Path = typer.Argument(..., help="Site folder (after `fortezza process`)."),
+    out: Path = typer.Option(..., "--out", help="report.html or report.pdf."),
+    epoch: str | None = typer.Option(
+        None, "--epoch", help="Report as of this epoch (YYYY-MM-DD; default: the latest)."
+    ),
+    store: str | None = typer.Option(
+        None, "--store", help="SQLAlchemy URL of the store (default as for `fortezza monitor`)."
+    ),
+) -> None:
+    """Write the inspection report: the site, a picture of the model with the cracks,
+    each crack's and pair's series with its seasonal band and alerts, the latest
+    values with σ and units, the open alerts and how each figure was measured.
+
+    The HTML is self-contained (charts and picture inlined, nothing fetched when it is
+    opened); the PDF is that page printed by headless Chromium ($FORTEZZA_CHROMIUM, else
+    `chromium` on PATH).
+
+    Example: `fortezza report demo-site --out demo-report.pdf`
+    """
+    from fortezza.site import SiteFolder
+    from publish.report import write_report
+
+    res = write_report(SiteFolder(site), out, epoch=epoch, store_url=store)
+    typer.echo(
+        f"{res.out}: {len(res.latest)} latest values, {len(res.open_alerts)} open alert(s), "
+        f"{res.n_charts} charts" + (f", {res.pdf_pages} pages" if res.pdf_pages else "")
+    )
+
+
 def register(app: typer.Typer) -> None:
     app.command("export-georef")(export_georef)
     app.command("build-lod")(build_lod)
     app.command("export-tiles")(export_tiles)
+    app.command("report")(report)

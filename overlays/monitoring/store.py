@@ -31,13 +31,15 @@ import datetime as dt
 import json
 import logging
 import os
-from collections.abc import Iterator
+import sqlite3
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
+from urllib.parse import quote
 
 from sqlalchemy import Connection, Engine, create_engine, event, func, insert, select, update
-from sqlalchemy.engine import make_url
+from sqlalchemy.engine import ExceptionContext, make_url
 from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
 
 from fortezza.errors import UserError
@@ -104,11 +106,59 @@ def _resolve_url(site_or_url: SiteFolder | Path | str) -> tuple[str, SiteFolder 
     return f"sqlite:///{site.monitoring_db.resolve()}", site
 
 
+#: How long a SQLite connection waits for another process's lock before giving up.
+BUSY_TIMEOUT_S = 10
+
+
 def _sqlite_pragmas(dbapi_conn, _record) -> None:
     cur = dbapi_conn.cursor()
     cur.execute("PRAGMA foreign_keys=ON")
-    cur.execute("PRAGMA busy_timeout=10000")
+    cur.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_S * 1000}")
     cur.close()
+
+
+def _sqlite_existing_file(db: Path) -> Callable[..., None]:
+    """A `do_connect` hook: every connection opens the file read-write without creating
+    it, so a store moved or deleted while in use fails loudly instead of coming back
+    as a new, empty one."""
+    uri = f"file:{quote(str(db.resolve()))}?mode=rw"
+
+    def do_connect(_dialect, _record, cargs: list[Any], cparams: dict[str, Any]) -> None:
+        cargs[:] = [uri]
+        cparams["uri"] = True
+
+    return do_connect
+
+
+def _explained(url: str) -> Callable[[ExceptionContext], None]:
+    """A `handle_error` hook: the database errors a user can act on become one-line
+    `UserError`s (a lock held too long, a file moved away, a server gone)."""
+
+    def handle_error(ctx: ExceptionContext) -> None:
+        if not isinstance(ctx.sqlalchemy_exception, OperationalError):
+            return
+        msg = str(ctx.original_exception).strip().splitlines()[0] if ctx.original_exception else ""
+        low = msg.lower()
+        if "database is locked" in low or "database table is locked" in low:
+            raise UserError(
+                f"monitoring store {url}: the database is locked: another process held it "
+                f"for over {BUSY_TIMEOUT_S} s (a long write; or a stale lock on a network "
+                "file system, where SQLite's locks do not hold: use PostgreSQL there). "
+                "Nothing was changed: try again."
+            ) from None
+        if "unable to open database file" in low or "no such table" in low:
+            raise UserError(
+                f"monitoring store {url}: the database file is gone or unreadable "
+                f"({msg}): was it moved or deleted while in use? Put it back, or point "
+                f"--store / ${STORE_URL_ENV} at where it is now."
+            ) from None
+        if ctx.is_disconnect or "terminating connection" in low:
+            raise UserError(
+                f"monitoring store {url}: the connection to the database server was lost "
+                f"({msg}). Nothing was changed: try again when the server is back."
+            ) from None
+
+    return handle_error
 
 
 def migrate(engine: Engine) -> str | None:
@@ -169,6 +219,8 @@ def open_store(
         if not db.exists() and not create:
             raise UserError(f"{db}: no monitoring store yet (run `fortezza monitor SITE`)")
         db.parent.mkdir(parents=True, exist_ok=True)
+        if not db.exists():
+            sqlite3.connect(db).close()  # created here, once; later connections never create
     if site_key is None and site is not None:
         try:
             site_key = site.load_config().site.name
@@ -180,6 +232,9 @@ def open_store(
         raise UserError(f"monitoring store {_redact(url)}: cannot use this URL: {e}") from None
     if engine.dialect.name == "sqlite":
         event.listen(engine, "connect", _sqlite_pragmas)
+        if parsed.database not in (None, "", ":memory:"):
+            event.listen(engine, "do_connect", _sqlite_existing_file(Path(parsed.database)))
+    event.listen(engine, "handle_error", _explained(_redact(url)))
     try:
         migrate(engine)
     except OperationalError as e:
