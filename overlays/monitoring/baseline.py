@@ -11,6 +11,11 @@ a crackmeter's daily mean, a fine crack's width) is
   (fitted on dense sensor series by a grid search, else the configured default);
 * the annual harmonic replaces the temperature term when there is no temperature
   sensor, and joins it once 1.5 years of data separate the two;
+* the filter starts from the mean of its first ``thermal_lag_days``, which the wall's
+  true temperature at the start need not be: the difference decays as
+  exp(-(t - t_1)/τ) from the series' first value t_1, and a dense series (three values
+  or more within 3τ of its start) gets that term, so the start-up of the filter is
+  not mistaken for a level change in the first days;
 * level changes ``δ_k`` at unknown times ``τ_k`` (a block that slipped) are found by a
   likelihood-ratio search over every split of the series, accepted when the step is
   significant (t > ``step_t_min``) and larger than ``alert_sigma`` × the scatter;
@@ -69,6 +74,9 @@ class BaselineConfig:
     """Tukey biweight constant, in standard deviations."""
     thermal_lag_days: float = 1.0
     """Default time constant of the wall's thermal inertia, days."""
+    lag_start_values: int = 3
+    """Values within 3 τ of a series' start from which the filter's start-up transient
+    is fitted (`_lag_start`); a sparser series has converged by its second value."""
     lag_grid_days: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0)
     """Time constants tried on dense sensor series."""
     resolution_by_unit: tuple[tuple[str, float], ...] = (("mm", 0.01), ("deg", 0.001))
@@ -267,14 +275,31 @@ def robust_fit(
     return beta, cov, s, rw
 
 
+def _lag_start(
+    t_years: np.ndarray, tau_days: float | None, config: BaselineConfig
+) -> np.ndarray | None:
+    """exp(-(t - t_1)/τ): how an error of the wall temperature's starting value fades
+    through the thermal lag (None when τ is 0 or the series has fewer than
+    `config.lag_start_values` values within 3 τ of its start)."""
+    if not tau_days or tau_days <= 0 or len(t_years) == 0:
+        return None
+    d = (t_years - t_years[0]) * YEAR_DAYS
+    if int((d < 3 * tau_days).sum()) < config.lag_start_values:
+        return None
+    return np.exp(-d / tau_days)
+
+
 def _design(
-    t_years: np.ndarray, temp: np.ndarray | None, harmonic: bool
+    t_years: np.ndarray, temp: np.ndarray | None, harmonic: bool, lag_start: np.ndarray | None
 ) -> tuple[np.ndarray, list[str]]:
     cols = [np.ones_like(t_years), t_years - t_years.mean()]
     names = ["const", "trend_per_year"]
     if temp is not None:
         cols.append(temp - temp.mean())
         names.append("per_degc")
+        if lag_start is not None:
+            cols.append(lag_start)
+            names.append("lag_start")
     if harmonic:
         cols += [np.sin(2 * np.pi * t_years), np.cos(2 * np.pi * t_years)]
         names += ["sin", "cos"]
@@ -360,7 +385,7 @@ def fit_seasonal(
     t = years_since(times)
     span_days = (t.max() - t.min()) * YEAR_DAYS
     harmonic = temperature is None or span_days >= config.harmonic_with_temperature_days
-    X0, names = _design(t, temperature, harmonic)
+    X0, names = _design(t, temperature, harmonic, _lag_start(t, thermal_lag_days, config))
     n = len(y)
     idx = np.arange(n)
     # Level changes: {index where the new level holds: index of a transitional value

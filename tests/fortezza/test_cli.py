@@ -18,7 +18,7 @@ COMMANDS = sorted(c.name for c in app.registered_commands)
 def test_all_commands_registered() -> None:
     expected = {
         "init", "sample-site", "reconstruct", "calibrate", "markers", "cracks", "monitor",
-        "evaluate", "mission", "view", "export-static", "process", "demo",
+        "evaluate", "mission", "view", "export-static", "process", "demo", "report",
     }  # fmt: skip
     assert expected <= set(COMMANDS)
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import html.parser
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -112,8 +113,9 @@ def test_report_on_the_processed_quick_site(processed_site, quick_report):
             if p.sigma is not None:
                 assert float(r["sigma"]) == p.sigma
             assert r["unit"] == st.quantities(r["kind"], r["subject"])[r["quantity"]]  # type: ignore[arg-type]
-    # a chart per judged series, the picture inlined, nothing to fetch
-    assert res.n_charts == len({(a.kind, a.subject_id, a.quantity) for a in st.current()})
+        # a chart per judged series
+        assert res.n_charts == len({(a.kind, a.subject_id, a.quantity) for a in st.current()})
+    # the picture inlined, nothing to fetch
     assert res.picture is not None and {f"pair {p}" for p in true_pairs} <= set(res.picture.drawn)
     assert page.images and all(s.startswith("data:image/png;base64,") for s in page.images)
     assert page.external == []
@@ -132,16 +134,17 @@ def test_report_as_of_an_earlier_epoch(processed_site, tmp_path):
         write_report(processed_site, tmp_path / "r2.html", epoch="1999-01-01")
 
 
-@pytest.fixture
-def small_site(tmp_path, monkeypatch) -> SiteFolder:
+@pytest.fixture(scope="module")
+def small_site(tmp_path_factory) -> Iterator[SiteFolder]:
     """The viewer's test wall, monitored, with notification targets whose secrets are set."""
-    site = build_site(tmp_path / "site")
+    site = build_site(tmp_path_factory.mktemp("small") / "site")
     with open(site.config_path, "a", encoding="utf-8") as f:
         f.write(NOTIFY_TOML)
-    for k, v in SECRET_ENV.items():
-        monkeypatch.setenv(k, v)
-    monitor(site, show_progress=False)
-    return site
+    with pytest.MonkeyPatch.context() as mp:
+        for k, v in SECRET_ENV.items():
+            mp.setenv(k, v)
+        monitor(site, show_progress=False)
+        yield site
 
 
 def test_no_secret_in_the_report(small_site, tmp_path):

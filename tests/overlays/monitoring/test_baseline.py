@@ -152,3 +152,43 @@ def test_thermal_filter_is_a_first_order_lag():
     assert temp.effective(q, 3.0)[0] == pytest.approx(10 * (1 - np.exp(-1)), abs=0.05)
     assert temp.effective(q, 0.0)[0] == pytest.approx(10.0)
     assert np.isnan(temp.effective([T0 + dt.timedelta(days=40)], 3.0)[0])  # beyond coverage
+
+
+def test_the_thermal_filter_start_up_is_fitted():
+    """Logging starts just after a cold spell: the wall is 6 °C warmer than the first
+    days of air the filter starts from. The start-up transient is fitted (exp(-t/τ)):
+    its coefficient is the thermal coefficient times the wall's true starting offset,
+    no level change is found and nothing is alerted; without the term the first days
+    are left with residuals five times larger."""
+    import dataclasses
+
+    from overlays.monitoring.baseline import BaselineConfig
+
+    rng = np.random.default_rng(7)
+    hours = np.arange(0, 400 * 24, 3) / 24.0
+    air = _weather(hours, rng)
+    eff = _lag(hours, air, 3.0) + 6.0 * np.exp(-hours / 3.0)  # the wall's own start
+    days = np.arange(400) + 0.5
+    y = 0.016 * (15 - np.interp(days, hours, eff)) + rng.normal(0, 0.002, len(days))
+    times = [T0 + dt.timedelta(days=float(d)) for d in days]
+    temp = Temperature([([T0 + dt.timedelta(days=float(h)) for h in hours], air)])
+    th = Thresholds()
+
+    def fit_with(config: BaselineConfig):
+        return assess(
+            "sensor", "CM1", "opening", times, y, np.zeros(len(y)), unit="mm", thresholds=th,
+            limits=limits_for("sensor", "opening", th), temperature=temp.effective(times, 3.0),
+            thermal_lag_days=3.0, config=config,
+        )  # fmt: skip
+
+    verdicts, fit = fit_with(BaselineConfig())
+    assert fit is not None and "lag_start" in fit.terms and not fit.steps
+    assert not [a for a in verdicts if a.status == "alert"]
+    # the filter starts from the mean of its first τ days of air (Temperature._filtered)
+    start_offset = air[0] + 6.0 - air[hours < 3.0].mean()
+    t1 = np.exp(-0.5 / 3.0)  # the term is 1 at the first value, half a day in
+    assert fit.coef["lag_start"] / t1 == pytest.approx(-0.016 * start_offset, rel=0.2)
+    first = [abs(a.residual or 0.0) for a in verdicts[:5]]
+    without, fit0 = fit_with(dataclasses.replace(BaselineConfig(), lag_start_values=10**6))
+    assert fit0 is not None and "lag_start" not in fit0.terms
+    assert max(abs(a.residual or 0.0) for a in without[:5]) > 2 * max(first)
