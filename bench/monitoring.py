@@ -38,6 +38,11 @@ from overlays.monitoring.baseline import Temperature
 from overlays.monitoring.verdicts import AlertRule, assess, limits_for
 
 T0 = dt.datetime(2025, 1, 15, 12, tzinfo=dt.UTC)
+#: The whole chain on processed sample sites is in its own table.
+SITES_NOTE = (
+    "The monitor on processed quick sample sites of several seeds, against their "
+    "ground truth: [monitoring_sites.md](monitoring_sites.md) (`python -m bench.monitoring_sites`)."
+)
 MONTH_DAYS = 365.25 / 12
 CREEP_MM_PER_YEAR = 0.3
 CREEP_ONSET_MONTH = 24
@@ -226,7 +231,7 @@ def main() -> None:
         "monitoring",
         [grid, t1, t2],
         command="python -m bench.monitoring" + (" --quick" if quick else ""),
-        intro=(__doc__ or "").split("\n\n")[2].strip(),
+        intro=(__doc__ or "").split("\n\n")[2].strip() + "\n\n" + SITES_NOTE,
     )
 
 

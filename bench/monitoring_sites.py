@@ -1,7 +1,8 @@
 """The monitor on processed sample sites of several seeds, against their ground truth.
 
     fortezza sample-site S --preset quick --seed N && fortezza process S   # per seed
-    python -m bench.monitoring_sites S0 S1 ...
+    # (the monitor needs only: fortezza process S --only markers --only monitor)
+    python -m bench.monitoring_sites S0 S1 ... [--development 0,1]
 
 For each site (a copy without photos, so the site itself is left as it is), the monitor
 step is run again under the rule of docs/monitoring.md and, side by side in the same
@@ -11,6 +12,7 @@ pairs flagged at the anomalous epoch, false pair alerts (any other epoch, except
 first crossing after the jump of a limit the truth exceeds), the crackmeter's and
 tiltmeter's alerts away from the true jump, rate alerts on a series whose true rate is
 below the limit, and the creep scenario built from the site's own crackmeter series.
+`--development` names the seeds the rule was developed on; the others are held out.
 """
 
 from __future__ import annotations
@@ -73,14 +75,20 @@ def _seed(site: Path) -> str:
 
 
 def main() -> None:
-    sites = [Path(a) for a in sys.argv[1:] if not a.startswith("-")]
+    args = sys.argv[1:]
+    dev: set[str] = set()
+    if "--development" in args:
+        i = args.index("--development")
+        dev = set(args[i + 1].split(","))
+        del args[i : i + 2]
+    sites = [Path(a) for a in args if not a.startswith("-")]
     if not sites or "--help" in sys.argv:
         print(__doc__)
         sys.exit(0 if "--help" in sys.argv else 2)
     table = Table(
         "Quick sample sites: the injected anomaly and false alarms",
         [
-            "seed", "rule", "pairs flagged at the anomaly", "false pair alerts",
+            "seed", "split", "rule", "pairs flagged at the anomaly", "false pair alerts",
             "late pair alerts", "CM1 / TL1 jump alert h from truth", "false sensor alerts",
             "false rate alerts", "creep: rate alert days after start",
             "creep: alerts before it",
@@ -104,7 +112,8 @@ def main() -> None:
                 )
                 creep = r.get("creep_scenario", {})
                 table.add(
-                    seed, name, f"{r['pairs_flagged_at_anomaly']} / {r['pairs']}",
+                    seed, "development" if seed in dev else "held out", name,
+                    f"{r['pairs_flagged_at_anomaly']} / {r['pairs']}",
                     r["false_pair_alerts"], r["late_pair_alerts"], jump,
                     r["false_sensor_alerts"], r["false_rate_alerts"],
                     creep.get("rate_alert_days_after_start"), creep.get("alerts_before_creep"),
@@ -120,7 +129,9 @@ def main() -> None:
     write_tables(
         "monitoring_sites",
         [table],
-        command="python -m bench.monitoring_sites " + " ".join(str(s) for s in sites),
+        command="python -m bench.monitoring_sites "
+        + " ".join(str(s) for s in sites)
+        + (f" --development {','.join(sorted(dev))}" if dev else ""),
         intro=(__doc__ or "").split("\n\n")[2].strip(),
     )
 
