@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from fortezza.errors import UserError
 from fortezza.io import atomic_path, atomic_write_bytes, atomic_write_text
 
 
@@ -71,6 +72,8 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     import trimesh
 
     m = trimesh.load(path, process=False, force="mesh")
+    if not isinstance(m, trimesh.Trimesh):
+        raise UserError(f"{path}: not a triangle mesh")
     V = np.asarray(m.vertices, np.float64)
     F = np.asarray(m.faces, np.int64)
     vc = getattr(m.visual, "vertex_colors", None)
@@ -95,7 +98,9 @@ def web_texture_jpeg(atlas: np.ndarray, *, max_px: int = WEB_TEXTURE_PX) -> byte
     im = Image.fromarray(atlas).convert("RGB")
     k = max_px / max(im.size)
     if k < 1:
-        im = im.resize((max(1, round(im.width * k)), max(1, round(im.height * k))), Image.LANCZOS)
+        im = im.resize(
+            (max(1, round(im.width * k)), max(1, round(im.height * k))), Image.Resampling.LANCZOS
+        )
     buf = io.BytesIO()
     im.save(buf, format="JPEG", quality=WEB_JPEG_QUALITY)
     return buf.getvalue()
@@ -145,28 +150,50 @@ def glb_replace_image(glb: bytes, image: bytes, mime_type: str) -> bytes:
 def write_textured(model_dir: Path, tm) -> None:
     """mesh.glb (web: JPEG texture ≤ WEB_TEXTURE_PX), mesh.obj + mesh.mtl +
     texture.png (the full atlas, lossless) from a `TexturedMesh`."""
-    import trimesh
-
     png = io.BytesIO()
     Image.fromarray(tm.atlas).save(png, format="PNG", compress_level=3)
     atomic_write_bytes(model_dir / "texture.png", png.getvalue())
+    write_web_glb(model_dir / "mesh.glb", tm.vertices, tm.faces, tm.uv, tm.atlas)
+    write_obj(model_dir / "mesh.obj", tm.vertices, tm.uv, tm.faces)
+
+
+def write_web_glb(
+    path: Path,
+    V: np.ndarray,
+    F: np.ndarray,
+    UV: np.ndarray | None,
+    atlas: np.ndarray | None,
+    C: np.ndarray | None = None,
+) -> None:
+    """mesh.glb: the mesh in the site frame as is (z up), one PBR material with `atlas`
+    as a JPEG of at most WEB_TEXTURE_PX (UV: OBJ convention), atomically; without UV
+    and atlas, untextured with the vertex colours `C` ((N, 3) uint8)."""
+    import trimesh
+
+    if UV is None or atlas is None:
+        mesh = trimesh.Trimesh(vertices=V, faces=F, vertex_colors=C, process=False)
+        with atomic_path(path) as tmp:
+            plain = mesh.export(file_type="glb")
+            assert isinstance(plain, bytes)  # trimesh types export() for every format
+            tmp.write_bytes(plain)
+        return
     mat = trimesh.visual.material.PBRMaterial(
         name="fortezza_texture",
-        baseColorTexture=Image.fromarray(tm.atlas[:1, :1]),  # replaced below
+        baseColorTexture=Image.fromarray(atlas[:1, :1]),  # replaced below
         metallicFactor=0.0,
         roughnessFactor=1.0,
         doubleSided=True,
     )
     mesh = trimesh.Trimesh(
-        vertices=tm.vertices,
-        faces=tm.faces,
-        visual=trimesh.visual.TextureVisuals(uv=tm.uv, material=mat),
+        vertices=V,
+        faces=F,
+        visual=trimesh.visual.TextureVisuals(uv=UV, material=mat),
         process=False,
     )
-    with atomic_path(model_dir / "mesh.glb") as tmp:
+    with atomic_path(path) as tmp:
         glb = mesh.export(file_type="glb")
-        tmp.write_bytes(glb_replace_image(glb, web_texture_jpeg(tm.atlas), "image/jpeg"))
-    write_obj(model_dir / "mesh.obj", tm.vertices, tm.uv, tm.faces)
+        assert isinstance(glb, bytes)  # trimesh types export() for every format
+        tmp.write_bytes(glb_replace_image(glb, web_texture_jpeg(atlas), "image/jpeg"))
 
 
 def write_obj(

@@ -32,7 +32,7 @@ import json
 import logging
 import os
 import sqlite3
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
@@ -253,6 +253,25 @@ def open_store(
             )
         store.site_key = keys[0] if keys else None
     return store
+
+
+def _rolled_up(
+    current: list[Alert],
+    subjects: list[Subject],
+    kind: str,
+    subject_id: str,
+    quantity: str | None,
+) -> Status:
+    """The worst of the `current` verdicts of one subject (or of one quantity); a
+    crack's also rolls up the `subjects` that watch it."""
+    members = {(kind, subject_id)}
+    if kind == "crack" and quantity is None:
+        members |= {(s.kind, s.id) for s in subjects if s.crack == subject_id}
+    return worst(
+        a.status
+        for a in current
+        if (a.kind, a.subject_id) in members and (quantity is None or a.quantity == quantity)
+    )
 
 
 class MeasurementRecord(NamedTuple):
@@ -497,15 +516,14 @@ class Store:
         A crack's status (without `quantity`) also rolls up the pairs and sensors that
         watch it (their `crack`), so a viewer can colour the crack by one call.
         """
-        members = {(kind, str(subject_id))}
-        if kind == "crack" and quantity is None:
-            members |= {(s.kind, s.id) for s in self.subjects() if s.crack == str(subject_id)}
-        latest = [
-            a
-            for a in self.current()
-            if (a.kind, a.subject_id) in members and (quantity is None or a.quantity == quantity)
-        ]
-        return worst(a.status for a in latest)
+        subjects = self.subjects() if kind == "crack" and quantity is None else []
+        return _rolled_up(self.current(), subjects, kind, str(subject_id), quantity)
+
+    def statuses(self, wanted: Iterable[tuple[SubjectKind, str]]) -> dict[tuple[str, str], Status]:
+        """`status(kind, id)` of each of `wanted`, from one read of the verdicts (a
+        viewer colouring every object at once)."""
+        current, subjects = self.current(), self.subjects()
+        return {(k, str(i)): _rolled_up(current, subjects, k, str(i), None) for k, i in wanted}
 
     def alerts(self, *, current_only: bool = False, include_watch: bool = False) -> list[Alert]:
         """Alerts, oldest first.
@@ -596,6 +614,28 @@ class Store:
                     .where(AssessmentRow.subject_id.in_(subs))
                 ).scalar_one(),
             }
+
+    def revision(self) -> tuple[int, ...]:
+        """A cheap token that changes whenever the site's measurements or verdicts do:
+        (last measurement row id, measurement count, last assessment row id, assessment
+        count). A viewer polls it to know when to read the store again; a value
+        rewritten in place (same time and source) does not change it."""
+        with self.engine.connect() as conn:
+            sid = self._site_id(conn)
+            if sid is None:
+                return (0, 0, 0, 0)
+            subs = select(SubjectRow.id).where(SubjectRow.site_id == sid)
+            m = conn.execute(
+                select(func.max(MeasurementRow.id), func.count()).where(
+                    MeasurementRow.subject_id.in_(subs)
+                )
+            ).one()
+            a = conn.execute(
+                select(func.max(AssessmentRow.id), func.count()).where(
+                    AssessmentRow.subject_id.in_(subs)
+                )
+            ).one()
+            return (m[0] or 0, m[1], a[0] or 0, a[1])
 
     # --- writes ----------------------------------------------------------------------
     @contextlib.contextmanager
