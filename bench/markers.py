@@ -291,6 +291,7 @@ WORLD_VARIANTS: dict[str, list[dict]] = {
         {"response": "linear", "declared": "linear"},
     ],
     "half resolution": [{"response": r, "scale": 0.5} for r in ("linear", "srgb", "filmic")],
+    "geometry": [{"heights": (0.6, 3.0)}],
 }
 """The plane-pair world's variants of `--world` (tests/overlays/markers/world.py), at
 the study camera's resolution unless `scale`. Development used seed 1 at half
@@ -342,10 +343,14 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
     from overlays.markers.io import load_epoch
 
     tone = load_epoch(world.site, ref).tone or {}
+    sigma0 = [load_epoch(world.site, e).sigma0 or float("nan") for e in world.truth]
     t_ref = next(iter(tone.values()), {})
     rot = np.abs(np.array(sc.rotation_deg))
     size = np.array(sc.rotation_size)
     rz = np.abs(np.array(sc.change_z))
+    # per pair-epoch: Δd, opening, sliding, out-of-plane, rotation about the same 3 axes
+    cz = np.array(sc.change_z).reshape(-1, 7)
+    rot_sigma = np.abs(np.array(sc.rotation_deg).reshape(-1, 3) / cz[:, 4:])
     return {
         "variant": v.name + (f", declared {declared}" if declared else ""),
         "dist": {n: float(np.median(np.abs(x))) for n, x in sc.distance_mm.items()},
@@ -356,6 +361,12 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
         "open_base": float(np.sqrt(np.mean(np.square(b_open)))) if b_open else None,
         "rot01": float(rot[size == 0.1].max()),
         "rot02": float(rot[size == 0.2].max()),
+        "rot_deg": [float(x) for x in sc.rotation_deg],
+        "rot_sigma_deg": [float(x) for x in rot_sigma.ravel()],
+        "rot_size": [float(x) for x in sc.rotation_size],
+        "change_z": [float(x) for x in sc.change_z],
+        "distance_z": [float(x) for x in np.concatenate(list(sc.distance_z.values()))],
+        "sigma0": [float(x) for x in sigma0],
         "response": f"{t_ref.get('label', '?')} ({t_ref.get('source', '?')})",
         "warnings": sorted({w for w in sc.warnings if "response" in w or "fit" in w}),
         "t_render": t_render,
@@ -364,36 +375,42 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
     }
 
 
-def main_world(groups: list[str], seed: int, workdir: Path) -> None:
-    """Run the variant groups (each one's rows kept as workdir/rows_<group>_s<seed>.json)
-    and write one table of every group found there, in WORLD_VARIANTS order (groups
-    may run in parallel processes)."""
+def _world_row_path(workdir: Path, group: str, k: int, seed: int) -> Path:
+    return workdir / f"row_{group.replace(' ', '_')}_{k}_s{seed}.json"
+
+
+def main_world(groups: list[str], seed: int, workdir: Path, *, redo: bool = False) -> None:
+    """Run the variant groups, one variant after another (each variant's row kept as
+    workdir/row_<group>_<k>_s<seed>.json, so an interrupted run resumes where it
+    stopped unless `redo`), and write one table of every row found there, in
+    WORLD_VARIANTS order."""
     import json
     import shutil
 
+    workdir.mkdir(parents=True, exist_ok=True)
     for g in groups:
-        rows = []
         for k, spec in enumerate(WORLD_VARIANTS[g]):
+            out = _world_row_path(workdir, g, k, seed)
+            if out.is_file() and not redo:
+                continue
             root = workdir / f"{g.replace(' ', '_')}_{k}_s{seed}"
             if root.exists():
                 shutil.rmtree(root)
             r = world_row(root, spec, seed)
             r["group"] = g
-            rows.append(r)
-            print(r, flush=True)  # noqa: T201 (bench output)
-        out = workdir / f"rows_{g.replace(' ', '_')}_s{seed}.json"
-        out.write_text(json.dumps(rows))
+            print({k: v for k, v in r.items() if not isinstance(v, list)}, flush=True)  # noqa: T201
+            out.write_text(json.dumps(r))
+            shutil.rmtree(root)
     rows = []
-    done = []
     for g in WORLD_VARIANTS:
-        f = workdir / f"rows_{g.replace(' ', '_')}_s{seed}.json"
-        if f.is_file():
-            done.append(g)
-            for r in json.loads(f.read_text()):
+        for k in range(len(WORLD_VARIANTS[g])):
+            f = _world_row_path(workdir, g, k, seed)
+            if f.is_file():
+                r = json.loads(f.read_text())
                 r["dist"] = {float(k): v for k, v in r["dist"].items()}
                 r["dist_base"] = {float(k): v for k, v in r["dist_base"].items()}
                 rows.append(r)
-    groups = done
+    n_all = sum(len(v) for v in WORLD_VARIANTS.values())
     t = Table(
         f"Plane-pair world (seed {seed}; 3 pairs × 4 epochs, 18 photos per epoch): Fortezza / "
         "per-photo PnP (SUBPIX + IPPE) in the same run",
@@ -455,10 +472,11 @@ def main() -> None:
     ap.add_argument(
         "--tables-only", action="store_true", help="--world: only the table of rows run before"
     )
+    ap.add_argument("--redo", action="store_true", help="--world: run variants already done again")
     args = ap.parse_args()
     if args.world is not None:
         groups = [] if args.tables_only else (args.world or list(WORLD_VARIANTS))
-        main_world(groups, args.seed, args.workdir)
+        main_world(groups, args.seed, args.workdir, redo=args.redo)
         return
     if args.renders:
         main_renders(args.renders)

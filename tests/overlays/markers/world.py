@@ -104,6 +104,11 @@ class Variant:
     """Sensor noise σ at mid-grey, linear light (plus shot noise ∝ √I)."""
     jpeg: int | None = 92
     """JPEG quality, None for PNG."""
+    heights: tuple[float, float] = (1.4, 1.8)
+    """Range of the camera heights, m (the markers' centres are at 0.95–2.2 m): the
+    default is hand-held at eye level; a wider range (crouching to a step-ladder)
+    views the markers from above and below, which is what constrains their tilt
+    about the horizontal axis."""
     seed: int = 0
     photos_per_distance: int = 6
     epochs: int = 4
@@ -112,7 +117,8 @@ class Variant:
     @property
     def name(self) -> str:
         q = f"q{self.jpeg}" if self.jpeg else "png"
-        return f"{self.response}, {self.scale:g}×, {self.psf}, noise {self.noise:g}, {q}"
+        h = "" if self.heights == (1.4, 1.8) else f", heights {self.heights[0]:g}–{self.heights[1]:g} m"
+        return f"{self.response}, {self.scale:g}×, {self.psf}, noise {self.noise:g}, {q}{h}"
 
 
 @dataclass
@@ -151,13 +157,15 @@ def camera_matrix(scale: float) -> tuple[np.ndarray, int, int]:
     return np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]]), W, H
 
 
-def camera_poses(rng: np.random.Generator, per_distance: int) -> list[tuple[str, np.ndarray]]:
+def camera_poses(
+    rng: np.random.Generator, per_distance: int, heights: tuple[float, float] = (1.4, 1.8)
+) -> list[tuple[str, np.ndarray]]:
     out = []
     for dist in DISTANCES_M:
         for k in range(per_distance):
             yaw = np.radians(np.linspace(-30, 30, per_distance)[k] + rng.uniform(-3, 3))
             tgt = np.array([0.15, 0, 1.6]) + rng.normal(0, 0.05, 3)
-            C = np.array([tgt[0] + dist * np.sin(yaw), -dist * np.cos(yaw), rng.uniform(1.4, 1.8)])
+            C = np.array([tgt[0] + dist * np.sin(yaw), -dist * np.cos(yaw), rng.uniform(*heights)])
             z = (tgt - C) / np.linalg.norm(tgt - C)
             x = np.cross(z, [0, 0, 1.0])
             x /= np.linalg.norm(x)
@@ -322,7 +330,7 @@ def make_world(
         d = site.photos_dir / epoch
         d.mkdir(parents=True, exist_ok=True)
         world.photos[epoch] = {}
-        for name, T in camera_poses(rng, variant.photos_per_distance):
+        for name, T in camera_poses(rng, variant.photos_per_distance, variant.heights):
             if not variant.jpeg:
                 name = name.replace(".jpg", ".png")
             (d / name).write_bytes(render(K, (W, H), T, poses, variant, rng))
