@@ -300,6 +300,7 @@ resolution (linear and sRGB); the tables report seed 0."""
 
 def world_row(root: Path, spec: dict, seed: int) -> dict:
     """Render one variant, run the markers step and the per-photo PnP baseline on it."""
+    from overlays.markers.measures import CHANGE_SIGMA_SCALE
     from tests.overlays.markers.world import DISTANCES_M, Variant, evaluate, make_world, nominal
 
     spec = dict(spec)
@@ -367,6 +368,7 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
         "change_z": [float(x) for x in sc.change_z],
         "distance_z": [float(x) for x in np.concatenate(list(sc.distance_z.values()))],
         "sigma0": [float(x) for x in sigma0],
+        "change_sigma_scale": CHANGE_SIGMA_SCALE,
         "response": f"{t_ref.get('label', '?')} ({t_ref.get('source', '?')})",
         "warnings": sorted({w for w in sc.warnings if "response" in w or "fit" in w}),
         "t_render": t_render,
@@ -379,11 +381,18 @@ def _world_row_path(workdir: Path, group: str, k: int, seed: int) -> Path:
     return workdir / f"row_{group.replace(' ', '_')}_{k}_s{seed}.json"
 
 
-def main_world(groups: list[str], seed: int, workdir: Path, *, redo: bool = False) -> None:
+def main_world(
+    groups: list[str],
+    seed: int,
+    workdir: Path,
+    *,
+    redo: bool = False,
+    only: list[str] | None = None,
+) -> None:
     """Run the variant groups, one variant after another (each variant's row kept as
     workdir/row_<group>_<k>_s<seed>.json, so an interrupted run resumes where it
     stopped unless `redo`), and write one table of every row found there, in
-    WORLD_VARIANTS order."""
+    WORLD_VARIANTS order. `only`: run just these variants ("group:k")."""
     import json
     import shutil
 
@@ -391,7 +400,7 @@ def main_world(groups: list[str], seed: int, workdir: Path, *, redo: bool = Fals
     for g in groups:
         for k, spec in enumerate(WORLD_VARIANTS[g]):
             out = _world_row_path(workdir, g, k, seed)
-            if out.is_file() and not redo:
+            if (out.is_file() and not redo) or (only and f"{g}:{k}" not in only):
                 continue
             root = workdir / f"{g.replace(' ', '_')}_{k}_s{seed}"
             if root.exists():
@@ -411,9 +420,12 @@ def main_world(groups: list[str], seed: int, workdir: Path, *, redo: bool = Fals
                 r["dist_base"] = {float(k): v for k, v in r["dist_base"].items()}
                 rows.append(r)
     n_all = sum(len(v) for v in WORLD_VARIANTS.values())
+    from overlays.markers.measures import CHANGE_SIGMA_SCALE
+
     t = Table(
-        f"Plane-pair world (seed {seed}; 3 pairs × 4 epochs, 18 photos per epoch): Fortezza / "
-        "per-photo PnP (SUBPIX + IPPE) in the same run",
+        f"Plane-pair world (seed {seed}; 3 pairs × 4 epochs, 18 photos per epoch; "
+        f"{len(rows)} of {n_all} variants): Fortezza / per-photo PnP (SUBPIX + IPPE) "
+        "in the same run",
         [
             "variant",
             "response used (source)",
@@ -422,7 +434,11 @@ def main_world(groups: list[str], seed: int, workdir: Path, *, redo: bool = Fals
             "9 m",
             "opening-change RMSE, mm",
             "95 % coverage: distances / changes",
-            "rotation max, 0.1 m / 0.2 m pairs, °",
+            "rotation max 0.1 m pairs: in-plane / normal axis, °",
+            "0.2 m pair, °",
+            "0.1 m in-plane rotation: σ median / error RMS, °",
+            "σ0",
+            "targets missed",
             "s / epoch (ours / PnP)",
         ],
     )
@@ -431,13 +447,48 @@ def main_world(groups: list[str], seed: int, workdir: Path, *, redo: bool = Fals
         return f"{a:.3f} / {b:.2f}" if a is not None and b is not None else "n.a."
 
     for r in rows:
+        cz = np.abs(np.array(r["change_z"]))
+        # rows run before CHANGE_SIGMA_SCALE carry the unscaled σ (scale 1)
+        run_scale = r.get("change_sigma_scale", 1.0)
+        cover_now = float(np.mean(cz * run_scale / CHANGE_SIGMA_SCALE < 1.96))
+        cover = f"{r['cover_dist']:.2f} / {r['cover_change']:.2f}"
+        if run_scale != CHANGE_SIGMA_SCALE:
+            cover += f" (σ × {CHANGE_SIGMA_SCALE:g}: {cover_now:.2f})"
+        rot = np.abs(np.array(r["rot_deg"])).reshape(-1, 3)
+        rsig = np.array(r["rot_sigma_deg"]).reshape(-1, 3) * CHANGE_SIGMA_SCALE / run_scale
+        small = np.array(r["rot_size"]).reshape(-1, 3)[:, 0] == 0.1
+        missed = [
+            name
+            for name, ok in (
+                ("3 m", r["dist"].get(3.0, np.inf) <= 0.2),
+                ("9 m", r["dist"].get(9.0, np.inf) <= 0.5),
+                ("opening", r["open"] <= 0.2),
+                ("coverage dist.", 0.90 <= r["cover_dist"] <= 0.98),
+                ("coverage changes", 0.90 <= cover_now <= 0.98),
+                (
+                    "vs PnP",
+                    all(
+                        r["dist"].get(n, np.inf) < r["dist_base"].get(n, np.inf)
+                        for n in (3.0, 6.5, 9.0)
+                    )
+                    and r["open"] < (r["open_base"] or np.inf),
+                ),
+                ("rotation 0.1 m", r["rot01"] <= 0.05),
+                ("rotation 0.2 m", r["rot02"] <= 0.05),
+            )
+            if not ok
+        ]
         t.add(
             r["variant"],
             r["response"],
             *(pair(r["dist"].get(n), r["dist_base"].get(n)) for n in (3.0, 6.5, 9.0)),
             pair(r["open"], r["open_base"]),
-            f"{r['cover_dist']:.2f} / {r['cover_change']:.2f}",
-            f"{r['rot01']:.3f} / {r['rot02']:.3f}",
+            cover,
+            f"{rot[small, :2].max():.3f} / {rot[small, 2].max():.3f}",
+            f"{r['rot02']:.3f}",
+            f"{np.median(rsig[small, :2]):.3f} / {np.sqrt(np.mean(rot[small, :2] ** 2)):.3f}",
+            f"{np.median(r['sigma0']):.2f}",
+            ", ".join(missed) or "none",
             f"{r['t_ours']:.1f} / {r['t_base']:.1f}",
         )
     notes = Table("Warnings the step gave, by variant", ["variant", "warning"])
@@ -473,10 +524,11 @@ def main() -> None:
         "--tables-only", action="store_true", help="--world: only the table of rows run before"
     )
     ap.add_argument("--redo", action="store_true", help="--world: run variants already done again")
+    ap.add_argument("--only", nargs="*", default=None, help="--world: just these, as group:k")
     args = ap.parse_args()
     if args.world is not None:
         groups = [] if args.tables_only else (args.world or list(WORLD_VARIANTS))
-        main_world(groups, args.seed, args.workdir, redo=args.redo)
+        main_world(groups, args.seed, args.workdir, redo=args.redo, only=args.only)
         return
     if args.renders:
         main_renders(args.renders)

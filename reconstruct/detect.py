@@ -23,6 +23,7 @@ boundary as seen facing the marker.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, replace
 from typing import Literal, cast
 
@@ -315,16 +316,11 @@ def estimate_response(
     chosen.sort(key=lambda vd: -cv2.contourArea(vd[1].corners_px.astype(np.float32)))
     chosen = chosen[:max_markers]
     f = thinning_to_shift(nb)
-    cache: dict[tuple[Response, int], dict[tuple[int, int, int], tuple[float, float]]] = {}
 
-    def shifts(
-        resp: Response, n_markers: int = max_markers
-    ) -> dict[tuple[int, int, int], tuple[float, float]]:
+    def shifts(resp: Response, n_markers: int | None) -> dict[Hashable, tuple[float, float]]:
         """Edge shift δ (px) and its variance, per white run, through `resp` (on the
-        `n_markers` largest chosen markers)."""
-        if (resp, n_markers) in cache:
-            return cache[(resp, n_markers)]
-        out: dict[tuple[int, int, int], tuple[float, float]] = {}
+        `n_markers` largest chosen markers, None: all)."""
+        out: dict[Hashable, tuple[float, float]] = {}
         for v, (gray, _, K, dist) in enumerate(views):
             mine = [d for w, d in chosen[:n_markers] if w == v]
             if not mine:
@@ -338,12 +334,47 @@ def estimate_response(
             for j, d in enumerate(fits):
                 for r, smp in enumerate(border_samples(lin, d, dictionary, K, dist)):
                     out[(v, j, r)] = (smp.thin_px * f, smp.var_px2 * f * f)
-        cache[(resp, n_markers)] = out
         return out
+
+    if not chosen:
+        start = given or SRGB
+        return ResponseEstimate(
+            response=start,
+            measured=False,
+            n_samples=0,
+            edge_shift_px=0.0,
+            edge_shift_se_px=float("inf"),
+            shift_px_srgb=0.0 if start == SRGB else None,
+        )
+    return search_response(shifts, given=given, min_samples=min_samples, n_walk=WALK_MARKERS)
+
+
+ShiftFn = Callable[[Response, "int | None"], dict[Hashable, tuple[float, float]]]
+"""(response, how many of the best samples' sources to use, None: all) → per sample,
+the edge shift into the black it leaves (px) and its variance."""
+
+
+def search_response(
+    shifts_fn: ShiftFn,
+    *,
+    given: Response | None = None,
+    min_samples: int = 6,
+    n_walk: int | None = None,
+) -> ResponseEstimate:
+    """The response of the family (`tone.GAMMAS`/sRGB × contrast) that leaves no mean
+    edge shift, searched as `estimate_response` says, on any source of edge shifts
+    (marker borders, a calibration board's squares). `n_walk`: sources used while
+    walking the base curves (None: all)."""
+    cache: dict[tuple[Response, int | None], dict[Hashable, tuple[float, float]]] = {}
+
+    def shifts(resp: Response, n: int | None = None) -> dict[Hashable, tuple[float, float]]:
+        if (resp, n) not in cache:
+            cache[(resp, n)] = shifts_fn(resp, n)
+        return cache[(resp, n)]
 
     tried: list[tuple[str, float, float]] = []
 
-    def mean(resp: Response, n_markers: int = max_markers) -> tuple[float, float, int]:
+    def mean(resp: Response, n_markers: int | None = None) -> tuple[float, float, int]:
         vals = list(shifts(resp, n_markers).values())
         m, s, chi2 = robust_mean(vals)
         s *= float(np.sqrt(max(chi2, 1.0)))
@@ -351,7 +382,7 @@ def estimate_response(
         return m, s, len(vals)
 
     start = given or SRGB
-    m0, s0, n0 = mean(start) if chosen else (0.0, float("inf"), 0)
+    m0, s0, n0 = mean(start)
     base = ResponseEstimate(
         response=start,
         measured=n0 >= min_samples,
@@ -410,7 +441,6 @@ def estimate_response(
         # 2. else the power-law base where the shift changes sign (walked from γ = 2.2
         # towards where |shift| falls, the exponent interpolated; on a subset of the
         # markers: sign and size of the shift only), with its own contrast term
-        n_walk = min(max_markers, WALK_MARKERS)
         at = {SRGB: mean(SRGB, n_walk)[:2]}
         best = SRGB
         ladder = [Response(gamma=g) for g in GAMMAS]

@@ -23,6 +23,7 @@ k3 is held at zero so that the result is exactly COLMAP's OPENCV model.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,10 +32,12 @@ import cv2
 import numpy as np
 
 from fortezza.errors import UserError
-from fortezza.io import atomic_write_json, read_json
+from fortezza.io import atomic_path, atomic_write_json, read_json
 from fortezza.progress import track
 from fortezza.site import IMAGE_SUFFIXES
-from reconstruct.detect import aruco_dictionary
+from reconstruct.detect import ResponseEstimate, aruco_dictionary, search_response
+from reconstruct.edges import EDGE_OFFSET_FLOOR_PX, fit_edge_line, undistort_px
+from reconstruct.tone import Response, linear_lut, robust_mean, write_curve
 
 logger = logging.getLogger(__name__)
 
@@ -179,16 +182,19 @@ def calibrate_charuco(
     *,
     min_corners: int = 6,
     free_aspect: bool = False,
+    measure_response: bool = True,
     show_progress: bool = True,
 ) -> tuple[CameraCalibration, dict[str, Any]]:
     """Calibrate from photos of a ChArUco board; returns the calibration and a report
-    (per-image corner counts and errors, parameter standard deviations)."""
+    (per-image corner counts and errors, parameter standard deviations, and the camera
+    response measured on the board's squares: `measure_board_response`)."""
     paths = _images(photos)
     if not paths:
         raise UserError(f"{photos}: no images found")
     board = _board(board_cfg)
     det = cv2.aruco.CharucoDetector(board)
     obj_pts, img_pts, used, skipped = [], [], [], []
+    views: list[BoardView] = []
     size = None
     for p in track(paths, "ChArUco corners", show=show_progress):
         img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
@@ -206,6 +212,7 @@ def calibrate_charuco(
             skipped.append((p.name, f"size {img.shape[::-1]} differs from {size}"))
             continue
         o, i = board.matchImagePoints(ch_corners, ch_ids)
+        views.append((img, ch_corners.reshape(-1, 2).astype(np.float64), ch_ids.ravel()))
         obj_pts.append(o.reshape(-1, 3).astype(np.float32))
         img_pts.append(i.reshape(-1, 2).astype(np.float32))
         used.append(p.name)
@@ -255,6 +262,9 @@ def calibrate_charuco(
             for n, ip, e in zip(used, img_pts, np.asarray(per_view).ravel(), strict=True)
         ],
         "skipped": [{"name": n, "reason": r} for n, r in skipped],
+        "response": measure_board_response(views, board, np.asarray(K, float), dist)[1]
+        if measure_response
+        else None,
         "board": {
             "squares_x": board_cfg.squares_x,
             "squares_y": board_cfg.squares_y,
@@ -280,3 +290,179 @@ def save_calibration(path: Path, cal: CameraCalibration, report: dict[str, Any])
             **report,
         },
     )
+
+
+BoardView = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""(grey uint8 photo, its ChArUco corners (N, 2) px, their ids (N,))."""
+
+
+def _board_edges(board: cv2.aruco.CharucoBoard) -> list[tuple[int, int, np.ndarray]]:
+    """Every side shared by a black and a white chessboard square between two inner
+    corners: (corner id a, corner id b, unit board-plane direction from the side
+    into its black square)."""
+    P = np.asarray(board.getChessboardCorners(), float)[:, :2]
+    sq = float(board.getSquareLength())
+    # the markers sit in the white squares
+    white = {
+        tuple(np.floor(np.asarray(c, float)[:, :2].mean(0) / sq).astype(int))
+        for c in board.getObjPoints()
+    }
+    out = []
+    for a in range(len(P)):
+        for b in range(a + 1, len(P)):
+            d = P[b] - P[a]
+            if abs(np.linalg.norm(d) - sq) > 1e-6 * sq:
+                continue
+            n = np.array([-d[1], d[0]]) / sq
+            m = (P[a] + P[b]) / 2
+            side = [tuple(np.floor((m + k * 0.5 * sq * n) / sq).astype(int)) for k in (1, -1)]
+            w = [s_ in white for s_ in side]
+            if w[0] != w[1]:
+                out.append((a, b, n if w[1] else -n))
+    return out
+
+
+def board_edge_shifts(
+    views: list[BoardView],
+    board: cv2.aruco.CharucoBoard,
+    K: np.ndarray,
+    dist: np.ndarray,
+    *,
+    floor_px: float = EDGE_OFFSET_FLOOR_PX,
+) -> Callable[[Response, int | None], dict[Hashable, tuple[float, float]]]:
+    """Edge shifts of a ChArUco board's black squares, for `reconstruct.detect.search_response`.
+
+    The chessboard corners are saddle points, located by their symmetry whatever the
+    response; the sides between them are black/white steps, which a wrong response
+    moves into the black (or the white) by a fraction of the blur. Each side is
+    fitted as a blurred step in the linear light of a candidate response (as the
+    markers' sides are) and its shift measured from the line through its two saddle
+    corners, positive into the black. Photos at several distances and focus give
+    several blur levels."""
+    edges = _board_edges(board)
+    Pb = np.asarray(board.getChessboardCorners(), float)[:, :2]
+    margin_frac = (board.getSquareLength() - board.getMarkerLength()) / 2 / board.getSquareLength()
+    jobs = []
+    for v, (_, corners, ids) in enumerate(views):
+        und = dict(
+            zip(ids.ravel().tolist(), undistort_px(corners.reshape(-1, 2), K, dist), strict=True)
+        )
+        if len(und) < 3:
+            continue
+        # board → image handedness, from three corners
+        k3 = list(und)[:3]
+        cb = np.cross(Pb[k3[1]] - Pb[k3[0]], Pb[k3[2]] - Pb[k3[0]])
+        ci = np.cross(und[k3[1]] - und[k3[0]], und[k3[2]] - und[k3[0]])
+        flip = float(np.sign(cb * ci)) or 1.0
+        for a, b, n_black in edges:
+            if a not in und or b not in und:
+                continue
+            pa, pb = und[a], und[b]
+            L = float(np.linalg.norm(pb - pa))
+            hw = min(0.6 * margin_frac * L, 8.0)
+            if hw < 2.5:
+                continue
+            t = (pb - pa) / L
+            n_img = np.array([-t[1], t[0]])
+            # the black side: the same turn from a→b as on the board
+            db = Pb[b] - Pb[a]
+            if np.sign(np.cross(db, n_black)) * flip != np.sign(np.cross(t, n_img)):
+                n_img = -n_img
+            jobs.append((v, a, b, pa, pb, (pa + pb) / 2 + n_img * 0.25 * L, hw))
+
+    def shifts(resp: Response, n: int | None = None) -> dict[Hashable, tuple[float, float]]:
+        lut = linear_lut(resp)
+        lin = {v: lut[g] for v, (g, _, _) in enumerate(views)}
+        out: dict[Hashable, tuple[float, float]] = {}
+        for v, a, b, pa, pb, inside, hw in jobs:
+            r = fit_edge_line(lin[v], pa, pb, inside, hw, K, dist, floor_px=floor_px)
+            if isinstance(r, str):
+                continue
+            line, cov = r[0], r[1]
+            m = (pa + pb) / 2
+            th = float(np.arctan2(line[1], line[0]))
+            g = np.array([np.array([-np.sin(th), np.cos(th)]) @ m, -1.0])
+            # n points away from the black: a side moved into the black has n·m > d
+            out[(v, a, b)] = (float(line[:2] @ m - line[2]), float(g @ cov @ g))
+        return out
+
+    return shifts
+
+
+def measure_board_response(
+    views: list[BoardView],
+    board: cv2.aruco.CharucoBoard,
+    K: np.ndarray,
+    dist: np.ndarray,
+    *,
+    min_edges: int = 12,
+) -> tuple[ResponseEstimate, dict[str, Any]]:
+    """The camera response measured on the board's squares (`board_edge_shifts`),
+    and its report (what `fortezza calibrate` writes; warnings logged)."""
+    shifts = board_edge_shifts(views, board, K, dist)
+    est = search_response(shifts, min_samples=min_edges)
+    at_srgb = list(shifts(Response(), None).values())
+    spread = float(np.ptp([t[1] for t in est.tried])) if est.tried else 0.0
+    # a shift that no curve of the family moves much is not the response's doing
+    # (sharpened photos, a print whose squares are not the design's size)
+    insensitive = est.measured and abs(est.edge_shift_px) > max(spread, 3 * est.edge_shift_se_px)
+    rep: dict[str, Any] = {
+        **est.response.to_json(),
+        "measured": est.measured and not insensitive,
+        "n_edges": est.n_samples,
+        "edge_shift_px": est.edge_shift_px,
+        "edge_shift_se_px": est.edge_shift_se_px,
+        "srgb_edge_shift_px": robust_mean(at_srgb)[0] if at_srgb else None,
+        "contrast_sigma": est.contrast_sigma if np.isfinite(est.contrast_sigma) else None,
+        "at_bound": est.at_bound,
+        "fits": est.fits,
+        "tried": [list(t) for t in est.tried],
+    }
+    if insensitive:
+        logger.warning(
+            "calibration: the board's black squares look %s by %.3f ± %.3f px per side "
+            "whatever the response (the curves tried move them by %.3f px at most): "
+            "sharpened photos or a print not to the board's design; the response was not "
+            "measured from the board (declare `response` in site.toml or let the markers "
+            "measure it)",
+            "small" if est.edge_shift_px > 0 else "large",
+            abs(est.edge_shift_px),
+            est.edge_shift_se_px,
+            spread,
+        )
+    elif not est.measured:
+        logger.warning(
+            "calibration: the board's squares could not measure the camera response "
+            "(%d black/white sides fitted, need %d; squares of ≥ 20 px with their white "
+            "margins ≥ 4 px needed): declare `response` in site.toml or let the markers "
+            "measure it",
+            est.n_samples,
+            min_edges,
+        )
+    elif est.at_bound or not est.fits:
+        logger.warning(
+            "calibration: no response of the family (sRGB or a power law, with a contrast "
+            "term) fits the board (%s leaves %+.3f ± %.3f px of edge shift%s): shoot the "
+            "board and the site with a neutral picture style, or as RAW converted to "
+            'linear TIFF and declare response = "linear"',
+            est.response.label,
+            est.edge_shift_px,
+            est.edge_shift_se_px,
+            ", contrast on its bound" if est.at_bound else "",
+        )
+    return est, rep
+
+
+def save_response_curve(path: Path, report: dict[str, Any]) -> Path | None:
+    """The response of a calibration report (`report["response"]`) as a curve file
+    that site.toml's camera `response` names: `path` with the suffix ".response.txt"
+    (None, nothing written, when the board did not measure it)."""
+    rep = report.get("response")
+    if not rep or not rep.get("measured"):
+        return None
+    out = path.with_name(path.stem + ".response.txt")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out) as tmp:
+        write_curve(tmp, Response(gamma=rep["gamma"], contrast=float(rep["contrast"])))
+    rep["curve_file"] = out.name
+    return out

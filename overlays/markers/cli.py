@@ -47,16 +47,25 @@ def calibrate(
     Photograph the board flat, from 10–30 angles (tilted 30–45° in every direction,
     filling the frame, corners of the image included), with the same camera, lens,
     focal length and focus as the site photos. Writes a JSON with COLMAP-convention
-    `params` (OPENCV model) and OpenCV's camera matrix; name it in site.toml:
+    `params` (OPENCV model) and OpenCV's camera matrix, and the camera's response
+    measured on the board's black/white squares as a curve file (canon.response.txt
+    beside canon.json; shoot the board in the site photos' picture style, some photos
+    a little out of focus); name them in site.toml:
 
         [[cameras]]  ...  calibration = "calibration/canon.json"
+        response = "calibration/canon.response.txt"
 
     Example: fortezza calibrate board_photos/ --out SITE/calibration/canon.json
     --squares-x 5 --squares-y 7 --square 0.04 --marker 0.02 --dictionary DICT_6X6_250
     """
     from fortezza.options import override
     from fortezza.progress import _console
-    from overlays.markers.calibrate import BoardConfig, calibrate_charuco, save_calibration
+    from overlays.markers.calibrate import (
+        BoardConfig,
+        calibrate_charuco,
+        save_calibration,
+        save_response_curve,
+    )
 
     board = override(
         BoardConfig(),
@@ -68,6 +77,7 @@ def calibrate(
         legacy=legacy,
     )
     cal, report = calibrate_charuco(photos, board, free_aspect=free_aspect)
+    curve = save_response_curve(out, report)
     save_calibration(out, cal, report)
     K = cal.camera_matrix
     std = list(report["std_params"])
@@ -80,6 +90,16 @@ def calibrate(
         f"k1 {cal.dist_coeffs[0]:.4f}  k2 {cal.dist_coeffs[1]:.4f}  "
         f"p1 {cal.dist_coeffs[2]:.5f}  p2 {cal.dist_coeffs[3]:.5f}\nwritten {out}"
     )
+    rep = report.get("response") or {}
+    if curve is not None:
+        _console.print(
+            f"response measured on the board's squares: {rep['label']} "
+            f"(edge shift left {rep['edge_shift_px']:+.3f} ± {rep['edge_shift_se_px']:.3f} px, "
+            f"{rep['n_edges']} sides); written {curve}: name it in the camera's entry, "
+            f'response = "calibration/{curve.name}" (path from the site folder)'
+        )
+    else:
+        _console.print("response: not measured on the board (see the warning above)")
 
 
 def markers(

@@ -23,7 +23,8 @@ masquerade as crack motion):
 Uncertainty: the measure is a function of the two markers' poses; its Jacobian
 (central differences in the pose perturbations of `maps.py`) carries the bundle
 adjustment's joint covariance. Epoch and reference epoch are independent maps, so
-their contributions add.
+their contributions add. The changes' σ is then scaled by CHANGE_SIGMA_SCALE
+(measured on development data, below).
 """
 
 from __future__ import annotations
@@ -34,6 +35,18 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from overlays.markers.maps import make_T, rodrigues
+
+CHANGE_SIGMA_SCALE = 0.5
+"""Factor on the propagated σ of every change (Δ distance, opening, sliding,
+out-of-plane, rotation); the absolute distances keep theirs. The maps' covariance
+is inflated for errors that are common to the photos of one epoch and never show in
+the residuals (`maps.SIGMA0_INFLATION`); most of them come back at every epoch (the
+same markers, camera, response and viewing geometry) and cancel in a change. Measured
+on development data only — the plane-pair world's seed 1 (sRGB and filmic, full and
+half resolution, two camera-height ranges) and the quick sample site (seed 0): the
+changes' errors are 0.48 of their propagated σ (RMS of 308 components; 95 % of |z|
+under 0.89), so 0.5 brings the 95 % intervals to hold 97 % of them there
+(docs/markers.md, "Interval coverage"; reported on the world's seed 0)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -178,11 +191,11 @@ def pair_measure(
         distance_mm=float(y[0]),
         distance_sigma_mm=float(np.sqrt(J[0] @ cov @ J[0])),
         delta_distance_mm=float(y[1]),
-        delta_distance_sigma_mm=float(sig[1]),
+        delta_distance_sigma_mm=float(sig[1] * CHANGE_SIGMA_SCALE),
         displacement_mm=y[2:5],
-        displacement_sigma_mm=sig[2:5],
+        displacement_sigma_mm=sig[2:5] * CHANGE_SIGMA_SCALE,
         rotation_deg=y[5:8],
-        rotation_sigma_deg=sig[5:8],
+        rotation_sigma_deg=sig[5:8] * CHANGE_SIGMA_SCALE,
     )
 
 
@@ -273,9 +286,9 @@ def registered_pair_measure(
         distance_mm=float(y[0]),
         distance_sigma_mm=float(np.sqrt(max(J[0] @ cov_map @ J[0], 0))),
         delta_distance_mm=float(y[1]),
-        delta_distance_sigma_mm=float(sig[1]),
+        delta_distance_sigma_mm=float(sig[1] * CHANGE_SIGMA_SCALE),
         displacement_mm=y[2:5],
-        displacement_sigma_mm=sig[2:5],
+        displacement_sigma_mm=sig[2:5] * CHANGE_SIGMA_SCALE,
         rotation_deg=y[5:8],
-        rotation_sigma_deg=sig[5:8],
+        rotation_sigma_deg=sig[5:8] * CHANGE_SIGMA_SCALE,
     )

@@ -117,7 +117,11 @@ class Variant:
     @property
     def name(self) -> str:
         q = f"q{self.jpeg}" if self.jpeg else "png"
-        h = "" if self.heights == (1.4, 1.8) else f", heights {self.heights[0]:g}–{self.heights[1]:g} m"
+        h = (
+            ""
+            if self.heights == (1.4, 1.8)
+            else f", heights {self.heights[0]:g}–{self.heights[1]:g} m"
+        )
         return f"{self.response}, {self.scale:g}×, {self.psf}, noise {self.noise:g}, {q}{h}"
 
 
