@@ -509,6 +509,92 @@ def main_world(
     )
 
 
+TILT_CORNER_SIGMA_PX = 0.041
+"""Effective corner σ behind the tilt errors of the plane-pair world's dev seed (1):
+the 0.1 m pairs' in-plane rotation-change errors (RMS 0.018°) over what 0.03 px
+predicts for its geometry (0.0133°), × 0.03 px; the JPEG floor is 0.045 px."""
+
+
+def tilt_sigma_deg(
+    cams: list[np.ndarray], K: np.ndarray, T_site_marker: np.ndarray, size_m: float, sc: float
+) -> np.ndarray:
+    """σ (°) of one marker's rotation about its x (horizontal), y (vertical) and z
+    (normal) axes from its four corners in these photos (T_cam_site, cameras held
+    fixed, the marker's position free), corner σ `sc` px: the Fisher information of
+    the 6-DoF pose."""
+    from overlays.markers.maps import rodrigues
+
+    X = square_corners(size_m)
+
+    def proj(x: np.ndarray) -> np.ndarray:
+        T = T_site_marker.copy()
+        T[:3, :3] = T_site_marker[:3, :3] @ rodrigues(x[:3])[0]
+        T[:3, 3] += x[3:]
+        P = np.concatenate(
+            [(Tc[:3, :3] @ (T[:3, :3] @ X.T + T[:3, 3:]) + Tc[:3, 3:]).T for Tc in cams]
+        )
+        uv = P @ K.T
+        return (uv[:, :2] / uv[:, 2:]).ravel()
+
+    J = np.empty((8 * len(cams), 6))
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = 1e-7
+        J[:, k] = (proj(e) - proj(-e)) / 2e-7
+    return np.degrees(np.sqrt(np.diag(np.linalg.inv(J.T @ J))[:3])) * sc
+
+
+def main_tilt() -> None:
+    """What a marker's tilt is worth: predicted σ of the change of rotation of a pair
+    relative to the stable block (√2 × one marker's, two epochs) for the world's
+    hand-held geometry (6 photos per distance over ±30° of yaw), against what the
+    dev seed measured, and how many photos from 3 m the 0.05° target (1.96 σ) needs."""
+    from tests.overlays.markers.world import camera_matrix, camera_poses, marker_poses
+
+    sc = TILT_CORNER_SIGMA_PX
+    T0 = marker_poses(0)[27]
+    t = Table(
+        f"Rotation-change σ of a pair (in-plane axis / wall normal), corner σ {sc} px",
+        ["marker", "resolution", "photos", "side at 3 / 6.5 / 9 m, px", "σ in-plane, °",
+         "σ normal, °", "in-plane 1.96σ ≤ 0.05°?"],
+    )  # fmt: skip
+    for size in (0.1, 0.2):
+        for scale in (1.0, 0.5):
+            K, _, _ = camera_matrix(scale)
+            cams = [T for _, T in camera_poses(np.random.default_rng([1, 0]), 6)]
+            groups = {
+                "18 (6 at 3, 6.5, 9 m)": cams,
+                "6 at 3 m": cams[:6],
+                "12 at 3 m": cams[:6]
+                + [T for _, T in camera_poses(np.random.default_rng([1, 1]), 6)][:6],
+                "6 at 9 m": cams[12:],
+            }
+            for name, cs in groups.items():
+                s3 = np.sqrt(2) * tilt_sigma_deg(cs, K, T0, size, sc)
+                t.add(
+                    f"{size:g} m",
+                    f"{scale:g}×",
+                    name,
+                    " / ".join(f"{K[0, 0] * size / d:.0f}" for d in (3.0, 6.5, 9.0)),
+                    f"{s3[:2].max():.4f}",
+                    f"{s3[2]:.4f}",
+                    "yes" if 1.96 * s3[:2].max() <= 0.05 else "no",
+                )
+    write_tables(
+        "markers_tilt",
+        [t],
+        command="python -m bench.markers --tilt",
+        intro=(
+            "The tilt of a marker about an in-plane axis rests on how its square is "
+            "sheared and foreshortened in oblique views: σ ≈ σc / √(Σ s² sin²β) rad "
+            "(s: side in px, β: angle between the line of sight and the marker normal), "
+            "4× the σ about the normal (σc / (s √(2N))). Computed from the Fisher "
+            "information of the marker's 6-DoF pose, cameras fixed (the map knows "
+            "them from all markers); corner σ measured on the dev seed."
+        ),
+    )
+
+
 def main() -> None:
     main_guard("markers")
     ap = argparse.ArgumentParser()
@@ -523,9 +609,13 @@ def main() -> None:
     ap.add_argument(
         "--tables-only", action="store_true", help="--world: only the table of rows run before"
     )
+    ap.add_argument("--tilt", action="store_true", help="the rotation σ analysis table")
     ap.add_argument("--redo", action="store_true", help="--world: run variants already done again")
     ap.add_argument("--only", nargs="*", default=None, help="--world: just these, as group:k")
     args = ap.parse_args()
+    if args.tilt:
+        main_tilt()
+        return
     if args.world is not None:
         groups = [] if args.tables_only else (args.world or list(WORLD_VARIANTS))
         main_world(groups, args.seed, args.workdir, redo=args.redo, only=args.only)

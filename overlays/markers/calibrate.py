@@ -296,6 +296,10 @@ BoardView = tuple[np.ndarray, np.ndarray, np.ndarray]
 """(grey uint8 photo, its ChArUco corners (N, 2) px, their ids (N,))."""
 
 
+def _cross2(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
 def _board_edges(board: cv2.aruco.CharucoBoard) -> list[tuple[int, int, np.ndarray]]:
     """Every side shared by a black and a white chessboard square between two inner
     corners: (corner id a, corner id b, unit board-plane direction from the side
@@ -351,8 +355,8 @@ def board_edge_shifts(
             continue
         # board → image handedness, from three corners
         k3 = list(und)[:3]
-        cb = np.cross(Pb[k3[1]] - Pb[k3[0]], Pb[k3[2]] - Pb[k3[0]])
-        ci = np.cross(und[k3[1]] - und[k3[0]], und[k3[2]] - und[k3[0]])
+        cb = _cross2(Pb[k3[1]] - Pb[k3[0]], Pb[k3[2]] - Pb[k3[0]])
+        ci = _cross2(und[k3[1]] - und[k3[0]], und[k3[2]] - und[k3[0]])
         flip = float(np.sign(cb * ci)) or 1.0
         for a, b, n_black in edges:
             if a not in und or b not in und:
@@ -366,7 +370,7 @@ def board_edge_shifts(
             n_img = np.array([-t[1], t[0]])
             # the black side: the same turn from a→b as on the board
             db = Pb[b] - Pb[a]
-            if np.sign(np.cross(db, n_black)) * flip != np.sign(np.cross(t, n_img)):
+            if np.sign(_cross2(db, n_black)) * flip != np.sign(_cross2(t, n_img)):
                 n_img = -n_img
             jobs.append((v, a, b, pa, pb, (pa + pb) / 2 + n_img * 0.25 * L, hw))
 

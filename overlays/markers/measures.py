@@ -42,10 +42,10 @@ out-of-plane, rotation); the absolute distances keep theirs. The maps' covarianc
 is inflated for errors that are common to the photos of one epoch and never show in
 the residuals (`maps.SIGMA0_INFLATION`); most of them come back at every epoch (the
 same markers, camera, response and viewing geometry) and cancel in a change. Measured
-on development data only — the plane-pair world's seed 1 (sRGB and filmic, full and
-half resolution, two camera-height ranges) and the quick sample site (seed 0): the
-changes' errors are 0.48 of their propagated σ (RMS of 308 components; 95 % of |z|
-under 0.89), so 0.5 brings the 95 % intervals to hold 97 % of them there
+on development data only — the plane-pair world's seed 1 (sRGB at full and half
+resolution, two camera-height ranges) and the quick sample site (seed 0): the
+changes' errors are 0.49 of their propagated σ (RMS of 273 components; 95 % of |z|
+under 0.94), so with 0.5 the 95 % intervals hold 95 % of them there
 (docs/markers.md, "Interval coverage"; reported on the world's seed 0)."""
 
 
