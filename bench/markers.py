@@ -294,8 +294,10 @@ WORLD_VARIANTS: dict[str, list[dict]] = {
     "geometry": [{"heights": (0.6, 3.0)}],
 }
 """The plane-pair world's variants of `--world` (tests/overlays/markers/world.py), at
-the study camera's resolution unless `scale`. Development used seed 1 at half
-resolution (linear and sRGB); the tables report seed 0."""
+the study camera's resolution unless `scale`; "geometry": camera heights 0.6–3 m
+instead of 1.4–1.8 m. Development uses seed 1 (`--only responses:1 geometry:0 'half
+resolution:1' 'half resolution:2' --seed 1`, docs/bench/markers_world_s1.md); the
+report is seed 0."""
 
 
 def world_row(root: Path, spec: dict, seed: int) -> dict:
@@ -504,7 +506,12 @@ def main_world(
             "area-sampled renders of two 0.1 m and one 0.2 m ArUco pairs across one crack, "
             "known opening/sliding/rotation per epoch, the Canon EOS M at 24 mm "
             "(5184×3456, or half), through several camera responses, PSFs, noise levels "
-            "and JPEG qualities. Each cell: Fortezza / per-photo PnP."
+            "and JPEG qualities. Each cell: Fortezza / per-photo PnP. Seed 1 is the "
+            "development seed, seed 0 the report. A row run before the changes' σ was "
+            "scaled (overlays.markers.measures.CHANGE_SIGMA_SCALE) shows the changes' "
+            "coverage as run and, in brackets, the same errors over the scaled σ (what "
+            "the code reports now); 'targets missed' judges the latter. The targets of "
+            "issue #14 apply at the study's resolution (1×)."
         ),
     )
 
