@@ -193,9 +193,12 @@ def calibrate_charuco(
         raise UserError(f"{photos}: no images found")
     board = _board(board_cfg)
     det = cv2.aruco.CharucoDetector(board)
-    obj_pts, img_pts, used, skipped = [], [], [], []
+    obj_pts: list[np.ndarray] = []
+    img_pts: list[np.ndarray] = []
+    used: list[str] = []
+    skipped: list[tuple[str, str]] = []
     views: list[BoardView] = []
-    size = None
+    size: tuple[int, int] | None = None
     for p in track(paths, "ChArUco corners", show=show_progress):
         img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
         if img is None:
@@ -206,19 +209,20 @@ def calibrate_charuco(
         if n < min_corners:
             skipped.append((p.name, f"{n} board corners (< {min_corners})"))
             continue
+        wh = (int(img.shape[1]), int(img.shape[0]))
         if size is None:
-            size = img.shape[::-1]
-        elif img.shape[::-1] != size:
-            skipped.append((p.name, f"size {img.shape[::-1]} differs from {size}"))
+            size = wh
+        elif wh != size:
+            skipped.append((p.name, f"size {wh} differs from {size}"))
             continue
-        o, i = board.matchImagePoints(ch_corners, ch_ids)
+        o, i = board.matchImagePoints(ch_corners, ch_ids)  # type: ignore[call-overload]
         views.append((img, ch_corners.reshape(-1, 2).astype(np.float64), ch_ids.ravel()))
         obj_pts.append(o.reshape(-1, 3).astype(np.float32))
         img_pts.append(i.reshape(-1, 2).astype(np.float32))
         used.append(p.name)
     for name, why in skipped:
         logger.warning("calibration: %s skipped: %s", name, why)
-    if len(used) < 3:
+    if len(used) < 3 or size is None:
         raise UserError(
             f"only {len(used)} photo(s) show the board well enough (need ≥ 3, from "
             "different angles); check --squares/--square/--marker/--dictionary"
@@ -230,7 +234,12 @@ def calibrate_charuco(
     flags = cv2.CALIB_FIX_K3 | (0 if free_aspect else cv2.CALIB_FIX_ASPECT_RATIO)
     K0 = np.eye(3)
     rms, K, dist, rvecs, tvecs, std_int, _, per_view = cv2.calibrateCameraExtended(
-        obj_pts, img_pts, size, K0, None, flags=flags
+        obj_pts,
+        img_pts,
+        size,
+        K0,
+        np.zeros(5),
+        flags=flags,
     )
     std = np.asarray(std_int, float).ravel()
     if std[1] > 0.02 * K[1, 1] or std[3] > 0.05 * size[1]:
@@ -376,10 +385,12 @@ def board_edge_shifts(
 
     def shifts(resp: Response, n: int | None = None) -> dict[Hashable, tuple[float, float]]:
         lut = linear_lut(resp)
-        lin = {v: lut[g] for v, (g, _, _) in enumerate(views)}
         out: dict[Hashable, tuple[float, float]] = {}
+        lin, lin_v = np.zeros((0, 0), np.float32), -1
         for v, a, b, pa, pb, inside, hw in jobs:
-            r = fit_edge_line(lin[v], pa, pb, inside, hw, K, dist, floor_px=floor_px)
+            if v != lin_v:  # one photo in linear light at a time (jobs are by photo)
+                lin, lin_v = lut[views[v][0]], v
+            r = fit_edge_line(lin, pa, pb, inside, hw, K, dist, floor_px=floor_px)
             if isinstance(r, str):
                 continue
             line, cov = r[0], r[1]

@@ -21,7 +21,9 @@ from tests.conftest import shared_data
 def test_calibration_matches_shipped_one(tmp_path) -> None:
     root = shared_data("aruco_tutorial")
     photos = sorted((root / "tutorials/aruco_calibration/images").glob("img_0*.jpg"))
-    cal, report = calibrate_charuco(photos, BoardConfig(), show_progress=False)
+    cal, report = calibrate_charuco(
+        photos, BoardConfig(), measure_response=False, show_progress=False
+    )
     fs = cv2.FileStorage(str(root / "samples/tutorial_camera_charuco.yml"), cv2.FILE_STORAGE_READ)
     K_ref = fs.getNode("camera_matrix").mat()
     assert report["n_images"] == 4 and report["n_corners"] == 96

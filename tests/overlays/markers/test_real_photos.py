@@ -63,7 +63,9 @@ def _check(site: SiteFolder, seen: dict[int, int]) -> None:
 def test_board_photos_calibrated(tmp_path: Path) -> None:
     src = shared_data("aruco_tutorial")
     photos = sorted((src / "tutorials/aruco_calibration/images").glob("img_0*.jpg"))
-    cal, report = calibrate_charuco(photos, BoardConfig(), show_progress=False)
+    cal, report = calibrate_charuco(
+        photos, BoardConfig(), measure_response=False, show_progress=False
+    )
     site, seen = _board_site(
         tmp_path / "site",
         Camera(id="webcam", width=640, height=480, calibration="calibration/webcam.json"),
