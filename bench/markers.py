@@ -500,7 +500,9 @@ def main_world(
     write_tables(
         f"markers_world_s{seed}",
         [t, notes] if notes.rows else [t],
-        command=f"python -m bench.markers --world {' '.join(repr(g) for g in groups)} --seed {seed}",
+        command=" ".join(
+            ["python -m bench.markers --world", *(repr(g) for g in groups), f"--seed {seed}"]
+        ),
         intro=(
             "An independent plane-pair world (tests/overlays/markers/world.py): exact "
             "area-sampled renders of two 0.1 m and one 0.2 m ArUco pairs across one crack, "
