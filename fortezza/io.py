@@ -10,6 +10,7 @@ import contextlib
 import datetime as dt
 import hashlib
 import json
+import logging
 import os
 import shutil
 import tempfile
@@ -20,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+logger = logging.getLogger(__name__)
 
 
 def _json_default(o: Any) -> Any:
@@ -71,6 +74,29 @@ def atomic_path(path: Path) -> Iterator[Path]:
             tmp.unlink()
 
 
+def remove_stale_temporaries(path: Path) -> list[Path]:
+    """Remove what interrupted `atomic_path(path)` runs left beside `path` (a killed
+    process cannot clean up: `.<name>.tmp-<pid>-<ns>` and `.<name>.old-<pid>`), and
+    return what was removed. Call it under the site lock, which guarantees that no
+    other writer of `path` is running; each removal is logged."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    stale = sorted(
+        p
+        for pattern in (f".{path.name}.tmp-*", f".{path.name}.old-*")
+        for p in path.parent.glob(pattern)
+        if not p.name.startswith(f".{path.name}.tmp-{os.getpid()}-")
+    )
+    for p in stale:
+        logger.warning("%s: left by an interrupted run, removed", p)
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    return stale
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -110,18 +136,38 @@ def read_json(path: Path) -> Any:
 # --- fingerprints: skip unchanged work -------------------------------------------
 
 
+SITE_MARKER = "site.toml"
+"""The file that makes a folder a site folder (`fortezza.site.SiteFolder`)."""
+
+
 def fingerprint(*, files: Iterable[Path] = (), options: Any = None) -> str:
     """Hash of input files (path, size, mtime) and options (JSON).
 
     Size+mtime rather than content keeps a re-run over thousands of photos in
-    seconds; touching a file re-runs its step, as make does.
+    seconds; touching a file re-runs its step, as make does. A file inside a site
+    folder is named relative to the site's root, so a site copied with its times
+    (`cp -a`, `shutil.copytree`) or moved keeps its fingerprints and skips its work;
+    a file outside any site (a vocabulary tree, say) by its absolute path.
     """
     h = hashlib.sha256()
+    roots: dict[Path, Path | None] = {}
     for f in sorted(Path(p) for p in files):
         st = f.stat()
-        h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+        h.update(f"{_site_relative(f.absolute(), roots)}|{st.st_size}|{st.st_mtime_ns}\n".encode())
     h.update(dumps_json(options).encode())
     return h.hexdigest()[:32]
+
+
+def _site_relative(path: Path, roots: dict[Path, Path | None]) -> str:
+    """`path` relative to the innermost site folder above it ("site:" prefixed), else
+    the absolute path; `roots` memoises the site root of each folder."""
+    folder = path.parent
+    if folder not in roots:
+        roots[folder] = next(
+            (d for d in (folder, *folder.parents) if (d / SITE_MARKER).is_file()), None
+        )
+    root = roots[folder]
+    return str(path) if root is None else "site:" + path.relative_to(root).as_posix()
 
 
 class StepCache:

@@ -39,12 +39,16 @@ OWNERS = {
     "fortezza/config.py": "site.toml",
     "overlays/markers/io.py": "markers/<epoch>.json (write_epoch / read_epoch)",
     "overlays/cracks/io.py": "cracks/<epoch>/<stem>.json (write_record / read_record)",
+    "overlays/cracks/crackmap.py": "cracks/map.json and cracks/map/<epoch>/*.npz "
+    "(write_map / read_map, write_view / read_view)",
     "overlays/markers/calibrate.py": "calibration JSON written by `fortezza calibrate`",
     "overlays/monitoring/sensors.py": "sensors/<id>.csv (read_sensor_csv / write_sensor_csv)",
     "overlays/monitoring/store.py": "a JSON column of the store (not a file)",
     "reconstruct/export.py": "the JSON chunk of a GLB in memory (not a site file)",
     "reconstruct/pipeline.py": "model/ sidecars (transform.json, work/sfm.json, dense.json, "
     "texture.json): written and read by reconstruct alone",
+    "reconstruct/import_model.py": "model/import.json (write_import_info / load_import_info) "
+    "and the user's --gcps / --transform files",
     "publish/io.py": "lod/lod.json (write_lod_index / load_lod_index)",
     "publish/georef.py": "georef.json of an export folder (write_transform / load_transform)",
     "overlays/cracks/single.py": "its shipped crack-profile calibration (package data)",
@@ -55,6 +59,7 @@ OWNERS = {
     "sample_site/closeups.py": "ground_truth/closeups.json (idempotence)",
     "sample_site/texture.py": "its own texture cache (atlas.json)",
     "sample_site/evaluate_cracks.py": "ground_truth/ (only the evaluation reads it)",
+    "sample_site/evaluate_crackmap.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_markers.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_monitoring.py": "ground_truth/ (only the evaluation reads it)",
     "sample_site/evaluate_reconstruct.py": "ground_truth/ (only the evaluation reads it)",

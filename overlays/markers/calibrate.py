@@ -209,12 +209,14 @@ def calibrate_charuco(
         if n < min_corners:
             skipped.append((p.name, f"{n} board corners (< {min_corners})"))
             continue
-        wh = (int(img.shape[1]), int(img.shape[0]))
+        wh = (img.shape[1], img.shape[0])
         if size is None:
             size = wh
         elif wh != size:
             skipped.append((p.name, f"size {wh} differs from {size}"))
             continue
+        # opencv stubs: detectedCorners is typed Sequence[MatLike]; a ChArUco board
+        # takes its corners as one (N, 1, 2) array
         o, i = board.matchImagePoints(ch_corners, ch_ids)  # type: ignore[call-overload]
         views.append((img, ch_corners.reshape(-1, 2).astype(np.float64), ch_ids.ravel()))
         obj_pts.append(o.reshape(-1, 3).astype(np.float32))
@@ -233,13 +235,9 @@ def calibrate_charuco(
     # 466 ± 7 px with square pixels; the shipped calibration says 453).
     flags = cv2.CALIB_FIX_K3 | (0 if free_aspect else cv2.CALIB_FIX_ASPECT_RATIO)
     K0 = np.eye(3)
+    # dist in: zeros, which is what OpenCV starts from without CALIB_USE_INTRINSIC_GUESS
     rms, K, dist, rvecs, tvecs, std_int, _, per_view = cv2.calibrateCameraExtended(
-        obj_pts,
-        img_pts,
-        size,
-        K0,
-        np.zeros(5),
-        flags=flags,
+        obj_pts, img_pts, size, K0, np.zeros(5), flags=flags
     )
     std = np.asarray(std_int, float).ravel()
     if std[1] > 0.02 * K[1, 1] or std[3] > 0.05 * size[1]:
