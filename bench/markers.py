@@ -291,14 +291,18 @@ WORLD_VARIANTS: dict[str, list[dict]] = {
         {"response": "linear", "declared": "linear"},
     ],
     "half resolution": [{"response": r, "scale": 0.5} for r in ("linear", "srgb", "filmic")],
+    "geometry": [{"heights": (0.6, 3.0)}],
 }
 """The plane-pair world's variants of `--world` (tests/overlays/markers/world.py), at
-the study camera's resolution unless `scale`. Development used seed 1 at half
-resolution (linear and sRGB); the tables report seed 0."""
+the study camera's resolution unless `scale`; "geometry": camera heights 0.6–3 m
+instead of 1.4–1.8 m. Development uses seed 1 (`--only responses:1 geometry:0 'half
+resolution:1' 'half resolution:2' --seed 1`, docs/bench/markers_world_s1.md); the
+report is seed 0."""
 
 
 def world_row(root: Path, spec: dict, seed: int) -> dict:
     """Render one variant, run the markers step and the per-photo PnP baseline on it."""
+    from overlays.markers.measures import CHANGE_SIGMA_SCALE
     from tests.overlays.markers.world import DISTANCES_M, Variant, evaluate, make_world, nominal
 
     spec = dict(spec)
@@ -342,10 +346,14 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
     from overlays.markers.io import load_epoch
 
     tone = load_epoch(world.site, ref).tone or {}
+    sigma0 = [load_epoch(world.site, e).sigma0 or float("nan") for e in world.truth]
     t_ref = next(iter(tone.values()), {})
     rot = np.abs(np.array(sc.rotation_deg))
     size = np.array(sc.rotation_size)
     rz = np.abs(np.array(sc.change_z))
+    # per pair-epoch: Δd, opening, sliding, out-of-plane, rotation about the same 3 axes
+    cz = np.array(sc.change_z).reshape(-1, 7)
+    rot_sigma = np.abs(np.array(sc.rotation_deg).reshape(-1, 3) / cz[:, 4:])
     return {
         "variant": v.name + (f", declared {declared}" if declared else ""),
         "dist": {n: float(np.median(np.abs(x))) for n, x in sc.distance_mm.items()},
@@ -356,6 +364,13 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
         "open_base": float(np.sqrt(np.mean(np.square(b_open)))) if b_open else None,
         "rot01": float(rot[size == 0.1].max()),
         "rot02": float(rot[size == 0.2].max()),
+        "rot_deg": [float(x) for x in sc.rotation_deg],
+        "rot_sigma_deg": [float(x) for x in rot_sigma.ravel()],
+        "rot_size": [float(x) for x in sc.rotation_size],
+        "change_z": [float(x) for x in sc.change_z],
+        "distance_z": [float(x) for x in np.concatenate(list(sc.distance_z.values()))],
+        "sigma0": [float(x) for x in sigma0],
+        "change_sigma_scale": CHANGE_SIGMA_SCALE,
         "response": f"{t_ref.get('label', '?')} ({t_ref.get('source', '?')})",
         "warnings": sorted({w for w in sc.warnings if "response" in w or "fit" in w}),
         "t_render": t_render,
@@ -364,39 +379,55 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
     }
 
 
-def main_world(groups: list[str], seed: int, workdir: Path) -> None:
-    """Run the variant groups (each one's rows kept as workdir/rows_<group>_s<seed>.json)
-    and write one table of every group found there, in WORLD_VARIANTS order (groups
-    may run in parallel processes)."""
+def _world_row_path(workdir: Path, group: str, k: int, seed: int) -> Path:
+    return workdir / f"row_{group.replace(' ', '_')}_{k}_s{seed}.json"
+
+
+def main_world(
+    groups: list[str],
+    seed: int,
+    workdir: Path,
+    *,
+    redo: bool = False,
+    only: list[str] | None = None,
+) -> None:
+    """Run the variant groups, one variant after another (each variant's row kept as
+    workdir/row_<group>_<k>_s<seed>.json, so an interrupted run resumes where it
+    stopped unless `redo`), and write one table of every row found there, in
+    WORLD_VARIANTS order. `only`: run just these variants ("group:k")."""
     import json
     import shutil
 
+    workdir.mkdir(parents=True, exist_ok=True)
     for g in groups:
-        rows = []
         for k, spec in enumerate(WORLD_VARIANTS[g]):
+            out = _world_row_path(workdir, g, k, seed)
+            if (out.is_file() and not redo) or (only and f"{g}:{k}" not in only):
+                continue
             root = workdir / f"{g.replace(' ', '_')}_{k}_s{seed}"
             if root.exists():
                 shutil.rmtree(root)
             r = world_row(root, spec, seed)
             r["group"] = g
-            rows.append(r)
-            print(r, flush=True)  # noqa: T201 (bench output)
-        out = workdir / f"rows_{g.replace(' ', '_')}_s{seed}.json"
-        out.write_text(json.dumps(rows))
+            print({k: v for k, v in r.items() if not isinstance(v, list)}, flush=True)  # noqa: T201
+            out.write_text(json.dumps(r))
+            shutil.rmtree(root)
     rows = []
-    done = []
     for g in WORLD_VARIANTS:
-        f = workdir / f"rows_{g.replace(' ', '_')}_s{seed}.json"
-        if f.is_file():
-            done.append(g)
-            for r in json.loads(f.read_text()):
+        for k in range(len(WORLD_VARIANTS[g])):
+            f = _world_row_path(workdir, g, k, seed)
+            if f.is_file():
+                r = json.loads(f.read_text())
                 r["dist"] = {float(k): v for k, v in r["dist"].items()}
                 r["dist_base"] = {float(k): v for k, v in r["dist_base"].items()}
                 rows.append(r)
-    groups = done
+    n_all = sum(len(v) for v in WORLD_VARIANTS.values())
+    from overlays.markers.measures import CHANGE_SIGMA_SCALE
+
     t = Table(
-        f"Plane-pair world (seed {seed}; 3 pairs × 4 epochs, 18 photos per epoch): Fortezza / "
-        "per-photo PnP (SUBPIX + IPPE) in the same run",
+        f"Plane-pair world (seed {seed}; 3 pairs × 4 epochs, 18 photos per epoch; "
+        f"{len(rows)} of {n_all} variants): Fortezza / per-photo PnP (SUBPIX + IPPE) "
+        "in the same run",
         [
             "variant",
             "response used (source)",
@@ -405,7 +436,11 @@ def main_world(groups: list[str], seed: int, workdir: Path) -> None:
             "9 m",
             "opening-change RMSE, mm",
             "95 % coverage: distances / changes",
-            "rotation max, 0.1 m / 0.2 m pairs, °",
+            "rotation max 0.1 m pairs: in-plane / normal axis, °",
+            "0.2 m pair, °",
+            "0.1 m in-plane rotation: σ median / error RMS, °",
+            "σ0",
+            "targets missed",
             "s / epoch (ours / PnP)",
         ],
     )
@@ -414,13 +449,48 @@ def main_world(groups: list[str], seed: int, workdir: Path) -> None:
         return f"{a:.3f} / {b:.2f}" if a is not None and b is not None else "n.a."
 
     for r in rows:
+        cz = np.abs(np.array(r["change_z"]))
+        # rows run before CHANGE_SIGMA_SCALE carry the unscaled σ (scale 1)
+        run_scale = r.get("change_sigma_scale", 1.0)
+        cover_now = float(np.mean(cz * run_scale / CHANGE_SIGMA_SCALE < 1.96))
+        cover = f"{r['cover_dist']:.2f} / {r['cover_change']:.2f}"
+        if run_scale != CHANGE_SIGMA_SCALE:
+            cover += f" (σ × {CHANGE_SIGMA_SCALE:g}: {cover_now:.2f})"
+        rot = np.abs(np.array(r["rot_deg"])).reshape(-1, 3)
+        rsig = np.array(r["rot_sigma_deg"]).reshape(-1, 3) * CHANGE_SIGMA_SCALE / run_scale
+        small = np.array(r["rot_size"]).reshape(-1, 3)[:, 0] == 0.1
+        missed = [
+            name
+            for name, ok in (
+                ("3 m", r["dist"].get(3.0, np.inf) <= 0.2),
+                ("9 m", r["dist"].get(9.0, np.inf) <= 0.5),
+                ("opening", r["open"] <= 0.2),
+                ("coverage dist.", 0.90 <= r["cover_dist"] <= 0.98),
+                ("coverage changes", 0.90 <= cover_now <= 0.98),
+                (
+                    "vs PnP",
+                    all(
+                        r["dist"].get(n, np.inf) < r["dist_base"].get(n, np.inf)
+                        for n in (3.0, 6.5, 9.0)
+                    )
+                    and r["open"] < (r["open_base"] or np.inf),
+                ),
+                ("rotation 0.1 m", r["rot01"] <= 0.05),
+                ("rotation 0.2 m", r["rot02"] <= 0.05),
+            )
+            if not ok
+        ]
         t.add(
             r["variant"],
             r["response"],
             *(pair(r["dist"].get(n), r["dist_base"].get(n)) for n in (3.0, 6.5, 9.0)),
             pair(r["open"], r["open_base"]),
-            f"{r['cover_dist']:.2f} / {r['cover_change']:.2f}",
-            f"{r['rot01']:.3f} / {r['rot02']:.3f}",
+            cover,
+            f"{rot[small, :2].max():.3f} / {rot[small, 2].max():.3f}",
+            f"{r['rot02']:.3f}",
+            f"{np.median(rsig[small, :2]):.3f} / {np.sqrt(np.mean(rot[small, :2] ** 2)):.3f}",
+            f"{np.median(r['sigma0']):.2f}",
+            ", ".join(missed) or "none",
             f"{r['t_ours']:.1f} / {r['t_base']:.1f}",
         )
     notes = Table("Warnings the step gave, by variant", ["variant", "warning"])
@@ -430,13 +500,106 @@ def main_world(groups: list[str], seed: int, workdir: Path) -> None:
     write_tables(
         f"markers_world_s{seed}",
         [t, notes] if notes.rows else [t],
-        command=f"python -m bench.markers --world {' '.join(repr(g) for g in groups)} --seed {seed}",
+        command=" ".join(
+            ["python -m bench.markers --world", *(repr(g) for g in groups), f"--seed {seed}"]
+        ),
         intro=(
             "An independent plane-pair world (tests/overlays/markers/world.py): exact "
             "area-sampled renders of two 0.1 m and one 0.2 m ArUco pairs across one crack, "
             "known opening/sliding/rotation per epoch, the Canon EOS M at 24 mm "
             "(5184×3456, or half), through several camera responses, PSFs, noise levels "
-            "and JPEG qualities. Each cell: Fortezza / per-photo PnP."
+            "and JPEG qualities. Each cell: Fortezza / per-photo PnP. Seed 1 is the "
+            "development seed, seed 0 the report. A row run before the changes' σ was "
+            "scaled (overlays.markers.measures.CHANGE_SIGMA_SCALE) shows the changes' "
+            "coverage as run and, in brackets, the same errors over the scaled σ (what "
+            "the code reports now); 'targets missed' judges the latter. The targets of "
+            "issue #14 apply at the study's resolution (1×)."
+        ),
+    )
+
+
+TILT_CORNER_SIGMA_PX = 0.041
+"""Effective corner σ behind the tilt errors of the plane-pair world's dev seed (1):
+the 0.1 m pairs' in-plane rotation-change errors (RMS 0.018°) over what 0.03 px
+predicts for its geometry (0.0133°), × 0.03 px; the JPEG floor is 0.045 px."""
+
+
+def tilt_sigma_deg(
+    cams: list[np.ndarray], K: np.ndarray, T_site_marker: np.ndarray, size_m: float, sc: float
+) -> np.ndarray:
+    """σ (°) of one marker's rotation about its x (horizontal), y (vertical) and z
+    (normal) axes from its four corners in these photos (T_cam_site, cameras held
+    fixed, the marker's position free), corner σ `sc` px: the Fisher information of
+    the 6-DoF pose."""
+    from overlays.markers.maps import rodrigues
+
+    X = square_corners(size_m)
+
+    def proj(x: np.ndarray) -> np.ndarray:
+        T = T_site_marker.copy()
+        T[:3, :3] = T_site_marker[:3, :3] @ rodrigues(x[:3])[0]
+        T[:3, 3] += x[3:]
+        P = np.concatenate(
+            [(Tc[:3, :3] @ (T[:3, :3] @ X.T + T[:3, 3:]) + Tc[:3, 3:]).T for Tc in cams]
+        )
+        uv = P @ K.T
+        return (uv[:, :2] / uv[:, 2:]).ravel()
+
+    J = np.empty((8 * len(cams), 6))
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = 1e-7
+        J[:, k] = (proj(e) - proj(-e)) / 2e-7
+    return np.degrees(np.sqrt(np.diag(np.linalg.inv(J.T @ J))[:3])) * sc
+
+
+def main_tilt() -> None:
+    """What a marker's tilt is worth: predicted σ of the change of rotation of a pair
+    relative to the stable block (√2 × one marker's, two epochs) for the world's
+    hand-held geometry (6 photos per distance over ±30° of yaw), against what the
+    dev seed measured, and how many photos from 3 m the 0.05° target (1.96 σ) needs."""
+    from tests.overlays.markers.world import camera_matrix, camera_poses, marker_poses
+
+    sc = TILT_CORNER_SIGMA_PX
+    T0 = marker_poses(0)[27]
+    t = Table(
+        f"Rotation-change σ of a pair (in-plane axis / wall normal), corner σ {sc} px",
+        ["marker", "resolution", "photos", "side at 3 / 6.5 / 9 m, px", "σ in-plane, °",
+         "σ normal, °", "in-plane 1.96σ ≤ 0.05°?"],
+    )  # fmt: skip
+    for size in (0.1, 0.2):
+        for scale in (1.0, 0.5):
+            K, _, _ = camera_matrix(scale)
+            cams = [T for _, T in camera_poses(np.random.default_rng([1, 0]), 6)]
+            groups = {
+                "18 (6 at 3, 6.5, 9 m)": cams,
+                "6 at 3 m": cams[:6],
+                "12 at 3 m": cams[:6]
+                + [T for _, T in camera_poses(np.random.default_rng([1, 1]), 6)][:6],
+                "6 at 9 m": cams[12:],
+            }
+            for name, cs in groups.items():
+                s3 = np.sqrt(2) * tilt_sigma_deg(cs, K, T0, size, sc)
+                t.add(
+                    f"{size:g} m",
+                    f"{scale:g}×",
+                    name,
+                    " / ".join(f"{K[0, 0] * size / d:.0f}" for d in (3.0, 6.5, 9.0)),
+                    f"{s3[:2].max():.4f}",
+                    f"{s3[2]:.4f}",
+                    "yes" if 1.96 * s3[:2].max() <= 0.05 else "no",
+                )
+    write_tables(
+        "markers_tilt",
+        [t],
+        command="python -m bench.markers --tilt",
+        intro=(
+            "The tilt of a marker about an in-plane axis rests on how its square is "
+            "sheared and foreshortened in oblique views: σ ≈ σc / √(Σ s² sin²β) rad "
+            "(s: side in px, β: angle between the line of sight and the marker normal), "
+            "4× the σ about the normal (σc / (s √(2N))). Computed from the Fisher "
+            "information of the marker's 6-DoF pose, cameras fixed (the map knows "
+            "them from all markers); corner σ measured on the dev seed."
         ),
     )
 
@@ -455,10 +618,16 @@ def main() -> None:
     ap.add_argument(
         "--tables-only", action="store_true", help="--world: only the table of rows run before"
     )
+    ap.add_argument("--tilt", action="store_true", help="the rotation σ analysis table")
+    ap.add_argument("--redo", action="store_true", help="--world: run variants already done again")
+    ap.add_argument("--only", nargs="*", default=None, help="--world: just these, as group:k")
     args = ap.parse_args()
+    if args.tilt:
+        main_tilt()
+        return
     if args.world is not None:
         groups = [] if args.tables_only else (args.world or list(WORLD_VARIANTS))
-        main_world(groups, args.seed, args.workdir)
+        main_world(groups, args.seed, args.workdir, redo=args.redo, only=args.only)
         return
     if args.renders:
         main_renders(args.renders)
