@@ -68,10 +68,9 @@ def _copy(site: Path, dst: Path) -> SiteFolder:
 
 
 def _seed(site: Path) -> str:
-    from fortezza.io import read_json
-
-    manifest = site / "ground_truth" / "manifest.json"
-    return str(read_json(manifest).get("seed", "?")) if manifest.exists() else "?"
+    """The generator's seed, from its report (ground truth is the evaluation's only)."""
+    report = SiteFolder(site).read_report("sample_site") or {}
+    return str(report.get("seed", "?"))
 
 
 def main() -> None:

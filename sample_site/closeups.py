@@ -103,6 +103,8 @@ class CloseupAdditions:
     cameras: tuple[Camera, ...]
     markers: tuple[Marker, ...]
     cracks: tuple[Crack, ...]
+    crack_names: dict[str, dict[str, str]]
+    """Language code → crack id → the crack's name in it (`[i18n.<code>.cracks]`)."""
 
 
 def camera_id(focal_mm: float) -> str:
@@ -513,4 +515,5 @@ def write_closeups(
                 width_limit_mm=0.3,
             ),
         ),
+        crack_names={"it": {CRACK_ID: "Lesione capillare sul pannello delle fessure sottili"}},
     )

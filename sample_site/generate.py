@@ -526,4 +526,8 @@ def _closeups(
             c if c.polyline else dataclasses.replace(c, polyline=_panel_polyline(layout))
             for c in add.cracks
         ),
+        i18n={
+            code: dataclasses.replace(tr, cracks={**tr.cracks, **add.crack_names.get(code, {})})
+            for code, tr in cfg.i18n.items()
+        },
     )

@@ -25,9 +25,10 @@ if TYPE_CHECKING:
     from fortezza.site import SiteFolder
     from sample_site.generate import SceneModel
 
-GENERATOR_VERSION = "1.5"
+GENERATOR_VERSION = "1.6"
 """Bumped whenever the generated site changes; part of the idempotence manifest.
-1.5: site.toml carries the public texts in Italian too (`[i18n.it]`)."""
+1.5: site.toml carries the public texts in Italian too (`[i18n.it]`).
+1.6: the close-ups' hairline crack named in Italian too."""
 
 
 def marker_truth(poses: list[MarkerPose], T_moving: np.ndarray) -> dict[str, Any]:
