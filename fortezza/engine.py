@@ -88,10 +88,19 @@ class SiteFiles:
 
     @classmethod
     def pack(cls, root: Path, paths: Iterable[Path]) -> SiteFiles:
+        """The files `paths`, read now; a file outside `root` is a UserError (a task
+        carries only site files, named relative to the site)."""
         root = root.resolve()
         seen: dict[str, bytes] = {}
         for p in paths:
-            rel = p.resolve().relative_to(root).as_posix()
+            try:
+                rel = p.resolve().relative_to(root).as_posix()
+            except ValueError as e:
+                raise UserError(
+                    f"--ship-inputs: every file a task reads must be inside the site folder "
+                    f"({e}); move the calibration / response files into it and name them "
+                    "relative to it"
+                ) from e
             if rel not in seen:
                 seen[rel] = p.read_bytes()
         return cls(files=tuple(sorted(seen.items())))

@@ -349,13 +349,7 @@ def _shipped(site: SiteFolder, cfg: SiteConfig, photo: Path) -> SiteFiles:
     sparse = site.model_dir / "sparse"
     files = [photo, site.config_path, *camera_files(site, cfg)]
     files += sorted(p for p in sparse.rglob("*") if p.is_file()) if sparse.is_dir() else []
-    try:
-        return SiteFiles.pack(site.root, files)
-    except ValueError as e:  # relative_to: a calibration or curve file outside the site
-        raise UserError(
-            f"--ship-inputs: every file a task reads must be inside the site folder ({e}); "
-            "move the calibration / response files into it and name them relative to it"
-        ) from e
+    return SiteFiles.pack(site.root, files)
 
 
 def _measure_job(job: _CloseupJob) -> _CloseupResult:

@@ -227,13 +227,7 @@ def _shipped(site: SiteFolder, epoch: str) -> SiteFiles:
     """What a task measuring `epoch` reads, packed (model/sparse too: the cameras'
     SfM self-calibration and the reference epoch's cross-check read it)."""
     files = _inputs(site, epoch, is_reference=True)
-    try:
-        packed = SiteFiles.pack(site.root, files)
-    except ValueError as e:  # relative_to: a calibration or curve file outside the site
-        raise UserError(
-            f"--ship-inputs: every file a task reads must be inside the site folder ({e}); "
-            "move the calibration / response files into it and name them relative to it"
-        ) from e
+    packed = SiteFiles.pack(site.root, files)
     logger.info(
         "epoch %s: %d files, %.1f MB shipped", epoch, len(packed.files), packed.nbytes / 1e6
     )
