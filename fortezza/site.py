@@ -28,6 +28,7 @@ import functools
 import logging
 import os
 import platform
+import re
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -45,6 +46,8 @@ logger = logging.getLogger(__name__)
 _P = ParamSpec("_P")
 _R = TypeVar("_R")
 _HELD: dict[Path, int] = {}
+_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+:/")
+"""s3://…, gs://…, https://… (a Path keeps one slash of the two)."""
 
 
 @contextmanager
@@ -188,6 +191,13 @@ class SiteFolder:
     # --- config -------------------------------------------------------------------
     def load_config(self) -> SiteConfig:
         if not self.root.is_dir():
+            if _URL.match(str(self.root)):
+                raise UserError(
+                    f"{self.root}: a URL is not a site folder: Fortezza reads and writes sites "
+                    "on a file system (object storage is not supported); mount the bucket "
+                    "(s3fs, gcsfuse, rclone mount) or copy the site to a disk "
+                    "(docs/distributed.md)"
+                )
             raise UserError(f"{self.root}: no such site folder (create one with `fortezza init`)")
         return load_config(self.config_path)
 

@@ -30,12 +30,14 @@ from __future__ import annotations
 
 import logging
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pycolmap
 
+from fortezza.engine import map_tasks
 from fortezza.errors import UserError
 from fortezza.progress import track
 from reconstruct import mvs, patchmatch
@@ -249,6 +251,29 @@ def pair_depth(
     return depth
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _PairJob:
+    """One stereo pair: a task of `fortezza.engine.map_tasks` (it pickles); hashed by
+    identity (`map_tasks` hands each job back with its result)."""
+
+    a: DenseView
+    b: DenseView
+    pts_site: np.ndarray
+    """(N, 3) the sparse points both views see, metres, site frame."""
+    cfg: DenseConfig
+
+
+def _pair_job(job: _PairJob) -> np.ndarray | None:
+    """`pair_depth` of the job, on `cfg.num_threads` OpenCV threads as in the calling
+    process (SGBM's stripes follow the thread count)."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(job.cfg.num_threads)
+    try:
+        return pair_depth(job.a, job.b, job.pts_site, job.cfg)
+    finally:
+        cv2.setNumThreads(threads)
+
+
 def _merge(depths: list[np.ndarray], rel: float) -> np.ndarray:
     if len(depths) == 1:
         return depths[0]
@@ -380,10 +405,28 @@ def run_dense(
             f"positions that see the wall under {cfg.min_angle_deg:.0f}-{cfg.max_angle_deg:.0f}° apart"
         )
     cv2.setNumThreads(cfg.num_threads)
+    # every pair's depth map is an independent task (fortezza.engine: here, or on a
+    # Dask cluster: the task carries its two views, it reads no file)
+    jobs = [
+        _PairJob(
+            a=views[a],
+            b=views[b],
+            pts_site=pts[sorted(pid[p] for p in seen[names[a]] & seen[names[b]])],
+            cfg=cfg,
+        )
+        for a, b in pairs
+    ]
+    found = dict(
+        track(
+            map_tasks(_pair_job, jobs),
+            "dense stereo (SGBM pairs)",
+            total=len(jobs),
+            show=show_progress,
+        )
+    )
     per_view: list[list[np.ndarray]] = [[] for _ in views]
-    for a, b in track(pairs, "dense stereo (SGBM pairs)", show=show_progress):
-        common = [pid[p] for p in seen[names[a]] & seen[names[b]]]
-        D = pair_depth(views[a], views[b], pts[common], cfg)
+    for (a, _), job in zip(pairs, jobs, strict=True):  # in the pairs' order: the merge sums
+        D = found[job]
         if D is not None:
             per_view[a].append(D)
     depths = [

@@ -26,6 +26,13 @@ def sample_site(
         "--ideal",
         help="Render without blur, noise, vignetting or JPEG (PNG photos), for debugging.",
     ),
+    scheduler: str | None = typer.Option(
+        None,
+        "--scheduler",
+        help="Dask scheduler (tcp://HOST:8786) to render the photos on, one task each "
+        "(default: $FORTEZZA_SCHEDULER, else here; docs/distributed.md).",
+        show_default=False,
+    ),
 ) -> None:
     """Generate a cracked bastion with markers, sensors, a year of photos and ground truth.
 
@@ -40,9 +47,11 @@ def sample_site(
 
     Example: `fortezza sample-site demo-site --preset quick --seed 0`
     """
+    from fortezza.engine import connect, scheduler_address
     from sample_site.generate import generate_site
 
-    site = generate_site(out, preset=preset, seed=seed, ideal=ideal, show_progress=True)
+    with connect(scheduler_address(scheduler)):
+        site = generate_site(out, preset=preset, seed=seed, ideal=ideal, show_progress=True)
     typer.echo(str(site.root))
 
 

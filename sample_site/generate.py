@@ -27,6 +27,7 @@ import numpy as np
 
 from fortezza import __version__
 from fortezza.config import SiteConfig
+from fortezza.engine import current_client, map_tasks
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_path, atomic_write_bytes, read_json
 from fortezza.progress import track
@@ -450,12 +451,43 @@ def _job(args: tuple[int, bool, bool]) -> tuple[int, bytes, dict[str, float], np
     return i, data, info, small
 
 
+@dataclass(frozen=True)
+class _RenderTask:
+    """One photo to render on a Dask worker: a task of `fortezza.engine.map_tasks`."""
+
+    preset: Preset
+    seed: int
+    args: tuple[int, bool, bool]
+    """`_job`'s (shot index, ideal, keep a small copy)."""
+
+
+def _render_task(task: _RenderTask) -> tuple[int, bytes, dict[str, float], np.ndarray | None]:
+    """`_job` on a Dask worker, with the worker's own scene of the preset and seed
+    (deterministic; built once per worker, its atlas on one core, kept for the next
+    photos)."""
+    global _MODEL, _SCENE
+    if _MODEL is None or (_MODEL.layout.preset, _MODEL.layout.seed) != (task.preset, task.seed):
+        _MODEL, _SCENE = build_scene(task.preset, task.seed), None
+    return _job(task.args)
+
+
 def _render_all(model: SceneModel, *, ideal: bool, workers: int, sheet_names: set[str]):
     """Yield (shot, encoded photo, counts, small copy for the contact sheet) in order."""
     global _MODEL, _SCENE
     args = [(i, ideal, s.name in sheet_names) for i, s in enumerate(model.shots)]
     _MODEL, _SCENE = model, None
     try:
+        if current_client() is not None:  # on a Dask cluster: every photo a task
+            L = model.layout
+            tasks = [_RenderTask(preset=L.preset, seed=L.seed, args=a) for a in args]
+            ready: dict[int, tuple[bytes, dict[str, float], np.ndarray | None]] = {}
+            n = 0
+            for _, (i, data, info, small) in map_tasks(_render_task, tasks):
+                ready[i] = (data, info, small)
+                while n in ready:  # in the shots' order, each once those before it are in
+                    yield model.shots[n], *ready.pop(n)
+                    n += 1
+            return
         if workers <= 1:
             results = map(_job, args)
             for i, data, info, small in results:

@@ -25,13 +25,15 @@ from __future__ import annotations
 
 import io
 import logging
-from dataclasses import asdict, dataclass, field
+import time
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from fortezza.engine import SiteFiles, map_tasks, ships_inputs
 from fortezza.errors import UserError
 from fortezza.formats import FORMAT_KEY, FormatError, read_versioned_json
 from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprint
@@ -336,9 +338,11 @@ def segment_site(
     model_files = [MODEL_PATH] if cfg.method != "classical" and MODEL_PATH.is_file() else []
     dictionary = site_cfg.markers.dictionary if site_cfg.markers.list else None
     options = {k: getattr(cfg, k) for k in SEGMENTATION_FIELDS}
-    views: list[ViewCracks] = []
-    used: list[PosedView] = []
-    for photo in track(photos, "crack map: segmenting", show=show_progress):
+    found: dict[str, ViewCracks] = {}
+    keys: dict[str, tuple[str, str]] = {}
+    jobs: list[_SegmentJob] = []
+    ship = ships_inputs()
+    for photo in photos:
         rel = photo.relative_to(site.root).as_posix()
         name = photo.relative_to(photo_dir).as_posix()
         if name not in posed:
@@ -351,33 +355,86 @@ def segment_site(
         )
         key = f"crackmap:{rel}"
         v = read_view(out) if not force and site.cache.is_fresh(key, fp, [out]) else None
+        if v is not None:
+            found[rel] = v
+            continue
+        keys[rel] = (key, fp)
+        jobs.append(
+            _SegmentJob(
+                photo=photo,
+                rel=rel,
+                name=name,
+                size=posed[name].size,
+                cfg=cfg,
+                dictionary=dictionary,
+                files=SiteFiles.pack(site.root, [photo]) if ship else None,
+            )
+        )
+    # every photo to segment is an independent task (fortezza.engine: here, or on a
+    # Dask cluster); the segmentations come back and are written here, atomically
+    done = map_tasks(_segment_job, jobs)
+    for job, (v, why, seconds) in track(
+        done, "crack map: segmenting", total=len(jobs), show=show_progress
+    ):
+        timer.seconds["segment"] = timer.seconds.get("segment", 0.0) + seconds
         if v is None:
-            with timer("segment"):
-                image = cv2.imread(str(photo), cv2.IMREAD_COLOR)
-                if image is None:
-                    skipped[rel] = "not a readable image"
-                    continue
-                if (image.shape[1], image.shape[0]) != posed[name].size:
-                    skipped[rel] = (
-                        f"{image.shape[1]}×{image.shape[0]} px, but the model's camera is "
-                        f"{posed[name].size[0]}×{posed[name].size[1]}"
-                    )
-                    continue
-                share = mapping.saturated_share(image)
-                if share > cfg.saturated_fraction:
-                    skipped[rel] = (
-                        f"saturated ({100 * share:.1f} % of the pixels clipped, more than "
-                        f"{100 * cfg.saturated_fraction:g} %): retake it exposed for the wall"
-                    )
-                    continue
-                v = mapping.segment_view(name, image, cfg, dictionary=dictionary)
-                write_view(out, v)
-            site.cache.store(key, fp)
-        views.append(v)
-        used.append(posed[name])
+            skipped[job.rel] = why
+            continue
+        write_view(view_path(site, epoch, job.name), v)
+        site.cache.store(*keys[job.rel])
+        found[job.rel] = v
+    order = [p.relative_to(site.root).as_posix() for p in photos]  # as the photos come
+    skipped = {rel: skipped[rel] for rel in order if rel in skipped}
     for rel, why in skipped.items():
         logger.warning("crack map: %s skipped: %s", rel, why)
+    views = [found[rel] for rel in order if rel in found]
+    used = [posed[v.name] for v in views]
     return SegmentedSite(epoch=epoch, views=views, posed=used, photos=photos, skipped=skipped)
+
+
+@dataclass(frozen=True, kw_only=True)
+class _SegmentJob:
+    """One survey photo to segment: a task of `fortezza.engine.map_tasks` (it pickles)."""
+
+    photo: Path
+    rel: str
+    """`photo` relative to the site folder."""
+    name: str
+    """Its image name in model/sparse."""
+    size: tuple[int, int]
+    """(width, height) of its camera in model/sparse, pixels."""
+    cfg: CrackMapConfig
+    dictionary: str | None
+    files: SiteFiles | None = None
+    """The photo, when the workers do not see the site folder (`fortezza process
+    --ship-inputs`); None: read from `photo`."""
+
+
+def _segment_job(job: _SegmentJob) -> tuple[ViewCracks | None, str, float]:
+    """(the photo's segmentation or None, why it is skipped, seconds), written by the
+    caller. A job carrying its photo reads a copy, unpacked in a temporary folder."""
+    if job.files is not None:
+        with job.files.unpacked() as root:
+            return _segment_job(replace(job, photo=root / job.rel, files=None))
+    t0 = time.perf_counter()
+    image = cv2.imread(str(job.photo), cv2.IMREAD_COLOR)
+    if image is None:
+        return None, "not a readable image", time.perf_counter() - t0
+    if (image.shape[1], image.shape[0]) != job.size:
+        why = (
+            f"{image.shape[1]}×{image.shape[0]} px, but the model's camera is "
+            f"{job.size[0]}×{job.size[1]}"
+        )
+        return None, why, time.perf_counter() - t0
+    share = mapping.saturated_share(image)
+    if share > job.cfg.saturated_fraction:
+        why = (
+            f"saturated ({100 * share:.1f} % of the pixels clipped, more than "
+            f"{100 * job.cfg.saturated_fraction:g} %): retake it exposed for the wall"
+        )
+        return None, why, time.perf_counter() - t0
+    v = mapping.segment_view(job.name, image, job.cfg, dictionary=job.dictionary)
+    return v, "", time.perf_counter() - t0
 
 
 @writes_site("crackmap")

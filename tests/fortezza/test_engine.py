@@ -22,6 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 distributed = pytest.importorskip("distributed")
@@ -173,6 +174,113 @@ def test_closeups_on_worker_processes_match_the_local_run(one_epoch, cluster) ->
         there = cracks(site, force=True, show_progress=False)
     assert (there.n_ok, there.n_failed) == (here.n_ok, here.n_failed)
     assert _same(_crack_outputs(site), local)
+
+
+def _few_survey_photos(processed: SiteFolder, dst: Path, n: int) -> SiteFolder:
+    """Copy of `processed` (model, no dense/texture files) whose reference epoch keeps
+    `n` consecutive survey photos of the middle of the survey (they see the crack)."""
+    skip = shutil.ignore_patterns("dense", "mesh_full.ply", "mesh.obj", "texture.png",
+                                  "closeups", "cracks", "missions", "lod")  # fmt: skip
+    site = SiteFolder(shutil.copytree(processed.root, dst, symlinks=True, ignore=skip))
+    ref = site.photos_dir / site.epochs()[0]
+    survey = sorted((ref / "survey").iterdir())
+    keep = set(survey[len(survey) // 2 : len(survey) // 2 + n])
+    for p in ref.rglob("*"):
+        if p.is_file() and p not in keep:
+            p.unlink()
+    return site
+
+
+def _map_outputs(site: SiteFolder) -> dict[str, Any]:
+    """The crack map, its report and every photo's segmentation (read back), timings
+    left out."""
+    from overlays.cracks.crackmap import read_view
+
+    out: dict[str, Any] = {
+        "map": _without_timings(read_json(site.cracks_dir / "map.json")),
+        "report": _without_timings(read_json(site.reports_dir / "crackmap.json")),
+    }
+    for f in sorted((site.cracks_dir / "map").rglob("*.npz")):
+        v = read_view(f)
+        assert v is not None
+        out[f.name] = (
+            v.name,
+            v.mask.tobytes(),
+            v.scale,
+            v.centre_px.tobytes(),
+            v.width_px.tobytes(),
+        )
+    return out
+
+
+def test_crack_map_photos_on_worker_processes_match_the_local_run(
+    processed_site, cluster, tmp_path
+) -> None:
+    """The façade crack map: every survey photo's segmentation a task (with
+    --ship-inputs too: the task carries its photo); the map, merged on the driver, and
+    the photos' segmentations as a local run's. Four photos keep it short."""
+    from overlays.cracks.crackmap import run as crackmap
+
+    site = _few_survey_photos(processed_site, tmp_path / "site", 4)
+    here = crackmap(site, show_progress=False)
+    assert here.n_photos == 4 and here.n_skipped == 0
+    local = _map_outputs(site)
+    assert len(local) == 2 + 4
+    for ship in (False, True):
+        with connect(cluster.scheduler_address, [site.root], ship_inputs=ship):
+            there = crackmap(site, force=True, show_progress=False)
+        assert (there.n_cracks, there.n_photos) == (here.n_cracks, here.n_photos)
+        assert _same(_map_outputs(site), local), f"ship_inputs={ship}"
+    assert not list(site.root.rglob(".*.tmp-*")), "half-written files left"
+
+
+def test_dense_pairs_on_worker_processes_match_the_local_run(processed_site, cluster) -> None:
+    """Dense stereo (SGBM): every pair's depth map a task, the fusion here; the mesh
+    as a local run's. Six survey photos at 480 px keep it short."""
+    import pycolmap
+
+    from reconstruct.dense import DenseConfig, run_dense
+
+    rec = pycolmap.Reconstruction(processed_site.model_dir / "sparse")
+    frames = sorted(rec.reg_frame_ids())
+    for f in frames[:20] + frames[26:]:
+        rec.deregister_frame(f)
+    assert rec.num_reg_images() == 6
+    images = processed_site.model_dir / "work" / "images"
+    cfg = DenseConfig(max_size_px=480, use_cuda="never")
+    here = run_dense(rec, images, cfg, show_progress=False)
+    assert here.n_pairs >= 6 and len(here.faces) > 1000
+    with connect(cluster.scheduler_address, [processed_site.root]):
+        there = run_dense(rec, images, cfg, show_progress=False)
+    assert (there.n_pairs, there.n_depth_px, there.voxel_m) == (
+        here.n_pairs,
+        here.n_depth_px,
+        here.voxel_m,
+    )
+    assert np.array_equal(there.faces, here.faces) and np.array_equal(there.colors, here.colors)
+    assert np.array_equal(there.vertices, here.vertices)
+
+
+def test_sample_site_photos_rendered_on_worker_processes_match_the_local_run(
+    quick_site, cluster
+) -> None:
+    """The sample-site renderer: every photo a task, each worker building the scene
+    once; the photos' bytes are those the local run wrote (the quick site)."""
+    import dataclasses
+
+    from sample_site.generate import _render_all, build_scene
+    from sample_site.photo import photo_path
+
+    model = build_scene("quick", 0)
+    few = dataclasses.replace(model, shots=model.shots[:3])
+    with connect(cluster.scheduler_address):
+        out = list(_render_all(few, ideal=False, workers=1, sheet_names={few.shots[1].name}))
+    assert [shot for shot, *_ in out] == few.shots  # in the shots' order
+    for shot, data, info, small in out:
+        date = model.layout.epochs[shot.epoch].date
+        assert data == photo_path(quick_site.photos_dir / date, shot, ideal=False).read_bytes()
+        assert info["rays"] > 0
+        assert (small is not None) == (shot is few.shots[1])
 
 
 def test_unreachable_scheduler_is_one_clear_message(tmp_path) -> None:
@@ -346,6 +454,15 @@ def test_ship_inputs_needs_a_scheduler(tmp_path: Path, capsys: pytest.CaptureFix
     assert "needs a Dask scheduler" in capsys.readouterr().err
 
 
+def test_an_object_storage_url_is_refused_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    """Site folders are file-system paths: a bucket URL says so (docs/distributed.md)."""
+    from fortezza.cli import main
+
+    assert main(["process", "s3://bucket/site"]) == 2
+    err = capsys.readouterr().err
+    assert "object storage is not supported" in err and len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.slow
 def test_separate_dask_commands_match_the_local_run(two_epochs) -> None:
     """`fortezza process --only markers --scheduler` through `dask scheduler` + 2 workers."""
@@ -372,9 +489,16 @@ def test_separate_dask_commands_match_the_local_run(two_epochs) -> None:
     assert _same(_outputs(site), local)
 
 
-@pytest.mark.slow
-def test_a_killed_worker_costs_only_its_tasks(two_epochs, cluster) -> None:
-    site, local = two_epochs
+@pytest.mark.parametrize(
+    ("sites", "delay_s"),
+    [("one_epoch", 0.0), pytest.param("two_epochs", 2.0, marks=pytest.mark.slow)],
+)
+def test_a_killed_worker_costs_only_its_tasks(sites, delay_s, cluster, request) -> None:
+    """The worker of the first task killed (SIGKILL) `delay_s` after the task reached it:
+    Dask runs the task again on the other worker, the step completes, its outputs are
+    the local run's and nothing is half-written. Default: one epoch, killed at once
+    (the task is always lost); slow: two epochs, killed 2 s into a task."""
+    site, local = request.getfixturevalue(sites)
     _forget_later(site)
     killed: list[int] = []
 
@@ -384,17 +508,19 @@ def test_a_killed_worker_costs_only_its_tasks(two_epochs, cluster) -> None:
                 busy = [w for w, tasks in c.processing().items() if tasks]
                 if busy:
                     pid = c.run(os.getpid, workers=[busy[0]])[busy[0]]
-                    time.sleep(2.0)  # mid-task
+                    time.sleep(delay_s)  # mid-task
                     os.kill(pid, signal.SIGKILL)
                     killed.append(pid)
                     return
-                time.sleep(0.2)
+                time.sleep(0.05)
 
     killer = threading.Thread(target=kill_one_busy_worker)
-    with connect(cluster.scheduler_address, [site.root]):
+    with connect(cluster.scheduler_address, [site.root]) as client:
         killer.start()
         markers(site, show_progress=False)
-    killer.join()
+        killer.join()
+        assert client is not None
+        client.wait_for_workers(2, timeout=120)  # the nanny restarts it, for the next tests
     assert killed, "no worker was busy: nothing was killed"
     assert _same(_outputs(site), local)
     assert not list(site.root.rglob(".*.tmp-*")), "half-written files left"
