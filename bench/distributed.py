@@ -178,7 +178,7 @@ def main() -> None:
                         (site.markers_dir / f"{e}.json").unlink()
                 if workers:
                     with LocalCluster(n_workers=workers, threads_per_worker=1,
-                                      dashboard_address=None) as cluster:  # fmt: skip
+                                      dashboard_address=":0") as cluster:  # fmt: skip
                         wall, cpu, n = _timed(site, cluster.scheduler_address)
                 else:
                     wall, cpu, n = _timed(site, None)

@@ -176,15 +176,20 @@ def test_closeups_on_worker_processes_match_the_local_run(one_epoch, cluster) ->
     assert _same(_crack_outputs(site), local)
 
 
-def _few_survey_photos(processed: SiteFolder, dst: Path, n: int) -> SiteFolder:
+def _ran(stream: Any, fn: str) -> int:
+    """How many tasks of function `fn` the workers ran (a `get_task_stream` record)."""
+    return sum(str(t["key"]).startswith(f"{fn}-") for t in stream.data)
+
+
+def _few_photos_of_the_crack(processed: SiteFolder, dst: Path, n: int) -> SiteFolder:
     """Copy of `processed` (model, no dense/texture files) whose reference epoch keeps
-    `n` consecutive survey photos of the middle of the survey (they see the crack)."""
+    `n` of its photos from 3 m, every other one (posed in model/sparse, they see the
+    crack from far enough apart for the map's vote)."""
     skip = shutil.ignore_patterns("dense", "mesh_full.ply", "mesh.obj", "texture.png",
                                   "closeups", "cracks", "missions", "lod")  # fmt: skip
     site = SiteFolder(shutil.copytree(processed.root, dst, symlinks=True, ignore=skip))
     ref = site.photos_dir / site.epochs()[0]
-    survey = sorted((ref / "survey").iterdir())
-    keep = set(survey[len(survey) // 2 : len(survey) // 2 + n])
+    keep = set(sorted((ref / "d3m").iterdir())[::2][:n])
     for p in ref.rglob("*"):
         if p.is_file() and p not in keep:
             p.unlink()
@@ -216,19 +221,26 @@ def _map_outputs(site: SiteFolder) -> dict[str, Any]:
 def test_crack_map_photos_on_worker_processes_match_the_local_run(
     processed_site, cluster, tmp_path
 ) -> None:
-    """The façade crack map: every survey photo's segmentation a task (with
+    """The façade crack map: every photo's segmentation a task (with
     --ship-inputs too: the task carries its photo); the map, merged on the driver, and
-    the photos' segmentations as a local run's. Four photos keep it short."""
+    the photos' segmentations as a local run's. Three photos segmented at 800 px keep
+    it short."""
     from overlays.cracks.crackmap import run as crackmap
+    from overlays.cracks.mapping import CrackMapConfig
 
-    site = _few_survey_photos(processed_site, tmp_path / "site", 4)
-    here = crackmap(site, show_progress=False)
-    assert here.n_photos == 4 and here.n_skipped == 0
+    cfg = CrackMapConfig(max_side_px=800)
+    site = _few_photos_of_the_crack(processed_site, tmp_path / "site", 3)
+    here = crackmap(site, config=cfg, show_progress=False)
+    assert (here.n_photos, here.n_skipped) == (3, 0) and here.n_cracks > 0
     local = _map_outputs(site)
-    assert len(local) == 2 + 4
+    assert len(local) == 2 + 3
     for ship in (False, True):
-        with connect(cluster.scheduler_address, [site.root], ship_inputs=ship):
-            there = crackmap(site, force=True, show_progress=False)
+        with (
+            connect(cluster.scheduler_address, [site.root], ship_inputs=ship) as client,
+            distributed.get_task_stream(client) as tasks,
+        ):
+            there = crackmap(site, config=cfg, force=True, show_progress=False)
+        assert _ran(tasks, "_segment_job") == 3  # on the workers
         assert (there.n_cracks, there.n_photos) == (here.n_cracks, here.n_photos)
         assert _same(_map_outputs(site), local), f"ship_inputs={ship}"
     assert not list(site.root.rglob(".*.tmp-*")), "half-written files left"
@@ -250,15 +262,28 @@ def test_dense_pairs_on_worker_processes_match_the_local_run(processed_site, clu
     cfg = DenseConfig(max_size_px=480, use_cuda="never")
     here = run_dense(rec, images, cfg, show_progress=False)
     assert here.n_pairs >= 6 and len(here.faces) > 1000
-    with connect(cluster.scheduler_address, [processed_site.root]):
+    with (
+        connect(cluster.scheduler_address, [processed_site.root]) as client,
+        distributed.get_task_stream(client) as tasks,
+    ):
         there = run_dense(rec, images, cfg, show_progress=False)
+    assert _ran(tasks, "_pair_job") == here.n_pairs  # on the workers
     assert (there.n_pairs, there.n_depth_px, there.voxel_m) == (
         here.n_pairs,
         here.n_depth_px,
         here.voxel_m,
     )
-    assert np.array_equal(there.faces, here.faces) and np.array_equal(there.colors, here.colors)
-    assert np.array_equal(there.vertices, here.vertices)
+    # the same surface; the TSDF mesh's vertex and face order differs from run to run
+    # (open3d's parallel hash map), between two local runs too: compared as sets
+    assert np.array_equal(_rows(there.vertices[there.faces]), _rows(here.vertices[here.faces]))
+    colored = [np.hstack([r.vertices, r.colors]) for r in (here, there)]
+    assert np.array_equal(_rows(colored[0]), _rows(colored[1]))
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """The rows of `a` (flattened after the first axis), sorted: an order-free view."""
+    flat = a.reshape(len(a), -1)
+    return flat[np.lexsort(flat.T[::-1])]
 
 
 def test_sample_site_photos_rendered_on_worker_processes_match_the_local_run(
@@ -272,9 +297,10 @@ def test_sample_site_photos_rendered_on_worker_processes_match_the_local_run(
     from sample_site.photo import photo_path
 
     model = build_scene("quick", 0)
-    few = dataclasses.replace(model, shots=model.shots[:3])
-    with connect(cluster.scheduler_address):
+    few = dataclasses.replace(model, shots=model.shots[:2])
+    with connect(cluster.scheduler_address) as client, distributed.get_task_stream(client) as ts:
         out = list(_render_all(few, ideal=False, workers=1, sheet_names={few.shots[1].name}))
+    assert _ran(ts, "_render_task") == 2  # on the workers
     assert [shot for shot, *_ in out] == few.shots  # in the shots' order
     for shot, data, info, small in out:
         date = model.layout.epochs[shot.epoch].date
