@@ -15,8 +15,8 @@ task, then every later epoch, one task each, all at once), each in a fresh copy:
 this process (`local`), on a `distributed.LocalCluster` of one worker process, and of
 two (one thread each; worker start-up outside the timed span). Then the same two
 clusters on the later epochs alone (the reference epoch unchanged, cached), the part
-that parallelises. CPU seconds are those of this process and of its children (the
-worker processes) over the timed span, per epoch measured. Every run's JSON
+that parallelises. CPU seconds over the timed span, per epoch measured: of the
+worker processes (this process's children), and of this process (the driver). Every run's JSON
 (`markers/<epoch>.json`, `reports/markers.json`, timings `seconds`, `finished_at`,
 `host` left out) is compared with the local run's, byte for byte; differences are
 listed.
@@ -119,28 +119,30 @@ def _differences(a: dict[str, Any], b: dict[str, Any], limit: int = 5) -> list[s
     return [*out, f"{n} values differ, numbers by at most {worst:.1e} (relative)"]
 
 
-def _cpu_s() -> float:
-    """CPU seconds of this process and of its live children (the worker processes)."""
+def _cpu_s() -> tuple[float, float]:
+    """CPU seconds of this process (the driver; with a LocalCluster, its scheduler too)
+    and of its live children (the worker processes and their nannies)."""
     me = psutil.Process()
-    total = sum(me.cpu_times()[:2])
+    kids = 0.0
     for c in me.children(recursive=True):
         with contextlib.suppress(psutil.NoSuchProcess):  # a worker that ended
-            total += sum(c.cpu_times()[:2])
-    return total
+            kids += sum(c.cpu_times()[:2])
+    return sum(me.cpu_times()[:2]), kids
 
 
-def _timed(site: SiteFolder, address: str | None) -> tuple[float, float, int]:
-    """(wall s, CPU s, epochs measured) of the markers step on `site`."""
+def _timed(site: SiteFolder, address: str | None) -> tuple[float, float, float, int]:
+    """(wall s, driver CPU s, workers' CPU s, epochs measured) of the markers step."""
     from overlays.markers.pipeline import run as markers
 
     with connect(address, [site.root]):
-        c0, t0 = _cpu_s(), time.perf_counter()
+        (d0, w0), t0 = _cpu_s(), time.perf_counter()
         result = markers(site, show_progress=False)
-        wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
+        wall = time.perf_counter() - t0
+        d1, w1 = _cpu_s()
     bad = {e: s for e, s in result.epochs.items() if s not in ("ok", "unchanged")}
     if bad:
         raise SystemExit(f"epochs not measured: {bad}")
-    return wall, cpu, sum(s != "unchanged" for s in result.epochs.values())
+    return wall, d1 - d0, w1 - w0, sum(s != "unchanged" for s in result.epochs.values())
 
 
 def main() -> None:
@@ -162,7 +164,7 @@ def main() -> None:
         return
     epochs = src.epochs()[: args.epochs or None]
     engines = {"local, in process": 0, "Dask, 1 worker": 1, "Dask, 2 workers": 2}
-    rows: dict[tuple[str, str], tuple[float, float, int, str]] = {}
+    rows: dict[tuple[str, str], tuple[float, float, float, int, str]] = {}
     with tempfile.TemporaryDirectory(prefix="bench-distributed-") as tmp:
         local: dict[str, Any] = {}
         for name, workers in engines.items():
@@ -179,16 +181,17 @@ def main() -> None:
                 if workers:
                     with LocalCluster(n_workers=workers, threads_per_worker=1,
                                       dashboard_address=":0") as cluster:  # fmt: skip
-                        wall, cpu, n = _timed(site, cluster.scheduler_address)
+                        wall, cpu, cpu_w, n = _timed(site, cluster.scheduler_address)
                 else:
-                    wall, cpu, n = _timed(site, None)
+                    wall, cpu, cpu_w, n = _timed(site, None)
                 out = _outputs(site)
                 if not workers:
                     local = out
                 diff = _differences(local, out)
-                rows[name, part] = (wall, cpu, n, "identical" if not diff else "; ".join(diff))
-                print(f"{name}, {part}: {wall:.1f} s wall, {cpu:.1f} CPU-s, {n} epochs",
-                      flush=True)  # fmt: skip
+                same = "identical" if not diff else "; ".join(diff)
+                rows[name, part] = (wall, cpu, cpu_w, n, same)
+                print(f"{name}, {part}: {wall:.1f} s wall, CPU-s {cpu:.1f} here + "
+                      f"{cpu_w:.1f} workers, {n} epochs", flush=True)  # fmt: skip
     tables = []
     for part in ("all epochs", "later epochs"):
         one = rows["Dask, 1 worker", part][0]
@@ -199,20 +202,22 @@ def main() -> None:
         )
         t = Table(
             f"Markers step, preset {args.preset}: {what}",
-            ["engine", "wall s", "speed-up vs 1 worker", "CPU s / epoch", "epochs measured",
-             "JSON vs the local run"],
+            ["engine", "wall s", "speed-up vs 1 worker", "CPU s / epoch, workers",
+             "CPU s / epoch, driver", "epochs measured", "JSON vs the local run"],
         )  # fmt: skip
         for name in engines:
             if (name, part) in rows:
-                wall, cpu, n, same = rows[name, part]
-                t.add(name, wall, one / wall, cpu / max(n, 1), n, same)
+                wall, cpu, cpu_w, n, same = rows[name, part]
+                t.add(name, wall, one / wall, cpu_w / n, cpu / n, n, same)
         tables.append(t)
     load = os.getloadavg()
     tables[-1].note = (
         f"Load average at the end: {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1, 5, 15 min) "
         f"on {os.cpu_count()} cores: wall times and the speed-up only mean something "
-        "when nothing else ran. CPU s: this process and its worker processes, over the "
-        "timed span."
+        "when nothing else ran. CPU s over the timed span, per epoch measured: the worker "
+        "processes (and their nannies), and the driver (this process: the step's own "
+        "work when local; with a LocalCluster also its scheduler and client, whose "
+        "event loops cost CPU for every second the run lasts)."
     )
     write_tables(
         "distributed",
