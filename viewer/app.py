@@ -22,7 +22,7 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import cast
 
 import numpy as np
@@ -37,7 +37,7 @@ from overlays.scene.cracks import CrackOverlay
 from overlays.scene.markers import MarkerPairOverlay, pair_label
 from overlays.scene.pilot import PilotOverlay
 from overlays.scene.sensors import SensorOverlay
-from viewer import access, describe, streaming
+from viewer import access, describe, i18n, streaming
 from viewer.choices import MODES, Mode
 from viewer.data import SiteData, load_site_data
 from viewer.i18n import PublicTexts
@@ -432,7 +432,12 @@ class ViewerApp:
         if self.mode == "engineer":
             objects += [("pair", p) for p in self.pairs]
         objects += [("sensor", s.id) for s in cfg.sensors]
-        if objects:
+        if objects and self.public is not None:  # listed per browser, in its language
+            self.public.objects = objects
+            self.public.on_select = lambda client, kind, oid: self.panels.show(
+                client, kind, oid, self.view_of(client).epoch
+            )
+        elif objects:
             with gui.add_folder("Cracks and sensors", order=10):
                 gui.add_markdown("Click one here or in 3D for its details and history.")
                 for kind, oid in objects:
@@ -586,22 +591,22 @@ class ViewerApp:
     def notify(self, changes: list[Change]) -> None:
         """A notification in every browser saying what changed (a few lines)."""
         assert self.server is not None
-        if self.mode == "public":  # what the public page shows: no pair, no site.toml
-            changes = [
-                replace(c, text=describe.public_crack_label(self.data, c.id))
-                if c.kind == "crack"
-                else c
-                for c in changes
-                if c.kind in ("epoch", "crack", "sensor")
-            ]
-            if not changes:
-                return
-        lines = [c.text for c in changes[:6]]
-        if len(changes) > 6:
-            lines.append(f"... and {len(changes) - 6} more")
-        title = "New data" if not any(c.kind == "epoch" for c in changes) else "New epoch"
+        title_key = "notify.epoch" if any(c.kind == "epoch" for c in changes) else "notify.data"
         for client in self.server.get_clients().values():
-            client.add_notification(title, "; ".join(lines), auto_close_seconds=20.0, color="blue")
+            if self.mode == "public":  # what the public page shows (no pair), in its language
+                lang = self.panels.lang.get(client.client_id, i18n.DEFAULT)
+                lines = [
+                    t for c in changes if (t := describe.public_change_text(self.data, c, lang))
+                ]
+            else:
+                lang, lines = i18n.DEFAULT, [c.text for c in changes]
+            if not lines:
+                continue
+            more = len(lines) - 6
+            lines = lines[:6] + ([i18n.tr(lang, "notify.more", n=more)] if more > 0 else [])
+            client.add_notification(
+                i18n.tr(lang, title_key), "; ".join(lines), auto_close_seconds=20.0, color="blue"
+            )
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         if self.public is not None:

@@ -5,6 +5,7 @@ panel and the static export)."""
 from __future__ import annotations
 
 import datetime as dt
+from typing import Any
 
 import numpy as np
 import plotly.graph_objects as go
@@ -14,7 +15,7 @@ from overlays.charts import Limit, Trace, history_chart
 from overlays.scene.cracks import crack_label
 from overlays.scene.sensors import sensor_label
 from viewer.data import SiteData, epoch_end
-from viewer.i18n import DEFAULT, tr, translated
+from viewer.i18n import DEFAULT, tr, tr_name, translated
 
 
 def crack_opening_mm(data: SiteData, crack_id: str, epoch: str | None) -> float | None:
@@ -101,6 +102,22 @@ def plain_sensor_text(data: SiteData, sensor_id: str, lang: str = DEFAULT) -> st
     )
 
 
+def public_change_text(data: SiteData, change: Any, lang: str = DEFAULT) -> str | None:
+    """One line of a live notification for the public, in `lang` (a `viewer.live.Change`:
+    a new epoch, a crack or a sensor; None for what the public page does not show)."""
+    if change.kind == "epoch":
+        return tr(lang, "notify.epoch.text", epoch=change.id)
+    if change.kind == "crack":
+        return public_crack_label(data, change.id, lang)
+    if change.kind == "sensor":
+        n = change.new_readings
+        parts = [tr(lang, "sensor", id=change.id)]
+        if n > 0:
+            parts.append(tr(lang, "notify.reading") if n == 1 else tr(lang, "notify.readings", n=n))
+        return " · ".join([*parts, sensor_text_label(data, change.id, None)])
+    return None
+
+
 # --- engineer details -------------------------------------------------------------------
 
 
@@ -170,7 +187,11 @@ def _arr(vals: list[float | None]) -> np.ndarray:
     return np.asarray([np.nan if v is None else v for v in vals], dtype=float)
 
 
-def pair_charts(data: SiteData, pair_id: str, epoch: str | None) -> list[go.Figure]:
+def pair_charts(
+    data: SiteData, pair_id: str, epoch: str | None, lang: str = DEFAULT
+) -> list[go.Figure]:
+    """The pair's distance, displacement and rotation histories (titles, traces and
+    limits in `lang`)."""
     rows = data.pairs.get(pair_id, [])
     if not rows:
         return []
@@ -182,10 +203,10 @@ def pair_charts(data: SiteData, pair_id: str, epoch: str | None) -> list[go.Figu
     rsig = [r.rotation_sigma_deg or (None, None, None) for r in rows]
     return [
         history_chart(
-            f"Pair {pair_id}: distance between markers",
+            tr(lang, "chart.distance", id=pair_id),
             [
                 Trace(
-                    name="distance",
+                    name=tr(lang, "trace.distance"),
                     times=t,
                     values=_arr([r.distance_mm for r in rows]),
                     sigmas=_arr([r.distance_sigma_mm for r in rows]),
@@ -195,10 +216,10 @@ def pair_charts(data: SiteData, pair_id: str, epoch: str | None) -> list[go.Figu
             highlight=hl,
         ),
         history_chart(
-            f"Pair {pair_id}: displacement since the reference epoch",
+            tr(lang, "chart.displacement", id=pair_id),
             [
                 Trace(
-                    name=n,
+                    name=tr(lang, f"trace.{n}"),
                     times=t,
                     values=_arr([getattr(r, f) for r in rows]),
                     sigmas=_arr([s[k] for s in sig]),
@@ -207,19 +228,19 @@ def pair_charts(data: SiteData, pair_id: str, epoch: str | None) -> list[go.Figu
                     [
                         ("opening", "opening_mm"),
                         ("sliding", "sliding_mm"),
-                        ("out of plane", "out_of_plane_mm"),
+                        ("out_of_plane", "out_of_plane_mm"),
                     ]
                 )
             ],
             y_title="mm",
             limits=[
-                Limit(value=th.opening_watch_mm, label="watch", status="watch"),
-                Limit(value=th.opening_alert_mm, label="alert", status="alert"),
+                Limit(value=th.opening_watch_mm, label=tr(lang, "limit.watch"), status="watch"),
+                Limit(value=th.opening_alert_mm, label=tr(lang, "limit.alert"), status="alert"),
             ],
             highlight=hl,
         ),
         history_chart(
-            f"Pair {pair_id}: relative rotation",
+            tr(lang, "chart.rotation", id=pair_id),
             [
                 Trace(
                     name=f"r{ax}",
@@ -229,57 +250,68 @@ def pair_charts(data: SiteData, pair_id: str, epoch: str | None) -> list[go.Figu
                 )
                 for k, ax in enumerate("xyz")
             ],
-            y_title="degrees",
-            limits=[Limit(value=th.rotation_alert_deg, label="alert", status="alert")],
+            y_title=tr(lang, "unit.degrees"),
+            limits=[
+                Limit(value=th.rotation_alert_deg, label=tr(lang, "limit.alert"), status="alert")
+            ],
             highlight=hl,
         ),
     ]
 
 
-def width_chart(data: SiteData, crack_id: str, epoch: str | None) -> go.Figure | None:
+def width_chart(
+    data: SiteData, crack_id: str, epoch: str | None, lang: str = DEFAULT
+) -> go.Figure | None:
     rows = [w for w in data.widths.get(crack_id, []) if w.max_width_mm is not None]
     if not rows:
         return None
     limit = data.width_limit_mm(crack_id)
     return history_chart(
-        f"Crack {crack_id}: width (close-ups)",
+        tr(lang, "chart.width", id=crack_id),
         [
             Trace(
-                name="max width",
+                name=tr(lang, "trace.max_width"),
                 times=[epoch_time(w.epoch) for w in rows],
                 values=_arr([w.max_width_mm for w in rows]),
                 sigmas=_arr([w.sigma_mm for w in rows]),
             ),
             Trace(
-                name="mean width",
+                name=tr(lang, "trace.mean_width"),
                 times=[epoch_time(w.epoch) for w in rows],
                 values=_arr([w.mean_width_mm for w in rows]),
             ),
         ],
         y_title="mm",
-        limits=[Limit(value=limit, label="limit", status="alert")],
+        limits=[Limit(value=limit, label=tr(lang, "limit.limit"), status="alert")],
         highlight=epoch_time(epoch) if epoch else None,
     )
 
 
-def crack_charts(data: SiteData, crack_id: str, epoch: str | None) -> list[go.Figure]:
+def crack_charts(
+    data: SiteData, crack_id: str, epoch: str | None, lang: str = DEFAULT
+) -> list[go.Figure]:
     figs: list[go.Figure] = []
     for p in data.crack_pairs(crack_id):
-        figs += pair_charts(data, p, epoch)[1:2]  # the opening chart; the pair has the rest
-    w = width_chart(data, crack_id, epoch)
+        figs += pair_charts(data, p, epoch, lang)[1:2]  # the opening chart; the pair has the rest
+    w = width_chart(data, crack_id, epoch, lang)
     if w is not None:
         figs.append(w)
     return figs
 
 
-def sensor_charts(data: SiteData, sensor_id: str, epoch: str | None) -> list[go.Figure]:
+def sensor_charts(
+    data: SiteData, sensor_id: str, epoch: str | None, lang: str = DEFAULT
+) -> list[go.Figure]:
     hl = epoch_time(epoch) if epoch else None
-    return [
-        history_chart(
-            f"Sensor {sensor_id}: {s.name}",
-            [Trace(name=s.name, times=s.times, values=s.values, sigmas=s.sigmas)],
-            y_title=s.unit or s.name,
-            highlight=hl,
+    figs = []
+    for s in data.sensors.get(sensor_id, []):
+        name = tr_name(lang, f"series.{s.name}", s.name)
+        figs.append(
+            history_chart(
+                tr(lang, "chart.sensor", id=sensor_id, name=name),
+                [Trace(name=name, times=s.times, values=s.values, sigmas=s.sigmas)],
+                y_title=s.unit or name,
+                highlight=hl,
+            )
         )
-        for s in data.sensors.get(sensor_id, [])
-    ]
+    return figs

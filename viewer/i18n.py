@@ -17,9 +17,11 @@ switch in its panel to change it.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
+
+import viser
 
 from fortezza.config import SiteConfig, TourStop
 
@@ -61,6 +63,41 @@ CATALOGUE: dict[str, dict[str, str]] = {
         "previous": "Previous",
         "next": "Next",
         "language": "Language",
+        "list": "Cracks and sensors",
+        "list.hint": "Click one here or in 3D for its details and history.",
+        "sensor": "Sensor {id}",
+        "pair": "Marker pair {id}",
+        "close": "Close",
+        "no_charts": "_No monitoring data for this yet: charts appear once it is measured._",
+        "no_data": "No monitoring data yet: no charts to show.",
+        "chart.distance": "Pair {id}: distance between markers",
+        "chart.displacement": "Pair {id}: displacement since the reference epoch",
+        "chart.rotation": "Pair {id}: relative rotation",
+        "chart.width": "Crack {id}: width (close-ups)",
+        "chart.sensor": "Sensor {id}: {name}",
+        "trace.distance": "distance",
+        "trace.opening": "opening",
+        "trace.sliding": "sliding",
+        "trace.out_of_plane": "out of plane",
+        "trace.max_width": "max width",
+        "trace.mean_width": "mean width",
+        "limit.watch": "watch",
+        "limit.alert": "alert",
+        "limit.limit": "limit",
+        "unit.degrees": "degrees",
+        "series.temperature": "temperature",
+        "series.humidity": "humidity",
+        "series.opening": "opening",
+        "series.tilt_x": "tilt x",
+        "series.tilt_y": "tilt y",
+        "notify.data": "New data",
+        "notify.epoch": "New epoch",
+        "notify.epoch.text": "New epoch {epoch}",
+        "notify.readings": "{n} new readings",
+        "notify.reading": "1 new reading",
+        "notify.more": "... and {n} more",
+        "page.scene": "3D model",
+        "page.globe": "The model on the globe (CesiumJS, 3D Tiles)",
     },
     "it": {
         "status.normal": "stabile",
@@ -93,6 +130,41 @@ CATALOGUE: dict[str, dict[str, str]] = {
         "previous": "Indietro",
         "next": "Avanti",
         "language": "Lingua",
+        "list": "Lesioni e sensori",
+        "list.hint": "Fai clic su uno di questi, qui o nel modello 3D, per i dettagli e la storia.",
+        "sensor": "Sensore {id}",
+        "pair": "Coppia di marker {id}",
+        "close": "Chiudi",
+        "no_charts": "_Ancora nessuna misura: i grafici compaiono dopo il primo rilievo._",
+        "no_data": "Ancora nessun dato di monitoraggio: nessun grafico da mostrare.",
+        "chart.distance": "Coppia {id}: distanza tra i marker",
+        "chart.displacement": "Coppia {id}: spostamento dal rilievo di riferimento",
+        "chart.rotation": "Coppia {id}: rotazione relativa",
+        "chart.width": "Lesione {id}: ampiezza (foto ravvicinate)",
+        "chart.sensor": "Sensore {id}: {name}",
+        "trace.distance": "distanza",
+        "trace.opening": "apertura",
+        "trace.sliding": "scorrimento",
+        "trace.out_of_plane": "fuori piano",
+        "trace.max_width": "ampiezza massima",
+        "trace.mean_width": "ampiezza media",
+        "limit.watch": "attenzione",
+        "limit.alert": "allerta",
+        "limit.limit": "limite",
+        "unit.degrees": "gradi",
+        "series.temperature": "temperatura",
+        "series.humidity": "umidità",
+        "series.opening": "apertura",
+        "series.tilt_x": "inclinazione x",
+        "series.tilt_y": "inclinazione y",
+        "notify.data": "Nuovi dati",
+        "notify.epoch": "Nuovo rilievo",
+        "notify.epoch.text": "Nuovo rilievo del {epoch}",
+        "notify.readings": "{n} nuove letture",
+        "notify.reading": "1 nuova lettura",
+        "notify.more": "... e altri {n}",
+        "page.scene": "Modello 3D",
+        "page.globe": "Il modello sul globo (CesiumJS, 3D Tiles)",
     },
 }
 
@@ -101,6 +173,13 @@ def tr(lang: str, key: str, **values: Any) -> str:
     """The catalogue's text for `key` in `lang` (else English), formatted with `values`."""
     text = CATALOGUE.get(lang, {}).get(key) or CATALOGUE[DEFAULT][key]
     return text.format(**values) if values else text
+
+
+def tr_name(lang: str, key: str, default: str) -> str:
+    """The catalogue's word for `key` in `lang` where the catalogue has one, else
+    `default` (a sensor's own series names, e.g. "temperature": translated when known)."""
+    text = CATALOGUE.get(lang, {}).get(key) or CATALOGUE[DEFAULT].get(key)
+    return text if text is not None else default
 
 
 def offered(cfg: SiteConfig) -> list[str]:
@@ -194,6 +273,10 @@ class PublicTexts:
     """Client id → language (shared with `viewer.panels.DetailsPanels`)."""
     on_change: Any = None
     """Called with the client after its language changed (e.g. to close its panel)."""
+    objects: Sequence[tuple[str, str]] = ()
+    """(kind, id) of the cracks and sensors listed in the panel, in order."""
+    on_select: Any = None
+    """Called with (client, kind, id) when one of them is clicked in the list."""
     languages: list[str] = field(default_factory=list)
     _handles: dict[int, list[Any]] = field(default_factory=dict)
     _labels: dict[int, dict[str, Any]] = field(default_factory=dict)
@@ -245,11 +328,26 @@ class PublicTexts:
             for cid, handle in labels.items():
                 handle.text = describe.public_crack_label(data, cid, lang)
 
+    def _select(self, client: Any, kind: str, oid: str) -> Callable[[Any], None]:
+        def cb(_: Any) -> None:
+            if self.on_select is not None:
+                self.on_select(client, kind, oid)
+
+        return cb
+
     def _show(self, client: Any, lang: str) -> None:
         from viewer import describe
 
         c = translated(self.cfg, lang)
         handles = [client.gui.add_markdown(f"## {c.site.name}\n\n{c.site.description}", order=0)]
+        if self.objects:  # the list, its buttons named in `lang`
+            folder = client.gui.add_folder(tr(lang, "list"), order=10)
+            handles.append(folder)
+            with folder:
+                client.gui.add_markdown(tr(lang, "list.hint"))
+                for kind, oid in self.objects:
+                    b = client.gui.add_button(tr(lang, kind, id=oid), icon=viser.Icon.CHART_LINE)
+                    b.on_click(self._select(client, kind, oid))
         labels: dict[str, Any] = {}
         if lang != DEFAULT:
             with client.atomic():

@@ -49,6 +49,8 @@ class Change:
     """Epoch name, object id, or "site.toml"."""
     text: str
     """One line, e.g. "Pair 11-12: alert (was watch) · 11-12 · 1.20 ± 0.03 mm"."""
+    new_readings: int = 0
+    """A sensor's readings that arrived (0 for the other kinds)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -119,6 +121,7 @@ def describe_changes(old: SiteData, new: SiteData) -> list[Change]:
     subjects += [("sensor", s.id) for s in cfg.sensors]
     for kind, oid in subjects:
         (s0, label0), (s1, label1) = state(old, kind, oid), state(new, kind, oid)
+        arrived = 0
         if kind == "sensor":
             arrived = n_readings(new, oid) - n_readings(old, oid)
             if arrived == 0 and (s0, label0) == (s1, label1):
@@ -131,7 +134,12 @@ def describe_changes(old: SiteData, new: SiteData) -> list[Change]:
         status = f"{s1} (was {s0})" if s1 != s0 else ""
         parts = [p for p in (status, what, label1) if p]
         changes.append(
-            Change(kind=kind, id=oid, text=f"{_kind_title(kind)} {oid}: {' · '.join(parts)}")
+            Change(
+                kind=kind,
+                id=oid,
+                text=f"{_kind_title(kind)} {oid}: {' · '.join(parts)}",
+                new_readings=max(0, arrived),
+            )
         )
     return changes
 

@@ -59,12 +59,16 @@ class DetailsPanels:
             "sensor": describe.sensor_details,
         }[kind](self.data, obj_id, epoch)
 
-    def _charts(self, kind: Kind, obj_id: str, epoch: str | None) -> list[Any]:
+    def _charts(self, kind: Kind, obj_id: str, epoch: str | None, lang: str = DEFAULT) -> list[Any]:
         return {
             "crack": describe.crack_charts,
             "pair": describe.pair_charts,
             "sensor": describe.sensor_charts,
-        }[kind](self.data, obj_id, epoch)
+        }[kind](self.data, obj_id, epoch, lang)
+
+    def title(self, kind: Kind, obj_id: str, lang: str = DEFAULT) -> str:
+        """The panel's (and the object's button's) name: "Crack C1", "Lesione C1"."""
+        return tr(lang, kind, id=obj_id)
 
     def show(self, client: viser.ClientHandle, kind: Kind, obj_id: str, epoch: str | None) -> None:
         """Open (or replace) `client`'s panel with the details of one object."""
@@ -72,21 +76,18 @@ class DetailsPanels:
             old = self.selections.pop(client.client_id, None)
             if old is not None:
                 old.panel.remove()
-            figs = self._charts(kind, obj_id, epoch)
+            lang = self.lang.get(client.client_id, DEFAULT)
+            figs = self._charts(kind, obj_id, epoch, lang)
             panel = client.gui.add_panel()
-            title = {"crack": "Crack", "pair": "Marker pair", "sensor": "Sensor"}[kind]
-            with panel.add_tab(f"{title} {obj_id}", viser.Icon.CHART_LINE):
-                lang = self.lang.get(client.client_id, DEFAULT)
+            with panel.add_tab(self.title(kind, obj_id, lang), viser.Icon.CHART_LINE):
                 client.gui.add_markdown(self._text(kind, obj_id, epoch, lang))
                 if not figs:
-                    client.gui.add_markdown(
-                        "_No monitoring data for this yet: charts appear once it is measured._"
-                    )
+                    client.gui.add_markdown(tr(lang, "no_charts"))
                 for fig in figs:
                     client.gui.add_plotly(
                         fig, aspect=1.4, config={"displaylogo": False, "displayModeBar": False}
                     )
-                close = client.gui.add_button("Close", icon=viser.Icon.X)
+                close = client.gui.add_button(tr(lang, "close"), icon=viser.Icon.X)
             close.on_click(lambda e: self.close(e.client))
             panel.dock_left()
             panel.set_width(420)

@@ -44,11 +44,13 @@ class StreamingConfig:
     """Most tile bytes one browser is sent to hold at once."""
     canvas_px: int = 800
     """Canvas height assumed for the screen-space error (browsers do not report it)."""
-    batch_bytes: int = 6_000_000
+    batch_bytes: int = 2_000_000
     """Most tile bytes sent in one batch (at least one tile); the rest of a selection
-    follows in later batches, coarse levels first."""
-    batch_interval_s: float = 1.0
-    """Least time between two batches."""
+    follows in later batches, coarse levels first. The browser decodes a batch on its
+    main thread and draws nothing meanwhile: a 6 MB batch right after the first frame
+    froze the page for seconds on a software renderer (docs/bench/viewer_streaming.md)."""
+    batch_interval_s: float = 0.25
+    """Least time between two batches (the browser's render answer paces them too)."""
     ack_renders: bool = True
     """Pace the batches by the browser itself: after the root, refine only once a tiny
     render the client returns (`get_render`, 16×16 px) shows the model; after each

@@ -66,6 +66,63 @@ def test_italian_texts_from_site_toml_and_the_catalogue(it_site):
     assert set(i18n.CATALOGUE["it"]) == set(i18n.CATALOGUE["en"])
 
 
+def test_charts_notifications_and_the_static_export_in_italian(it_site, tmp_path):
+    from viewer import describe
+    from viewer.data import load_site_data
+    from viewer.export import export_static
+    from viewer.live import Change
+
+    d = load_site_data(it_site)
+
+    def titles(figs):
+        return [f.layout.title.text for f in figs]
+
+    def traces(figs):
+        return {t.name for f in figs for t in f.data if t.showlegend is not False}
+
+    pair = d.crack_pairs("C1")[0]
+    assert titles(describe.crack_charts(d, "C1", None, "it"))[0] == (
+        f"Coppia {pair}: spostamento dal rilievo di riferimento"
+    )
+    assert {"apertura", "scorrimento", "fuori piano"} <= traces(
+        describe.crack_charts(d, "C1", None, "it")
+    )
+    it_sensor = describe.sensor_charts(d, "TH1", None, "it")
+    assert titles(it_sensor) == ["Sensore TH1: temperatura", "Sensore TH1: umidità"]
+    # the engineers' (and the default) charts stay in English
+    assert titles(describe.sensor_charts(d, "TH1", None)) == [
+        "Sensor TH1: temperature",
+        "Sensor TH1: humidity",
+    ]
+    assert "opening" in traces(describe.crack_charts(d, "C1", None))
+    # a live notification's lines for the public
+    note = describe.public_change_text(
+        d, Change(kind="sensor", id="TH1", text="x", new_readings=3), "it"
+    )
+    assert note is not None and note.startswith("Sensore TH1 · 3 nuove letture · ")
+    assert describe.public_change_text(
+        d, Change(kind="epoch", id="2026-10-15", text="x"), "it"
+    ) == ("Nuovo rilievo del 2026-10-15")
+    assert describe.public_change_text(d, Change(kind="crack", id="C1", text="x"), "it") == (
+        describe.public_crack_label(d, "C1", "it")
+    )
+    assert describe.public_change_text(d, Change(kind="pair", id=pair, text="x"), "it") is None
+    # the static export: one page per language, linked both ways, each with its scene
+    res = export_static(it_site, tmp_path / "out")
+    assert res.languages == ["en", "it"]
+    en = (tmp_path / "out" / "index.html").read_text(encoding="utf-8")
+    it = (tmp_path / "out" / "index.it.html").read_text(encoding="utf-8")
+    assert '<html lang="it">' in it and '<html lang="en">' in en
+    assert 'href="index.html"' in it and 'href="index.it.html"' in en
+    assert "Bastione di prova" in it and "Visita guidata" in it and "Il bastione" in it
+    assert "Nel punto più largo misura 0.26 mm" in it and "Sensore TH1: temperatura" in it
+    assert "Guided tour" not in it and "Visita guidata" not in en
+    assert "scene.it.viser" in it and "scene.it.viser" not in en
+    scene_it = (tmp_path / "out" / "viewer" / "scene.it.viser").read_bytes()
+    scene_en = (tmp_path / "out" / "viewer" / "scene.viser").read_bytes()
+    assert scene_it != scene_en  # the crack labels differ
+
+
 @pytest.mark.parametrize(
     ("extra", "match"),
     [
@@ -114,6 +171,21 @@ def test_italian_browser_then_the_switch_to_english(it_site, chromium):
         label.text = "stale"
         app.public.refresh(app.data)
         assert label.text.startswith("Lesione principale · aperta di 1.2 mm")
+        # the list of cracks and sensors, its panel's texts and charts, in Italian
+        page.get_by_text("Lesioni e sensori").first.wait_for(timeout=10_000)
+        assert page.get_by_text("Cracks and sensors").count() == 0
+        page.get_by_role("button", name="Sensore TH1").first.click()
+        page.get_by_text("misura la temperatura").first.wait_for(timeout=20_000)
+        page.get_by_role("button", name="Chiudi").first.wait_for(timeout=10_000)
+        wait_for(lambda: app.panels.selections.get(client.client_id) is not None, what="panel")
+        # a live notification, in the browser's language
+        from viewer.live import Change
+
+        app.notify(
+            [Change(kind="sensor", id="TH1", text="Sensor TH1: 3 new readings", new_readings=3)]
+        )
+        page.get_by_text("Nuovi dati").first.wait_for(timeout=20_000)
+        page.get_by_text("3 nuove letture", exact=False).first.wait_for(timeout=10_000)
         page.get_by_role("button", name="Avanti").click()
         page.get_by_text("Il bastione").first.wait_for(timeout=10_000)
         # the switch: English for this browser
