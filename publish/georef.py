@@ -32,7 +32,7 @@ from fortezza.site import SiteFolder
 
 logger = logging.getLogger(__name__)
 
-GEOREFERENCED_SOURCES = frozenset({"markers+survey", "markers+gps", "gps"})
+GEOREFERENCED_SOURCES = frozenset({"markers+survey", "markers+gps", "gps", "gcps+wgs84"})
 """`model/transform.json` sources whose site frame is ENU at `site.origin`."""
 
 FORMAT = "fortezza-georef"

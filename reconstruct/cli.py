@@ -118,8 +118,9 @@ def import_model(
     gcps: Path | None = typer.Option(
         None,
         "--gcps",
-        help="JSON of control points ({'points': [{'input', 'site'}]}) and/or camera centres "
-        "in the input frame ({'camera_centres': {photo: [x, y, z]}}, matched to model/sparse).",
+        help="JSON of control points ({'points': [{'input', 'site'}]}, or 'wgs84': [lat, lon, "
+        "alt] instead of 'site', through [site.origin]) and/or camera centres in the input "
+        "frame ({'camera_centres': {photo: [x, y, z]}}, matched to model/sparse).",
     ),
     transform: Path | None = typer.Option(
         None, "--transform", help="JSON similarity {scale, R, t}: x_site = scale·R·x + t."
@@ -142,6 +143,12 @@ def import_model(
         "--refine",
         help="Refine the placement by ICP of the mesh onto the site's own model/mesh_full.ply.",
     ),
+    texture: bool = typer.Option(
+        False,
+        "--texture",
+        help="Texture an untextured mesh from the site's photos, through the --sparse "
+        "cameras or the site's own model/sparse (reconstruct's texturing).",
+    ),
 ) -> None:
     """Use a model made elsewhere (Metashape, RealityCapture, OpenMVS, COLMAP, an
     earlier Fortezza) as the site's model.
@@ -162,6 +169,7 @@ def import_model(
 
         fortezza import-model mysite --sparse metashape/colmap --mesh metashape/model.obj
         fortezza import-model sceaux --mesh scene_mesh_refine.ply --gcps camera_centres.json
+        fortezza import-model sceaux --mesh scene_mesh_refine.ply --gcps camera_centres.json --texture
     """
     from fortezza.errors import UserError
     from fortezza.options import override
@@ -175,6 +183,7 @@ def import_model(
         glb_up=glb_up,
         web_faces=faces,
         refine=refine or None,
+        texture=texture or None,
     )
     r = run(SiteFolder(site), config=cfg)
     i = r.info
@@ -186,6 +195,11 @@ def import_model(
     typer.echo(
         f"imported into {r.model_dir}: placed by {i.frame} ({i.source}{resid}), "
         f"{i.faces_full} faces, {'textured' if i.textured else 'untextured'}"
+        + (
+            f" (from the photos: {100 * i.textured_from_photos:.0f} % of the surface seen)"
+            if i.textured_from_photos is not None
+            else ""
+        )
         + (
             f"; ICP: median distance to the site's mesh {i.refine_median_m[0]:.4g} → "
             f"{i.refine_median_m[1]:.4g}"

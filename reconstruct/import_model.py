@@ -40,6 +40,7 @@ import pycolmap
 
 from fortezza.errors import UserError
 from fortezza.formats import read_json_object, read_versioned_json
+from fortezza.geodesy import wgs84_to_site
 from fortezza.io import atomic_path, atomic_write_json, fingerprint
 from fortezza.site import SiteFolder, writes_site
 from reconstruct import export
@@ -57,6 +58,9 @@ CACHE_KEY = "reconstruct/import"
 MODEL_FILES = ("mesh_full.ply", "mesh.glb", "transform.json", IMPORT_JSON)
 """Files every import writes (with `sparse/` and `mesh.obj` + `texture.png` when it
 has them): `reconstruct` keeps the import while these are as the import left them."""
+GCPS_WGS84 = "gcps+wgs84"
+"""`transform.json`'s source for a model placed by control points given in WGS84: the
+site frame is then East-North-Up at the site's origin (georeferenced)."""
 GLB_Y_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
 """(x, y, z)_z-up = this @ (x, y, z)_glTF: glTF is Y up, the site frame Z up."""
 
@@ -73,7 +77,8 @@ class ImportConfig:
     """A JSON similarity `{"scale", "R" (3×3), "t" (3)}`: x_site = scale · R · x + t."""
     gcps: Path | None = None
     """A JSON of ground control points: `{"points": [{"input": [x, y, z], "site": [x, y,
-    z]}, ...]}` and/or `{"camera_centres": {"<photo name>": [x, y, z], ...}}` (input
+    z]}, ...]}` (or `"wgs84": [lat°, lon°, ellipsoidal alt m]` instead of `"site"`,
+    through the site's geodetic origin) and/or `{"camera_centres": {"<photo name>": [x, y, z], ...}}` (input
     frame; matched to the cameras of the site's `model/sparse`)."""
     glb_up: Literal["y", "z"] = "y"
     """Up axis of a GLB's coordinates: glTF's Y (other software) or Z (Fortezza's own
@@ -91,6 +96,10 @@ class ImportConfig:
     put slightly apart."""
     refine_points: int = 30_000
     """Points sampled on each surface for the ICP."""
+    texture: bool = False
+    """Texture an untextured mesh from the site's photos (the reference epoch's), seen
+    through the imported COLMAP model's cameras, else the site's own `model/sparse`:
+    `reconstruct`'s own view selection and atlas baking (`reconstruct.texture`)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -119,6 +128,9 @@ class ImportInfo:
     refine_median_m: tuple[float, float] | None = None
     """Median distance of the mesh's vertices to the site's mesh before and after the
     ICP refinement (None: not refined)."""
+    textured_from_photos: float | None = None
+    """With `--texture`: the share of the surface some photo saw (None: not textured
+    from the photos)."""
     format_version: int = FORMAT_VERSION
 
 
@@ -311,17 +323,33 @@ def _read_transform(path: Path) -> SiteTransform:
     return SiteTransform(scale=s, R=R, t=t, source="given", scale_error_pct=None)
 
 
-def _gcp_pairs(path: Path, site: SiteFolder) -> tuple[np.ndarray, np.ndarray, bool]:
-    """(input (N, 3), site (N, 3), whether any pair came from the site's cameras)."""
+def _gcp_pairs(path: Path, site: SiteFolder) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+    """(input (N, 3), site (N, 3), whether any pair came from the site's cameras,
+    whether any came from WGS84 through the site's origin)."""
     data = read_json_object(path, what="ground control points")
     src, dst = [], []
+    origin = None
     try:
         for p in data.get("points", []):
             src.append(np.array(p["input"], float).reshape(3))
-            dst.append(np.array(p["site"], float).reshape(3))
+            if "site" in p:
+                dst.append(np.array(p["site"], float).reshape(3))
+                continue
+            lat, lon, alt = (float(v) for v in np.array(p["wgs84"], float).reshape(3))
+            if origin is None:
+                origin = site.load_config().site.origin
+                if origin is None:
+                    raise UserError(
+                        f"{path}: control points in WGS84 need the site's geodetic origin: "
+                        f"add [site.origin] (lat_deg, lon_deg, alt_m) to {site.root}/site.toml"
+                    )
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                raise UserError(f"{path}: wgs84 {[lat, lon, alt]}: not [lat°, lon°, alt m]")
+            dst.append(wgs84_to_site(origin, lat, lon, alt))
     except (KeyError, TypeError, ValueError) as e:
         raise UserError(
-            f"{path}: points: expected [{{'input': [x,y,z], 'site': [x,y,z]}}] ({e})"
+            f"{path}: points: expected [{{'input': [x,y,z], 'site': [x,y,z]}}] or "
+            f"[{{'input': [x,y,z], 'wgs84': [lat°, lon°, ellipsoidal alt m]}}] ({e})"
         ) from None
     centres = data.get("camera_centres") or {}
     from_cameras = False
@@ -345,7 +373,7 @@ def _gcp_pairs(path: Path, site: SiteFolder) -> tuple[np.ndarray, np.ndarray, bo
     S, D = np.array(src), np.array(dst)
     if np.linalg.matrix_rank(S - S.mean(0), tol=1e-9 * max(np.ptp(S), 1e-12)) < 2:
         raise UserError(f"{path}: the control points are on a line: they fix no rotation")
-    return S, D, from_cameras
+    return S, D, from_cameras, origin is not None
 
 
 # --- the step ---------------------------------------------------------------------
@@ -385,10 +413,10 @@ def _place(
     if cfg.transform is not None:
         return _read_transform(cfg.transform), "transform", []
     if cfg.gcps is not None:
-        S, D, from_cameras = _gcp_pairs(cfg.gcps, site)
+        S, D, from_cameras, geodetic = _gcp_pairs(cfg.gcps, site)
         s, R, t = umeyama(S, D)
         resid = np.linalg.norm(s * S @ R.T + t - D, axis=1)
-        source = "gcps"
+        source = GCPS_WGS84 if geodetic and not from_cameras else "gcps"
         if from_cameras:  # the site's own frame, whatever fixed it
             from reconstruct.pipeline import load_scale_info
 
@@ -470,6 +498,54 @@ def _refine(
     return T2, (before, after)
 
 
+def _texture_from_photos(
+    site: SiteFolder,
+    mesh: _Mesh,
+    T: SiteTransform,
+    rec: pycolmap.Reconstruction | None,
+    warnings: list[str],
+    cfg: ImportConfig,
+    show_progress: bool,
+) -> tuple[_Mesh, float | None]:
+    """`mesh` textured from the reference epoch's photos through `rec` (already in the
+    site frame) or the site's own `model/sparse`; and the share of its surface seen.
+    A mesh that has a texture keeps it (with a warning)."""
+    from reconstruct.texture import TextureConfig, bake_texture, load_views
+
+    if mesh.uv is not None:
+        w = "--texture: the mesh has its own texture: kept (not re-textured from the photos)"
+        logger.warning(w)
+        warnings.append(w)
+        return mesh, None
+    if rec is None:
+        sparse = site.model_dir / "sparse"
+        if not (sparse / "images.bin").is_file():
+            raise UserError(
+                f"--texture needs cameras: give --sparse (the COLMAP model of the photos) or "
+                f"run `fortezza reconstruct {site.root}` first (no {sparse})"
+            )
+        rec = pycolmap.Reconstruction(sparse)
+    photo_dir = site.photos_dir / site.reference_epoch()
+    views = load_views(rec, photo_dir)
+    if not views:
+        raise UserError(f"--texture: none of the cameras' photos is readable in {photo_dir}")
+    tm = bake_texture(
+        T.apply(mesh.V), mesh.F, views, TextureConfig(max_atlas_px=cfg.max_texture_px),
+        show_progress=show_progress,
+    )  # fmt: skip
+    if tm.textured_fraction < 0.5:
+        w = f"--texture: the photos see {100 * tm.textured_fraction:.0f} % of the surface (the rest grey)"
+        logger.warning(w)
+        warnings.append(w)
+    warnings[:] = [w for w in warnings if "imported untextured" not in w]
+    V_in = (np.asarray(tm.vertices) - np.asarray(T.t)) @ np.asarray(T.R) / T.scale  # back to input
+    src = SourceTexture(tm.vertices, tm.faces, tm.uv, tm.atlas)
+    textured = _Mesh(V=V_in, F=tm.faces, C=src.colours(tm.vertices), uv=tm.uv, atlas=tm.atlas)
+    logger.info("textured from %d photos: %.0f %% of the surface seen", len(views),
+                100 * tm.textured_fraction)  # fmt: skip
+    return textured, tm.textured_fraction
+
+
 @writes_site("import-model")
 def run(
     site: SiteFolder,
@@ -526,6 +602,11 @@ def run(
             )  # fmt: skip
             body["notes"] = [*kept.notes, f"mesh imported from {cfg.mesh}, placed by {frame}"]
         atomic_write_json(tmp / "transform.json", body)
+        from_photos = None
+        if mesh is not None and cfg.texture:
+            mesh, from_photos = _texture_from_photos(
+                site, mesh, T, rec, warnings, cfg, show_progress
+            )
         if mesh is not None:
             V = T.apply(mesh.V)
             export.write_ply(tmp / "mesh_full.ply", V, mesh.F, mesh.C)
@@ -561,6 +642,7 @@ def run(
             faces_web=n_web,
             warnings=warnings,
             refine_median_m=refined,
+            textured_from_photos=from_photos,
         )
         write_import_info(tmp / IMPORT_JSON, info)
     site.cache.store(CACHE_KEY, imported_fingerprint(site.model_dir))

@@ -127,6 +127,127 @@ def test_glb_y_up_and_gcps(wall_site, tmp_path):
     assert np.abs(V - wall.vertices).max() < 1e-5
 
 
+def test_gcps_in_wgs84_through_the_site_origin(wall_site, tmp_path):
+    """Control points given as latitude, longitude and ellipsoidal height: placed through
+    [site.origin] (the site frame is ENU there). Their WGS84 positions are made here by
+    another route than the import's (publish.georef's ECEF matrix, then pyproj's ECEF →
+    WGS84), so a wrong axis order or frame shows."""
+    import pyproj
+
+    from fortezza.config import GeodeticOrigin
+    from publish.georef import T_ecef_site
+    from tests.publish.conftest import ORIGIN
+
+    site, wall, obj = wall_site
+    corners = np.array([[-3.0, -0.4, 0.0], [3.0, -0.4, 0.0], [3.0, -0.4, 4.0], [-3, 0.4, 4.0]])
+    gcps = tmp_path / "gcps.json"
+    T = T_ecef_site(GeodeticOrigin(**ORIGIN))
+    to_lla = pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
+    pts = []
+    for c in corners:
+        lon, lat, alt = to_lla.transform(*(T[:3, :3] @ c + T[:3, 3]))
+        pts.append({"input": _to_input(c).tolist(), "wgs84": [lat, lon, alt]})
+    gcps.write_text(json.dumps({"points": pts}))
+    with pytest.raises(UserError, match=r"need the site's geodetic origin: add \[site.origin\]"):
+        import_model.run(site, config=ImportConfig(mesh=obj, gcps=gcps), show_progress=False)
+    with open(site.config_path, "a", encoding="utf-8") as f:
+        f.write("\n[site.origin]\n" + "".join(f"{k} = {v}\n" for k, v in ORIGIN.items()))
+    res = import_model.run(site, config=ImportConfig(mesh=obj, gcps=gcps), show_progress=False)
+    assert res.info.frame == "gcps" and res.info.source == import_model.GCPS_WGS84
+    assert max(res.info.gcp_residuals_m) < 1e-4  # 0.1 mm
+    V, _, _ = read_ply(site.model_dir / "mesh_full.ply")
+    assert np.abs(V - wall.vertices).max() < 1e-4
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"points": [{"input": [0, 0, 0], "wgs84": [120.0, 10.0, 0.0]}] * 3}))
+    with pytest.raises(UserError, match="not \\[lat°, lon°, alt m\\]"):
+        import_model.run(site, config=ImportConfig(mesh=obj, gcps=bad), show_progress=False)
+
+
+def _photo_site(wall_site, tmp_path):
+    """The test site with three photos of the brick wall (rendered, JPEG) and their
+    cameras as a COLMAP model, the wall as an untextured PLY in the site frame."""
+    import pycolmap
+    from PIL import Image
+
+    from reconstruct.render import render
+
+    site, wall, _ = wall_site
+    W, H, f = 640, 480, 420.0
+    K = np.array([[f, 0, W / 2], [0, f, H / 2], [0, 0, 1.0]])
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(
+        pycolmap.Camera(
+            model="PINHOLE", width=W, height=H, params=[f, f, W / 2, H / 2], camera_id=1
+        )
+    )
+    photos = site.photos_dir / site.reference_epoch()
+    atlas = np.asarray(wall.visual.material.image.convert("RGB"))
+    for i, x in enumerate((-1.8, 0.0, 1.8), start=1):
+        # looking at the wall's front (y = -0.4) from 3.4 m: camera x right, y down, z +y
+        R = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+        C = np.array([x, -3.8, 2.0])
+        T_cam = np.eye(4)
+        T_cam[:3, :3], T_cam[:3, 3] = R, -R @ C
+        img, _ = render(
+            wall.vertices,
+            wall.faces,
+            K,
+            T_cam,
+            (W, H),
+            uv=np.asarray(wall.visual.uv),
+            texture=atlas,
+            background=90,
+        )
+        name = f"IMG_{i}.jpg"
+        Image.fromarray(img).save(photos / name, quality=95)
+        im = pycolmap.Image(name=name, camera_id=1, image_id=i)
+        rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(R), -R @ C))
+    sparse = tmp_path / "in" / "sparse"
+    sparse.mkdir(parents=True)
+    rec.write(sparse)
+    ply = tmp_path / "in" / "wall.ply"
+    trimesh.Trimesh(wall.vertices, wall.faces, process=False).export(ply)
+    ident = tmp_path / "in" / "identity.json"
+    ident.write_text(json.dumps({"scale": 1.0, "R": np.eye(3).tolist(), "t": [0, 0, 0]}))
+    return site, wall, sparse, ply, ident
+
+
+def test_untextured_mesh_textured_from_the_photos(wall_site, tmp_path):
+    """An untextured mesh is textured from the site's photos by reconstruct's own
+    texturing: the front of the wall then shows the bricks it was photographed with."""
+    from reconstruct.resample import SourceTexture
+
+    site, wall, sparse, ply, ident = _photo_site(wall_site, tmp_path)
+    cfg = ImportConfig(mesh=ply, sparse=sparse, transform=ident, texture=True, web_faces=500)
+    res = import_model.run(site, config=cfg, show_progress=False)
+    assert res.info.textured and 0.2 < res.info.textured_from_photos < 0.6  # front + a side
+    assert not any("imported untextured" in w for w in res.info.warnings)
+    got = SourceTexture.from_obj(site.model_dir / "mesh.obj", needed_by="the test")
+    truth = SourceTexture(
+        np.asarray(wall.vertices), np.asarray(wall.faces), np.asarray(wall.visual.uv),
+        np.asarray(wall.visual.material.image.convert("RGB")),
+    )  # fmt: skip
+    rng = np.random.default_rng(1)
+    P = np.column_stack(
+        [rng.uniform(-2.5, 2.5, 2000), np.full(2000, -0.4), rng.uniform(0.6, 3.4, 2000)]
+    )
+    err = np.abs(got.colours(P).astype(float) - truth.colours(P).astype(float)).mean()
+    # baseline: the same points one course of bricks (0.25 m) up: other bricks, other tones
+    off = np.abs(
+        got.colours(P).astype(float) - truth.colours(P + [0, 0, 0.25]).astype(float)
+    ).mean()
+    assert err < 12 and off > 2 * err, (err, off)
+    # without cameras: one line, nothing written
+    site2 = sb.build_site(tmp_path / "site2", model=False)
+    before = {k: v for k, v in _snapshot(site2.root).items() if not k.startswith(".fortezza")}
+    with pytest.raises(UserError, match="--texture needs cameras"):
+        import_model.run(
+            site2, config=ImportConfig(mesh=ply, transform=ident, texture=True), show_progress=False
+        )
+    after = {k: v for k, v in _snapshot(site2.root).items() if not k.startswith(".fortezza")}
+    assert after == before
+
+
 def test_bad_input_is_refused_and_nothing_is_written(wall_site, tmp_path, monkeypatch):
     site, wall, obj = wall_site
     T = _site_from_input_json(tmp_path / "T.json")
