@@ -121,11 +121,43 @@ def _chromium_rss_mb(profile: str) -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
+FIRST_DRAW_JS = """
+(() => {
+  window.__fortezzaFirstDraw = null;
+  const mark = (count) => {
+    if (window.__fortezzaFirstDraw === null && count >= 30000) {
+      window.__fortezzaFirstDraw = performance.now();
+    }
+  };
+  for (const C of [window.WebGLRenderingContext, window.WebGL2RenderingContext]) {
+    if (!C) continue;
+    for (const name of ["drawElements", "drawArrays"]) {
+      const orig = C.prototype[name];
+      C.prototype[name] = function (...a) { mark(a[name === "drawElements" ? 1 : 2]);
+        return orig.apply(this, a);
+      };
+    }
+  }
+})();
+"""
+"""Put in every page (`add_init_script`): the time (ms since navigation) of the first
+WebGL draw call of 10,000 triangles or more, i.e. the model (overlays, labels and
+helpers draw far fewer). The screenshot-based time can be later than this: a
+screenshot needs the page's next frame, which waits while the page decodes what
+arrived after the first one (the next tiles)."""
+
+
+def _first_draw_s(page) -> float:
+    v = page.evaluate("window.__fortezzaFirstDraw")
+    return float("nan") if v is None else float(v) / 1000
+
+
 def time_to_first_frame(
     ctx, url: str, *, timeout_s: float = 90, empty: bool = False
-) -> tuple[float, float]:
-    """(wall seconds, Chromium CPU seconds) from page.goto to the first screenshot
-    showing the model (for the empty scene: to the first frame at all)."""
+) -> tuple[float, float, float]:
+    """(wall seconds, Chromium CPU seconds, in-page seconds) from page.goto to the
+    first screenshot showing the model (for the empty scene: to the first frame at
+    all), and to the page's first draw call of the model (`FIRST_DRAW_JS`)."""
     page = ctx.new_page()
     cpu0 = _chromium_cpu_s(PROFILE)
     t0 = time.perf_counter()
@@ -141,10 +173,11 @@ def time_to_first_frame(
         if drawn:
             dt = time.perf_counter() - t0
             cpu = _chromium_cpu_s(PROFILE) - cpu0
+            first = _first_draw_s(page)
             page.close()
-            return dt, cpu
+            return dt, cpu, first
     page.close()
-    return float("nan"), float("nan")
+    return float("nan"), float("nan"), float("nan")
 
 
 def _empty_server():
@@ -157,15 +190,17 @@ def _empty_server():
     return server
 
 
-def _close_up(page, a) -> float:
-    """Put the page's camera 0.5 m from the framed point of the wall; seconds until
-    the streamed leaves arrive there (0 for a non-streamed scene)."""
+def _close_up(page, a, pos: np.ndarray | None = None, target: np.ndarray | None = None) -> float:
+    """Put the page's camera 0.5 m from the framed point of the wall (or at `pos`
+    looking at `target`); seconds until the streamed leaves arrive there (0 for a
+    non-streamed scene)."""
     cam = a.camera
-    look = np.asarray(cam.look_at, float)
-    d = np.asarray(cam.position, float) - look
-    hit = a.surface.cast(np.asarray(cam.position, float), -d)
-    target = np.asarray(hit if hit is not None else look)
-    pos = target + 0.5 * d / np.linalg.norm(d)
+    if pos is None or target is None:
+        look = np.asarray(cam.look_at, float)
+        d = np.asarray(cam.position, float) - look
+        hit = a.surface.cast(np.asarray(cam.position, float), -d)
+        target = np.asarray(hit if hit is not None else look)
+        pos = target + 0.5 * d / np.linalg.norm(d)
     (client,) = [c for c in a.server.get_clients().values()][-1:]
     t0 = time.perf_counter()
     client.camera.position, client.camera.look_at = tuple(pos), tuple(target)
@@ -184,6 +219,56 @@ def _close_up(page, a) -> float:
     return float("nan")
 
 
+N_MARKERS = 4
+"""Markers the close-up walk visits (the reference marker of the first pairs)."""
+
+
+def _marker_walk(
+    page, a, out_dir: Path | None = None
+) -> list[tuple[int, float, bool, float, float]]:
+    """The camera 0.5 m in front of each of the first `N_MARKERS` pairs' reference
+    markers in turn, overlays hidden: per marker (id, s until the leaves there arrived,
+    whether OpenCV decodes that id in the screenshot, tile MB held, Chromium RSS MB).
+    Decoding the id needs each of its cells resolved: the legibility test."""
+    import cv2
+
+    from reconstruct.detect import detect_markers
+
+    (client,) = [c for c in a.server.get_clients().values()][-1:]
+    view = a.views.get(client.client_id, a.shared)
+    for ov in [*view.labelled_overlays, *a.shared.labelled_overlays]:
+        ov.set_visible(False)
+    dictionary = a.cfg.markers.dictionary
+    out = []
+    for pair in a.cfg.pairs[:N_MARKERS]:
+        pov = a.pairs.get(pair.id)
+        if pov is None:
+            continue
+        T = np.asarray(pov.T_site_ref, float)
+        centre, normal = T[:3, 3], T[:3, 2]
+        secs = _close_up(page, a, centre + 0.5 * normal, centre)
+        time.sleep(2.0)  # the last tiles decoded and drawn
+        img = None
+        from playwright.sync_api import Error as PlaywrightError
+
+        t0 = time.perf_counter()
+        while img is None and time.perf_counter() - t0 < 60:
+            with contextlib.suppress(PlaywrightError):
+                img = _shot(page)
+        ok = False
+        if img is not None:
+            found = detect_markers(cv2.cvtColor(img, cv2.COLOR_RGB2BGR), dictionary)
+            ok = pair.markers[0] in {m.id for m in found}
+            if out_dir is not None:
+                Image.fromarray(img).save(out_dir / f"closeup-{pair.markers[0]}.png")
+        held = (
+            a.streamer.held_bytes(client.client_id) / 1e6 if a.streamer else len(a.model.glb) / 1e6
+        )
+        out.append((pair.markers[0], secs, ok, held, _chromium_rss_mb(PROFILE)))
+        print("marker", pair.markers[0], out[-1], flush=True)
+    return out
+
+
 def _web_texel_mm(site: SiteFolder) -> float:
     """Texel of mesh.glb's atlas on the surface: the full atlas's, times its downscale."""
     from reconstruct.export import WEB_TEXTURE_PX
@@ -195,9 +280,9 @@ def _web_texel_mm(site: SiteFolder) -> float:
     return src.texel_m * 1000 * max(1.0, max(src.atlas.shape[:2]) / WEB_TEXTURE_PX)
 
 
-def _streamed_first_frame(ctx, a) -> tuple[float, float, int, float]:
-    """(wall s, Chromium CPU s, tiles sent, MB sent) when the first frame appears, for
-    a streaming app `a` (its newest client)."""
+def _streamed_first_frame(ctx, a) -> tuple[float, float, int, float, float]:
+    """(wall s, Chromium CPU s, tiles sent, MB sent, in-page s of the first draw) when
+    the first frame appears, for a streaming app `a` (its newest client)."""
     before = set(a.server.get_clients())
     page = ctx.new_page()
     cpu0 = _chromium_cpu_s(PROFILE)
@@ -206,7 +291,7 @@ def _streamed_first_frame(ctx, a) -> tuple[float, float, int, float]:
     page.wait_for_selector("canvas", timeout=90_000)
     from playwright.sync_api import Error as PlaywrightError
 
-    out = (float("nan"), float("nan"), 0, float("nan"))
+    out = (float("nan"), float("nan"), 0, float("nan"), float("nan"))
     while time.perf_counter() - t0 < 120:
         try:
             drawn = _drawn(_shot(page))
@@ -217,7 +302,7 @@ def _streamed_first_frame(ctx, a) -> tuple[float, float, int, float]:
             new = [c for c in a.server.get_clients() if c not in before]
             sent = a.streamer.sent(new[-1]) if new else []
             nbytes = sum(a.streamer.index.by_id()[t].content_bytes for t in sent)
-            out = (dt, cpu, len(sent), nbytes / 1e6)
+            out = (dt, cpu, len(sent), nbytes / 1e6, _first_draw_s(page))
             break
     page.close()
     return out
@@ -236,7 +321,8 @@ def first_frame_main() -> None:
     site, _, _ = _site()
     cfg = streaming.StreamingConfig()
     before = streaming.StreamingConfig(batch_bytes=10**15, batch_interval_s=0.0, ack_renders=False)
-    paced = dataclasses.replace(cfg, ack_renders=False)
+    paced = dataclasses.replace(cfg, batch_bytes=6_000_000, batch_interval_s=1.0, ack_renders=False)
+    acked = dataclasses.replace(cfg, batch_bytes=6_000_000, batch_interval_s=1.0)
 
     def streamed(c: streaming.StreamingConfig) -> ViewerApp:
         s = streaming.for_site(site, config=c)
@@ -254,26 +340,28 @@ def first_frame_main() -> None:
     apps = {
         "web-budget mesh.glb (baseline)": web,
         "streamed lod/, whole selection at once (before)": streamed(before),
-        f"streamed lod/, batches ≤ {cfg.batch_bytes / 1e6:.0f} MB every "
-        f"{cfg.batch_interval_s:g} s": streamed(paced),
-        "streamed lod/, root until drawn, then batches each after the browser's "
-        "render answer (now)": streamed(cfg),
+        "streamed lod/, batches ≤ 6 MB every 1 s": streamed(paced),
+        "streamed lod/, root until drawn, then ≤ 6 MB batches each after the browser's "
+        "render answer, ≥ 1 s apart (last session)": streamed(acked),
+        f"the same, batches ≤ {cfg.batch_bytes / 1e6:.0f} MB, ≥ {cfg.batch_interval_s:g} s "
+        "apart (now)": streamed(cfg),
     }
-    res: dict[str, list[tuple[float, float, int, float]]] = {k: [] for k in apps}
+    res: dict[str, list[tuple[float, float, int, float, float]]] = {k: [] for k in apps}
     loads = []
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
             PROFILE, executable_path="/usr/bin/chromium", headless=True,
             args=CHROMIUM_ARGS, viewport=VIEWPORT,
         )  # fmt: skip
+        ctx.add_init_script(FIRST_DRAW_JS)
         time_to_first_frame(ctx, web.url)  # warm Chromium's caches once
         names = list(apps)
         for r in range(runs):
             for name in names[r % len(names) :] + names[: r % len(names)]:
                 a = apps[name]
                 if a.streamer is None:
-                    w, c = time_to_first_frame(ctx, a.url, timeout_s=120)
-                    res[name].append((w, c, 1, len(a.model.glb) / 1e6))
+                    w, c, f = time_to_first_frame(ctx, a.url, timeout_s=120)
+                    res[name].append((w, c, 1, len(a.model.glb) / 1e6, f))
                 else:
                     res[name].append(_streamed_first_frame(ctx, a))
                 loads.append(os.getloadavg()[0])
@@ -283,23 +371,31 @@ def first_frame_main() -> None:
         a.stop()
     t = Table(
         "URL opened → first textured frame, streamed lod/ before and now",
-        ["mesh", "median s", "runs s", "Chromium CPU s (median)", "tiles sent by then",
-         "MB sent by then", "ratio vs baseline"],
+        ["mesh", "screenshot median s", "runs s", "ratio vs baseline",
+         "first draw in-page median s", "runs s", "ratio vs baseline",
+         "Chromium CPU s (median)", "tiles sent by then", "MB sent by then"],
         note=f"{runs} runs each, in rotating order. Load average during the runs "
         f"{min(loads):.0f}–{max(loads):.0f} on {os.cpu_count()} cores (shared machine: wall "
-        "times stretch with it; compare within the table). 'Tiles sent by then': what the "
-        "streamer had sent the client when its first frame appeared (the root is 1 tile).",
+        "times stretch with it; compare within the table). 'Screenshot': from page.goto to "
+        "the first screenshot showing the model (as the earlier tables); 'first draw "
+        "in-page': from the navigation to the page's first WebGL draw call of ≥ 10,000 "
+        "triangles (the model), read in the page. A screenshot needs the page's next "
+        "frame, which waits while it decodes what arrived after the first one. CPU and "
+        "'sent by then': at the screenshot; 'tiles sent by then': what the streamer had "
+        "sent the client (the root is 1 tile).",
     )  # fmt: skip
     base = statistics.median(w for w, *_ in res[names[0]])
+    base_f = statistics.median(r[4] for r in res[names[0]])
     for name in names:
         walls = [w for w, *_ in res[name]]
-        med = statistics.median(walls)
+        firsts = [r[4] for r in res[name]]
+        med, med_f = statistics.median(walls), statistics.median(firsts)
         t.add(
-            name, med, " / ".join(f"{w:.1f}" for w in walls),
-            statistics.median(c for _, c, *_ in res[name]),
-            statistics.median(n for _, _, n, _ in res[name]),
-            statistics.median(m for *_, m in res[name]),
-            med / base,
+            name, med, " / ".join(f"{w:.1f}" for w in walls), med / base,
+            med_f, " / ".join(f"{f:.1f}" for f in firsts), med_f / base_f,
+            statistics.median(r[1] for r in res[name]),
+            statistics.median(r[2] for r in res[name]),
+            statistics.median(r[3] for r in res[name]),
         )  # fmt: skip
     site_arg = args[args.index("--site") + 1] if "--site" in args else None
     write_tables(
@@ -358,6 +454,7 @@ def main() -> None:
     rows = {}
     rss: dict[str, float] = {}
     near: dict[str, float] = {}
+    walks: dict[str, list[tuple[int, float, bool, float, float]]] = {}
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
             PROFILE,
@@ -366,6 +463,7 @@ def main() -> None:
             args=CHROMIUM_ARGS,
             viewport=VIEWPORT,
         )
+        ctx.add_init_script(FIRST_DRAW_JS)
         time_to_first_frame(ctx, app.url)  # warm Chromium's caches once
         empty = _empty_server()
         empty_url = f"http://127.0.0.1:{empty.get_port()}/"
@@ -393,6 +491,9 @@ def main() -> None:
             if a is stream_app or a is app:
                 near[name] = _close_up(pg, a)
                 rss[name + " (close up)"] = _chromium_rss_mb(PROFILE)
+                shots = Path(tempfile.mkdtemp(prefix="bench-viewer-closeups-"))
+                walks[name] = _marker_walk(pg, a, shots)
+                print("close-up screenshots in", shots, flush=True)
             pg.close()
         load_1min = os.getloadavg()[0]
         # Ten browsers at once on one server: the streamed one where the site has lod/.
@@ -462,10 +563,10 @@ def main() -> None:
     )
 
     def wall(name: str) -> list[float]:
-        return [w for w, _ in rows[name]]
+        return [r[0] for r in rows[name]]
 
     def cpu(name: str) -> float:
-        return statistics.median(c for _, c in rows[name])
+        return statistics.median(r[1] for r in rows[name])
 
     base = statistics.median(wall("full-resolution (baseline)"))
     for name, glb_mb, nf in (
@@ -509,6 +610,20 @@ def main() -> None:
         else:
             held, texel = len(web_glb) / 1e6, _web_texel_mm(site)
         t3.add(name, secs, held, texel, rss.get(name + " (close up)", float("nan")))
+    t4 = Table(
+        f"Camera 0.5 m in front of a marker, {N_MARKERS} markers in turn: legible? memory bounded?",
+        ["mesh", "marker", "s until its leaves arrived", "id decoded from the screenshot",
+         "tile MB held", "Chromium RSS MB"],
+        note="Overlays hidden; the camera looks straight at each pair's reference marker "
+        "from 0.5 m. 'Decoded': OpenCV's ArUco detection (reconstruct.detect) finds that "
+        "marker's id in the browser's screenshot (1000×700 px canvas), i.e. every cell of "
+        "it is legible. Tile MB held: what the streamer's client holds then (budget "
+        f"{streaming.StreamingConfig().max_bytes / 1e6:.0f} MB); RSS: all Chromium's "
+        "processes (shared pages counted in each: an upper bound).",
+    )  # fmt: skip
+    for name, walk in walks.items():
+        for mid, secs, ok, held, mb in walk:
+            t4.add(name, mid, secs, "yes" if ok else "no", held, mb)
     t2 = Table(
         "Ten browsers at once on one server ("
         + ("streamed lod/" if stream_app is not None else "web-budget mesh")
@@ -529,7 +644,7 @@ def main() -> None:
     site_arg = sys.argv[sys.argv.index("--site") + 1] if "--site" in sys.argv else None
     write_tables(
         "viewer",
-        [t1, t3, t2] if near else [t1, t2],
+        [t1, t3, t4, t2] if near else [t1, t2],
         command="python -m bench.viewer" + (f" --site {site_arg}" if site_arg else ""),
         intro=f"Site: {site.load_config().site.name}.",
     )
