@@ -74,7 +74,7 @@ def load_model(site: SiteFolder) -> SiteModel:
             f"`fortezza reconstruct {site.root} --force`."
         )
     try:
-        scene = trimesh.load(io.BytesIO(glb), file_type="glb", force="scene")
+        scene = trimesh.load_scene(io.BytesIO(glb), file_type="glb")
     except Exception as e:  # trimesh raises many types on malformed glTF
         raise UserError(
             f"{path}: cannot be read as glTF ({type(e).__name__}: {e}). Rebuild it with "
@@ -84,7 +84,11 @@ def load_model(site: SiteFolder) -> SiteModel:
     if not meshes:
         raise UserError(f"{path}: the GLB holds no triangles. Rebuild the model.")
     textured = all(_has_texture(m) for m in meshes)
-    mesh = meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
+    mesh = meshes[0]
+    if len(meshes) > 1:
+        joined = trimesh.util.concatenate(meshes)
+        assert isinstance(joined, trimesh.Trimesh)  # typed Geometry; Trimeshes give one Trimesh
+        mesh = joined
     if not textured:
         logger.warning(
             "%s: the model has no texture; it is drawn in a flat colour "
@@ -169,8 +173,8 @@ class SurfaceQuery:
         self._o3d = o3d
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
-            o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
-            o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.vertices, dtype=np.float32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.faces, dtype=np.uint32)),
         )
 
     def cast(self, origin: np.ndarray, direction: np.ndarray) -> np.ndarray | None:
@@ -178,7 +182,7 @@ class SurfaceQuery:
         d = np.asarray(direction, dtype=float)
         d = d / max(np.linalg.norm(d), 1e-12)
         ray = np.concatenate([np.asarray(origin, dtype=float), d]).astype(np.float32)
-        hit = self._scene.cast_rays(self._o3d.core.Tensor(ray[None]))
+        hit = self._scene.cast_rays(self._o3d.core.Tensor.from_numpy(ray[None]))
         t = float(hit["t_hit"].numpy()[0])
         if not math.isfinite(t):
             return None
@@ -188,6 +192,8 @@ class SurfaceQuery:
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest surface points (N, 3) and their face normals (N, 3)."""
         q = self._scene.compute_closest_points(
-            self._o3d.core.Tensor(np.atleast_2d(points).astype(np.float32))
+            self._o3d.core.Tensor.from_numpy(
+                np.ascontiguousarray(np.atleast_2d(points), np.float32)
+            )
         )
         return q["points"].numpy().astype(float), q["primitive_normals"].numpy().astype(float)

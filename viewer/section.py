@@ -24,9 +24,12 @@ def clip_mesh(
     V = np.asarray(mesh.vertices, dtype=float)
     F = np.asarray(mesh.faces)
     visual = mesh.visual
-    uv = getattr(visual, "uv", None)
-    has_uv = isinstance(visual, trimesh.visual.TextureVisuals) and uv is not None
-    UV = np.asarray(uv, dtype=float) if has_uv else np.zeros((len(V), 2))
+    texture = (
+        visual
+        if isinstance(visual, trimesh.visual.TextureVisuals) and visual.uv is not None
+        else None
+    )
+    UV = np.asarray(texture.uv, dtype=float) if texture is not None else np.zeros((len(V), 2))
 
     d = (V - np.asarray(origin, dtype=float)) @ n
     inside = d[F] >= 0
@@ -72,12 +75,12 @@ def clip_mesh(
         return None
     verts = np.concatenate(new_v)
     out = trimesh.Trimesh(verts, faces, process=False)
-    if has_uv:
+    if texture is not None:
         out.visual = trimesh.visual.TextureVisuals(
-            uv=np.concatenate(new_uv), material=visual.material
+            uv=np.concatenate(new_uv), material=texture.material
         )
     elif isinstance(visual, trimesh.visual.ColorVisuals):
-        out.visual.face_colors = [200, 190, 175, 255]
+        out.visual = trimesh.visual.ColorVisuals(out, face_colors=[200, 190, 175, 255])
     out.remove_unreferenced_vertices()
     return out
 

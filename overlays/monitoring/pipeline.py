@@ -535,6 +535,10 @@ def _assess_all(
             return temperature.daily_effective(job.raw_times, tau)
         return temperature.effective(job.times, tau)
 
+    def temp_everywhere(job: _Job) -> bool:
+        t = temp_of(job, 0.0)
+        return t is not None and not np.isnan(t).any()
+
     # Thermal inertia: fitted on the long dense sensor series, used for every series.
     lag = baseline.thermal_lag_days
     lags = [
@@ -551,7 +555,7 @@ def _assess_all(
         if temperature
         and j.raw_times is not None
         and _long_enough(j, baseline)
-        and not np.isnan(temp_of(j, 0.0)).any()
+        and temp_everywhere(j)
     ]
     if lags:
         lag = float(np.median(lags))

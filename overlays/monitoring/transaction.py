@@ -9,22 +9,26 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from sqlalchemy import Connection, delete, select
+from sqlalchemy import Connection, Table, delete, select
 
 from fortezza.site import epoch_time
 from overlays.monitoring.alerts import Alert
 from overlays.monitoring.models import (
     SUBJECT_KINDS,
     AssessmentRow,
+    Base,
     EpochRow,
     MeasurementRow,
     SiteRow,
     SubjectRow,
 )
+
+if TYPE_CHECKING:
+    from sqlalchemy.dialects import postgresql, sqlite
 
 SubjectKind = Literal["pair", "crack", "sensor", "marker"]
 
@@ -41,14 +45,24 @@ class NewMeasurement:
     """ISO date of the acquisition epoch it belongs to (None for sensor streams)."""
 
 
-def _insert_for(conn: Connection):
+def _insert_for(
+    conn: Connection,
+) -> Callable[[Table], postgresql.Insert | sqlite.Insert] | None:
+    """The dialect's INSERT with ``ON CONFLICT``, or None where there is none."""
     if conn.dialect.name == "postgresql":
-        from sqlalchemy.dialects.postgresql import insert
-    elif conn.dialect.name == "sqlite":
-        from sqlalchemy.dialects.sqlite import insert
-    else:
-        return None
-    return insert
+        from sqlalchemy.dialects.postgresql import insert as pg_insert
+
+        return pg_insert
+    if conn.dialect.name == "sqlite":
+        from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+
+        return sqlite_insert
+    return None
+
+
+def _table(row: type[Base]) -> Table:
+    """The `Table` of a mapped class (its ``__table__`` is typed as any FromClause)."""
+    return Base.metadata.tables[row.__tablename__]
 
 
 class Transaction:
@@ -59,17 +73,25 @@ class Transaction:
         self._insert = _insert_for(conn)
         sid = conn.execute(select(SiteRow.id).where(SiteRow.key == site_key)).scalar()
         if sid is None:
-            sid = conn.execute(
-                SiteRow.__table__.insert().values(
+            inserted = conn.execute(
+                _table(SiteRow)
+                .insert()
+                .values(
                     key=site_key, name=site_name or site_key, created_at=dt.datetime.now(dt.UTC)
                 )
-            ).inserted_primary_key[0]
+            ).inserted_primary_key
+            assert inserted is not None  # typed Optional; an INSERT of one row always has it
+            sid = inserted[0]
         self.site_id: int = sid
         self._subjects: dict[tuple[str, str], int] = {}
         self._epochs: dict[str, int] = {}
 
     def _upsert(
-        self, table, rows: Sequence[dict[str, Any]], keys: Sequence[str], update: Sequence[str]
+        self,
+        table: Table,
+        rows: Sequence[dict[str, Any]],
+        keys: Sequence[str],
+        update: Sequence[str],
     ) -> None:
         if not rows:
             return
@@ -99,7 +121,7 @@ class Transaction:
         """Create or update a subject; returns its row id."""
         if kind not in SUBJECT_KINDS:
             raise ValueError(f"subject kind must be one of {SUBJECT_KINDS}, not {kind!r}")
-        table = SubjectRow.__table__
+        table = _table(SubjectRow)
         row = {
             "site_id": self.site_id,
             "kind": kind,
@@ -119,17 +141,17 @@ class Transaction:
         self._subjects[(kind, str(subject_id))] = sub
         return sub
 
-    def _subject_row(self, kind: str, subject_id: str) -> int:
+    def _subject_row(self, kind: SubjectKind, subject_id: str) -> int:
         key = (kind, str(subject_id))
         if key not in self._subjects:
-            table = SubjectRow.__table__
+            table = _table(SubjectRow)
             sub = self.conn.execute(
                 select(table.c.id).where(
                     table.c.site_id == self.site_id, table.c.kind == kind, table.c.key == key[1]
                 )
             ).scalar()
             if sub is None:
-                sub = self.subject(kind, subject_id)  # type: ignore[arg-type]
+                sub = self.subject(kind, subject_id)
             self._subjects[key] = sub
         return self._subjects[key]
 
@@ -142,7 +164,7 @@ class Transaction:
             "time": epoch_time(day),
             "status": status,
         }
-        table = EpochRow.__table__
+        table = _table(EpochRow)
         self._upsert(table, [row], ("site_id", "name"), ("status",))
         eid = self.conn.execute(
             select(table.c.id).where(table.c.site_id == self.site_id, table.c.name == name)
@@ -186,7 +208,7 @@ class Transaction:
                 }
             )
         self._upsert(
-            MeasurementRow.__table__,
+            _table(MeasurementRow),
             rows,
             ("subject_id", "quantity", "time", "source"),
             ("value", "sigma", "unit", "epoch_id"),
@@ -198,7 +220,7 @@ class Transaction:
     ) -> None:
         """Replace every verdict of one series by `verdicts`."""
         sub = self._subject_row(kind, subject_id)
-        table = AssessmentRow.__table__
+        table = _table(AssessmentRow)
         self.conn.execute(
             delete(table).where(table.c.subject_id == sub, table.c.quantity == quantity)
         )
