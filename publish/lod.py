@@ -78,28 +78,11 @@ class _Node:
 
 def tile_glb(V: np.ndarray, F: np.ndarray, UV: np.ndarray, image: np.ndarray) -> bytes:
     """A tile as glTF binary, Y up, with its texture as JPEG."""
-    import trimesh
+    from reconstruct.export import textured_glb
 
-    from reconstruct.export import glb_replace_image
-
-    mat = trimesh.visual.material.PBRMaterial(
-        name="fortezza_tile",
-        baseColorTexture=Image.fromarray(image[:1, :1]),  # replaced below
-        metallicFactor=0.0,
-        roughnessFactor=1.0,
-        doubleSided=True,
-    )
-    mesh = trimesh.Trimesh(
-        vertices=V @ Z_UP_TO_Y_UP.T,
-        faces=F,
-        visual=trimesh.visual.TextureVisuals(uv=UV, material=mat),
-        process=False,
-    )
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="JPEG", quality=JPEG_QUALITY)
-    glb = mesh.export(file_type="glb")
-    assert isinstance(glb, bytes)
-    return glb_replace_image(glb, buf.getvalue(), "image/jpeg")
+    return textured_glb(V @ Z_UP_TO_Y_UP.T, F, UV, image, buf.getvalue(), material="fortezza_tile")
 
 
 def _split(node: _Node, centroids: np.ndarray, cfg: LodConfig) -> None:

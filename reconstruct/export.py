@@ -177,9 +177,29 @@ def write_web_glb(
             assert isinstance(plain, bytes)  # trimesh types export() for every format
             tmp.write_bytes(plain)
         return
+    with atomic_path(path) as tmp:
+        glb = textured_glb(V, F, UV, atlas, web_texture_jpeg(atlas), material="fortezza_texture")
+        tmp.write_bytes(glb)
+
+
+def textured_glb(
+    V: np.ndarray,
+    F: np.ndarray,
+    UV: np.ndarray,
+    texture: np.ndarray,
+    jpeg: bytes,
+    *,
+    material: str,
+) -> bytes:
+    """A glTF binary of one mesh (vertices `V` as given: the caller picks the axes)
+    with one PBR material named `material`, double-sided, not metallic, whose base
+    colour is `jpeg` (`texture`, (H, W, 3|4) uint8, encoded at any size: UVs are
+    relative; UV: OBJ convention). mesh.glb and the level-of-detail tiles are this."""
+    import trimesh
+
     mat = trimesh.visual.material.PBRMaterial(
-        name="fortezza_texture",
-        baseColorTexture=Image.fromarray(atlas[:1, :1]),  # replaced below
+        name=material,
+        baseColorTexture=Image.fromarray(texture[:1, :1]),  # replaced by `jpeg` below
         metallicFactor=0.0,
         roughnessFactor=1.0,
         doubleSided=True,
@@ -190,10 +210,9 @@ def write_web_glb(
         visual=trimesh.visual.TextureVisuals(uv=UV, material=mat),
         process=False,
     )
-    with atomic_path(path) as tmp:
-        glb = mesh.export(file_type="glb")
-        assert isinstance(glb, bytes)  # trimesh types export() for every format
-        tmp.write_bytes(glb_replace_image(glb, web_texture_jpeg(atlas), "image/jpeg"))
+    glb = mesh.export(file_type="glb")
+    assert isinstance(glb, bytes)  # trimesh types export() for every format
+    return glb_replace_image(glb, jpeg, "image/jpeg")
 
 
 def write_obj(
