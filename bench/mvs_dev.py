@@ -88,7 +88,9 @@ def main() -> None:
         "faces": len(m.full_faces),
         "points": d.n_points,
     }
-    for part in ("dev_", "test_", "", "icp_"):
+    # the held-out half only with --held-out (parameters are chosen on the dev half)
+    parts = ("dev_", "dev_icp_") + (("test_", "", "icp_") if "--held-out" in sys.argv else ())
+    for part in parts:
         r[part or "all"] = (
             " / ".join(f"{c[f'{part}precision_{k}']:.1f}" for k in (1, 2, 4))
             + " | "

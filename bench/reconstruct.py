@@ -365,11 +365,17 @@ def compare_openmvs(ply: Path, sparse: Path) -> dict[str, float]:
     T_icp = _icp_similarity(p_prec, p_comp, 4 * voxel)
     V2 = V @ T_icp[:3, :3].T + T_icp[:3, 3]
     rng = np.random.default_rng(1)
-    d_prec = _distances(Vr, Fr, _sample(V2, F, 200_000, rng))
+    p_prec2 = _sample(V2, F, 200_000, rng)
+    d_prec = _distances(Vr, Fr, p_prec2)
     d_comp = _distances(V2, F, p_comp)
-    for k in (1, 2, 4):
-        out[f"icp_precision_{k}"] = 100 * float((d_prec < k * voxel).mean())
-        out[f"icp_completeness_{k}"] = 100 * float((d_comp < k * voxel).mean())
+    for part, sel_p, sel_c in (
+        ("icp_", slice(None), slice(None)),
+        ("dev_icp_", p_prec2[:, axis] < cut, p_comp[:, axis] < cut),
+        ("test_icp_", p_prec2[:, axis] >= cut, p_comp[:, axis] >= cut),
+    ):
+        for k in (1, 2, 4):
+            out[f"{part}precision_{k}"] = 100 * float((d_prec[sel_p] < k * voxel).mean())
+            out[f"{part}completeness_{k}"] = 100 * float((d_comp[sel_c] < k * voxel).mean())
     return out
 
 

@@ -56,7 +56,7 @@ def undistorted_views(
     views = []
     for i in track(sorted(rec.reg_image_ids()), "undistorting", show=show_progress):
         img = rec.image(i)
-        cam = img.camera
+        cam = rec.cameras[img.camera_id]
         s = min(1.0, cfg.max_size_px / max(cam.width, cam.height))
         W, H = round(cam.width * s), round(cam.height * s)
         src = cv2.imread(str(image_dir / img.name), cv2.IMREAD_COLOR)
@@ -91,8 +91,8 @@ def view_scores(rec: pycolmap.Reconstruction, names: list[str], cfg: DenseConfig
             for b in ims[a_i + 1 :]:
                 shared.setdefault((a, b), []).append(p.xyz)
     score = np.zeros((len(names), len(names)))
-    for (a, b), pts in shared.items():
-        pts = np.array(pts)
+    for (a, b), pts_ab in shared.items():
+        pts = np.array(pts_ab)
         ca, cb = centres[names[a]], centres[names[b]]
         da = pts - ca
         db = pts - cb
@@ -215,7 +215,7 @@ def pair_depth(
     if flip:
         gA, gB = gA[:, ::-1].copy(), gB[:, ::-1].copy()
     bs = cfg.block_size
-    sgbm = cv2.StereoSGBM_create(
+    sgbm = cv2.StereoSGBM.create(
         minDisparity=min_d,
         numDisparities=num,
         blockSize=bs,
@@ -245,7 +245,7 @@ def pair_depth(
         depth = (z_rect / rr[..., 2]).astype(np.float32)  # z of the point in camera a
     depth[~np.isfinite(depth) | (depth <= 0)] = 0
     if turned:
-        depth = cv2.rotate(depth, cv2.ROTATE_90_COUNTERCLOCKWISE)
+        return np.asarray(cv2.rotate(depth, cv2.ROTATE_90_COUNTERCLOCKWISE), np.float32)
     return depth
 
 
@@ -300,7 +300,7 @@ def consistency_filter(
 
 def _fuse_tsdf(
     views: list[DenseView], depths: list[np.ndarray], voxel: float, cfg: DenseConfig, show: bool
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     import open3d as o3d
     import open3d.core as o3c
 
@@ -308,7 +308,7 @@ def _fuse_tsdf(
     vbg = o3d.t.geometry.VoxelBlockGrid(
         attr_names=("tsdf", "weight", "color"),
         attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-        attr_channels=((1), (1), (3)),
+        attr_channels=[o3c.SizeVector([1]), o3c.SizeVector([1]), o3c.SizeVector([3])],
         voxel_size=voxel,
         block_resolution=8,
         block_count=100000,
@@ -317,10 +317,12 @@ def _fuse_tsdf(
         if not (D > 0).any():
             continue
         dmax = float(D[D > 0].max()) * 1.05
-        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(D)))
-        color = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(v.image, np.float32) / 255))
-        K = o3c.Tensor(v.K, o3c.float64)
-        T = o3c.Tensor(v.T_cam_site, o3c.float64)
+        # from_numpy shares the arrays' memory: each is alive until integrate returns
+        depth = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(D, np.float32)))
+        rgb = np.ascontiguousarray(v.image, np.float32) / 255
+        color = o3d.t.geometry.Image(o3c.Tensor.from_numpy(rgb))
+        K = o3c.Tensor.from_numpy(np.ascontiguousarray(v.K, np.float64))
+        T = o3c.Tensor.from_numpy(np.ascontiguousarray(v.T_cam_site, np.float64))
         blocks = vbg.compute_unique_block_coordinates(depth, K, T, 1.0, dmax, cfg.trunc_voxels)
         vbg.integrate(blocks, depth, color, K, K, T, 1.0, dmax, cfg.trunc_voxels)
     mesh = vbg.extract_triangle_mesh(weight_threshold=1.0).to_legacy()

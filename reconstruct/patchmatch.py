@@ -60,12 +60,12 @@ def run_patch_match(
     pycolmap.patch_match_stereo(ws, options=pm)
     fused = ws / "fused.ply"
     pycolmap.stereo_fusion(fused, ws, options=pycolmap.StereoFusionOptions(), output_type="PLY")
-    pcd = o3d.io.read_point_cloud(str(fused))
+    pcd = o3d.io.read_point_cloud(fused)
     if len(pcd.points) == 0:
         raise UserError("PatchMatch fusion produced no points")
     spacing = float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
-    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=11)
-    dens = np.asarray(dens)
+    mesh, dens_v = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=11)
+    dens = np.asarray(dens_v)
     mesh.remove_vertices_by_mask(dens < np.quantile(dens, 0.05))
     V = np.asarray(mesh.vertices)
     F = np.asarray(mesh.triangles)
