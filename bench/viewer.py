@@ -343,8 +343,10 @@ def first_frame_main() -> None:
         "streamed lod/, batches ≤ 6 MB every 1 s": streamed(paced),
         "streamed lod/, root until drawn, then ≤ 6 MB batches each after the browser's "
         "render answer, ≥ 1 s apart (last session)": streamed(acked),
-        f"the same, batches ≤ {cfg.batch_bytes / 1e6:.0f} MB, ≥ {cfg.batch_interval_s:g} s "
-        "apart (now)": streamed(cfg),
+        f"the same, batches from {cfg.batch_bytes / 1e6:.0f} MB growing ×{cfg.batch_growth:g} "
+        f"to {cfg.max_batch_bytes / 1e6:.0f} MB, ≥ {cfg.batch_interval_s:g} s apart (now)": streamed(
+            cfg
+        ),
     }
     res: dict[str, list[tuple[float, float, int, float, float]]] = {k: [] for k in apps}
     loads = []

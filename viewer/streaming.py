@@ -51,6 +51,11 @@ class StreamingConfig:
     froze the page for seconds on a software renderer (docs/bench/viewer_streaming.md)."""
     batch_interval_s: float = 0.25
     """Least time between two batches (the browser's render answer paces them too)."""
+    batch_growth: float = 2.0
+    """Each batch may hold this many times the bytes of the one before, up to
+    `max_batch_bytes`: small right after the first frame (the page stays responsive),
+    then fewer round trips (each render answer re-draws everything held)."""
+    max_batch_bytes: int = 8_000_000
     ack_renders: bool = True
     """Pace the batches by the browser itself: after the root, refine only once a tiny
     render the client returns (`get_render`, 16×16 px) shows the model; after each
@@ -114,6 +119,8 @@ class _ClientState:
     closed: bool = False
     last_batch: float = -math.inf
     """When the last tiles were sent (monotonic seconds)."""
+    batch_bytes: int = 0
+    """The next batch's byte limit (grows batch after batch; 0: not started)."""
 
 
 def _covers(a: str, b: str) -> bool:
@@ -230,9 +237,10 @@ class TileStreamer:
             size = 0
             if now - st.last_batch < self.cfg.batch_interval_s:
                 pending = []  # the last batch is still being decoded
+            limit = st.batch_bytes or self.cfg.batch_bytes
             for tid in pending:  # coarse first, within the batch's bytes
                 nbytes = self._tiles[tid].content_bytes
-                if add and size + nbytes > self.cfg.batch_bytes:
+                if add and size + nbytes > limit:
                     break
                 add.append(tid)
                 size += nbytes
@@ -262,6 +270,9 @@ class TileStreamer:
                         st.sent.append(tid)
                         st.sent_at[tid] = now
                         st.last_batch = now
+                    if add and st.sent[0] != add[0]:  # a refinement batch: the next may be larger
+                        grown = int(limit * self.cfg.batch_growth)
+                        st.batch_bytes = max(limit, min(grown, self.cfg.max_batch_bytes))
                     for tid in drop:
                         handle = st.shown.pop(tid)
                         handle.remove()  # type: ignore[attr-defined]

@@ -125,7 +125,9 @@ def test_tiles_are_paced_coarse_first_and_nothing_is_dropped_before_its_replacem
 
     index = load_lod_index(lod_site.root / "lod" / "lod.json")
     tiles = index.by_id()
-    cfg = StreamingConfig(batch_bytes=3 * index.root.content_bytes, batch_interval_s=0.05)
+    cfg = StreamingConfig(
+        batch_bytes=3 * index.root.content_bytes, batch_interval_s=0.05, batch_growth=1.0
+    )
     s = TileStreamer(lod_site.root / "lod", index, config=cfg)
     client, st = _FakeClient(), _ClientState()
     st.want = {index.root.id}
@@ -149,6 +151,28 @@ def test_tiles_are_paced_coarse_first_and_nothing_is_dropped_before_its_replacem
     levels = [tiles[t].level for t in sent[1:]]
     assert levels == sorted(levels)  # coarse first
     assert max(held) <= cfg.max_bytes
+
+
+def test_batches_grow_after_the_first_frame_up_to_their_cap(lod_site):
+    from viewer.streaming import TileStreamer, _ClientState
+
+    index = load_lod_index(lod_site.root / "lod" / "lod.json")
+    tiles = index.by_id()
+    root = index.root.content_bytes
+    cfg = StreamingConfig(batch_bytes=root, batch_interval_s=0.0, max_batch_bytes=4 * root)
+    s = TileStreamer(lod_site.root / "lod", index, config=cfg)
+    client, st = _FakeClient(), _ClientState()
+    st.want = {index.root.id}
+    s._step(client, st)  # type: ignore[arg-type]
+    st.want = select_tiles(index, np.array([-2.0, WALL_Y_M[0] - 0.5, 1.0]), FOV, cfg)
+    while set(st.shown) != st.want:
+        s._step(client, st)  # type: ignore[arg-type]
+    batches = [b for b in client.batches[1:] if b]  # the refinement batches
+    sizes = [sum(tiles[t].content_bytes for t in b) for b in batches]
+    limits = [min(root * 2**k, 4 * root) for k in range(len(sizes))]
+    assert len(sizes) >= 3
+    assert all(n <= lim or len(b) == 1 for n, lim, b in zip(sizes, limits, batches, strict=True))
+    assert max(sizes) > root  # they did grow
 
 
 def test_refinement_waits_for_a_render_showing_the_root(lod_site):
