@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any, Literal
 
 import typer
 
@@ -11,48 +12,44 @@ from reconstruct.choices import Mapper, Matching
 from reconstruct.dense_types import DenseMethod
 
 
+def _unset(flag: str, help: str) -> Any:
+    """An option that defaults to None: the config's field then keeps its default,
+    which `help` names (typer's own default would repeat the config's value)."""
+    return typer.Option(None, flag, help=help, show_default=False)
+
+
+_FACES_HELP = "Face budget of the web mesh, mesh.glb"
+
+
 def reconstruct(
     site: Path = typer.Argument(..., help="Site folder (see docs/site-folder.md)."),
     force: bool = typer.Option(
         False, "--force", help="Redo every sub-step even if its inputs are unchanged."
     ),
-    working_size: int | None = typer.Option(
-        None,
+    working_size: int | None = _unset(
         "--working-size",
-        help="Long side (px) of the images SfM works on; 0 = full resolution "
+        "Long side (px) of the images SfM works on; 0 = full resolution "
         "[default: ImagesConfig.max_size_px, 1600].",
-        show_default=False,
     ),
-    dense_size: int | None = typer.Option(
-        None,
+    dense_size: int | None = _unset(
         "--dense-size",
-        help="Long side (px) of the images depth maps are computed on "
+        "Long side (px) of the images depth maps are computed on "
         "[default: DenseConfig.max_size_px, 1000].",
-        show_default=False,
     ),
-    dense_method: DenseMethod | None = typer.Option(
-        None,
+    dense_method: DenseMethod | None = _unset(
         "--dense-method",
-        help="sgbm: the fast preview; patchmatch: CPU PatchMatch MVS, more complete, slower "
+        "sgbm: the fast preview; patchmatch: CPU PatchMatch MVS, more complete, slower "
         "(docs/reconstruct.md) [default: DenseConfig.method, sgbm].",
-        show_default=False,
     ),
-    faces: int | None = typer.Option(
-        None,
-        "--faces",
-        help="Face budget of the web mesh, mesh.glb [default: MeshConfig.web_faces, 100000].",
-        show_default=False,
+    faces: int | None = _unset(
+        "--faces", f"{_FACES_HELP} [default: MeshConfig.web_faces, 100000]."
     ),
-    matching: Matching | None = typer.Option(
-        None,
+    matching: Matching | None = _unset(
         "--matching",
-        help="Pairs to match: every pair, neighbours in file order, neighbours by GPS, or a "
+        "Pairs to match: every pair, neighbours in file order, neighbours by GPS, or a "
         "vocabulary tree [default: auto, chosen by the number of photos and their GPS].",
-        show_default=False,
     ),
-    mapper: Mapper | None = typer.Option(
-        None, "--mapper", help="pycolmap's mapper [default: incremental].", show_default=False
-    ),
+    mapper: Mapper | None = _unset("--mapper", "pycolmap's mapper [default: incremental]."),
 ) -> None:
     """Build the metric, textured 3D model from the reference epoch's photos.
 
@@ -109,34 +106,26 @@ def reconstruct(
 
 def import_model(
     site: Path = typer.Argument(..., help="Site folder (see docs/site-folder.md)."),
-    sparse: Path | None = typer.Option(
-        None, "--sparse", help="COLMAP model folder (cameras, images, points3D; .bin or .txt)."
+    sparse: Path | None = _unset(
+        "--sparse", "COLMAP model folder (cameras, images, points3D; .bin or .txt)."
     ),
-    mesh: Path | None = typer.Option(
-        None, "--mesh", help="Mesh file: .obj (+ .mtl + image), .ply, .glb (textured or not)."
+    mesh: Path | None = _unset(
+        "--mesh", "Mesh file: .obj (+ .mtl + image), .ply, .glb (textured or not)."
     ),
-    gcps: Path | None = typer.Option(
-        None,
+    gcps: Path | None = _unset(
         "--gcps",
-        help="JSON of control points ({'points': [{'input', 'site'}]}) and/or camera centres "
+        "JSON of control points ({'points': [{'input', 'site'}]}) and/or camera centres "
         "in the input frame ({'camera_centres': {photo: [x, y, z]}}, matched to model/sparse).",
     ),
-    transform: Path | None = typer.Option(
-        None, "--transform", help="JSON similarity {scale, R, t}: x_site = scale·R·x + t."
+    transform: Path | None = _unset(
+        "--transform", "JSON similarity {scale, R, t}: x_site = scale·R·x + t."
     ),
-    glb_up: str | None = typer.Option(
-        None,
+    glb_up: Literal["y", "z"] | None = _unset(
         "--glb-up",
-        help="Up axis of a GLB's coordinates: y (glTF, other software) or z (a Fortezza "
+        "Up axis of a GLB's coordinates: y (glTF, other software) or z (a Fortezza "
         "mesh.glb) [default: y].",
-        show_default=False,
     ),
-    faces: int | None = typer.Option(
-        None,
-        "--faces",
-        help="Face budget of the web mesh, mesh.glb [default: 100000].",
-        show_default=False,
-    ),
+    faces: int | None = _unset("--faces", f"{_FACES_HELP} [default: 100000]."),
     refine: bool = typer.Option(
         False,
         "--refine",
@@ -163,13 +152,10 @@ def import_model(
         fortezza import-model mysite --sparse metashape/colmap --mesh metashape/model.obj
         fortezza import-model sceaux --mesh scene_mesh_refine.ply --gcps camera_centres.json
     """
-    from fortezza.errors import UserError
     from fortezza.options import override
     from fortezza.site import SiteFolder
     from reconstruct.import_model import ImportConfig, run
 
-    if glb_up not in (None, "y", "z"):
-        raise UserError(f"--glb-up {glb_up}: expected y or z")
     cfg = override(
         ImportConfig(sparse=sparse, mesh=mesh, gcps=gcps, transform=transform),
         glb_up=glb_up,

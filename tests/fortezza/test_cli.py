@@ -86,9 +86,11 @@ def test_init_rejects_folder_without_images(
     ("argv", "says"),
     [
         (["veiw", "a"], "Did you mean 'view'?"),
+        (["frobnicate", "a", "b"], "No such command 'frobnicate'"),
         (["view", "--port", "abc", "x"], "Invalid value for '--port'"),
         (["process", "x", "--only", "meshes"], "Invalid value for '--only'"),
         (["reconstruct", "x", "--matching", "bogus"], "Invalid value for '--matching'"),
+        (["import-model", "x", "--glb-up", "x"], "Invalid value for '--glb-up'"),
         (["mission", "x", "--home", "1,2"], "Invalid value for --home"),
         (["markers"], "Missing argument"),
     ],
