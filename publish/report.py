@@ -37,7 +37,7 @@ from overlays.charts import chart_html
 from overlays.cracks.io import load_all as load_closeups
 from overlays.markers.io import load_all as load_maps
 from overlays.monitoring.alerts import Alert
-from overlays.monitoring.store import Store, open_store
+from overlays.monitoring.store import MeasuredValue, Store, open_store
 from publish.pdf import find_chromium, print_pdf
 from publish.report_parts import data_attrs, fmt, how_measured, series_chart, status_cell, table
 from publish.report_picture import Picture, model_picture
@@ -47,16 +47,9 @@ logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, kw_only=True)
-class LatestValue:
+class LatestValue(MeasuredValue):
     """A row of the latest-values table."""
 
-    kind: str
-    subject_id: str
-    quantity: str
-    unit: str
-    time: dt.datetime
-    value: float
-    sigma: float | None
     status: str | None
     """The verdict on it, where the quantity is judged."""
 

@@ -274,8 +274,10 @@ def _rolled_up(
     )
 
 
-class MeasurementRecord(NamedTuple):
-    """One stored measurement, with what it belongs to."""
+@dataclass(frozen=True, kw_only=True)
+class MeasuredValue:
+    """A stored value and the series it belongs to (the fields every table of
+    values shows: the series export's rows, the report's latest values)."""
 
     kind: str
     subject_id: str
@@ -284,6 +286,12 @@ class MeasurementRecord(NamedTuple):
     time: dt.datetime
     value: float
     sigma: float | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeasurementRecord(MeasuredValue):
+    """One stored measurement, with what it belongs to."""
+
     source: str
     epoch: str | None
 
@@ -427,21 +435,21 @@ class Store:
             rows = conn.execute(
                 select(
                     sub.kind,
-                    sub.key,
+                    sub.key.label("subject_id"),
                     m.quantity,
                     m.unit,
                     m.time,
                     m.value,
                     m.sigma,
                     m.source,
-                    ep.name,
+                    ep.name.label("epoch"),
                 )  # fmt: skip
                 .join(sub, sub.id == m.subject_id)
                 .outerjoin(ep, ep.id == m.epoch_id)
                 .where(sub.site_id == sid)
                 .order_by(sub.kind, sub.key, m.quantity, m.time, m.source)
             ).all()
-        return [MeasurementRecord(*r) for r in rows]
+        return [MeasurementRecord(**r._asdict()) for r in rows]
 
     def latest(self, kind: SubjectKind, subject_id: str, quantity: str) -> Point | None:
         """The newest value of a quantity, or None when nothing is stored."""
