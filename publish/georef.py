@@ -246,7 +246,7 @@ def georeferenced_origin(site: SiteFolder) -> GeodeticOrigin:
             f"{site.config_path}: no [site.origin] (latitude, longitude, altitude): the site "
             "frame is local and cannot be georeferenced; add the origin and rebuild the model"
         )
-    from reconstruct.pipeline import load_scale_info
+    from reconstruct.io import load_scale_info
 
     tpath = site.model_dir / "transform.json"
     if not tpath.is_file():

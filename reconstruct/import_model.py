@@ -44,6 +44,7 @@ from fortezza.io import atomic_path, atomic_write_json, fingerprint
 from fortezza.site import SiteFolder, writes_site
 from reconstruct import export
 from reconstruct.images import PhotoInfo, _gps
+from reconstruct.io import ReconstructReport, load_scale_info
 from reconstruct.mesh import MeshConfig, decimate
 from reconstruct.resample import SourceTexture, bake
 from reconstruct.scale import ScaleConfig, SiteTransform, estimate_transform, umeyama
@@ -389,11 +390,9 @@ def _place(
         s, R, t = umeyama(S, D)
         resid = np.linalg.norm(s * S @ R.T + t - D, axis=1)
         source = "gcps"
-        if from_cameras:  # the site's own frame, whatever fixed it
-            from reconstruct.pipeline import load_scale_info
-
-            if (site.model_dir / "transform.json").is_file():
-                source = load_scale_info(site).source
+        # the site's own frame, whatever fixed it
+        if from_cameras and (site.model_dir / "transform.json").is_file():
+            source = load_scale_info(site).source
         logger.info(
             "GCP fit over %d points: residual median %.4g, max %.4g (site units)",
             len(resid), float(np.median(resid)), float(resid.max()),
@@ -517,8 +516,6 @@ def run(
         )
         if rec is None and (old / "transform.json").is_file():
             # the site's own cameras stay: their frame's record, with the import noted
-            from reconstruct.pipeline import load_scale_info
-
             kept = load_scale_info(site)
             body.update(
                 source=kept.source, scale_error_pct=kept.scale_error_pct,
@@ -601,8 +598,6 @@ def _write_reconstruct_report(
     """reports/reconstruct.json for the imported model, as the later steps and
     `fortezza evaluate` read it (what reconstruct did not do says "imported")."""
     import dataclasses
-
-    from reconstruct.pipeline import ReconstructReport
 
     if rec is None and (site.model_dir / "sparse" / "images.bin").is_file():
         rec = pycolmap.Reconstruction(site.model_dir / "sparse")

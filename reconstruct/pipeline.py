@@ -22,15 +22,13 @@ import open3d  # noqa: F401  (first: loaded after pycolmap + cv2 it corrupts the
 
 # isort: on
 import dataclasses
-import inspect
-import json
 import logging
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import pycolmap
@@ -43,12 +41,20 @@ from reconstruct import dense as dense_mod
 from reconstruct import export, import_model
 from reconstruct.dense import DenseConfig
 from reconstruct.images import (
-    GpsFix,
     ImagesConfig,
     Intrinsics,
     PhotoInfo,
     initial_intrinsics,
     read_photos,
+)
+from reconstruct.io import (
+    DenseInfo,
+    PhotoSet,
+    ReconstructReport,
+    ScaleInfo,
+    SfmInfo,
+    TextureInfo,
+    load_sidecar,
 )
 from reconstruct.mesh import MeshConfig, run_mesh
 from reconstruct.scale import SCALE_VERSION, ScaleConfig, estimate_transform
@@ -56,8 +62,6 @@ from reconstruct.sfm import SFM_VERSION, SfmConfig, run_sfm
 from reconstruct.texture import TextureConfig, bake_texture, load_views
 
 logger = logging.getLogger(__name__)
-
-_T = TypeVar("_T")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,50 +77,6 @@ class ReconstructConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class ReconstructReport:
-    """The body of `reports/reconstruct.json` (after the header of `SiteFolder.write_report`)."""
-
-    epoch: str
-    images_total: int
-    images_readable: int
-    images_registered: int
-    images_skipped: list[dict[str, str]]
-    """[{"name", "reason"}] of the files that could not be read."""
-    images_unregistered: list[str]
-    working_size_px: int
-    matching: str
-    mapper: str
-    n_models: int
-    intrinsics_source: list[str]
-    mean_reprojection_px: float | None
-    """Full-size pixels, model/sparse."""
-    points: int
-    dense_method: str
-    voxel_m: float
-    mesh_faces_full: int
-    mesh_faces: int
-    texture_px: list[int]
-    """[width, height]."""
-    texture_charts: int
-    textured_fraction: float
-    scale_source: str
-    scale_error_pct: float | None
-    scale_markers: list[int]
-    notes: list[str]
-    ran: list[str]
-    """Sub-steps redone by the run that wrote the report."""
-    seconds: dict[str, float]
-
-    @classmethod
-    def from_json(cls, data: dict[str, Any]) -> ReconstructReport | None:
-        """The report read back; None when it lacks a field (written by an older version)."""
-        names = [f.name for f in dataclasses.fields(cls)]
-        if any(n not in data for n in names):
-            return None
-        return cls(**{n: data[n] for n in names})
-
-
-@dataclass(frozen=True, kw_only=True)
 class ReconstructResult:
     model_dir: Path
     report: Path
@@ -125,97 +85,6 @@ class ReconstructResult:
     """What the report holds."""
     skipped: bool
     """True when nothing had to be redone."""
-
-
-# --- what the sub-steps write beside their outputs, read back by the next ones -------
-
-
-@dataclass(frozen=True, kw_only=True)
-class PhotoSet:
-    """model/work/images.json: the readable photos of the epoch and those skipped."""
-
-    photos: tuple[PhotoInfo, ...]
-    skipped: tuple[tuple[str, str], ...]
-    """(name, reason) of the files that could not be read."""
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "photos": [dataclasses.asdict(p) for p in self.photos],
-            "skipped": [{"name": n, "reason": r} for n, r in self.skipped],
-        }
-
-    @classmethod
-    def load(cls, path: Path) -> PhotoSet:
-        data = json.loads(path.read_text())
-        photos = []
-        for p in data["photos"]:
-            gps = GpsFix(**p.pop("gps")) if p.get("gps") else None
-            p.pop("gps", None)
-            photos.append(PhotoInfo(**p, gps=gps))
-        return cls(
-            photos=tuple(photos), skipped=tuple((s["name"], s["reason"]) for s in data["skipped"])
-        )
-
-
-@dataclass(frozen=True, kw_only=True)
-class SfmInfo:
-    """model/work/sfm.json."""
-
-    matching: str
-    n_models: int
-    unregistered: list[str]
-    seconds: dict[str, float]
-    mean_reprojection_px_work: float
-
-
-@dataclass(frozen=True, kw_only=True)
-class ScaleInfo:
-    """The fields of model/transform.json the report needs (the Sim3 itself is
-    `scale.SiteTransform.to_json`)."""
-
-    source: str
-    scale_error_pct: float | None
-    markers: list[dict[str, Any]]
-    notes: list[str]
-    mean_reprojection_px: float | None
-
-
-@dataclass(frozen=True, kw_only=True)
-class DenseInfo:
-    """model/dense/dense.json."""
-
-    voxel_m: float
-    n_pairs: int
-    n_depth_px: int
-    method: str
-    raw_faces: int
-    fused_points: int | None = None
-    """Points fused from the depth maps (patchmatch)."""
-    holes: list[str] | None = None
-    """Photos left without depth, with the reason (patchmatch)."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class TextureInfo:
-    """model/work/texture.json."""
-
-    n_charts: int
-    texture_px: list[int]
-    """[width, height]."""
-    textured_fraction: float
-    faces: int
-
-
-def _load(record: Callable[..., _T], path: Path) -> _T:
-    """The `record` dataclass from the JSON sidecar at `path` (its fields by name)."""
-    data = json.loads(path.read_text())
-    return record(**{name: data.get(name) for name in inspect.signature(record).parameters})
-
-
-def load_scale_info(site: SiteFolder) -> ScaleInfo:
-    """What `model/transform.json` says of the model's frame (for other steps: the
-    exports ask whether the frame is tied to the site's origin)."""
-    return _load(ScaleInfo, site.model_dir / "transform.json")
 
 
 def _to_full_resolution(rec: pycolmap.Reconstruction, photos: dict[str, PhotoInfo]) -> None:
@@ -293,19 +162,19 @@ class _Job:
 
     @cached_property
     def sfm(self) -> SfmInfo:
-        return _load(SfmInfo, self.sfm_json)
+        return load_sidecar(SfmInfo, self.sfm_json)
 
     @cached_property
     def scale(self) -> ScaleInfo:
-        return _load(ScaleInfo, self.transform_json)
+        return load_sidecar(ScaleInfo, self.transform_json)
 
     @cached_property
     def dense(self) -> DenseInfo:
-        return _load(DenseInfo, self.dense_json)
+        return load_sidecar(DenseInfo, self.dense_json)
 
     @cached_property
     def texture(self) -> TextureInfo:
-        return _load(TextureInfo, self.texture_json)
+        return load_sidecar(TextureInfo, self.texture_json)
 
 
 # --- the sub-steps: each writes its outputs (atomically) and its JSON sidecar ---------

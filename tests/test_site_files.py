@@ -45,8 +45,8 @@ OWNERS = {
     "overlays/monitoring/sensors.py": "sensors/<id>.csv (read_sensor_csv / write_sensor_csv)",
     "overlays/monitoring/store.py": "a JSON column of the store (not a file)",
     "reconstruct/export.py": "the JSON chunk of a GLB in memory (not a site file)",
-    "reconstruct/pipeline.py": "model/ sidecars (transform.json, work/sfm.json, dense.json, "
-    "texture.json): written and read by reconstruct alone",
+    "reconstruct/io.py": "model/ sidecars (transform.json, work/images.json, work/sfm.json, "
+    "dense.json, texture.json): written by reconstruct.pipeline, read here",
     "reconstruct/import_model.py": "model/import.json (write_import_info / load_import_info) "
     "and the user's --gcps / --transform files",
     "publish/io.py": "lod/lod.json (write_lod_index / load_lod_index)",

@@ -40,10 +40,10 @@ from overlays.scene.sensors import SensorOverlay
 from viewer import access, describe, streaming
 from viewer.choices import MODES, Mode
 from viewer.data import SiteData, load_site_data
-from viewer.i18n import PublicTexts
 from viewer.labels import Anchor, Callout, layout_labels
 from viewer.live import DEFAULT_REFRESH_S, Change, LiveRefresh
 from viewer.panels import DetailsPanels, Kind
+from viewer.public_texts import PublicTexts
 from viewer.scene import SiteModel, SurfaceQuery, framing, load_model
 from viewer.tools import LightTool, MeasureTool, SectionTool
 from viewer.tour import Tour

@@ -40,7 +40,7 @@ class DetailsPanels:
     mode: Mode
     selections: dict[int, Selection] = field(default_factory=dict)
     lang: dict[int, str] = field(default_factory=dict)
-    """Client id → language of the public texts (`viewer.i18n.PublicTexts` sets it)."""
+    """Client id → language of the public texts (`viewer.public_texts.PublicTexts` sets it)."""
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def _text(self, kind: Kind, obj_id: str, epoch: str | None, lang: str = DEFAULT) -> str:
