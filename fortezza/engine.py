@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import functools
 import logging
 import os
 import shutil
@@ -30,10 +31,11 @@ import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, Self, TypeVar
 
 import fortezza
 from fortezza.errors import UserError
+from fortezza.site import SiteFolder
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -122,6 +124,35 @@ class SiteFiles:
             yield tmp
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+class ShippableTask(Protocol):
+    """A step's task that may carry the site files it reads (`SiteFiles`)."""
+
+    @property
+    def files(self) -> SiteFiles | None: ...
+
+    def on_site(self, site: SiteFolder) -> Self:
+        """This task reading `site` (a copy of its own site's files), carrying none."""
+        ...
+
+
+_S = TypeVar("_S", bound=ShippableTask)
+
+
+def shipped_task(fn: Callable[[_S], _R]) -> Callable[[_S], _R]:
+    """`fn` for tasks that may carry their files: a task that does runs on a copy of
+    them, unpacked in a temporary site folder (deleted afterwards) and handed to
+    `fn` as `task.on_site(that folder)`; any other task is `fn(task)`."""
+
+    @functools.wraps(fn)
+    def run(task: _S) -> _R:
+        if task.files is None:
+            return fn(task)
+        with task.files.unpacked() as root:
+            return fn(task.on_site(SiteFolder(root)))
+
+    return run
 
 
 def map_tasks(fn: Callable[[_T], _R], items: Sequence[_T]) -> Iterator[tuple[_T, _R]]:

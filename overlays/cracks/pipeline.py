@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from fortezza.config import Crack, SiteConfig
-from fortezza.engine import SiteFiles, map_tasks, ships_inputs
+from fortezza.engine import SiteFiles, map_tasks, shipped_task, ships_inputs
 from fortezza.errors import UserError
 from fortezza.io import Timer, atomic_write_bytes, fingerprint
 from fortezza.progress import track
@@ -332,6 +332,12 @@ class _CloseupJob:
     """The site files the task reads, when the workers do not see the site folder
     (`fortezza process --ship-inputs`); None: read from `site`."""
 
+    def on_site(self, site: SiteFolder) -> _CloseupJob:
+        """This job on `site`, a copy of its files (`fortezza.engine.shipped_task`)."""
+        photo = site.root / self.photo.relative_to(self.site.root)
+        resolver = CameraResolver(site, self.cfg)
+        return replace(self, site=site, photo=photo, resolver=resolver, files=None)
+
 
 @dataclass(frozen=True, kw_only=True)
 class _CloseupResult:
@@ -352,17 +358,12 @@ def _shipped(site: SiteFolder, cfg: SiteConfig, photo: Path) -> SiteFiles:
     return SiteFiles.pack(site.root, files)
 
 
+@shipped_task
 def _measure_job(job: _CloseupJob) -> _CloseupResult:
     """One close-up measured: its record and overlay picture, written by the caller.
 
     A job carrying its files measures a copy of them, unpacked in a temporary folder.
     """
-    if job.files is not None:
-        with job.files.unpacked() as root:
-            site = SiteFolder(root)
-            photo = root / job.photo.relative_to(job.site.root)
-            here = replace(job, site=site, photo=photo, resolver=CameraResolver(site, job.cfg))
-            return _measure_job(replace(here, files=None))
     timer = Timer()
     rel = job.photo.relative_to(job.site.root).as_posix()
     not_undistorted = None

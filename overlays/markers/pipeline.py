@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from fortezza.config import SiteConfig
-from fortezza.engine import SiteFiles, map_tasks, ships_inputs
+from fortezza.engine import SiteFiles, map_tasks, shipped_task, ships_inputs
 from fortezza.errors import UserError
 from fortezza.formats import FormatError
 from fortezza.io import Timer, fingerprint
@@ -222,6 +222,10 @@ class _EpochJob:
     """The site files the task reads, when the workers do not see the site folder
     (`fortezza process --ship-inputs`); None: read from `site`."""
 
+    def on_site(self, site: SiteFolder) -> _EpochJob:
+        """This job on `site`, a copy of its files (`fortezza.engine.shipped_task`)."""
+        return replace(self, site=site, resolver=CameraResolver(site, self.cfg), files=None)
+
 
 def _shipped(site: SiteFolder, epoch: str) -> SiteFiles:
     """What a task measuring `epoch` reads, packed (model/sparse too: the cameras'
@@ -234,16 +238,12 @@ def _shipped(site: SiteFolder, epoch: str) -> SiteFiles:
     return packed
 
 
+@shipped_task
 def _run_job(job: _EpochJob) -> tuple[EpochMarkers, dict[str, float]]:
     """`_measure` of one job, with its own timer: (the record, its timings).
 
     A job carrying its files measures a copy of them, unpacked in a temporary folder.
     """
-    if job.files is not None:
-        with job.files.unpacked() as root:
-            site = SiteFolder(root)
-            here = replace(job, site=site, resolver=CameraResolver(site, job.cfg), files=None)
-            return _run_job(here)
     timer = Timer()
     rec = _measure(
         job.site,
