@@ -343,9 +343,45 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
                     [o[2] for o in base[ref][p.id]], axis=0
                 )
                 b_open.append(float((R_c @ dv)[0] * 1e3 - tm[2]))
-    from overlays.markers.io import load_epoch
+    from overlays.markers.io import load_all, load_epoch
 
     tone = load_epoch(world.site, ref).tone or {}
+    # every change with its error, σ and the σ of the response's scale change, and
+    # each epoch's edge shifts: what the σ model is checked (and fitted, on dev) with
+    changes, tones = [], {}
+    for rec in load_all(world.site):
+        tones[rec.epoch] = {
+            k: (rec.tone or {}).get("*", next(iter((rec.tone or {}).values()), {})).get(k)
+            for k in ("label", "source", "edge_shift_px", "edge_shift_se_px",
+                      "edge_shift_se_photos_px", "photo_spread_px", "change_shift_sigma_px")
+        }  # fmt: skip
+        if rec.epoch == ref or rec.status != "ok":
+            continue
+        centers = {mk.id: mk.center_site_m for mk in rec.markers}
+        for p in rec.pairs:
+            if p.opening_mm is None or p.crack_frame is None:
+                continue
+            a, b = p.markers
+            frame = crack_frame(t_0[a], t_0[b], CRACK)
+            tm = true_measure(world.truth[rec.epoch][a], world.truth[rec.epoch][b], t_0[a], t_0[b], frame)  # fmt: skip
+            got = [p.delta_distance_mm, p.opening_mm, p.sliding_mm, p.out_of_plane_mm,
+                   *(p.rotation_deg or (np.nan,) * 3)]  # fmt: skip
+            sig = [p.delta_distance_sigma_mm, *(p.displacement_sigma_mm or (np.nan,) * 3),
+                   *(p.rotation_sigma_deg or (np.nan,) * 3)]  # fmt: skip
+            R = np.column_stack(
+                [p.crack_frame.opening, p.crack_frame.sliding, p.crack_frame.normal]
+            )
+            changes.append(
+                {
+                    "epoch": rec.epoch,
+                    "pair": p.id,
+                    "err": [float(g - t) for g, t in zip(got, tm[1:], strict=True)],
+                    "sigma": [float(x) for x in sig],
+                    "scale_sigma": p.scale_change_sigma or 0.0,
+                    "distance_mm": p.distance_mm,
+                    "v_crack_mm": [float(x) for x in R.T @ (centers[b] - centers[a]) * 1e3],
+                }
+            )
     sigma0 = [load_epoch(world.site, e).sigma0 or float("nan") for e in world.truth]
     t_ref = next(iter(tone.values()), {})
     rot = np.abs(np.array(sc.rotation_deg))
@@ -371,6 +407,8 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
         "distance_z": [float(x) for x in np.concatenate(list(sc.distance_z.values()))],
         "sigma0": [float(x) for x in sigma0],
         "change_sigma_scale": CHANGE_SIGMA_SCALE,
+        "changes": changes,
+        "tones": tones,
         "response": f"{t_ref.get('label', '?')} ({t_ref.get('source', '?')})",
         "warnings": sorted({w for w in sc.warnings if "response" in w or "fit" in w}),
         "t_render": t_render,
@@ -409,7 +447,7 @@ def main_world(
                 shutil.rmtree(root)
             r = world_row(root, spec, seed)
             r["group"] = g
-            print({k: v for k, v in r.items() if not isinstance(v, list)}, flush=True)  # noqa: T201
+            print({k: v for k, v in r.items() if not isinstance(v, list | dict)}, flush=True)  # noqa: T201
             out.write_text(json.dumps(r))
             shutil.rmtree(root)
     rows = []

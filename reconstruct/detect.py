@@ -45,6 +45,7 @@ from reconstruct.tone import (
     GAMMAS,
     SRGB,
     Response,
+    between_photos_se,
     linear_lut,
     robust_mean,
     thinning_to_shift,
@@ -262,6 +263,15 @@ class ResponseEstimate:
     """The contrast term ended on ±CONTRAST_BOUND: no curve of the family fits."""
     tried: tuple[tuple[str, float, float], ...] = ()
     """(response, mean edge shift px, its σ) of every curve evaluated."""
+    edge_shift_se_photos_px: float = float("inf")
+    """σ of `edge_shift_px` as a property of the camera rather than of these photos
+    (`tone.between_photos_se`: the photos' own spread of shifts counted): what two
+    epochs' shifts with one curve may differ by (the picture-style check, the
+    changes' σ). inf when not measured."""
+    photo_spread_px: float = 0.0
+    """Photo-to-photo spread of the shift beyond the runs' own σ, px (a curve that
+    does not have the camera's shape leaves a shift that follows each photo's
+    exposure and blur)."""
 
     @property
     def fits(self) -> bool:
@@ -392,7 +402,10 @@ def search_response(
         shift_px_srgb=m0 if start == SRGB else None,
     )
     if given is not None or n0 < min_samples:
-        return replace(base, tried=tuple(tried))
+        if not base.measured:
+            return replace(base, tried=tuple(tried))
+        se, tau = between_photos_se(shifts(start))
+        return replace(base, tried=tuple(tried), edge_shift_se_photos_px=se, photo_spread_px=tau)
 
     def contrast_fit(best: Response) -> tuple[Response, float, float, int, float, float, bool]:
         """The contrast term on `best` by Gauss–Newton, slope by a step of 0.1 (not when
@@ -486,6 +499,7 @@ def search_response(
             if abs(other[1]) < abs(fit[1]):
                 fit = other
     final, m, s, n, sigma, slope, hit = fit
+    se_photos, tau = between_photos_se(shifts(final))
     return ResponseEstimate(
         response=final,
         measured=True,
@@ -497,4 +511,6 @@ def search_response(
         shift_per_contrast_px=slope,
         at_bound=hit and final.contrast != 0.0,
         tried=tuple(tried),
+        edge_shift_se_photos_px=se_photos,
+        photo_spread_px=tau,
     )

@@ -21,6 +21,7 @@ borders: `reconstruct.detect.estimate_response`.
 from __future__ import annotations
 
 import re
+from collections.abc import Hashable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -150,16 +151,69 @@ def thinning_to_shift(nb: int) -> float:
     return (nb + 2) / (2.0 * (nb + 1))
 
 
+def _kept(vals: list[tuple[float, float]], k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(values, weights, mask of those kept): outliers k σ from the median (+ 0.05) out."""
+    d = np.array([v[0] for v in vals])
+    w = 1.0 / np.maximum([v[1] for v in vals], 1e-8)
+    return d, w, np.abs(d - np.median(d)) < k / np.sqrt(w) + 0.05
+
+
 def robust_mean(vals: list[tuple[float, float]], *, k: float = 4.0) -> tuple[float, float, float]:
     """Weighted mean of (value, variance) pairs without outliers (k σ from the
     median, + 0.05), its σ from the variances, and the reduced χ² of the kept ones
     (1 when fewer than two)."""
     if not vals:
         return 0.0, float("inf"), 1.0
-    d = np.array([v[0] for v in vals])
-    w = 1.0 / np.maximum([v[1] for v in vals], 1e-8)
-    ok = np.abs(d - np.median(d)) < k / np.sqrt(w) + 0.05
+    d, w, ok = _kept(vals, k)
     d, w = d[ok], w[ok]
     m = float(np.sum(w * d) / np.sum(w))
     chi2 = float(np.sum(w * (d - m) ** 2) / (len(d) - 1)) if len(d) > 1 else 1.0
     return m, float(1 / np.sqrt(np.sum(w))), chi2
+
+
+def between_photos_se(
+    samples: dict[Hashable, tuple[float, float]], *, k: float = 4.0
+) -> tuple[float, float]:
+    """σ of `robust_mean`'s mean of edge-shift samples as a measure of the *camera*,
+    i.e. of what another set of its photos would show (another epoch), and the
+    photos' own spread, px: (σ, τ).
+
+    `robust_mean`'s σ is right for comparing curves on the same photos, whose
+    photo-to-photo differences are common to both. Between two sets of photos they
+    are not: a curve that does not have the camera's shape leaves a shift that
+    depends on each photo's exposure and blur (a filmic curve reduced to a power
+    law: ±0.05 px from photo to photo), which the runs of one photo share. The
+    samples are grouped by photo (the first element of each key), the excess
+    variance τ² of the photos' means over their own σ estimated (DerSimonian–Laird),
+    and the σ of the weighted mean taken with each photo's variance + τ² (the
+    runs' scatter within a photo, χ² > 1, inflating their variance as in
+    `robust_mean`)."""
+    keys = list(samples)
+    if not keys:
+        return float("inf"), 0.0
+    vals = [samples[x] for x in keys]
+    d, w, ok = _kept(vals, k)
+    photo = np.array([hash(x[0]) if isinstance(x, tuple) else hash(x) for x in keys])
+    d, w, photo = d[ok], w[ok], photo[ok]
+    groups = [photo == g for g in np.unique(photo)]
+    W = np.array([w[g].sum() for g in groups])
+    m_g = np.array([(w[g] * d[g]).sum() for g in groups]) / W
+    m = float((W * m_g).sum() / W.sum())
+    n_within = len(d) - len(groups)
+    chi2_w = (
+        max(
+            float(sum((w[g] * (d[g] - mg) ** 2).sum() for g, mg in zip(groups, m_g, strict=True)))
+            / n_within,
+            1.0,
+        )
+        if n_within > 0
+        else 1.0
+    )
+    var_g = chi2_w / W
+    tau2 = 0.0
+    if len(groups) > 1:
+        wg = 1.0 / var_g
+        q = float((wg * (m_g - m) ** 2).sum())
+        tau2 = max(0.0, (q - (len(groups) - 1)) / float(wg.sum() - (wg**2).sum() / wg.sum()))
+    se = float(np.sqrt(((W**2) * (var_g + tau2)).sum()) / W.sum())
+    return se, float(np.sqrt(tau2))

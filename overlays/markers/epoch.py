@@ -57,6 +57,30 @@ def _edge_shift_px(tone: dict[str, dict]) -> float:
     return max(TONE_EDGE_SHIFT_PX if v is None else float(v) for v in vals)
 
 
+def _change_shift_px(tone: dict[str, dict]) -> float | None:
+    """σ of the difference between an epoch's edge shift and the reference epoch's
+    (`observe._change_shift_sigma`), px, the largest over its cameras; None at the
+    reference epoch or where it was not measured."""
+    vals = [t.get("change_shift_sigma_px") for t in tone.values()]
+    known = [float(v) for v in vals if v is not None]
+    return max(known) if known else None
+
+
+def _scale_side_px(images: list[ImageObservations], ids: tuple[int, ...]) -> float | None:
+    """The side in pixels that a common edge shift δ scales the map by 2δ/side with:
+    the sides weighted as the scale information they carry (∝ side², so Σs²/Σs)."""
+    sides = np.array(
+        [
+            float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
+            for im in images
+            for m in ids
+            if m in im.detections
+            for c in [im.detections[m].corners_px]
+        ]
+    )
+    return float(np.sum(sides**2) / np.sum(sides)) if len(sides) else None
+
+
 def _side_px(images: list[ImageObservations], ids: tuple[int, ...]) -> float | None:
     sides = [
         float(np.mean(np.linalg.norm(c - np.roll(c, -1, 0), axis=1)))
@@ -190,6 +214,8 @@ class _Mapped:
     """The photos of the map (detections of markers seen twice or more)."""
     shift_px: float
     """The tone curve's edge-shift allowance (`_edge_shift_px`)."""
+    change_shift_px: float | None = None
+    """σ of the edge shift's difference from the reference epoch's (`_change_shift_px`)."""
 
     def cov(self, ids: list[int]) -> np.ndarray:
         """Joint pose covariance of `ids`, translations in site axes."""
@@ -274,6 +300,7 @@ def measure_epoch(
         sizes=sizes,
         images=images,
         shift_px=_edge_shift_px(obs.tone),
+        change_shift_px=None if is_reference else _change_shift_px(obs.tone),
     )
     # the polylines are in the site frame: meaningless when the map is not in it
     site_frame_known = (ref_source or reg.source) != "none"
@@ -372,6 +399,8 @@ def _measure_pair(
         and ref.cov_all is not None
     ):
         stable_used = [i for i in m.reg.markers if i in ref.cov_all_ids]
+    side = _scale_side_px(m.images, (a, b))
+    scale_sigma = 2.0 * m.change_shift_px / side if m.change_shift_px and side else 0.0
     relative_to: RelativeTo
     if ref is not None and ref.cov_all is not None and a in stable_used:
         ids = sorted(set(stable_used) | {a, b})
@@ -385,11 +414,14 @@ def _measure_pair(
             ref.T_site_marker,
             ref.cov_all[np.ix_(idx, idx)],
             frame,
+            scale_sigma=scale_sigma,
         )
         relative_to = "stable block"
     else:
         cov0 = ref.cov_site[(a, b)] if ref is not None and have_ref else None
-        pm = pair_measure(m.T_site[a], m.T_site[b], C, T0a, T0b, cov0, frame, T0a)
+        pm = pair_measure(
+            m.T_site[a], m.T_site[b], C, T0a, T0b, cov0, frame, T0a, scale_sigma=scale_sigma
+        )
         relative_to = "reference marker"
     known = have_ref or is_reference
     entry = PairEntry(
@@ -412,6 +444,7 @@ def _measure_pair(
         crack_frame=CrackFrameAxes(opening=frame.o, sliding=frame.s, normal=frame.n),
         by_distance=by_distance(m.images, m.mmap, (a, b), m.sizes, m.shift_px),
         pose_cov=C,
+        scale_change_sigma=scale_sigma if known and scale_sigma else None,
         reason=None if known else "reference epoch not available",
     )
     return entry, C

@@ -144,6 +144,11 @@ class PairEntry:
     crack_frame: CrackFrameAxes | None = None
     pose_cov: np.ndarray | None = None
     """(12, 12) joint covariance of the two marker poses ([δrot, t] each, site axes)."""
+    scale_change_sigma: float | None = None
+    """σ of the relative scale change between this epoch's map and the reference's
+    that the camera's response leaves (a common edge shift), carried in the σ of
+    Δdistance and the displacement (`measures._with_scale`); None at the reference
+    epoch or where it was not measured."""
     reason: str | None = None
     """Why the measures are null, if they are."""
 
@@ -310,6 +315,8 @@ def _pair_json(p: PairEntry) -> dict[str, Any]:
     ]
     if p.pose_cov is not None:
         out["pose_cov"] = p.pose_cov
+    if p.scale_change_sigma is not None:
+        out["scale_change_sigma"] = p.scale_change_sigma
     out["reason"] = p.reason
     return out
 
@@ -439,6 +446,7 @@ def _pair(p: dict[str, Any]) -> PairEntry:
             normal=_arr(frame["normal"], (3,)),
         ),
         pose_cov=None if cov is None else _arr(cov, (12, 12)),
+        scale_change_sigma=_f(p.get("scale_change_sigma")),
         reason=p.get("reason"),
     )
 

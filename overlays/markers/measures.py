@@ -24,7 +24,9 @@ Uncertainty: the measure is a function of the two markers' poses; its Jacobian
 (central differences in the pose perturbations of `maps.py`) carries the bundle
 adjustment's joint covariance. Epoch and reference epoch are independent maps, so
 their contributions add. The changes' σ is then scaled by CHANGE_SIGMA_SCALE
-(measured on development data, below).
+(measured on development data, below), and the σ of a scale change between the two
+maps that the camera's response leaves (`_with_scale`) is added to Δdistance and the
+displacement.
 """
 
 from __future__ import annotations
@@ -156,12 +158,14 @@ def pair_measure(
     cov0: np.ndarray | None,
     frame: CrackFrame,
     T0_site_ref: np.ndarray,
+    *,
+    scale_sigma: float = 0.0,
 ) -> PairMeasure:
     """Measures of one pair at one epoch. T_*: poses in the epoch's (any) frame;
     cov: (12, 12) joint covariance of [ref, mov] perturbations; T0_*/cov0: the same at
     the reference epoch (cov0 None at the reference epoch itself: same map, so the
     deltas are 0 exactly); T0_site_ref: reference marker in the site frame at the
-    reference epoch (orients the crack frame)."""
+    reference epoch (orients the crack frame); scale_sigma: `_with_scale`."""
     R_crack_ref0 = frame.R_site_crack.T @ T0_site_ref[:3, :3]
     same = cov0 is None
 
@@ -186,17 +190,36 @@ def pair_measure(
     C = J @ cov @ J.T
     if cov0 is not None:
         C = C + J0 @ cov0 @ J0.T
-    sig = np.sqrt(np.clip(np.diag(C), 0, None))
+    v_crack_mm = R_crack_ref0 @ _rel(T_ref, T_mov)[1] * 1e3
+    sig = _with_scale(np.sqrt(np.clip(np.diag(C), 0, None)), y[0], v_crack_mm, scale_sigma)
     return PairMeasure(
         distance_mm=float(y[0]),
         distance_sigma_mm=float(np.sqrt(J[0] @ cov @ J[0])),
         delta_distance_mm=float(y[1]),
-        delta_distance_sigma_mm=float(sig[1] * CHANGE_SIGMA_SCALE),
+        delta_distance_sigma_mm=float(sig[1]),
         displacement_mm=y[2:5],
-        displacement_sigma_mm=sig[2:5] * CHANGE_SIGMA_SCALE,
+        displacement_sigma_mm=sig[2:5],
         rotation_deg=y[5:8],
-        rotation_sigma_deg=sig[5:8] * CHANGE_SIGMA_SCALE,
+        rotation_sigma_deg=sig[5:8],
     )
+
+
+def _with_scale(
+    sig: np.ndarray, distance_mm: float, v_crack_mm: np.ndarray, scale_sigma: float
+) -> np.ndarray:
+    """The changes' σ (entries 1–7 of `_measure_vec`'s vector) scaled by
+    CHANGE_SIGMA_SCALE, with the σ of a relative scale change of the epoch's map
+    against the reference's (`scale_sigma`) added in quadrature: a common shift of
+    every edge, which the camera's response leaves and which differs between the two
+    epochs' photos, scales the map and so Δdistance by `distance·ε` and the
+    displacement by `v·ε` (v the moving marker's centre relative to the reference
+    one, crack axes); the rotations are unaffected. The absolute distance (entry 0)
+    is left as it is."""
+    out = sig.copy()
+    out[1:] = sig[1:] * CHANGE_SIGMA_SCALE
+    tone = np.abs(np.r_[distance_mm, v_crack_mm]) * scale_sigma
+    out[1:5] = np.hypot(out[1:5], tone)
+    return out
 
 
 def true_measure(
@@ -234,6 +257,8 @@ def registered_pair_measure(
     T0_site: dict[int, np.ndarray],
     cov0_site: np.ndarray,
     frame: CrackFrame,
+    *,
+    scale_sigma: float = 0.0,
 ) -> PairMeasure:
     """Measures of a pair whose reference marker sits on the stable block, in the frame
     of ALL the stable markers rather than of the reference marker alone.
@@ -250,7 +275,7 @@ def registered_pair_measure(
 
     T_map / cov_map: epoch map poses and joint covariance over `ids = stable ∪ pair`
     (order: `sorted(ids)`); T0_site / cov0_site: the same at the reference epoch, site
-    frame (translations in site axes).
+    frame (translations in site axes); scale_sigma: `_with_scale`.
     """
     a, b = pair
     ids = sorted(set(stable) | {a, b})
@@ -281,14 +306,15 @@ def registered_pair_measure(
         J[:, i] = (f(e, z) - f(-e, z)) / 2e-7
         J0[:, i] = (f(z, e) - f(z, -e)) / 2e-7
     Cov = J @ cov_map @ J.T + J0 @ cov0_site @ J0.T
-    sig = np.sqrt(np.clip(np.diag(Cov), 0, None))
+    v0 = T0_site[b][:3, 3] - T0_site[a][:3, 3]
+    sig = _with_scale(np.sqrt(np.clip(np.diag(Cov), 0, None)), y[0], C.T @ v0 * 1e3, scale_sigma)
     return PairMeasure(
         distance_mm=float(y[0]),
         distance_sigma_mm=float(np.sqrt(max(J[0] @ cov_map @ J[0], 0))),
         delta_distance_mm=float(y[1]),
-        delta_distance_sigma_mm=float(sig[1] * CHANGE_SIGMA_SCALE),
+        delta_distance_sigma_mm=float(sig[1]),
         displacement_mm=y[2:5],
-        displacement_sigma_mm=sig[2:5] * CHANGE_SIGMA_SCALE,
+        displacement_sigma_mm=sig[2:5],
         rotation_deg=y[5:8],
-        rotation_sigma_deg=sig[5:8] * CHANGE_SIGMA_SCALE,
+        rotation_sigma_deg=sig[5:8],
     )

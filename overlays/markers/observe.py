@@ -26,6 +26,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -231,17 +232,19 @@ def _correct_tone(
         def run(given: Response | None, views: list = views) -> ResponseEstimate:
             return estimate_response(views, d, edge_floor_px=EDGE_OFFSET_FLOOR_PX, given=given)
 
-        est, source, shift_sigma = _choose_response(
-            cam, next(iter(declared), None), reference.get(cam), run, out
-        )
+        ref = reference.get(cam)
+        est, source, shift_sigma = _choose_response(cam, next(iter(declared), None), ref, run, out)
         resp = est.response
         out.tone[cam] = {
             **resp.to_json(),
             "sigma": est.contrast_sigma if np.isfinite(est.contrast_sigma) else None,
             "source": source,
             "edge_shift_sigma_px": shift_sigma,
+            "change_shift_sigma_px": _change_shift_sigma(est, source, shift_sigma, ref),
             "edge_shift_px": est.edge_shift_px if est.measured else None,
             "edge_shift_se_px": est.edge_shift_se_px if est.measured else None,
+            "edge_shift_se_photos_px": est.edge_shift_se_photos_px if est.measured else None,
+            "photo_spread_px": est.photo_spread_px if est.measured else None,
             "n_samples": est.n_samples,
             "srgb_edge_shift_px": est.shift_px_srgb,
             "tried": [list(t) for t in est.tried],
@@ -292,16 +295,14 @@ def _choose_response(
     if ref_resp is not None and ref is not None:
         est = run(ref_resp)
         allowance = ref.get("edge_shift_sigma_px")
-        # kept while this epoch's shift is within its own 3σ or the reference's allowance
-        if not est.measured or abs(est.edge_shift_px) <= max(
-            3.0 * est.edge_shift_se_px, float(allowance or 0.0), 0.005
-        ):
+        change, sigma = _shift_change(est, ref)
+        if not est.measured or abs(change) <= max(STYLE_CHANGE_Z * sigma, STYLE_CHANGE_MIN_PX):
             return est, "reference epoch", allowance
         new = run(None)
         out.warnings.append(
             f"{cam}: the markers do not fit the reference epoch's response "
-            f"({ref_resp.label}: edges shift {est.edge_shift_px:+.3f} ± "
-            f"{est.edge_shift_se_px:.3f} px): picture style changed?; this epoch's own "
+            f"({ref_resp.label}: edges shift {change:+.3f} ± {sigma:.3f} px more than "
+            f"there, {abs(change) / sigma:.1f}σ): picture style changed?; this epoch's own "
             f"({new.response.label}) is used — keep one picture style for the whole "
             "survey, or declare `response` for the camera in site.toml"
         )
@@ -312,6 +313,52 @@ def _choose_response(
         return est, "sRGB (not measurable here)", None
     _warn_bound(cam, est, out)
     return est, "measured", est.edge_shift_sigma_px
+
+
+STYLE_CHANGE_Z = 3.0
+"""A later epoch's markers contradict the reference epoch's response (a changed
+picture style) when their edge shift with it differs from the reference's own by
+more than this many σ of the difference (`_shift_change`)."""
+STYLE_CHANGE_MIN_PX = 0.005
+"""... and by more than this (0.03 % of a 33 px square: no effect worth a warning)."""
+
+
+def _se_photos(t: dict[str, Any] | ResponseEstimate) -> float:
+    """σ of an epoch's edge shift as a property of the camera (between photos); a
+    record written before it was kept has only the runs' σ."""
+    if isinstance(t, ResponseEstimate):
+        return float(t.edge_shift_se_photos_px)
+    v = t.get("edge_shift_se_photos_px", t.get("edge_shift_se_px"))
+    return float("inf") if v is None else float(v)
+
+
+def _shift_change(est: ResponseEstimate, ref: dict[str, Any]) -> tuple[float, float]:
+    """How much more the edges shift with the reference epoch's response in this
+    epoch than in the reference epoch itself, px, and the σ of that difference: both
+    epochs' σ between photos (`tone.between_photos_se`), so that a curve reduced
+    from another shape (whose shift follows each photo's exposure and blur) does not
+    pass for a changed picture style, while a real change (0.02–0.4 px) does."""
+    ref_shift = float(ref.get("edge_shift_px") or 0.0)
+    return est.edge_shift_px - ref_shift, float(np.hypot(_se_photos(est), _se_photos(ref)))
+
+
+def _change_shift_sigma(
+    est: ResponseEstimate, source: str, shift_sigma: float | None, ref: dict[str, Any] | None
+) -> float | None:
+    """σ of the difference between this epoch's edge shift and the reference epoch's,
+    px: what the response leaves in the changes (a common shift of every edge scales
+    the epoch's map by 2·shift/side). With one response in both epochs, the σ of their
+    shifts between photos; with two (a changed picture style), both allowances.
+    None at the reference epoch, or where nothing was measured."""
+    if ref is None or not est.measured:
+        return None
+    if source == "measured":
+        other = ref.get("edge_shift_sigma_px")
+        if shift_sigma is None or other is None:
+            return None
+        return float(np.hypot(shift_sigma, float(other)))
+    s = _shift_change(est, ref)[1]
+    return s if np.isfinite(s) else None
 
 
 def _warn_bound(cam: str, est: ResponseEstimate, out: EpochObservations) -> None:
