@@ -353,7 +353,8 @@ def world_row(root: Path, spec: dict, seed: int) -> dict:
         tones[rec.epoch] = {
             k: (rec.tone or {}).get("*", next(iter((rec.tone or {}).values()), {})).get(k)
             for k in ("label", "source", "edge_shift_px", "edge_shift_se_px",
-                      "edge_shift_se_photos_px", "photo_spread_px", "change_shift_sigma_px")
+                      "edge_shift_se_photos_px", "photo_spread_px", "edge_shift_se_mix_px",
+                      "change_shift_sigma_px")
         }  # fmt: skip
         if rec.epoch == ref or rec.status != "ok":
             continue

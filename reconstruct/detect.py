@@ -272,6 +272,9 @@ class ResponseEstimate:
     """Photo-to-photo spread of the shift beyond the runs' own σ, px (a curve that
     does not have the camera's shape leaves a shift that follows each photo's
     exposure and blur)."""
+    edge_shift_se_mix_px: float = 0.0
+    """The part of `edge_shift_se_photos_px` the photos' own shifts make (not the
+    runs' measurement noise): what moves the map's corners too."""
 
     @property
     def fits(self) -> bool:
@@ -404,8 +407,14 @@ def search_response(
     if given is not None or n0 < min_samples:
         if not base.measured:
             return replace(base, tried=tuple(tried))
-        se, tau = between_photos_se(shifts(start))
-        return replace(base, tried=tuple(tried), edge_shift_se_photos_px=se, photo_spread_px=tau)
+        se, tau, mix = between_photos_se(shifts(start))
+        return replace(
+            base,
+            tried=tuple(tried),
+            edge_shift_se_photos_px=se,
+            photo_spread_px=tau,
+            edge_shift_se_mix_px=mix,
+        )
 
     def contrast_fit(best: Response) -> tuple[Response, float, float, int, float, float, bool]:
         """The contrast term on `best` by Gauss–Newton, slope by a step of 0.1 (not when
@@ -499,7 +508,7 @@ def search_response(
             if abs(other[1]) < abs(fit[1]):
                 fit = other
     final, m, s, n, sigma, slope, hit = fit
-    se_photos, tau = between_photos_se(shifts(final))
+    se_photos, tau, mix = between_photos_se(shifts(final))
     return ResponseEstimate(
         response=final,
         measured=True,
@@ -513,4 +522,5 @@ def search_response(
         tried=tuple(tried),
         edge_shift_se_photos_px=se_photos,
         photo_spread_px=tau,
+        edge_shift_se_mix_px=mix,
     )

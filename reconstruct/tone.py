@@ -173,10 +173,11 @@ def robust_mean(vals: list[tuple[float, float]], *, k: float = 4.0) -> tuple[flo
 
 def between_photos_se(
     samples: dict[Hashable, tuple[float, float]], *, k: float = 4.0
-) -> tuple[float, float]:
+) -> tuple[float, float, float]:
     """σ of `robust_mean`'s mean of edge-shift samples as a measure of the *camera*,
-    i.e. of what another set of its photos would show (another epoch), and the
-    photos' own spread, px: (σ, τ).
+    i.e. of what another set of its photos would show (another epoch), the photos'
+    own spread τ, and the part of that σ that is the photos' (not the runs'
+    measurement noise), px: (σ, τ, σ_photos).
 
     `robust_mean`'s σ is right for comparing curves on the same photos, whose
     photo-to-photo differences are common to both. Between two sets of photos they
@@ -187,10 +188,12 @@ def between_photos_se(
     variance τ² of the photos' means over their own σ estimated (DerSimonian–Laird),
     and the σ of the weighted mean taken with each photo's variance + τ² (the
     runs' scatter within a photo, χ² > 1, inflating their variance as in
-    `robust_mean`)."""
+    `robust_mean`). σ_photos = τ·√ΣW²/ΣW is what the photos' own shifts put into
+    the mean: the part that moves the corners too (the runs' noise is on the inner
+    border edges, not on the sides the corners come from)."""
     keys = list(samples)
     if not keys:
-        return float("inf"), 0.0
+        return float("inf"), 0.0, 0.0
     vals = [samples[x] for x in keys]
     d, w, ok = _kept(vals, k)
     photo = np.array([hash(x[0]) if isinstance(x, tuple) else hash(x) for x in keys])
@@ -216,4 +219,4 @@ def between_photos_se(
         q = float((wg * (m_g - m) ** 2).sum())
         tau2 = max(0.0, (q - (len(groups) - 1)) / float(wg.sum() - (wg**2).sum() / wg.sum()))
     se = float(np.sqrt(((W**2) * (var_g + tau2)).sum()) / W.sum())
-    return se, float(np.sqrt(tau2))
+    return se, float(np.sqrt(tau2)), float(np.sqrt(tau2 * (W**2).sum()) / W.sum())

@@ -245,6 +245,7 @@ def _correct_tone(
             "edge_shift_se_px": est.edge_shift_se_px if est.measured else None,
             "edge_shift_se_photos_px": est.edge_shift_se_photos_px if est.measured else None,
             "photo_spread_px": est.photo_spread_px if est.measured else None,
+            "edge_shift_se_mix_px": est.edge_shift_se_mix_px if est.measured else None,
             "n_samples": est.n_samples,
             "srgb_edge_shift_px": est.shift_px_srgb,
             "tried": [list(t) for t in est.tried],
@@ -345,10 +346,13 @@ def _shift_change(est: ResponseEstimate, ref: dict[str, Any]) -> tuple[float, fl
 def _change_shift_sigma(
     est: ResponseEstimate, source: str, shift_sigma: float | None, ref: dict[str, Any] | None
 ) -> float | None:
-    """σ of the difference between this epoch's edge shift and the reference epoch's,
-    px: what the response leaves in the changes (a common shift of every edge scales
-    the epoch's map by 2·shift/side). With one response in both epochs, the σ of their
-    shifts between photos; with two (a changed picture style), both allowances.
+    """σ of the difference between the edge shifts of this epoch's photos and the
+    reference epoch's, px: what the response leaves in the changes (a common shift of
+    every edge scales the epoch's map by 2·shift/side). With one response in both
+    epochs, the part of their shifts that follows the photos (`tone.between_photos_se`'s
+    σ_photos: 0 where the curve has the camera's shape, 0.006 px for the filmic world
+    at half resolution), not the border measurement's own noise, which does not move
+    the corners; with two responses (a changed picture style), both allowances.
     None at the reference epoch, or where nothing was measured."""
     if ref is None or not est.measured:
         return None
@@ -357,8 +361,8 @@ def _change_shift_sigma(
         if shift_sigma is None or other is None:
             return None
         return float(np.hypot(shift_sigma, float(other)))
-    s = _shift_change(est, ref)[1]
-    return s if np.isfinite(s) else None
+    other_mix = ref.get("edge_shift_se_mix_px")
+    return float(np.hypot(est.edge_shift_se_mix_px, float(other_mix or 0.0)))
 
 
 def _warn_bound(cam: str, est: ResponseEstimate, out: EpochObservations) -> None:

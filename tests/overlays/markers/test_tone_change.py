@@ -49,16 +49,19 @@ def samples(
 def test_between_photos_se_counts_the_photos_spread() -> None:
     rng = np.random.default_rng(0)
     for tau in (0.0, 0.015, 0.03):
-        se, spread, runs_se = [], [], []
+        se, spread, mix, runs_se = [], [], [], []
         for _ in range(40):
             s = samples(rng, tau)
-            a, b = between_photos_se(s)
+            a, b, c = between_photos_se(s)
             se.append(a)
             spread.append(b)
+            mix.append(c)
             runs_se.append(robust_mean(list(s.values()))[1])
         truth = np.sqrt(tau**2 / N_PHOTOS + RUN_SD**2 / (N_PHOTOS * N_RUNS))
         assert np.median(se) == pytest.approx(truth, rel=0.25), (tau, np.median(se), truth)
         assert np.median(spread) == pytest.approx(tau, abs=0.004)
+        # the photos' part alone (what moves the corners): τ/√N
+        assert np.median(mix) == pytest.approx(tau / np.sqrt(N_PHOTOS), abs=0.001)
         if tau:  # the runs' own σ claims far better than the camera allows
             assert np.median(runs_se) < 0.2 * truth
 
@@ -103,6 +106,7 @@ def test_choose_response_keeps_or_replaces_the_reference() -> None:
         "edge_shift_px": ref.edge_shift_px,
         "edge_shift_sigma_px": ref.edge_shift_sigma_px,
         "edge_shift_se_photos_px": ref.edge_shift_se_photos_px,
+        "edge_shift_se_mix_px": ref.edge_shift_se_mix_px,
     }
     for offset, kept in ((0.0, True), (0.08, False)):
         s = samples(rng, 0.03, offset)
@@ -114,8 +118,9 @@ def test_choose_response_keeps_or_replaces_the_reference() -> None:
         assert (source == "reference epoch") is kept and bool(warned) is not kept, out.warnings
         sigma = _change_shift_sigma(est, source, allowance, ref_tone)
         assert sigma is not None and sigma > 0
-        if kept:  # one curve in both epochs: the σ of their shifts' difference
-            assert sigma == pytest.approx(_shift_change(est, ref_tone)[1])
+        if kept:  # one curve in both epochs: the photos' part of their difference
+            mix = np.hypot(est.edge_shift_se_mix_px, ref.edge_shift_se_mix_px)
+            assert sigma == pytest.approx(mix) and 0 < sigma < _shift_change(est, ref_tone)[1]
 
 
 def test_the_scale_change_goes_into_distance_and_opening_only() -> None:

@@ -5,6 +5,7 @@ every combination is in `python -m bench.markers --world`."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import cv2
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 from fortezza.errors import UserError
+from fortezza.site import SiteFolder
 from overlays.markers.io import load_epoch
 from overlays.markers.pipeline import run
 from reconstruct.detect import aruco_dictionary, detect_markers, estimate_response
@@ -111,3 +113,56 @@ def test_an_uncalibrated_camera_is_self_calibrated(tmp_path: Path) -> None:
     f_found = float(src.split(" f ")[1].split(" px")[0])
     K, _, _ = camera_matrix(v.scale)
     assert abs(f_found / K[0, 0] - 1) < 0.01, src
+
+
+def _one_epoch_site(world, root: Path, cameras: tuple) -> SiteFolder:
+    """The reference epoch's photos of `world` in a new site whose site.toml has
+    `cameras` instead."""
+    from dataclasses import replace
+
+    from fortezza.config import save_config
+
+    site = SiteFolder(root)
+    root.mkdir(parents=True)
+    shutil.copytree(world.site.photos_dir / EPOCHS[0], site.photos_dir / EPOCHS[0])
+    save_config(replace(world.site.load_config(), cameras=cameras), site.config_path)
+    return site
+
+
+def test_a_response_file_that_does_not_fit_is_warned_about(linear_world, tmp_path) -> None:
+    """Linear photos with an sRGB curve file declared: measured with it as declared,
+    and the epoch says the markers do not fit it, which way, and what to do."""
+    from dataclasses import replace
+
+    (cam,) = linear_world.site.load_config().cameras
+    site = _one_epoch_site(
+        linear_world, tmp_path / "site", (replace(cam, response="calibration/cam.txt"),)
+    )
+    (site.root / "calibration").mkdir()
+    write_curve(site.root / "calibration" / "cam.txt", SRGB)
+    run(site, force=True, show_progress=False)
+    e0 = load_epoch(site, EPOCHS[0])
+    (tone,) = (e0.tone or {}).values()
+    assert tone["source"] == "declared" and tone["curve_file"] == "calibration/cam.txt"
+    (w,) = [w for w in e0.warnings if "do not fit the declared response" in w]
+    assert "calibration/cam.txt" in w and "squares look large" in w and "remove `response`" in w
+    # the misfit is in the σ of the absolute distances
+    assert tone["edge_shift_sigma_px"] > 0.3
+
+
+def test_too_few_photos_to_self_calibrate_give_an_honest_sigma(tmp_path: Path) -> None:
+    """Three photos (one per distance) of an uncalibrated camera whose nominal focal
+    is 3 % off: too few to pin the focal length down, so the weak priors keep the
+    adjustment posed, the epoch says what it found and with what σ, and every
+    distance comes with a σ that holds its error (here ~1 mm, not the 0.05 mm of a
+    calibrated camera)."""
+    v = Variant(response="srgb", scale=0.5, photos_per_distance=1, epochs=1, seed=6)
+    world = make_world(tmp_path / "site", v, nominal_focal_mm=24.0 * 1.03)
+    run(world.site, force=True, show_progress=False)
+    e0 = load_epoch(world.site, EPOCHS[0])
+    (w,) = (w for w in e0.warnings if "self-calibrated on the markers" in w)
+    assert "±" in w and "fortezza calibrate" in w
+    assert all(p.distance_mm is not None for p in e0.pairs)
+    assert all((p.distance_sigma_mm or 0) > 0.3 for p in e0.pairs), e0.pairs
+    z = np.concatenate(list(evaluate(world).distance_z.values()))
+    assert len(z) >= 6 and np.all(np.abs(z) < 3.0), z
