@@ -250,6 +250,15 @@ def _correct_tone(
             "srgb_edge_shift_px": est.shift_px_srgb,
             "tried": [list(t) for t in est.tried],
         }
+        if est.measured and est.photo_spread_px > MIXED_SPREAD_PX:
+            out.warnings.append(
+                f"{cam}: the photos disagree about the response — their edges shift by "
+                f"±{est.photo_spread_px:.3f} px from photo to photo with {resp.label} (one "
+                f"picture style gives under {MIXED_SPREAD_PX:g}): mixed picture styles or "
+                "file types (JPEG and linear TIFF) in this epoch?; the changes' σ carry the "
+                "spread — shoot an epoch with one setting, or give each kind of photo its "
+                "own camera entry with its `response`"
+            )
         logger.info(
             "%s: response %s (%s); edges shift %+.4f ± %.4f px with it, %d border runs",
             cam, resp.label, source, est.edge_shift_px, est.edge_shift_se_px, est.n_samples,
@@ -316,6 +325,12 @@ def _choose_response(
     return est, "measured", est.edge_shift_sigma_px
 
 
+MIXED_SPREAD_PX = 0.04
+"""Photo-to-photo spread of the edge shift (`tone.between_photos_se`'s τ) above which
+an epoch's photos are said to disagree about the response: one picture style leaves
+0–0.002 px where the curve has its shape, 0.02–0.025 px where it is reduced (the
+filmic world reduced to a power law); a mix of styles or file types leaves their
+difference (0.05–0.4 px)."""
 STYLE_CHANGE_Z = 3.0
 """A later epoch's markers contradict the reference epoch's response (a changed
 picture style) when their edge shift with it differs from the reference's own by

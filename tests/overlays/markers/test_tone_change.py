@@ -148,3 +148,21 @@ def test_a_changed_picture_style_is_warned_about(tmp_path: Path) -> None:
     assert any("picture style changed?" in w for w in e1.warnings), e1.warnings
     (tone,) = (e1.tone or {}).values()
     assert tone["source"] == "measured" and tone["contrast"] > 0.05, tone
+
+
+def test_an_epoch_of_mixed_picture_styles_is_warned_about() -> None:
+    """Half the photos shot with another picture style (their edges 0.12 px further
+    into the black: a contrast setting): the photo-to-photo spread says so, and the
+    changes' σ carry it. One style reduced to a curve of the family (spread 0.02 px,
+    the filmic world's) is not warned about."""
+    from overlays.markers.observe import MIXED_SPREAD_PX
+
+    rng = np.random.default_rng(3)
+    one = estimate(samples(rng, 0.02), SRGB)
+    mixed_samples = samples(rng, 0.005)
+    for key, (d, var) in list(mixed_samples.items()):
+        if key[0] % 2:
+            mixed_samples[key] = (d + 0.12, var)
+    mixed = estimate(mixed_samples, SRGB)
+    assert one.photo_spread_px < MIXED_SPREAD_PX < mixed.photo_spread_px
+    assert mixed.edge_shift_se_mix_px > 0.01
