@@ -592,6 +592,92 @@ def tilt_sigma_deg(
     return np.degrees(np.sqrt(np.diag(np.linalg.inv(J.T @ J))[:3])) * sc
 
 
+def main_change_mc(trials: int, corner_sigma_px: float = 0.04) -> None:
+    """Is the changes' σ propagated right? The plane-pair world's geometry (seed-free
+    camera poses per trial, 4 epochs, 18 photos each), every corner drawn exactly from
+    the covariance the adjustment is given (σ = corner_sigma_px·√(50/side), floor
+    50 px; no rendering), each epoch measured by `measure_epoch` (per-distance maps
+    left out); table of each change component's RMS error over its σ against the
+    unit-weight covariance (the step reports (0.5·1.6·σ0)² of it): 1 when the
+    propagation is right."""
+    import overlays.markers.epoch as epoch_mod
+    from fortezza.config import save_config
+    from overlays.markers.calibrate import from_colmap
+    from overlays.markers.maps import SIGMA0_INFLATION, project
+    from overlays.markers.measures import CHANGE_SIGMA_SCALE
+    from overlays.markers.observe import EpochObservations, ImageObservations
+    from reconstruct.refine import MarkerDetection
+    from tests.overlays.markers.world import (
+        CRACK,
+        EPOCHS,
+        MARKERS,
+        Variant,
+        camera_matrix,
+        camera_poses,
+        marker_poses,
+        site_config,
+    )
+
+    epoch_mod.by_distance = lambda *a, **k: ()  # type: ignore[assignment]
+    root = Path("/tmp/fortezza-markers-change-mc")
+    root.mkdir(parents=True, exist_ok=True)
+    site = SiteFolder(root)
+    v = Variant(scale=0.5)
+    cfg = site_config(v)
+    save_config(cfg, site.config_path)
+    K, W, H = camera_matrix(v.scale)
+    calib = from_colmap("PINHOLE", (K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5), W, H, "exact")
+    z: list[np.ndarray] = []
+    for t in range(trials):
+        ref_map = None
+        truth0 = marker_poses(0)
+        for e, ep in enumerate(EPOCHS):
+            rng = np.random.default_rng([1000 + t, e])
+            poses = marker_poses(e)
+            ims = []
+            for name, Tcs in camera_poses(rng, 6):
+                dets = {}
+                for mid, T in poses.items():
+                    P = square_corners(MARKERS[mid][2]) @ T[:3, :3].T + T[:3, 3]
+                    uv = project(P @ Tcs[:3, :3].T + Tcs[:3, 3], calib.camera_matrix, calib.dist_coeffs)  # fmt: skip
+                    side = float(np.mean(np.linalg.norm(uv - np.roll(uv, -1, 0), axis=1)))
+                    sig = corner_sigma_px * np.sqrt(max(1.0, 50.0 / side))
+                    dets[mid] = MarkerDetection(
+                        id=mid,
+                        corners_px=uv + rng.normal(0, sig, uv.shape),
+                        corners_cov8_px2=np.eye(8) * sig**2,
+                        refined=True,
+                    )
+                ims.append(ImageObservations(name=name, calib=calib, detections=dets))
+            obs = EpochObservations(epoch=ep, n_images=len(ims), images=ims)
+            rec, smap = epoch_mod.measure_epoch(site, cfg, obs, reference=ref_map, is_reference=e == 0)  # fmt: skip
+            if e == 0:
+                ref_map = smap
+                continue
+            unit = CHANGE_SIGMA_SCALE * SIGMA0_INFLATION * float(rec.sigma0 or 1.0)
+            for pr in rec.pairs:
+                a, b = pr.markers
+                frame = crack_frame(truth0[a], truth0[b], CRACK)
+                tm = true_measure(poses[a], poses[b], truth0[a], truth0[b], frame)
+                got = [pr.delta_distance_mm, pr.opening_mm, pr.sliding_mm, pr.out_of_plane_mm, *(pr.rotation_deg or ())]  # fmt: skip
+                sig3 = [pr.delta_distance_sigma_mm, *(pr.displacement_sigma_mm or ()), *(pr.rotation_sigma_deg or ())]  # fmt: skip
+                z.append((np.array(got, float) - tm[1:]) / np.array(sig3, float) * unit)
+        print(f"trial {t + 1} of {trials}", flush=True)  # noqa: T201
+    Z = np.array(z)
+    tab = Table(
+        f"Changes over their σ, exact Gaussian corners ({trials} trials × 9 changes): "
+        "RMS z against the unit-weight covariance (1 = right)",
+        ["Δ distance", "opening", "sliding", "out-of-plane", "rot. o", "rot. s", "rot. n"],
+    )
+    tab.add(*(f"{x:.2f}" for x in np.sqrt(np.mean(Z**2, axis=0))))
+    write_tables(
+        "markers_change_mc",
+        [tab],
+        command=f"python -m bench.markers --change-mc {trials}",
+        intro=main_change_mc.__doc__ or "",
+    )
+
+
 def main_tilt() -> None:
     """What a marker's tilt is worth: predicted σ of the change of rotation of a pair
     relative to the stable block (√2 × one marker's, two epochs) for the world's
@@ -658,11 +744,17 @@ def main() -> None:
         "--tables-only", action="store_true", help="--world: only the table of rows run before"
     )
     ap.add_argument("--tilt", action="store_true", help="the rotation σ analysis table")
+    ap.add_argument(
+        "--change-mc", type=int, default=0, help="Monte Carlo of the changes' σ: trials"
+    )
     ap.add_argument("--redo", action="store_true", help="--world: run variants already done again")
     ap.add_argument("--only", nargs="*", default=None, help="--world: just these, as group:k")
     args = ap.parse_args()
     if args.tilt:
         main_tilt()
+        return
+    if args.change_mc:
+        main_change_mc(args.change_mc)
         return
     if args.world is not None:
         groups = [] if args.tables_only else (args.world or list(WORLD_VARIANTS))

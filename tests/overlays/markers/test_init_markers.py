@@ -91,3 +91,22 @@ def test_a_pair_needs_no_crack() -> None:
                 "pairs": [{"id": "1-2", "markers": [1, 2], "crack": "C9"}],
             }
         )
+
+
+def test_sensor_width_from_each_exif_source() -> None:
+    """The Canon EOS M (5184×3456, 22.3 mm sensor) at 24 mm, described three ways."""
+    from fortezza.init_site import PhotoInfo, sensor_width
+
+    base = dict(path=Path("x.jpg"), width=5184, height=3456, focal_length_mm=24.0, taken_at=None)
+    plane = PhotoInfo(make_model="Canon EOS M", focal_plane_px_per_mm=5184 / 22.3, **base)
+    w, how = sensor_width(plane)
+    assert w == pytest.approx(22.3) and "focal-plane" in how
+    # 35 mm-equivalent 38 mm at 24 mm: crop 1.58, the diagonal of a 22.3 × 14.9 mm sensor
+    eq = PhotoInfo(make_model="Canon EOS M", focal_35mm=38.0, **base)
+    w, how = sensor_width(eq)
+    assert w == pytest.approx(22.7, abs=0.3) and "35 mm-equivalent" in how and "assumed" in how
+    table = PhotoInfo(make_model="DJI FC6310", **base)
+    w, how = sensor_width(table)
+    assert w == 13.2 and "sensor table" in how
+    w, how = sensor_width(PhotoInfo(make_model="Unknown Cam", **base))
+    assert w is None and "not in the sensor table" in how

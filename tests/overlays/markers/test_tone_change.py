@@ -166,3 +166,19 @@ def test_an_epoch_of_mixed_picture_styles_is_warned_about() -> None:
     mixed = estimate(mixed_samples, SRGB)
     assert one.photo_spread_px < MIXED_SPREAD_PX < mixed.photo_spread_px
     assert mixed.edge_shift_se_mix_px > 0.01
+
+
+def test_a_response_no_curve_of_the_family_fits_is_warned_about() -> None:
+    """Edges that look 0.05 px small whatever the curve (no curve of the family moves
+    them): measured, not silently kept, and the epoch says what to do."""
+    rng = np.random.default_rng(4)
+    s = samples(rng, 0.0, offset=0.05)
+    out = EpochObservations(epoch="e", n_images=N_PHOTOS)
+    est, source, allowance = _choose_response(
+        "cam", None, None, lambda given: search_response(lambda resp, n: s, given=given), out
+    )
+    assert source == "measured" and not est.fits
+    (w,) = [w for w in out.warnings if "no response of the family fits" in w]
+    assert "declare the camera's `response`" in w
+    # its σ carries the shift left
+    assert allowance is not None and allowance >= 2 * 0.05 * 0.99

@@ -115,9 +115,9 @@ def test_an_uncalibrated_camera_is_self_calibrated(tmp_path: Path) -> None:
     assert abs(f_found / K[0, 0] - 1) < 0.01, src
 
 
-def _one_epoch_site(world, root: Path, cameras: tuple) -> SiteFolder:
+def _one_epoch_site(world, root: Path, **changes) -> SiteFolder:
     """The reference epoch's photos of `world` in a new site whose site.toml has
-    `cameras` instead."""
+    `changes` (fields of SiteConfig) instead."""
     from dataclasses import replace
 
     from fortezza.config import save_config
@@ -125,7 +125,7 @@ def _one_epoch_site(world, root: Path, cameras: tuple) -> SiteFolder:
     site = SiteFolder(root)
     root.mkdir(parents=True)
     shutil.copytree(world.site.photos_dir / EPOCHS[0], site.photos_dir / EPOCHS[0])
-    save_config(replace(world.site.load_config(), cameras=cameras), site.config_path)
+    save_config(replace(world.site.load_config(), **changes), site.config_path)
     return site
 
 
@@ -136,7 +136,7 @@ def test_a_response_file_that_does_not_fit_is_warned_about(linear_world, tmp_pat
 
     (cam,) = linear_world.site.load_config().cameras
     site = _one_epoch_site(
-        linear_world, tmp_path / "site", (replace(cam, response="calibration/cam.txt"),)
+        linear_world, tmp_path / "site", cameras=(replace(cam, response="calibration/cam.txt"),)
     )
     (site.root / "calibration").mkdir()
     write_curve(site.root / "calibration" / "cam.txt", SRGB)
@@ -166,3 +166,23 @@ def test_too_few_photos_to_self_calibrate_give_an_honest_sigma(tmp_path: Path) -
     assert all((p.distance_sigma_mm or 0) > 0.3 for p in e0.pairs), e0.pairs
     z = np.concatenate(list(evaluate(world).distance_z.values()))
     assert len(z) >= 6 and np.all(np.abs(z) < 3.0), z
+
+
+def test_pairs_without_a_crack_are_measured(linear_world, tmp_path) -> None:
+    """No [[cracks]] at all, pairs naming none (a new user's first site.toml): the
+    distances are measured; the opening direction is the in-plane one between the
+    two markers."""
+    from dataclasses import replace
+
+    cfg = linear_world.site.load_config()
+    pairs = tuple(replace(p, crack=None) for p in cfg.pairs)
+    site = _one_epoch_site(linear_world, tmp_path / "site", pairs=pairs, cracks=(), sensors=())
+    run(site, force=True, show_progress=False)
+    e0 = load_epoch(site, EPOCHS[0])
+    assert e0.status == "ok" and len(e0.pairs) == 3
+    truth = linear_world.truth[EPOCHS[0]]
+    for p in e0.pairs:
+        a, b = p.markers
+        d_true = 1e3 * np.linalg.norm(truth[b][:3, 3] - truth[a][:3, 3])
+        assert p.crack == "" and p.distance_mm is not None and p.crack_frame is not None
+        assert abs(p.distance_mm - d_true) < 4 * (p.distance_sigma_mm or 0), (p.id, p.distance_mm)
