@@ -85,7 +85,10 @@ class EpochObservations:
     "contrast", "curve_file"}, its "sigma" of the contrast, "source": "declared" |
     "reference epoch" | "measured" | "given" | "sRGB (not measurable here)"), its
     "edge_shift_sigma_px" allowance, and what this epoch's markers said
-    ("edge_shift_px" left, "n_samples", "srgb_edge_shift_px", "tried")."""
+    ("edge_shift_px" left ± "edge_shift_se_px", "edge_shift_se_photos_px" and
+    "photo_spread_px", `reconstruct.tone.between_photos_se`, "edge_shift_se_mix_px",
+    "change_shift_sigma_px" against the reference epoch, "n_samples",
+    "srgb_edge_shift_px", "tried")."""
 
 
 @dataclass(kw_only=True)
