@@ -358,10 +358,10 @@ def facade_table(paths: list[str]) -> Table:
         label = f"{root.name}"
         for name, cfg in variants:
             t1 = time.perf_counter()
-            cracks, n_straight, covered = build_map(seg.views, seg.posed, mesh, cfg)
-            cmap = CrackMap(epoch=seg.epoch, segmentation="", cracks=cracks,
-                            photos=tuple(v.name for v in seg.views), covered_wall_m2=covered,
-                            n_dropped_straight=n_straight)  # fmt: skip
+            b = build_map(seg.views, seg.posed, mesh, cfg)
+            cmap = CrackMap(epoch=seg.epoch, segmentation="", cracks=b.cracks,
+                            photos=tuple(v.name for v in seg.views), covered_wall_m2=b.covered_wall_m2,
+                            n_dropped_straight=b.n_dropped_straight)  # fmt: skip
             r = score(cmap, truth, gap)
             secs = first if cfg is base else time.perf_counter() - t1
             t.add(label, name, r["recall_through_crack"], r["false_m_per_10m2"], r["mapped_m"],

@@ -1,6 +1,7 @@
 """The façade crack map (`cracks/map.json`) against the through crack's true centre line
 (`ground_truth/scene.json`, ``crack_C1``: its centre on the wall every 2 cm of height,
-site frame, and its gap width).
+site frame, and its gap width; the generator's crack path runs 0.3 m above the wall's
+top, where there is no wall to see it on: the truth stops at the wall's height).
 
 - **recall**: the share of the true centre line's length within `TOLERANCE_M` of a
   mapped polyline (3D distance; where the crack crosses the cordon, the truth runs on
@@ -36,8 +37,12 @@ def through_crack(site: SiteFolder) -> tuple[np.ndarray, np.ndarray]:
     path = site.ground_truth_dir / "scene.json"
     if not path.is_file():
         raise UserError(f"{path}: no scene truth in this sample site")
-    c = read_json(path)["crack_C1"]
-    return np.asarray(c["centre_site_m"], float), np.asarray(c["gap_width_mm"], float)
+    scene = read_json(path)
+    c = scene["crack_C1"]
+    centre = np.asarray(c["centre_site_m"], float)
+    gap = np.asarray(c["gap_width_mm"], float)
+    on_wall = centre[:, 2] <= float(scene["wall"]["height_m"]) + 1e-6
+    return centre[on_wall], gap[on_wall]
 
 
 def resample(line: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -93,6 +93,9 @@ class CrackMap:
     """Wall area seen by at least `min_views` of the photos (unoccluded, facing them), m²."""
     n_dropped_straight: int = 0
     """Polylines dropped as ruler-straight (joints, shadow lines, model edges)."""
+    n_along_crease: int = 0
+    """Polylines with stretches cut out for running along a crease of the model (shadows
+    and crusts under a cordon or the coping, the damp line at the foot)."""
     config: dict[str, Any] = field(default_factory=dict)
     """The `CrackMapConfig` it was made with."""
     path: Path | None = None
@@ -119,6 +122,7 @@ def write_map(path: Path, m: CrackMap) -> None:
             "covered_wall_m2": m.covered_wall_m2,
             "length_m": m.length_m,
             "n_dropped_straight": m.n_dropped_straight,
+            "n_along_crease": m.n_along_crease,
             "cracks": [
                 {
                     "id": c.id,
@@ -168,6 +172,7 @@ def read_map(path: Path) -> CrackMap:
             skipped={str(k): str(v) for k, v in (data.get("skipped") or {}).items()},
             covered_wall_m2=float(data["covered_wall_m2"]),
             n_dropped_straight=int(data.get("n_dropped_straight") or 0),
+            n_along_crease=int(data.get("n_along_crease") or 0),
             config=dict(data.get("config") or {}),
             path=path,
         )
@@ -263,20 +268,43 @@ def segmentation_name(method: str) -> str:
     return "classical"
 
 
+@dataclass(frozen=True, kw_only=True)
+class MapBuild:
+    """What `build_map` makes of the segmented photos."""
+
+    cracks: tuple[MappedCrack, ...]
+    n_dropped_straight: int
+    """Polylines with ruler-straight stretches cut out (joints, edges of the model)."""
+    n_along_crease: int
+    """Polylines with stretches cut out for running along a crease of the model."""
+    covered_wall_m2: float
+
+
 def build_map(
     views: list[ViewCracks],
     posed: list[PosedView],
     mesh: MeshRays,
     cfg: CrackMapConfig,
-) -> tuple[tuple[MappedCrack, ...], int, float]:
-    """(cracks, number dropped as straight, covered wall m²) from segmented photos."""
+) -> MapBuild:
+    """The map's polylines from segmented photos (`posed[i]` is `views[i]`'s camera)."""
     mapping.require_views(views, cfg)
     hits = mapping.project_views(views, posed, mesh, cfg)
     vox = mapping.vote(hits, views, posed, mesh, cfg)
     keep = np.nonzero(mapping.confirmed(vox, cfg))[0]
     paths, n_straight = mapping.chain(vox.points[keep], cfg)
+    pieces: list[np.ndarray] = []
+    n_crease = 0
+    for path in paths:
+        j = keep[path]
+        flags = mapping.along_crease(mapping.smooth(vox.points[j]), vox.normals[j], mesh, cfg)
+        n_crease += int(flags.any())
+        pieces += [
+            q
+            for q in mapping.cut_out(path, flags)
+            if mapping.polyline_length(vox.points[keep][q]) >= cfg.min_length_m
+        ]
     cracks: list[MappedCrack] = []
-    for path in sorted(paths, key=lambda p: -mapping.polyline_length(vox.points[keep][p])):
+    for path in sorted(pieces, key=lambda p: -mapping.polyline_length(vox.points[keep][p])):
         j = keep[path]
         cracks.append(
             MappedCrack(
@@ -287,7 +315,12 @@ def build_map(
                 n_views=vox.n_agree[j],
             )
         )
-    return tuple(cracks), n_straight, mapping.covered_wall_m2(posed, mesh, cfg)
+    return MapBuild(
+        cracks=tuple(cracks),
+        n_dropped_straight=n_straight,
+        n_along_crease=n_crease,
+        covered_wall_m2=mapping.covered_wall_m2(posed, mesh, cfg),
+    )
 
 
 def _no_map(site: SiteFolder, status: str) -> CrackMapResult:
@@ -407,17 +440,18 @@ def run(
         mesh = MeshRays(V, F)
     try:
         with timer("map"):
-            cracks, n_straight, covered = build_map(views, seg.posed, mesh, cfg)
+            built = build_map(views, seg.posed, mesh, cfg)
     except UserError as e:
         raise UserError(f"crack map: {e}") from None
     cmap = CrackMap(
         epoch=epoch,
         segmentation=segmentation_name(cfg.method),
-        cracks=cracks,
+        cracks=built.cracks,
         photos=tuple(f"{photo_dir.relative_to(site.root).as_posix()}/{v.name}" for v in views),
         skipped=skipped,
-        covered_wall_m2=covered,
-        n_dropped_straight=n_straight,
+        covered_wall_m2=built.covered_wall_m2,
+        n_dropped_straight=built.n_dropped_straight,
+        n_along_crease=built.n_along_crease,
         config=asdict(cfg),
     )
     path = map_path(site)
@@ -432,21 +466,22 @@ def run(
             "segmentation": cmap.segmentation,
             "n_photos": len(photos),
             "n_used": len(views),
-            "n_cracks": len(cracks),
+            "n_cracks": len(cmap.cracks),
             "length_m": cmap.length_m,
-            "covered_wall_m2": covered,
-            "n_dropped_straight": n_straight,
+            "covered_wall_m2": cmap.covered_wall_m2,
+            "n_dropped_straight": cmap.n_dropped_straight,
+            "n_along_crease": cmap.n_along_crease,
             "warnings": [f"{rel} skipped: {why}" for rel, why in skipped.items()],
         },
     )
     logger.info(
         "crack map: %d crack(s), %.2f m, on %.1f m² of wall seen by ≥ %d of %d photos",
-        len(cracks), cmap.length_m, covered, cfg.min_views, len(views),
+        len(cmap.cracks), cmap.length_m, cmap.covered_wall_m2, cfg.min_views, len(views),
     )  # fmt: skip
     return CrackMapResult(
         report=report,
         map=path,
-        n_cracks=len(cracks),
+        n_cracks=len(cmap.cracks),
         length_m=cmap.length_m,
         n_photos=len(photos),
         n_skipped=len(skipped),

@@ -101,6 +101,13 @@ class CrackMapConfig:
     by more than `crease_deg` within this distance (a cordon's underside, a corner, the
     wall's foot or top) is not a crack: shadows and silhouettes line the creases."""
     crease_deg: float = 20.0
+    shadow_m: float = 0.5
+    """A stretch of line that runs parallel to a crease of the model (`crease_deg`) this
+    close to it, on either side, is not a crack: the shadow under a cordon, the black
+    crust under the coping, the damp line at the wall's foot follow the crease; a crack
+    crosses it. 0 turns the test off. Metres."""
+    parallel_deg: float = 30.0
+    """A line is parallel to a crease when their directions are within this angle."""
     contrast: float = 0.85
     """Crack contrast 1 − floor/background assumed for the widths (the real-profile
     calibration's prior mean, overlays/cracks/model/profile_calibration.json)."""
@@ -296,6 +303,8 @@ class Voxels:
 
     points: np.ndarray
     """(M, 3) mean hit per voxel, metres, site frame."""
+    normals: np.ndarray
+    """(M, 3) mean normal of the model at the voxel's hits (towards the photos)."""
     width_mm: np.ndarray
     """(M,) median width of the voxel's hits from its finest-footprint photo."""
     footprint_mm: np.ndarray
@@ -373,7 +382,7 @@ def vote(
         say = agree | (foot_j <= cfg.coarse_ratio * foot[seen])
         n_seen[seen[say]] += 1
         n_agree[seen[agree]] += 1
-    return Voxels(points=pts, width_mm=width, footprint_mm=foot, n_agree=n_agree, n_seen=n_seen,
+    return Voxels(points=pts, normals=nrm, width_mm=width, footprint_mm=foot, n_agree=n_agree, n_seen=n_seen,
                   crease=on_crease(pts, nrm, mesh, cfg))  # fmt: skip
 
 
@@ -451,16 +460,14 @@ def straight_nodes(p: np.ndarray, cfg: CrackMapConfig) -> np.ndarray:
     return out
 
 
-def split_straight(path: np.ndarray, points: np.ndarray, cfg: CrackMapConfig) -> list[np.ndarray]:
-    """The pieces of `path` (indices into `points`) left once its straight stretches
-    (joints, shadow lines, edges of the model, even where they meet a crack) are cut out."""
-    straight = straight_nodes(points[path], cfg)
-    if not straight.any():
+def cut_out(path: np.ndarray, drop: np.ndarray) -> list[np.ndarray]:
+    """The runs of `path` left once the nodes flagged in `drop` ((N,) bool) are cut out."""
+    if not drop.any():
         return [path]
     pieces: list[np.ndarray] = []
     cur: list[int] = []
-    for k, st in zip(path, straight, strict=True):
-        if st:
+    for k, d in zip(path, drop, strict=True):
+        if d:
             if cur:
                 pieces.append(np.array(cur))
             cur = []
@@ -469,6 +476,57 @@ def split_straight(path: np.ndarray, points: np.ndarray, cfg: CrackMapConfig) ->
     if cur:
         pieces.append(np.array(cur))
     return pieces
+
+
+def split_straight(path: np.ndarray, points: np.ndarray, cfg: CrackMapConfig) -> list[np.ndarray]:
+    """The pieces of `path` (indices into `points`) left once its straight stretches
+    (joints, shadow lines, edges of the model, even where they meet a crack) are cut out."""
+    return cut_out(path, straight_nodes(points[path], cfg))
+
+
+def tangents(p: np.ndarray, half_m: float = 0.03) -> np.ndarray:
+    """(N, 3) unit directions along polyline `p`, each over a chord of ±`half_m`."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    lo = np.column_stack([np.interp(s - half_m, s, p[:, k]) for k in range(3)])
+    hi = np.column_stack([np.interp(s + half_m, s, p[:, k]) for k in range(3)])
+    t = hi - lo
+    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def along_crease(
+    points: np.ndarray, normals: np.ndarray, mesh: MeshRays, cfg: CrackMapConfig
+) -> np.ndarray:
+    """(N,) bool: the nodes of polyline `points` (normals of the model at them) where it
+    runs parallel to a crease of the model within `shadow_m` on either side.
+
+    Probes every `crease_m` out to `shadow_m` across the line, in the surface's plane:
+    where the model's normal there turns by more than `crease_deg` from the line's, the
+    crease runs along the cross product of the two normals; the node is flagged when
+    that is within `parallel_deg` of the line's direction, taken over a chord of
+    ±2·`crease_m` (a crack's zigzags are shorter, a shadow line runs on). A majority over
+    ±`crease_m` keeps a single noisy probe from cutting a crack."""
+    n_pts = len(points)
+    out = np.zeros(n_pts, bool)
+    if cfg.shadow_m <= 0 or n_pts < 2:
+        return out
+    t = tangents(points, 2.0 * cfg.crease_m)
+    side = np.cross(normals, t)
+    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-12)
+    n0 = mesh.face_normals(points)
+    cos_turn = np.cos(np.radians(cfg.crease_deg))
+    cos_par = np.cos(np.radians(cfg.parallel_deg))
+    for dist in np.arange(cfg.crease_m, cfg.shadow_m + 1e-9, cfg.crease_m):
+        for sign in (1.0, -1.0):
+            n = mesh.face_normals(points + sign * dist * side)
+            turn = np.abs(np.einsum("ij,ij->i", n, n0)) < cos_turn
+            axis = np.cross(n0, n)
+            axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+            out |= turn & (np.abs(np.einsum("ij,ij->i", axis, t)) >= cos_par)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    lo = np.searchsorted(s, s - cfg.crease_m, side="left")
+    hi = np.searchsorted(s, s + cfg.crease_m, side="right")
+    c = np.concatenate([[0], np.cumsum(out)])
+    return (c[hi] - c[lo]) * 2 > (hi - lo)
 
 
 def smooth(p: np.ndarray, k: int = 2) -> np.ndarray:

@@ -55,6 +55,11 @@ class MeasureParams:
     """Parallel profiles averaged at each station (spread along the crack)."""
     saturated_fraction: float = 0.02
     """Fraction of clipped pixels around the crack beyond which the photo is rejected."""
+    local_background_px: float | None = 3.0
+    """Each station is fitted again with the background right beside the crack's edges
+    (this many pixels beyond 3σ of each edge, `bar_width`): a stain or a swell of the
+    texture around the crack would otherwise be read as width and blur. None: the
+    background of the whole profile."""
     max_blur_px: float = 3.0
     """Blur σ at the marker's edges (or, without an ArUco marker, fitted across the
     crack) beyond which the photo is refused as out of focus, pixels."""
@@ -418,7 +423,11 @@ def _fit_profiles(
     single-profile model calibrated on real profiles (`single.crack_width`, on the
     8-bit values), and the record says so.
     """
-    first = [bar_width(pr) if np.all(np.isfinite(pr)) else None for pr in profiles]
+    local = p.local_background_px
+    first = [
+        bar_width(pr, local_background_px=local) if np.all(np.isfinite(pr)) else None
+        for pr in profiles
+    ]
     resolved = [
         f for f in first if f is not None and f.ok and f.width_px > max(3.0, 2.5 * f.blur_px)
     ]
@@ -429,8 +438,9 @@ def _fit_profiles(
         blur = float(np.median([f.blur_px for f in resolved]))
         if blur > p.max_blur_px:
             raise UserError(_out_of_focus(blur, "across the crack"))
+        kw = {"blur_sigma_px": blur, "floor": floor, "floor_sigma": floor_sigma}
         fits = [
-            (i, bar_width(pr, blur_sigma_px=blur, floor=floor, floor_sigma=floor_sigma))
+            (i, bar_width(pr, local_background_px=local, **kw))
             for i, pr in enumerate(profiles)
             if first[i] is not None
         ]

@@ -25,8 +25,10 @@ alone (tests/overlays/cracks/test_profile.py does, with analytic blurred bars).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -91,6 +93,7 @@ def bar_width(
     floor: float | None = None,
     floor_sigma: float = 0.0,
     max_width_px: float | None = None,
+    local_background_px: float | None = None,
 ) -> BarWidth:
     """Width of the dark bar in one intensity profile taken across it.
 
@@ -107,11 +110,26 @@ def bar_width(
         measurable. None fits the depth.
     floor_sigma: uncertainty of `floor`, propagated into `sigma_px`.
     max_width_px: widest bar accepted (default: a third of the profile length).
+    local_background_px: when given, the fit is made again on the samples within
+        w/2 + 3σ + `local_background_px` of the first fit's centre: the background is
+        then the surface right beside the bar's edges. A stain, a damp halo or a swell
+        of the texture around the crack bends the surface over the whole profile, and
+        a line through it reads the dark shoulders as width (and as blur).
 
     Returns a `BarWidth`; `ok` is False, with a reason, when the profile holds no
     dark bar (no deficit, bar at the profile's end, fit diverged).
     """
     y = np.asarray(profile, dtype=np.float64).ravel()
+    if local_background_px is not None:
+        return _local_refit(
+            y,
+            bar_width(y, pixel_size_mm=pixel_size_mm, step_px=step_px,
+                      blur_sigma_px=blur_sigma_px, floor=floor, floor_sigma=floor_sigma,
+                      max_width_px=max_width_px),
+            margin_px=local_background_px,
+            pixel_size_mm=pixel_size_mm, step_px=step_px, blur_sigma_px=blur_sigma_px,
+            floor=floor, floor_sigma=floor_sigma, max_width_px=max_width_px,
+        )  # fmt: skip
     n = y.size
     if n < 7 or not np.all(np.isfinite(y)):
         return _failed("profile too short or not finite")
@@ -137,11 +155,9 @@ def bar_width(
 
     fix_d = floor is not None
     fix_s = blur_sigma_px is not None
-    s0 = float(blur_sigma_px) if fix_s else 1.0
-    if fix_d:
-        d0 = max(float(b0_at0 + b1 * c0) - float(floor), 1e-9)
-    else:
-        d0 = d_peak
+    s0 = float(blur_sigma_px) if blur_sigma_px is not None else 1.0
+    floor_v = float(floor) if floor is not None else 0.0
+    d0 = max(float(b0_at0 + b1 * c0) - floor_v, 1e-9) if fix_d else d_peak
     w0 = float(np.clip(area / max(d0, 1e-9), 0.1, max_w))
 
     # Parameters: c, log w, [log d], [log(σ − σ_min)], b0 (background at c), b1 —
@@ -160,16 +176,16 @@ def bar_width(
         i += 0 if fix_s else 1
         b0, b1_ = p[i], p[i + 1]
         if d is None:  # depth from the known floor: background at c minus floor
-            d = b0 - float(floor)
+            d = b0 - floor_v
         return c, w, d, s, b0, b1_
 
-    p0 = [c0, np.log(w0)]
+    start = [c0, float(np.log(w0))]
     if not fix_d:
-        p0.append(np.log(max(d0, 1e-6)))
+        start.append(float(np.log(max(d0, 1e-6))))
     if not fix_s:
-        p0.append(np.log(max(s0 - s_min, 1e-3)))
-    p0 += [float(b0_at0 + b1 * c0), float(b1)]
-    p0 = np.asarray(p0, float)
+        start.append(float(np.log(max(s0 - s_min, 1e-3))))
+    start += [float(b0_at0 + b1 * c0), float(b1)]
+    p0 = np.asarray(start, float)
 
     def resid(p: np.ndarray) -> np.ndarray:
         c, w, d, s, b0, b1_ = unpack(p)
@@ -229,6 +245,26 @@ def bar_width(
         resolved=bool(w > 2.0 * s),
         rms=rms,
     )
+
+
+def _local_refit(
+    y: np.ndarray, first: BarWidth, *, margin_px: float, step_px: float, **kw: Any
+) -> BarWidth:
+    """`first` (the fit over the whole profile `y`) fitted again on the samples within
+    w/2 + 3σ + `margin_px` of its centre; `first` itself when that is the whole profile."""
+    if not first.ok:
+        return first
+    half = 0.5 * first.width_px + 3.0 * first.blur_px + margin_px
+    lo = max(0, int(np.floor((first.center_px - half) / step_px)))
+    hi = min(y.size, int(np.ceil((first.center_px + half) / step_px)) + 1)
+    if lo == 0 and hi == y.size:
+        return first
+    if hi - lo < 7:
+        return _failed("too few samples beside the bar for a local background")
+    # The widest bar accepted stays the whole profile's (the window is mostly bar).
+    kw["max_width_px"] = kw.get("max_width_px") or (y.size - 1) * step_px / 3.0
+    r = bar_width(y[lo:hi], step_px=step_px, **kw)
+    return dataclasses.replace(r, center_px=r.center_px + lo * step_px) if r.ok else r
 
 
 def blurred_bar(

@@ -4,13 +4,15 @@ file read back through its owner."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pycolmap
 import pytest
 
 from fortezza.formats import FormatError
 from fortezza.site import SiteFolder
-from overlays.cracks import crackmap
+from overlays.cracks import crackmap, mapping
 from overlays.cracks.crackmap import CrackMap, build_map, load_map, read_map, write_map
 from overlays.cracks.mapping import CrackMapConfig, MeshRays, PosedView, segment_view
 
@@ -104,7 +106,7 @@ def synthetic_map():
 
 
 def test_the_map_recovers_the_crack_and_drops_what_one_photo_alone_sees(synthetic_map) -> None:
-    cracks, _, covered = synthetic_map
+    cracks, covered = synthetic_map.cracks, synthetic_map.covered_wall_m2
     truth = truth_polyline()
     assert cracks, "no crack mapped"
     pts = np.vstack([c.points_site_m for c in cracks])
@@ -127,10 +129,11 @@ def test_the_map_recovers_the_crack_and_drops_what_one_photo_alone_sees(syntheti
 
 
 def test_the_map_file_round_trips_through_its_owner(tmp_path, synthetic_map) -> None:
-    cracks, n_straight, covered = synthetic_map
+    cracks = synthetic_map.cracks
     m = CrackMap(epoch="2026-03-01", segmentation="classical", cracks=cracks,
                  photos=("photos/2026-03-01/a.png",), skipped={"photos/x.jpg": "no pose"},
-                 covered_wall_m2=covered, n_dropped_straight=n_straight)  # fmt: skip
+                 covered_wall_m2=synthetic_map.covered_wall_m2,
+                 n_dropped_straight=synthetic_map.n_dropped_straight)  # fmt: skip
     site = SiteFolder(tmp_path)
     write_map(crackmap.map_path(site), m)
     back = load_map(site)
@@ -172,3 +175,39 @@ def test_the_quick_site_map_finds_most_of_the_through_crack(processed_site, tmp_
     assert topic["recall_through_crack"] >= 0.7
     assert topic["false_m_per_10m2"] <= 1.0
     assert 0.2 < topic["width_ratio_median"] < 1.5
+
+
+def ledge_mesh() -> MeshRays:
+    """The wall y = 0 (x in [-1, 1], z in [-1, 1] m) with a ledge from z = 0 to 0.1 m,
+    0.15 m deep (towards -y), as a cordon or a cornice makes creases."""
+    quads = [
+        [(-1, 0, -1), (1, 0, -1), (1, 0, 0), (-1, 0, 0)],  # wall below
+        [(-1, 0, 0), (1, 0, 0), (1, -0.15, 0), (-1, -0.15, 0)],  # underside
+        [(-1, -0.15, 0), (1, -0.15, 0), (1, -0.15, 0.1), (-1, -0.15, 0.1)],  # front
+        [(-1, -0.15, 0.1), (1, -0.15, 0.1), (1, 0, 0.1), (-1, 0, 0.1)],  # top
+        [(-1, 0, 0.1), (1, 0, 0.1), (1, 0, 1), (-1, 0, 1)],  # wall above
+    ]
+    V = np.array([v for q in quads for v in q], float)
+    Fc = np.array([[4 * k, 4 * k + 1, 4 * k + 2] for k in range(5)]
+                  + [[4 * k, 4 * k + 2, 4 * k + 3] for k in range(5)])  # fmt: skip
+    return MeshRays(V, Fc)
+
+
+def test_a_line_along_a_crease_is_suspect_and_a_crack_across_it_is_not() -> None:
+    mesh = ledge_mesh()
+    cfg = CrackMapConfig()
+    y_wall = np.full(81, -1e-4)
+    normal = np.broadcast_to([0.0, -1.0, 0.0], (81, 3))
+    # A shadow line 0.2 m under the ledge, wavy (not ruler-straight): flagged.
+    x = np.linspace(-0.4, 0.4, 81)
+    shadow = np.column_stack([x, y_wall, -0.2 + 0.01 * np.sin(25 * x)])
+    assert mapping.along_crease(shadow, normal, mesh, cfg).all()
+    # Beyond `shadow_m` of the crease, or with the test off: kept.
+    far = shadow - [0.0, 0.0, cfg.shadow_m + 0.1]
+    assert not mapping.along_crease(far, normal, mesh, cfg).any()
+    off = dataclasses.replace(cfg, shadow_m=0.0)
+    assert not mapping.along_crease(shadow, normal, mesh, off).any()
+    # A zigzag crack coming up to the ledge, across it: kept.
+    z = np.linspace(-0.8, -0.02, 81)
+    crack = np.column_stack([0.02 * np.sign(np.sin(60 * z)), y_wall, z])
+    assert not mapping.along_crease(crack, normal, mesh, cfg).any()

@@ -59,3 +59,24 @@ def test_no_bar_is_reported_not_invented() -> None:
     # A bar at the very end of the profile is not measured.
     y = blurred_bar(31, width_px=2.0, center_px=29.5)
     assert not bar_width(y, floor=0.1).ok
+
+
+@pytest.mark.parametrize(("width_px", "floor", "tol"), [(8.0, None, 0.02), (1.5, 0.1, 0.04)])
+def test_a_stain_around_the_crack_is_not_width(
+    width_px: float, floor: float | None, tol: float
+) -> None:
+    """A crack inside a stain (the surface up to 15 % darker beside it, recovering over
+    ~10 px, more on one side): a line through the whole profile reads the dark shoulders
+    as width; the background beside the edges (`local_background_px`) much less."""
+    n = 71
+    x = np.arange(n, dtype=float)
+    cover = (1.0 - blurred_bar(n, width_px=width_px, blur_sigma_px=0.8)) / 0.9
+    stain = 1.0 - 0.15 * np.exp(-0.5 * ((x - 38.0) / 10.0) ** 2)
+    y = stain * (1.0 - cover) + 0.1 * cover
+    blur = None if floor is None else float(np.hypot(0.8, 1 / np.sqrt(12)))
+    whole = bar_width(y, floor=floor, blur_sigma_px=blur)
+    local = bar_width(y, floor=floor, blur_sigma_px=blur, local_background_px=3.0)
+    assert whole.ok and local.ok, (whole.reason, local.reason)
+    assert whole.width_px > (1.0 + 2 * tol) * width_px  # the bias this guards against
+    assert local.width_px == pytest.approx(width_px, rel=tol)
+    assert abs(local.center_px - 35.0) < 0.2
