@@ -167,6 +167,82 @@ def summary_tables(rows: list[dict], times: list[float]) -> list[Table]:
     return [t, w, o]
 
 
+# --- widths on other seeds of the sample site ---------------------------------------
+
+SEED_DISTANCES_M = (1.2, 2.0, 2.5)
+SEEDS_DEV = (0, 1, 3)
+"""Seeds the local background was developed on (seed 3 showed the bias)."""
+SEEDS_HELD_OUT = (2,)
+"""Not looked at while fixing."""
+
+
+def seed_tables() -> list[Table]:
+    """Close-up widths (f = 50 mm) per seed of the sample site's panel, the background
+    of the whole profile (before) and the background beside the edges (now), on the
+    same photos in the same run."""
+    import dataclasses
+
+    from fortezza.errors import UserError
+    from overlays.cracks.measure import MeasureParams, measure_photo
+    from overlays.cracks.pipeline import record
+    from sample_site.closeups import render_closeup
+    from sample_site.evaluate_cracks import score_image
+
+    now = MeasureParams()
+    variants = {"before": dataclasses.replace(now, local_background_px=None), "now": now}
+    errs: dict[tuple[str, int, float, float], float] = {}
+    px: dict[tuple[float, float], float] = {}
+    seeds = SEEDS_DEV + SEEDS_HELD_OUT
+    for seed in seeds:
+        for d in SEED_DISTANCES_M:
+            image, truth = render_closeup(50.0, d, seed=seed)
+            for label, params in variants.items():
+                try:
+                    m = measure_photo(image, marker_size_mm=40.0, params=params)
+                    rec = record(m, photo="", epoch="", crack="H1", limit_mm=0.3, overlay=None)
+                except UserError as e:
+                    print(f"seed {seed}, {d:g} m, {label}: {e}")
+                    rec = None
+                for r in score_image(image, truth, rec):
+                    errs[(label, seed, d, r["width_mm"])] = r["error_pct"]
+                    px[(d, r["width_mm"])] = r["width_px"]
+            print(f"seed {seed}, {d:g} m done", flush=True)
+    widths = sorted({k[3] for k in errs})
+    dist = " / ".join(f"{d:g}" for d in SEED_DISTANCES_M)
+    t = Table(
+        f"Close-up width error % per seed, f = 50 mm at {dist} m: before → now",
+        ["width mm", "pixels", *(f"seed {s}" + (" (held out)" if s in SEEDS_HELD_OUT else "")
+                                 for s in seeds)],
+    )  # fmt: skip
+
+    def cell(label: str, s: int, w: float) -> str:
+        v = [errs.get((label, s, d, w), float("nan")) for d in SEED_DISTANCES_M]
+        return " / ".join("n.a." if not np.isfinite(e) else f"{e:+.1f}" for e in v)
+
+    for w in widths:
+        pix = " / ".join(f"{px.get((d, w), float('nan')):.2f}" for d in SEED_DISTANCES_M)
+        t.add(w, pix, *(f"{cell('before', s, w)} → {cell('now', s, w)}" for s in seeds))
+    worst = Table(
+        "Worst |error| % by pixels across, all seeds and distances",
+        ["seeds", "pixels across", "before", "now", "target"],
+    )
+    for name, group in (("development " + ", ".join(map(str, SEEDS_DEV)), SEEDS_DEV),
+                        ("held out " + ", ".join(map(str, SEEDS_HELD_OUT)), SEEDS_HELD_OUT)):  # fmt: skip
+        for lo, hi, target in ((3.0, np.inf, "≤ 5"), (1.5, 3.0, "≤ 10")):
+            row = []
+            for label in variants:
+                v = [abs(e) for (lb, s, d, w), e in errs.items() if lb == label and s in group
+                     and lo <= px[(d, w)] < hi and np.isfinite(e)]  # fmt: skip
+                row.append(max(v) if v else float("nan"))
+            worst.add(name, f"≥ {lo:g}" if not np.isfinite(hi) else f"{lo:g}–{hi:g}", *row, target)
+    t.note = (
+        "before: the bar fitted over the whole profile (MeasureParams.local_background_px=None); "
+        "now: refitted on the bar and 3 px beyond 3σ of its edges (the default); classical "
+        "segmentation; n.a.: no estimate (the marker not found at 2.5 m on seed 1)"
+    )
+    return [t, worst]
+
+
 # --- widths on real single profiles --------------------------------------------------
 
 
@@ -221,6 +297,9 @@ def real_profile_tables() -> list[Table]:
         methods = {
             "Fortezza calibrated (crack_width)": lambda v: crack_width(v, calibration=cal),
             "current bar_width (floor fitted)": lambda v: bar_width(v),
+            "bar_width, background beside the edges": lambda v: bar_width(
+                v, local_background_px=3.0
+            ),
         }
         for label, fn in methods.items():
             t0 = time.perf_counter()
@@ -342,9 +421,10 @@ def facade_table(paths: list[str]) -> Table:
     )  # fmt: skip
     base = CrackMapConfig()
     variants = [
-        ("Fortezza: ≥ 3 photos agree, off creases", base),
+        ("Fortezza: ≥ 3 photos agree, off creases and lines along them", base),
+        ("before: no test of lines along creases", dataclasses.replace(base, shadow_m=0.0)),
         ("one photo suffices (no vote)", dataclasses.replace(base, min_views=1, min_agreement=0.0)),
-        ("vote, no crease test", dataclasses.replace(base, crease_deg=90.0)),
+        ("vote, no crease tests", dataclasses.replace(base, crease_deg=90.0)),
     ]
     for root in facade_sites(paths):
         site = SiteFolder(root)
@@ -368,10 +448,11 @@ def facade_table(paths: list[str]) -> Table:
                   r["covered_wall_m2"], r["width_ratio_median"], len(seg.views), secs)  # fmt: skip
     t.note = (
         f"tolerance {TOLERANCE_M * 100:g} cm (3D); targets: recall ≥ 0.80, ≤ 0.5 m of false crack per "
-        "10 m² of covered wall (wall seen by ≥ 3 photos, the vote's minimum); the three rows of a site merge the same "
+        "10 m² of covered wall (wall seen by ≥ 3 photos, the vote's minimum); the through crack's truth "
+        "stops at the wall's top (6.5 m); the rows of a site merge the same "
         "segmented photos (learned model); s: the step's wall time (segmentation included when not "
         "cached) for the first row, the merging alone for the others; seed 0 is the development site "
-        "(the options were chosen on it), other seeds are held out"
+        "(the options were chosen on it, shadow_m = 0.5 m among them), seed 2 is held out"
     )
     return t
 
@@ -388,6 +469,10 @@ def main() -> None:
         seg = segmentation_table()
         write_tables("cracks_segmentation", [seg] if seg else [], command="python -m bench.cracks --segmentation",
                      intro="Crack segmentation on real images, held-out images only.")  # fmt: skip
+        return
+    if "--seeds" in sys.argv:
+        write_tables("cracks_seeds", seed_tables(), command="python -m bench.cracks --seeds",
+                     intro="Close-up widths on other seeds of the sample site's panel.")  # fmt: skip
         return
     if "--profiles" in sys.argv:
         write_tables("cracks_profiles", real_profile_tables(), command="python -m bench.cracks --profiles",

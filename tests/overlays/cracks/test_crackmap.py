@@ -10,6 +10,7 @@ import numpy as np
 import pycolmap
 import pytest
 
+from fortezza.errors import UserError
 from fortezza.formats import FormatError
 from fortezza.site import SiteFolder
 from overlays.cracks import crackmap, mapping
@@ -156,9 +157,10 @@ def test_a_site_without_a_model_has_nothing_to_map(tmp_path) -> None:
 @pytest.mark.slow
 def test_the_quick_site_map_finds_most_of_the_through_crack(processed_site, tmp_path) -> None:
     """The map of the quick site (seed 0) against its ground truth, through `fortezza
-    evaluate`'s topic. Bounds below the figures measured on 2026-12-18 (recall 0.78,
-    0.68 m of false crack per 10 m², docs/bench/cracks_facade.md): a regression check,
-    not the issue's targets (≥ 0.80, ≤ 0.5), which the map does not meet yet."""
+    evaluate`'s topic. Bounds below the figures measured on 2026-12-18 (recall 0.81,
+    0.28 m of false crack per 10 m², docs/bench/cracks_facade.md; before the test of
+    lines along creases 0.81 and 0.68): a regression check with some slack, not the
+    issue's targets (≥ 0.80, ≤ 0.5)."""
     import shutil
 
     from overlays.cracks.crackmap import run
@@ -172,8 +174,8 @@ def test_the_quick_site_map_finds_most_of_the_through_crack(processed_site, tmp_
     assert res.n_skipped == 0 and res.n_cracks > 0
     assert "crackmap" in TOPICS  # `fortezza evaluate` reports it
     topic = evaluate_crackmap.evaluate(site)
-    assert topic["recall_through_crack"] >= 0.7
-    assert topic["false_m_per_10m2"] <= 1.0
+    assert topic["recall_through_crack"] >= 0.75
+    assert topic["false_m_per_10m2"] <= 0.6
     assert 0.2 < topic["width_ratio_median"] < 1.5
 
 
@@ -211,3 +213,33 @@ def test_a_line_along_a_crease_is_suspect_and_a_crack_across_it_is_not() -> None
     z = np.linspace(-0.8, -0.02, 81)
     crack = np.column_stack([0.02 * np.sign(np.sin(60 * z)), y_wall, z])
     assert not mapping.along_crease(crack, normal, mesh, cfg).any()
+
+
+def test_photos_the_map_cannot_use_are_skipped_with_why(tmp_path, monkeypatch) -> None:
+    """A photo without a pose, a saturated one, one of another size and one that does not
+    decode are skipped, each with its reason; the others are segmented."""
+    import cv2
+
+    site = SiteFolder(tmp_path)
+    (tmp_path / "site.toml").write_text('[site]\nname = "Skips"\n')
+    shots = tmp_path / "photos" / "2026-03-01"
+    shots.mkdir(parents=True)
+    cam = posed("a.png", (0.1, -1.0, 0.05))
+    cv2.imwrite(str(shots / "a.png"), render(cam))
+    cv2.imwrite(str(shots / "b.png"), render(cam, seed=1))  # not registered
+    cv2.imwrite(str(shots / "c.png"), np.full((H, W, 3), 255, np.uint8))  # saturated
+    cv2.imwrite(str(shots / "d.png"), render(cam)[::2, ::2])  # another size
+    (shots / "e.png").write_bytes(b"not an image")
+    poses = {n: dataclasses.replace(cam, name=n) for n in ("a.png", "c.png", "d.png", "e.png")}
+    monkeypatch.setattr(crackmap, "posed_views", lambda sparse: poses)
+    seg = crackmap.segment_site(site, CrackMapConfig(method="classical"), show_progress=False)
+    assert [v.name for v in seg.views] == ["a.png"]
+    why = {k.rsplit("/", 1)[-1]: v for k, v in seg.skipped.items()}
+    assert set(why) == {"b.png", "c.png", "d.png", "e.png"}
+    assert "no pose" in why["b.png"]
+    assert "saturated" in why["c.png"]
+    assert "320×240 px" in why["d.png"]
+    assert "not a readable image" in why["e.png"]
+    # One usable photo cannot be voted on: a one-line message, not an empty map.
+    with pytest.raises(UserError, match="at least 3 posed photos"):
+        build_map(seg.views, seg.posed, wall_mesh(), CrackMapConfig())
