@@ -4,7 +4,9 @@ chosen there; the held-out half and the whole are printed for the report only).
 
     python -m bench.mvs_dev size=800 fusion_neighbours=6 --sceaux-site SITE
 
-The arguments are `MvsConfig` fields as KEY=VALUE (plus size, the dense long side). Depth maps are cached per (size, depth-map options) in the temporary folder,
+The arguments are `MvsConfig` fields as KEY=VALUE (plus size, the dense long side, and
+method=sgbm for the SGBM preview through the same comparison); --held-out adds the
+held-out half and the whole to the line (for the report, never for choosing). Depth maps are cached per (size, depth-map options) in the temporary folder,
 so variants of the fusion and mesh options reuse them. Prints one line "RESULT {...}".
 """
 
@@ -50,12 +52,19 @@ def main() -> None:
     }
     over = dict(given)
     size = int(over.pop("size", 600))
+    method = str(over.pop("method", "patchmatch"))  # sgbm: the baseline, same comparison
     site = Path(sys.argv[sys.argv.index("--sceaux-site") + 1])
     sparse, images = site / "model" / "sparse", site / "model" / "work" / "images"
     cache = Path(tempfile.gettempdir()) / "fortezza-mvs-dev"
     cache.mkdir(exist_ok=True)
+    code = b"".join(Path(m.__file__).read_bytes() for m in (mvs, mvs.kern) if m.__file__)
     key = json.dumps(
-        [size, str(site), {k: v for k, v in over.items() if k not in FUSION_KEYS}],
+        [
+            size,
+            str(site),
+            {k: v for k, v in over.items() if k not in FUSION_KEYS},
+            hashlib.md5(code).hexdigest(),
+        ],
         sort_keys=True,
     )
     f = cache / f"{hashlib.md5(key.encode()).hexdigest()[:12]}.pkl"
@@ -69,12 +78,12 @@ def main() -> None:
         return r
 
     mvs.depth_maps = cached  # type: ignore[assignment]
-    cfg = DenseConfig(method="patchmatch", max_size_px=size, mvs=MvsConfig(**over))
+    cfg = DenseConfig(method=method, max_size_px=size, mvs=MvsConfig(**over))  # type: ignore[arg-type]
     t0, c0 = time.perf_counter(), time.process_time()
     d = run_dense(pycolmap.Reconstruction(sparse), images, cfg, show_progress=False)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     m = run_mesh(d.vertices, d.faces, d.colors, d.voxel_m, MeshConfig())
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     with tempfile.TemporaryDirectory() as tmp:
         ply = Path(tmp) / "mesh.ply"
         write_ply(ply, m.full_vertices, m.full_faces, m.full_colors)
@@ -83,7 +92,8 @@ def main() -> None:
         **given,
         "dense_s": t1 - t0,
         "mesh_s": t2 - t1,
-        "cpu_s": time.process_time() - c0,
+        "dense_cpu_s": c1 - c0,
+        "mesh_cpu_s": c2 - c1,
         "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
         "faces": len(m.full_faces),
         "points": d.n_points,

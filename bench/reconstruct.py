@@ -44,6 +44,7 @@ import pycolmap
 
 from bench.harness import Table, main_guard, write_tables
 from fortezza.config import parse_config
+from reconstruct.dense_types import MvsConfig
 
 logger = logging.getLogger("bench.reconstruct")
 
@@ -399,6 +400,9 @@ def _icp_similarity(src: np.ndarray, dst: np.ndarray, max_dist: float) -> np.nda
 
 DENSE_METHODS = ("sgbm", "patchmatch")
 
+PATCHMATCH_BEFORE = MvsConfig(geom_iterations=1, prior_weight=0.0, mesh_cell_px=2.0)
+"""The CPU PatchMatch's options as session 5 left them (the table's "before" row)."""
+
 
 def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
     import dataclasses
@@ -446,17 +450,21 @@ def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
         sparse, images = site / "model" / "sparse", site / "model" / "work" / "images"
         # the new method first (the machine is shared: what finishes first is kept),
         # then today's default; ratios against the latter
-        runs = [("patchmatch", size), ("sgbm", 1000)]
+        # PatchMatch as today and as the previous session left it (before), then SGBM
+        runs = [("patchmatch", size, ""), ("patchmatch", size, "before"), ("sgbm", 1000, "")]
         if size != 1000 and "--dense-all" in sys.argv:
-            runs += [("sgbm", size), ("patchmatch", 1000)]
+            runs += [("sgbm", size, ""), ("patchmatch", 1000, "")]
         rows = []
-        for method, px in runs:
-            ply = work / f"{method}{px}.ply"
+        for method, px, variant in runs:
+            ply = work / f"{method}{px}{variant}.ply"
             dcfg = DenseConfig(method=method, max_size_px=px)  # type: ignore[arg-type]
+            if variant == "before":
+                dcfg = dataclasses.replace(dcfg, mvs=PATCHMATCH_BEFORE)
             r = run_dense_child(sparse, images, dcfg, ply)
-            rows.append((f"{method} {px} px", r, compare_openmvs(ply, sparse)))
+            name = f"{method} {px} px" + (f" ({variant})" if variant else "")
+            rows.append((name, r, compare_openmvs(ply, sparse)))
             logger.info("%s: %s %s", rows[-1][0], r, rows[-1][2])
-        base = rows[1][1]["dense_s"] + rows[1][1]["mesh_s"]
+        base = next(r["dense_s"] + r["mesh_s"] for n, r, _ in rows if n.startswith("sgbm"))
         for name, r, c in rows:
             t.add(
                 name,

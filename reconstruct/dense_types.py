@@ -43,9 +43,27 @@ class MvsConfig:
     geom_iterations: int = 1
     """Sweeps at full resolution with the geometric-consistency term (needs every
     view's depth map first, so each doubles the fine cost)."""
+    geom_sweeps: int = 1
+    """Red-black sweeps in each geometric-consistency iteration."""
     geom_weight: float = 0.2
     """Weight of the reprojection error (px, capped at `geom_max_px`) in the cost."""
     geom_max_px: float = 3.0
+    prior_weight: float = 0.0
+    """Planar prior (ACMP): weight of its penalty in the cost of the geometric
+    iterations (0: none). The prior is a plane per pixel from a Delaunay
+    triangulation, in the image, of the confident depths of the photometric pass;
+    where photo-consistency is flat (smooth coping, render) it decides."""
+    prior_max_cost: float = 0.3
+    """Depths with a photometric cost below this are the prior's vertices."""
+    prior_step_px: int = 5
+    """One vertex (the most confident depth) per cell of this many pixels."""
+    prior_max_edge_px: float = 40.0
+    """Triangles with a longer edge give no prior (no plane guessed across a large
+    area without confident depth: a hole stays a hole)."""
+    prior_depth_rel: float = 0.02
+    """σ of the depth's relative distance to the prior plane."""
+    prior_normal_deg: float = 10.0
+    """σ of the normal's angle to the prior plane's."""
     max_cost: float = 0.6
     """Pixels whose final cost (1 − NCC, + geometric term) is above this get no depth."""
     min_texture: float = 1.0

@@ -131,6 +131,65 @@ def _source_arrays(
     )
 
 
+def planar_prior(
+    K: np.ndarray, depth: np.ndarray, cost: np.ndarray, m: MvsConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """ACMP's planar prior of one view: depth (H, W) float32 (0 = none) and unit
+    normal (H, W, 3), camera frame, of the plane of the Delaunay triangle (in the
+    image) of confident depths that holds each pixel.
+
+    Vertices: per cell of `prior_step_px`, the depth of lowest cost below
+    `prior_max_cost`. Triangles with an edge over `prior_max_edge_px`, seen at a
+    grazing angle (> 80°) or spanning a depth step (> 10 %) give no prior."""
+    from scipy.spatial import Delaunay
+
+    H, W = depth.shape
+    pz = np.zeros((H, W), np.float32)
+    pn = np.zeros((H, W, 3), np.float32)
+    ys, xs = np.nonzero((depth > 0) & (cost < m.prior_max_cost))
+    if len(xs) < 3:
+        return pz, pn
+    st = m.prior_step_px
+    cell = (ys // st) * (W // st + 1) + xs // st
+    order = np.lexsort((cost[ys, xs], cell))
+    _, first = np.unique(cell[order], return_index=True)
+    sel = order[first]
+    uv = np.column_stack([xs[sel], ys[sel]]).astype(np.float64)
+    if len(uv) < 3:
+        return pz, pn
+    z = depth[ys[sel], xs[sel]].astype(np.float64)
+    Kinv = np.linalg.inv(K)
+    X = (np.column_stack([uv, np.ones(len(uv))]) @ Kinv.T) * z[:, None]
+    try:
+        tri = Delaunay(uv)
+    except Exception:  # scipy's QhullError: all vertices on a line
+        return pz, pn
+    S = tri.simplices
+    e = uv[S] - uv[np.roll(S, 1, axis=1)]
+    long_edge = np.sqrt((e**2).sum(-1)).max(1) > m.prior_max_edge_px
+    zs = z[S]
+    step = zs.max(1) > 1.1 * zs.min(1)
+    n = np.cross(X[S[:, 1]] - X[S[:, 0]], X[S[:, 2]] - X[S[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    c = X[S].mean(1)
+    cos = (n * c).sum(1) / np.linalg.norm(c, axis=1)
+    n[cos > 0] *= -1  # facing the camera
+    grazing = np.abs(cos) < np.cos(np.radians(80))
+    good = ~(long_edge | step | grazing)
+    dp = (n * X[S[:, 0]]).sum(1)
+    gx, gy = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    s = tri.find_simplex(np.column_stack([gx.ravel(), gy.ravel()])).reshape(H, W)
+    inside = s >= 0
+    inside[inside] = good[s[inside]]
+    si = s[inside]
+    r = np.column_stack([gx[inside], gy[inside], np.ones(len(si))]) @ Kinv.T
+    den = (n[si] * r).sum(1)
+    zi = np.where(den < -1e-9, dp[si] / np.minimum(den, -1e-9), 0.0)
+    pz[inside] = zi
+    pn[inside] = n[si]
+    return pz, pn
+
+
 def _patchmatch_view(
     views: list[DenseView],
     lev: _Level,
@@ -143,8 +202,10 @@ def _patchmatch_view(
     m: MvsConfig,
     geom_depths: list[np.ndarray] | None,
     seed: int,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(depth, normal, cost, window sd) of view i at this level."""
+    """(depth, normal, cost, window sd) of view i at this level; `prior`: the
+    planar prior's (depth, normal) maps (`planar_prior`), if any."""
     ref = lev.grey[i]
     H, W = ref.shape
     offs = _offsets(m)
@@ -167,12 +228,22 @@ def _patchmatch_view(
             kern.random_init(rd, rn, Kinv, dmin, dmax, seed)
             depth[bad], normal[bad] = rd[bad], rn[bad]
     use_geom = geom_depths is not None
+    pz, pn = (
+        prior
+        if prior is not None
+        else (np.zeros((1, 1), np.float32), np.zeros((1, 1, 3), np.float32))
+    )
     args = (ref, wts, mu, sd, offs, Kinv, A, kt, srcs, sizes, R, T, KS, KinvS, dsrc) + (
         use_geom,
         m.geom_weight,
         m.geom_max_px,
         m.best_k,
         m.min_texture,
+        pz,
+        pn,
+        m.prior_weight if prior is not None else 0.0,
+        m.prior_depth_rel,
+        float(np.radians(m.prior_normal_deg)),
     )
     cost = np.empty((H, W), np.float32)
     kern.evaluate_all(depth, normal, cost, *args)
@@ -193,6 +264,12 @@ def _patchmatch_view(
                 seed + 2 * it + color,
                 m.flat_decay,
             )
+    if prior is not None and m.prior_weight > 0:
+        # the depth filter reads the evidence (photometric + geometric), not the prior;
+        # texture-less pixels keep the cost they were given by propagation
+        own = np.empty_like(cost)
+        kern.evaluate_all(depth, normal, own, *args[:-5], pz, pn, 0.0, 1.0, 1.0)
+        cost = np.where(sd >= m.min_texture, own, cost)
     return depth, normal, cost, sd
 
 
@@ -216,6 +293,7 @@ def depth_maps(
     n = len(views)
     active = [i for i in range(n) if neighbours[i] and ranges[i][1] > 0]
     state: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    fine_cost: dict[int, np.ndarray] = {}
     for level in range(m.levels - 1, -1, -1):
         lev = _Level(views, level)
         iters = m.iterations if level == 0 else m.iterations_coarse
@@ -237,9 +315,22 @@ def depth_maps(
             )
             if level or not m.geom_iterations:  # keep photometrically supported planes
                 d[c > m.max_cost] = 0
+            else:
+                fine_cost[i] = c
             state[i] = (d, nrm)
         logger.info(
             "mvs: level %d, %d views: %.0f s CPU", level, len(active), time.process_time() - t0
+        )
+    priors: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    if m.prior_weight > 0 and m.geom_iterations:
+        t0 = time.process_time()
+        for i in active:
+            priors[i] = planar_prior(views[i].K, state[i][0], fine_cost[i], m)
+        cover = np.mean([(p[0] > 0).mean() for p in priors.values()]) if priors else 0.0
+        logger.info(
+            "mvs: planar priors cover %.0f %% of the pixels (%.1f s CPU)",
+            100 * cover,
+            time.process_time() - t0,
         )
     costs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for g in range(m.geom_iterations):
@@ -256,11 +347,12 @@ def depth_maps(
                 neighbours[i],
                 ranges[i],
                 state[i],
-                1,
+                m.geom_sweeps,
                 0.125,
                 m,
                 prev,
-                m.seed + 1000 * i + 17,
+                m.seed + 1000 * i + 17 + 31 * g,
+                priors.get(i),
             )
             state[i] = (d, nrm)
             costs[i] = (c, sd)
@@ -414,16 +506,16 @@ def run_mvs(
             "no photo has a stereo partner for dense stereo: photos must be taken from "
             f"positions that see the wall under {cfg.min_angle_deg:.0f}-{cfg.max_angle_deg:.0f}° apart"
         )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     depths, normals = depth_maps(views, neighbours, ranges, m, show_progress=show_progress)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     fuse_nb = (
         choose_neighbours(score, m.fusion_neighbours)
         if m.fusion_neighbours != m.neighbours
         else neighbours
     )
     P, N, C = fuse(views, depths, normals, fuse_nb, m, show_progress=show_progress)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     n_px = int(sum((d > 0).sum() for d in depths))
     if len(P) < 100:
         raise UserError(
@@ -436,12 +528,16 @@ def run_mvs(
     cell = m.mesh_cell_px * float(np.median(gsd))
     V, F, Cv = poisson_mesh(P, N, C, cell, m, cfg.num_threads)
     logger.info(
-        "mvs: depth maps %.0f s, fusion %.0f s (%d px → %d points), Poisson %.0f s",
+        "mvs: depth maps %.0f s (%.0f s CPU), fusion %.0f s (%.0f s CPU; %d px → %d points), "
+        "Poisson %.0f s (%.0f s CPU)",
         t1 - t0,
+        c1 - c0,
         t2 - t1,
+        c2 - c1,
         n_px,
         len(P),
         time.perf_counter() - t2,
+        time.process_time() - c2,
     )
     if len(F) == 0:
         raise UserError("PatchMatch MVS produced an empty mesh")

@@ -105,10 +105,16 @@ def _hyp_cost(
     geom_max: float,
     best_k: int,
     min_sd: float,
+    pz: np.ndarray,
+    pn: np.ndarray,
+    prior_w: float,
+    prior_rel: float,
+    prior_rad: float,
     costs: np.ndarray,
 ) -> float:
     """Aggregated cost of hypothesis (z, n) at pixel (x, y): mean of the best
-    `best_k` views' 1 − weighted NCC (+ geom_w × capped reprojection error)."""
+    `best_k` views' 1 − weighted NCC (+ geom_w × capped reprojection error), plus
+    `prior_w` × the planar prior's penalty where the prior (pz, pn) has a plane."""
     N = A.shape[0]
     S = offs.shape[0]
     rx = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
@@ -147,13 +153,13 @@ def _hyp_cost(
                 continue
             qx = x + offs[k, 0]
             qy = y + offs[k, 1]
-            px = h00 * qx + h01 * qy + h02
-            py = h10 * qx + h11 * qy + h12
-            pz = h20 * qx + h21 * qy + h22
-            if pz <= 0:
+            hx = h00 * qx + h01 * qy + h02
+            hy = h10 * qx + h11 * qy + h12
+            hw = h20 * qx + h21 * qy + h22
+            if hw <= 0:
                 ok = False
                 break
-            v = _bilinear(img, w, h, px / pz, py / pz)
+            v = _bilinear(img, w, h, hx / hw, hy / hw)
             if v < 0:
                 ok = False
                 break
@@ -185,7 +191,32 @@ def _hyp_cost(
         costs[i] = costs[best]
         costs[best] = tmp
         tot += costs[i]
-    return tot / kk
+    c = tot / kk
+    if prior_w > 0:
+        zp = pz[y, x]
+        if zp > 0:
+            c += prior_w * _prior_penalty(z, n0, n1, n2, zp, pn[y, x], prior_rel, prior_rad)
+    return c
+
+
+@njit(cache=True, fastmath=True)
+def _prior_penalty(
+    z: float,
+    n0: float,
+    n1: float,
+    n2: float,
+    zp: float,
+    pn: np.ndarray,
+    rel: float,
+    rad: float,
+) -> float:
+    """ACMP's planar prior as a penalty in [0, 1]: 1 − Gaussian of the depth's
+    relative distance to the prior plane (σ `rel`) × Gaussian of the normals' angle
+    (σ `rad`, radians)."""
+    dz = (z - zp) / (rel * zp)
+    dot = n0 * pn[0] + n1 * pn[1] + n2 * pn[2]
+    ang = np.arccos(min(max(dot, -1.0), 1.0)) / rad
+    return 1.0 - np.exp(-0.5 * (dz * dz + ang * ang))
 
 
 @njit(cache=True, fastmath=True)
@@ -303,6 +334,11 @@ def evaluate_all(
     geom_max,
     best_k,
     min_sd,
+    pz,
+    pn,
+    prior_w,
+    prior_rel,
+    prior_rad,
 ) -> None:
     """Cost of every pixel's current hypothesis."""
     H, W = depth.shape
@@ -336,6 +372,11 @@ def evaluate_all(
                 geom_max,
                 best_k,
                 min_sd,
+                pz,
+                pn,
+                prior_w,
+                prior_rel,
+                prior_rad,
                 costs,
             )
 
@@ -369,6 +410,11 @@ def sweep(
     geom_max,
     best_k,
     min_sd,
+    pz,
+    pn,
+    prior_w,
+    prior_rel,
+    prior_rad,
     dmin,
     dmax,
     pert,
@@ -379,7 +425,7 @@ def sweep(
     """One half-sweep over the pixels of `color` (0 or 1): propagation from the
     other colour (per direction the nearest neighbour and the best of the far ones
     at odd distances 3 … `far`), then refinement (random and perturbed depth and
-    normal, perturbation scale `pert`)."""
+    normal, perturbation scale `pert`, and the planar prior's plane)."""
     H, W = depth.shape
     for y in prange(H):
         np.random.seed(seed + 7919 * y + color)
@@ -486,13 +532,25 @@ def sweep(
                         geom_max,
                         best_k,
                         min_sd,
+                        pz,
+                        pn,
+                        prior_w,
+                        prior_rel,
+                        prior_rad,
                         costs,
                     )
                     if c < bc:
                         bz, b0, b1, b2, bc = z, n0, n1, n2, c
-            # refinement: a random plane, then the best one's depth or normal perturbed
-            for t in range(3):
-                if t == 0:
+            # refinement: a random plane, the best one's depth or normal perturbed, and
+            # the planar prior's plane where there is one
+            n_try = 4 if prior_w > 0 and pz[y, x] > 0 else 3
+            for t in range(n_try):
+                if t == 3:
+                    z = pz[y, x]
+                    n0 = pn[y, x, 0]
+                    n1 = pn[y, x, 1]
+                    n2 = pn[y, x, 2]
+                elif t == 0:
                     z = 1.0 / (1.0 / dmax + np.random.random() * (1.0 / dmin - 1.0 / dmax))
                     n0, n1, n2 = _random_normal(rx, ry, rz)
                 else:
@@ -537,6 +595,11 @@ def sweep(
                     geom_max,
                     best_k,
                     min_sd,
+                    pz,
+                    pn,
+                    prior_w,
+                    prior_rel,
+                    prior_rad,
                     costs,
                 )
                 if c < bc:

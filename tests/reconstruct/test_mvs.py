@@ -18,18 +18,21 @@ PLANE_P = np.array([0.0, 0.0, 4.0])  # a wall 4 m in front of the cameras, tilte
 BLANK = 0.4  # a texture-less square of side 2 × BLANK m around the plane's centre
 
 
-def _texture(X: np.ndarray, rng_phases: np.ndarray) -> np.ndarray:
-    """Band-limited random texture on the plane (grey 0-255), blank in the square."""
+def _texture(X: np.ndarray, rng_phases: np.ndarray, faint: float) -> np.ndarray:
+    """Band-limited random texture on the plane (grey 0-255); in the square the same
+    texture `faint` times as strong (0: blank)."""
     g = np.zeros(X.shape[:-1])
     for fx, fy, ph in rng_phases:
         g += np.sin(fx * X[..., 0] + fy * X[..., 1] + ph)
-    g = 128 + 25 * g
     blank = (np.abs(X[..., 0]) < BLANK) & (np.abs(X[..., 1]) < BLANK)
-    g[blank] = 150.0
+    g = np.where(blank, 150 + 25 * faint * g, 128 + 25 * g)
     return np.clip(g, 0, 255)
 
 
-def _scene(n: int = 5) -> tuple[list[DenseView], np.ndarray]:
+def _scene(
+    n: int = 5, faint: float = 0.0, noise: float = 0.0
+) -> tuple[list[DenseView], np.ndarray]:
+    """`n` views of the plane; `noise`: σ of Gaussian noise per image (grey levels)."""
     rng = np.random.default_rng(3)
     phases = np.column_stack(
         [rng.uniform(-40, 40, 40), rng.uniform(-40, 40, 40), rng.uniform(0, 6.3, 40)]
@@ -44,7 +47,10 @@ def _scene(n: int = 5) -> tuple[list[DenseView], np.ndarray]:
         rays = np.stack([(u - K[0, 2]) / F, (v - K[1, 2]) / F, np.ones_like(u, float)], -1)
         t = ((PLANE_P - c) @ PLANE_N) / (rays @ PLANE_N)
         X = c + t[..., None] * rays
-        g = _texture(X, phases).astype(np.uint8)
+        g = _texture(X, phases, faint)
+        if noise:
+            g = np.clip(g + rng.normal(0, noise, g.shape), 0, 255)
+        g = g.astype(np.uint8)
         views.append(DenseView(name=f"v{i}", K=K, T_cam_site=T, image=np.dstack([g, g, g])))
     score = np.zeros((n, n))
     for a in range(n):
@@ -127,3 +133,35 @@ def test_view_without_partner_is_a_reported_hole_and_memory_is_checked():
         mvs.run_mvs(views, score, [(2.0, 8.0)] * 3, big, show_progress=False)
     with pytest.raises(UserError, match="no photo has a stereo partner"):
         mvs.run_mvs(views, np.zeros((3, 3)), [(2.0, 8.0)] * 3, cfg, show_progress=False)
+
+
+def test_planar_prior_spans_the_blank_square_and_steadies_a_faint_one():
+    views, score = _scene()
+    truth = _true_depth(views[2]).astype(np.float32)
+    X = _points(views[2], truth)
+    blank = (np.abs(X[..., 0]) < BLANK) & (np.abs(X[..., 1]) < BLANK)
+    # confident depths everywhere but the blank square: the prior spans it with the
+    # wall's plane; a 10 px limit on the triangles' edges leaves the square a hole
+    cost = np.where(blank, 1.0, 0.1).astype(np.float32)
+    cfg = dataclasses.replace(CFG, prior_weight=0.2)
+    pz, pn = mvs.planar_prior(views[2].K, truth, cost, cfg)
+    assert (pz[blank] > 0).mean() > 0.95
+    assert np.abs(pz[blank] - truth[blank]).max() < 1e-3 * truth.max()
+    assert np.abs(pn[blank] @ PLANE_N).min() > 0.999
+    pz10, _ = mvs.planar_prior(
+        views[2].K, truth, cost, dataclasses.replace(cfg, prior_max_edge_px=10.0)
+    )
+    assert (pz10[blank] > 0).mean() < 0.2
+    # in the MVS, on a faint texture under noise (photo-consistency ambiguous, the
+    # coping's case): the square's depth is nearer the wall, about as much of it kept
+    views, score = _scene(faint=0.015, noise=3.0)
+    nb = mvs.choose_neighbours(score, CFG.neighbours)
+    ranges = [(2.0, 8.0)] * len(views)
+    d0, _ = mvs.depth_maps(views, nb, ranges, CFG, show_progress=False)
+    d1, _ = mvs.depth_maps(views, nb, ranges, cfg, show_progress=False)
+    ok0, ok1 = d0[2] > 0, d1[2] > 0
+    rel0, rel1 = (np.abs(d - truth) / truth for d in (d0[2], d1[2]))
+    assert np.median(rel1[ok1 & blank]) < 0.8 * np.median(rel0[ok0 & blank])
+    assert (ok1 & blank).sum() > 0.9 * (ok0 & blank).sum()
+    assert np.median(rel1[ok1 & ~blank]) <= 1.05 * np.median(rel0[ok0 & ~blank])
+    assert (ok1 & ~blank).sum() > 0.97 * (ok0 & ~blank).sum()
