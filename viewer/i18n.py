@@ -60,6 +60,41 @@ CATALOGUE: dict[str, dict[str, str]] = {
         "previous": "Previous",
         "next": "Next",
         "language": "Language",
+        "list": "Cracks and sensors",
+        "list.hint": "Click one here or in 3D for its details and history.",
+        "sensor": "Sensor {id}",
+        "pair": "Marker pair {id}",
+        "close": "Close",
+        "no_charts": "_No monitoring data for this yet: charts appear once it is measured._",
+        "no_data": "No monitoring data yet: no charts to show.",
+        "chart.distance": "Pair {id}: distance between markers",
+        "chart.displacement": "Pair {id}: displacement since the reference epoch",
+        "chart.rotation": "Pair {id}: relative rotation",
+        "chart.width": "Crack {id}: width (close-ups)",
+        "chart.sensor": "Sensor {id}: {name}",
+        "trace.distance": "distance",
+        "trace.opening": "opening",
+        "trace.sliding": "sliding",
+        "trace.out_of_plane": "out of plane",
+        "trace.max_width": "max width",
+        "trace.mean_width": "mean width",
+        "limit.watch": "watch",
+        "limit.alert": "alert",
+        "limit.limit": "limit",
+        "unit.degrees": "degrees",
+        "series.temperature": "temperature",
+        "series.humidity": "humidity",
+        "series.opening": "opening",
+        "series.tilt_x": "tilt x",
+        "series.tilt_y": "tilt y",
+        "notify.data": "New data",
+        "notify.epoch": "New epoch",
+        "notify.epoch.text": "New epoch {epoch}",
+        "notify.readings": "{n} new readings",
+        "notify.reading": "1 new reading",
+        "notify.more": "... and {n} more",
+        "page.scene": "3D model",
+        "page.globe": "The model on the globe (CesiumJS, 3D Tiles)",
     },
     "it": {
         "status.normal": "stabile",
@@ -92,6 +127,41 @@ CATALOGUE: dict[str, dict[str, str]] = {
         "previous": "Indietro",
         "next": "Avanti",
         "language": "Lingua",
+        "list": "Lesioni e sensori",
+        "list.hint": "Fai clic su uno di questi, qui o nel modello 3D, per i dettagli e la storia.",
+        "sensor": "Sensore {id}",
+        "pair": "Coppia di marker {id}",
+        "close": "Chiudi",
+        "no_charts": "_Ancora nessuna misura: i grafici compaiono dopo il primo rilievo._",
+        "no_data": "Ancora nessun dato di monitoraggio: nessun grafico da mostrare.",
+        "chart.distance": "Coppia {id}: distanza tra i marker",
+        "chart.displacement": "Coppia {id}: spostamento dal rilievo di riferimento",
+        "chart.rotation": "Coppia {id}: rotazione relativa",
+        "chart.width": "Lesione {id}: ampiezza (foto ravvicinate)",
+        "chart.sensor": "Sensore {id}: {name}",
+        "trace.distance": "distanza",
+        "trace.opening": "apertura",
+        "trace.sliding": "scorrimento",
+        "trace.out_of_plane": "fuori piano",
+        "trace.max_width": "ampiezza massima",
+        "trace.mean_width": "ampiezza media",
+        "limit.watch": "attenzione",
+        "limit.alert": "allerta",
+        "limit.limit": "limite",
+        "unit.degrees": "gradi",
+        "series.temperature": "temperatura",
+        "series.humidity": "umidità",
+        "series.opening": "apertura",
+        "series.tilt_x": "inclinazione x",
+        "series.tilt_y": "inclinazione y",
+        "notify.data": "Nuovi dati",
+        "notify.epoch": "Nuovo rilievo",
+        "notify.epoch.text": "Nuovo rilievo del {epoch}",
+        "notify.readings": "{n} nuove letture",
+        "notify.reading": "1 nuova lettura",
+        "notify.more": "... e altri {n}",
+        "page.scene": "Modello 3D",
+        "page.globe": "Il modello sul globo (CesiumJS, 3D Tiles)",
     },
 }
 
@@ -100,6 +170,13 @@ def tr(lang: str, key: str, **values: Any) -> str:
     """The catalogue's text for `key` in `lang` (else English), formatted with `values`."""
     text = CATALOGUE.get(lang, {}).get(key) or CATALOGUE[DEFAULT][key]
     return text.format(**values) if values else text
+
+
+def tr_name(lang: str, key: str, default: str) -> str:
+    """The catalogue's word for `key` in `lang` where the catalogue has one, else
+    `default` (a sensor's own series names, e.g. "temperature": translated when known)."""
+    text = CATALOGUE.get(lang, {}).get(key) or CATALOGUE[DEFAULT].get(key)
+    return text if text is not None else default
 
 
 def offered(cfg: SiteConfig) -> list[str]:
