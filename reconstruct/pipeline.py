@@ -106,14 +106,22 @@ class ReconstructReport:
     ran: list[str]
     """Sub-steps redone by the run that wrote the report."""
     seconds: dict[str, float]
+    matching_reason: str | None = None
+    """Why that matching was chosen (photo count, GPS); None for an imported model or
+    one matched before the reason was recorded."""
+    pairs_verified: int | None = None
+    """Image pairs with a verified two-view geometry."""
+    groups_bridged: int | None = None
+    """Groups of photos the pairing left apart and the step bridged (0: none)."""
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> ReconstructReport | None:
         """The report read back; None when it lacks a field (written by an older version)."""
-        names = [f.name for f in dataclasses.fields(cls)]
-        if any(n not in data for n in names):
+        fields = dataclasses.fields(cls)
+        required = [f.name for f in fields if f.default is dataclasses.MISSING]
+        if any(n not in data for n in required):
             return None
-        return cls(**{n: data[n] for n in names})
+        return cls(**{f.name: data[f.name] for f in fields if f.name in data})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -166,6 +174,10 @@ class SfmInfo:
     unregistered: list[str]
     seconds: dict[str, float]
     mean_reprojection_px_work: float
+    matching_reason: str | None = None
+    """None in a sidecar written before it was recorded (the model is the same)."""
+    pairs_verified: int | None = None
+    groups_bridged: int | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -337,6 +349,9 @@ def _build_sfm(job: _Job) -> None:
         unregistered=list(r.unregistered),
         seconds=r.seconds,
         mean_reprojection_px_work=_mean_reproj_px(r.reconstruction),
+        matching_reason=r.matching_reason,
+        pairs_verified=r.pairs_verified,
+        groups_bridged=r.groups_bridged,
     )
     atomic_write_json(job.sfm_json, info)
     shutil.rmtree(job.work / "sparse_sfm_models", ignore_errors=True)
@@ -477,6 +492,9 @@ def _summary(job: _Job, ran: list[str], seconds: dict[str, float]) -> Reconstruc
         images_unregistered=sfm.unregistered,
         working_size_px=max(max(p.work_size) for p in photos.photos),
         matching=sfm.matching,
+        matching_reason=sfm.matching_reason,
+        pairs_verified=sfm.pairs_verified,
+        groups_bridged=sfm.groups_bridged,
         mapper=job.cfg.sfm.mapper,
         n_models=sfm.n_models,
         intrinsics_source=sorted({k.source for k in job.intrinsics.values()}),

@@ -7,7 +7,10 @@ Matching is chosen by the size of the set: every pair for small sets
 (`exhaustive_max_images`), otherwise pairs of GPS neighbours when most photos
 carry GPS (spatial), a vocabulary tree when one is given (no download at run
 time), else sequential neighbours in name order (photos of a survey are taken
-walking along the wall) with quadratic overlap.
+walking along the wall) with quadratic overlap. Exhaustive matching grows with the
+square of the photo count, the others linearly (docs/bench/sfm_scaling.md). After
+a non-exhaustive matching the verified pair graph is checked and any group of
+photos it leaves apart is bridged to the rest (`reconstruct.pairs`).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import pycolmap
 
 from fortezza.errors import UserError
 from fortezza.progress import bar
+from reconstruct import pairs
 from reconstruct.choices import Mapper, Matching
 from reconstruct.images import Intrinsics, PhotoInfo
 
@@ -70,6 +74,13 @@ class SfmResult:
     reconstruction: pycolmap.Reconstruction
     """Largest model, SfM frame, working resolution."""
     matching: str
+    matching_reason: str
+    """Why `matching` was used (the report's line)."""
+    pairs_matched: int
+    """Pairs proposed by the pairing (and bridging), matched and verified."""
+    pairs_verified: int
+    groups_bridged: int
+    """Groups of photos the verified pairs left apart, bridged to the rest (0: none)."""
     n_models: int
     unregistered: tuple[str, ...]
     seconds: dict[str, float]
@@ -84,17 +95,25 @@ def image_camera(img: pycolmap.Image) -> pycolmap.Camera:
     return cam
 
 
-def choose_matching(cfg: SfmConfig, photos: tuple[PhotoInfo, ...]) -> str:
-    if cfg.matching != "auto":
-        return cfg.matching
+def choose_matching(cfg: SfmConfig, photos: tuple[PhotoInfo, ...]) -> tuple[str, str]:
+    """The matching method for `photos` and why (one line for the report)."""
     n = len(photos)
+    if cfg.matching != "auto":
+        return cfg.matching, f"{cfg.matching} as configured ({n} photos)"
     if n <= cfg.exhaustive_max_images:
-        return "exhaustive"
-    if sum(p.gps is not None for p in photos) >= 0.8 * n:
-        return "spatial"
+        return "exhaustive", f"{n} photos <= {cfg.exhaustive_max_images}: every pair"
+    with_gps = sum(p.gps is not None for p in photos)
+    many = f"{n} photos > {cfg.exhaustive_max_images} (exhaustive grows as n^2)"
+    if with_gps >= 0.8 * n:
+        return "spatial", (
+            f"{many}; {with_gps} carry GPS: each with its {cfg.spatial_neighbours} nearest"
+        )
     if cfg.vocab_tree_path is not None:
-        return "vocabtree"
-    return "sequential"
+        return "vocabtree", f"{many}; GPS in only {with_gps}: the configured vocabulary tree"
+    return "sequential", (
+        f"{many}; GPS in only {with_gps} and no vocabulary tree: "
+        f"{cfg.sequential_overlap} neighbours in name order"
+    )
 
 
 def _camera_groups(
@@ -179,10 +198,7 @@ def extract(
 
 
 def match(db_path: Path, method: str, photos: tuple[PhotoInfo, ...], cfg: SfmConfig) -> None:
-    mopts = pycolmap.FeatureMatchingOptions()
-    mopts.num_threads = cfg.num_threads
-    verify = pycolmap.TwoViewGeometryOptions()
-    verify.ransac.random_seed = cfg.seed
+    mopts, verify = _matching_options(cfg)
     dev = pycolmap.Device.cpu
     if method == "exhaustive":
         pycolmap.match_exhaustive(db_path, mopts, verification_options=verify, device=dev)
@@ -193,9 +209,13 @@ def match(db_path: Path, method: str, photos: tuple[PhotoInfo, ...], cfg: SfmCon
     elif method == "spatial":
         if _write_pose_priors(db_path, photos) < 3:
             raise UserError("spatial matching needs GPS in at least 3 photos; use --matching")
-        spatial = pycolmap.SpatialPairingOptions()
-        spatial.ignore_z = False
-        spatial.max_num_neighbors = cfg.spatial_neighbours
+        proposed = pairs.proposed_pairs(db_path, cfg.spatial_neighbours)
+        alone = {p.name for p in photos} - {n for pair in proposed for n in pair}
+        logger.info(
+            "spatial matching: %d pairs for %d photos%s", len(proposed), len(photos),
+            f"; {len(alone)} without GPS, left to the bridging" if alone else "",
+        )  # fmt: skip
+        spatial = pairs.spatial_options(cfg.spatial_neighbours)
         pycolmap.match_spatial(db_path, mopts, spatial, verify, device=dev)
     elif method == "vocabtree":
         if cfg.vocab_tree_path is None or not Path(cfg.vocab_tree_path).is_file():
@@ -210,10 +230,65 @@ def match(db_path: Path, method: str, photos: tuple[PhotoInfo, ...], cfg: SfmCon
         raise UserError(f"unknown matching method {method!r}")
 
 
-def _verified_pairs(db_path: Path) -> int:
+def _matching_options(
+    cfg: SfmConfig,
+) -> tuple[pycolmap.FeatureMatchingOptions, pycolmap.TwoViewGeometryOptions]:
+    mopts = pycolmap.FeatureMatchingOptions()
+    mopts.num_threads = cfg.num_threads
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.ransac.random_seed = cfg.seed
+    return mopts, verify
+
+
+def _gps_ecef(photos: tuple[PhotoInfo, ...]) -> dict[str, np.ndarray]:
+    """Photo name -> ECEF position (metres) of its GPS fix."""
+    gps = pycolmap.GPSTransform()
+    fixes = [p for p in photos if p.gps is not None]
+    if not fixes:
+        return {}
+    lla = np.array([[p.gps.lat_deg, p.gps.lon_deg, p.gps.alt_m or 0.0] for p in fixes if p.gps])
+    return dict(zip((p.name for p in fixes), gps.ellipsoid_to_ecef(lla), strict=True))
+
+
+def bridge_groups(
+    db_path: Path, work_dir: Path, photos: tuple[PhotoInfo, ...], cfg: SfmConfig
+) -> tuple[pairs.PairGraph, int]:
+    """The verified pair graph, with every group it leaves apart matched against its
+    nearest photos elsewhere; returns the graph after bridging and how many groups
+    were apart. A group still apart afterwards is left to the mapper (it will be a
+    separate model, reported as pieces)."""
+    graph = pairs.verified_graph(db_path)
+    apart = len(graph.components) - 1
+    if apart <= 0:
+        return graph, 0
+    links = pairs.bridge_pairs(
+        graph.components, _gps_ecef(photos), per_image=max(3, cfg.spatial_neighbours // 3)
+    )
+    logger.warning(
+        "the matched pairs leave %d group(s) of photos apart from the main one of %d "
+        "(sizes %s): matching %d bridging pairs",
+        apart,
+        len(graph.components[0]),
+        ", ".join(str(len(g)) for g in graph.components[1:6]) + (" ..." if apart > 5 else ""),
+        len(links),
+    )
+    mopts, verify = _matching_options(cfg)
+    pairs.match_listed(db_path, links, work_dir / "bridge_pairs.txt", mopts, verify)
+    after = pairs.verified_graph(db_path)
+    if len(after.components) > 1:
+        logger.warning(
+            "%d group(s) of photos still share no verified pair with the rest "
+            "(smallest first: %s): they cannot join the model",
+            len(after.components) - 1,
+            ", ".join(after.components[-1][:5]),
+        )
+    return after, apart
+
+
+def _matched_pairs(db_path: Path) -> int:
     db = pycolmap.Database.open(db_path)
     try:
-        return db.num_verified_image_pairs()
+        return db.num_matched_image_pairs()
     finally:
         db.close()
 
@@ -293,13 +368,19 @@ def run_sfm(
     sparse_tmp = work_dir / "sparse_sfm"
     shutil.rmtree(sparse_tmp, ignore_errors=True)
     pycolmap.set_random_seed(cfg.seed)
-    method = choose_matching(cfg, photos)
+    method, reason = choose_matching(cfg, photos)
+    logger.info("matching: %s (%s)", method, reason)
     with bar("features + matching", total=None, show=show_progress):
         with timed("features"):
             extract(db_path, image_dir, photos, intrinsics, cfg)
         with timed("matching"):
             match(db_path, method, photos, cfg)
-    if _verified_pairs(db_path) == 0:
+            graph, apart = (
+                (pairs.verified_graph(db_path), 0)
+                if method == "exhaustive"
+                else bridge_groups(db_path, work_dir, photos, cfg)
+            )
+    if graph.n_pairs == 0:
         raise UserError(
             "no two photos share enough features (no overlap): take photos with ~60-80 % "
             "overlap, each part of the wall seen from 3+ positions"
@@ -343,6 +424,10 @@ def run_sfm(
     return SfmResult(
         reconstruction=best,
         matching=method,
+        matching_reason=reason,
+        pairs_matched=_matched_pairs(db_path),
+        pairs_verified=graph.n_pairs,
+        groups_bridged=apart,
         n_models=len(ranked),
         unregistered=unregistered,
         seconds=seconds,

@@ -15,7 +15,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from sample_site.geometry import surface_point
+from sample_site.geometry import plan_normal, surface_point
 from sample_site.layout import Layout
 
 SENSOR_W_MM, SENSOR_H_MM = 22.3, 14.9
@@ -174,7 +174,8 @@ def plan_shots(
         t = ep.start
         poses: list[tuple[ShotGroup, str, Intrinsics, np.ndarray, str, float | None, float]] = []
         if ep.survey:
-            for pos, tgt in _survey_viewpoints(layout, rng):
+            views = _curtain_viewpoints if layout.curtain else _survey_viewpoints
+            for pos, tgt in views(layout, rng):
                 poses.append(
                     (
                         "survey",
@@ -263,4 +264,41 @@ def _survey_viewpoints(
     for x in (-6.0, -2.5, 1.0, 4.5):
         tgt = np.array([x, 0.5, H - 1.0])
         out.append((np.array([x, -6.5, H + 4.5]) + jit(), tgt))
+    return out
+
+
+CURTAIN_STATION_M = 0.74
+"""Spacing of the large preset's survey stations along the wall (at 8 m from a face
+a survey photo spans ~7.3 m: ~90 % forward overlap, a drone's façade grid)."""
+
+
+def _curtain_viewpoints(
+    layout: Layout, rng: np.random.Generator
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The large preset's drone survey, in flight order along the whole wall (so that
+    the first N photos are a survey of a shorter wall): a station every
+    `CURTAIN_STATION_M` on each face with two façade-parallel views (8 m out, 1.9 and
+    4.6 m up) and a high oblique of the top, and two views along the bisector of
+    every salient corner."""
+    out = []
+    H = layout.height_m
+    s_v = layout.vertex_s_m()
+    jit = lambda: rng.normal(0, 0.15, 3)  # noqa: E731
+    for k in range(len(s_v) - 1):
+        a, b = float(s_v[k]), float(s_v[k + 1])
+        n_st = max(1, int((b - a) / CURTAIN_STATION_M))
+        for s in a + (np.arange(n_st) + 0.5) * (b - a) / n_st:
+            foot = surface_point(layout, np.array(s), np.array(0.0))
+            n = np.r_[plan_normal(layout, s), 0.0]
+            for z in (1.9, 4.6):
+                out.append((foot + 8.0 * n + [0, 0, z] + jit(), foot + [0, 0, z - 0.4]))
+            out.append((foot + 6.5 * n + [0, 0, H + 4.5] + jit(), foot - 0.5 * n + [0, 0, H - 1]))
+        if 0 < k + 1 < len(s_v) - 1:
+            n0 = np.r_[plan_normal(layout, b - 0.5), 0.0]
+            n1 = np.r_[plan_normal(layout, b + 0.5), 0.0]
+            if np.cross(n0, n1)[2] > 0:  # a salient corner (the wall turns left)
+                bis = (n0 + n1) / np.linalg.norm(n0 + n1)
+                corner = surface_point(layout, np.array(b), np.array(0.0))
+                for z in (2.0, 5.0):
+                    out.append((corner + 8.5 * bis + [0, 0, z] + jit(), corner + [0, 0, z - 0.6]))
     return out

@@ -425,8 +425,9 @@ def render_closeup(
 
 
 def shots(preset: str) -> list[_Shot]:
-    """The close-ups of a preset (quick: f = 50 mm at 4 distances + one oblique)."""
-    if preset == "quick":
+    """The close-ups of a preset (quick and large: f = 50 mm at 4 distances + one
+    oblique)."""
+    if preset in ("quick", "large"):
         return [_Shot(focal_mm=f, distance_m=d, tilt_deg=t) for f, d, t in QUICK_SHOTS]
     out = []
     for f in FOCALS_MM:

@@ -99,6 +99,11 @@ PRESETS: dict[str, PresetSpec] = {
     # 0.1 m markers at 9 m span ~25 px at 0.4 (62 px at full resolution).
     "quick": PresetSpec(monitor_scale=0.4, survey_scale=0.25, texel_m=0.0025, supersample=4),
     "full": PresetSpec(monitor_scale=1.0, survey_scale=1.0, texel_m=0.0015, supersample=4),
+    # A scaling test of the reconstruction, not of texture: 829 x 553 survey photos
+    # (9 mm/px at 8 m: the 0.2 m markers span ~22 px, the 0.1 m ones ~11 px, too
+    # few to decode), a 4 mm atlas (100 m of wall in ~130 MB), 2 x 2 supersampling;
+    # the monitoring photos as in quick.
+    "large": PresetSpec(monitor_scale=0.4, survey_scale=0.16, texel_m=0.004, supersample=2),
 }
 
 
@@ -142,7 +147,7 @@ def build_scene(
     """Geometry, textures, weather and the shot list; no rendering. `wall_atlas`:
     an already baked masonry atlas of the same preset and seed."""
     if preset not in PRESETS:
-        raise UserError(f"unknown preset {preset!r}: use 'quick' or 'full'")
+        raise UserError(f"unknown preset {preset!r}: use 'quick', 'full' or 'large'")
     timer = CpuTimer()
     spec = PRESETS[preset]
     with timer("layout_geometry"):

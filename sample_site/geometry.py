@@ -78,26 +78,44 @@ def _plan(
     layout: Layout, s: np.ndarray, offset: float | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Plan points (x, y) of the wall line offset outward by `offset`, and the
-    outward normal, for arc lengths s (mitred at the salient corner)."""
+    outward normal, for arc lengths s (mitred at every corner)."""
     a = np.radians(layout.flank_angle_deg)
     c = np.array([layout.corner_x_m, 0.0])
     d_b = np.array([np.cos(a), np.sin(a)])
     n_a = np.array([0.0, -1.0])
     n_b = np.array([d_b[1], -d_b[0]])
-    miter = (n_a + n_b) / (1.0 + n_a @ n_b)
+    # Vertices and faces: face A, face B, then the curtain's faces (large preset).
+    verts = [np.array([layout.s_min_m, 0.0]), c, c + layout.flank_length_m * d_b]
+    normals = [n_a, n_b]
+    lengths = [layout.corner_x_m - layout.s_min_m, layout.flank_length_m]
+    for q, length in zip(layout.curtain, layout.curtain_lengths_m(), strict=True):
+        d = (np.asarray(q, float) - verts[-1]) / length
+        verts.append(np.asarray(q, float))
+        normals.append(np.array([d[1], -d[0]]))
+        lengths.append(float(length))
     s = np.asarray(s, float)
     off = np.broadcast_to(np.asarray(offset, float), s.shape)
-    corner = c + off[..., None] * miter
-    start = np.array([layout.s_min_m, 0.0]) + off[..., None] * n_a
-    end = c + layout.flank_length_m * d_b + off[..., None] * n_b
-    on_a = s <= layout.corner_x_m
-    ta = ((s - layout.s_min_m) / (layout.corner_x_m - layout.s_min_m))[..., None]
-    tb = ((s - layout.corner_x_m) / layout.flank_length_m)[..., None]
-    pa = start + ta * (corner - start)
-    pb = corner + tb * (end - corner)
-    xy = np.where(on_a[..., None], pa, pb)
-    n = np.where(on_a[..., None], n_a, n_b)
+    # Offset vertices: the ends along their face's normal, corners on the mitre.
+    ends = [verts[0] + off[..., None] * normals[0]]
+    for k in range(1, len(verts) - 1):
+        n0, n1 = normals[k - 1], normals[k]
+        ends.append(verts[k] + off[..., None] * ((n0 + n1) / (1.0 + n0 @ n1)))
+    ends.append(verts[-1] + off[..., None] * normals[-1])
+    s_v = layout.vertex_s_m()
+    face = np.searchsorted(s_v[1:-1], s, side="left")
+    xy = np.zeros(s.shape + (2,))
+    n = np.zeros(s.shape + (2,))
+    for k in range(len(normals) - 1, -1, -1):
+        t = ((s - s_v[k]) / lengths[k])[..., None]
+        on = (face == k)[..., None]
+        xy = np.where(on, ends[k] + t * (ends[k + 1] - ends[k]), xy)
+        n = np.where(on, normals[k], n)
     return xy, n
+
+
+def plan_normal(layout: Layout, s: float) -> np.ndarray:
+    """(2,) outward normal of the face at arc length s."""
+    return _plan(layout, np.array(s), 0.0)[1]
 
 
 def _undulation(layout: Layout, s: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -115,6 +133,8 @@ def _undulation(layout: Layout, s: np.ndarray, z: np.ndarray) -> np.ndarray:
     # Vanishes at the corner, the ends and the foot so that edges meet cleanly.
     ramp = lambda d: np.clip(d / 0.6, 0.0, 1.0) ** 2  # noqa: E731
     taper = ramp(np.abs(s - layout.corner_x_m)) * ramp(s - layout.s_min_m)
+    for s_corner in layout.vertex_s_m()[2:-1]:  # the curtain's corners (large preset)
+        taper = taper * ramp(np.abs(s - s_corner))
     taper = taper * ramp(layout.s_max_m - s) * ramp(z)
     return out * taper
 
@@ -197,11 +217,18 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
     # Moving block: edge → corner (dense at the edge), then face B.
     f2 = _fractions(layout.corner_x_m - float(np.mean(edge_mv)), 0.1)
     fb = np.arange(0.1, layout.flank_length_m, 0.1) / layout.flank_length_m
+    # The curtain's faces (large preset), a column every 0.1 m and one on each corner.
+    s_v = layout.vertex_s_m()
+    curtain = [
+        s_v[k] + np.r_[np.arange(0.1, s_v[k + 1] - s_v[k], 0.1), s_v[k + 1] - s_v[k]]
+        for k in range(2, len(s_v) - 1)
+    ]
     S2 = np.concatenate(
         [
             edge_mv[:, None] + (layout.corner_x_m - edge_mv[:, None]) * f2[None, :],
             layout.corner_x_m
             + layout.flank_length_m * np.broadcast_to(np.r_[fb, 1.0], (len(z), len(fb) + 1)),
+            *(np.broadcast_to(c, (len(z), len(c))) for c in curtain),
         ],
         axis=1,
     )
@@ -244,6 +271,7 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
                 np.arange(s_a, s_b, 0.1),
                 s_b,
                 layout.corner_x_m if s_a < layout.corner_x_m < s_b else s_b,
+                layout.vertex_s_m()[2:-1],  # the curtain's corners (large preset)
             ]
         )
         P = _through_wall(layout, s, np.full_like(s, H))
@@ -266,6 +294,9 @@ def wall_parts(layout: Layout, *, row_step_m: float = 0.004) -> list[Part]:
 def ground_parts(layout: Layout) -> list[Part]:
     """Terrain in front (z = 0) and the earth fill behind the parapet."""
     xs = np.linspace(-60, 60, 25)
+    if layout.curtain:  # 60 m beyond its east end too, every 5 m
+        x_end = float(np.ceil(layout.curtain[-1][0] / 5) * 5 + 60)
+        xs = np.linspace(-60, x_end, int(round((x_end + 60) / 5)) + 1)
     ys = np.linspace(-60, 12, 19)
     X, Y = np.meshgrid(xs, ys)
     # A gentle fall away from the wall so that the ground is not a perfect plane.
@@ -281,6 +312,17 @@ def ground_parts(layout: Layout) -> list[Part]:
     )
     P = np.concatenate([poly, np.full((5, 1), H)], 1)
     tris = np.array([[4, 0, 1], [4, 1, 2], [4, 2, 3]], np.uint32)
+    if layout.curtain:
+        # The curtain runs east: a strip of quads from its back line to y = far.
+        s = layout.vertex_s_m()
+        back_xy, _ = _plan(layout, s, -WALL_THICKNESS_M + 0.02)
+        poly = np.concatenate([back_xy, np.c_[back_xy[:, 0], np.full(len(s), far)]])
+        P = np.concatenate([poly, np.full((len(poly), 1), H)], 1)
+        m = len(s)
+        tris = np.array(
+            [t for i in range(m - 1) for t in ((i, i + 1, m + i + 1), (i, m + i + 1, m + i))],
+            np.uint32,
+        )
     tris = _flip_if_needed(tris, P, np.array([0, 0, 1.0]))
     fill = Part(
         name="terreplein",

@@ -121,6 +121,10 @@ class Layout:
     """Length of face B."""
     flank_angle_deg: float = 60.0
     """Direction of face B from +x (interior angle at the corner = 180 - this)."""
+    curtain: tuple[tuple[float, float], ...] = ()
+    """Plan points (x, y), metres, that the wall runs on to after face B's end: the
+    further faces of a curtain wall (the large preset); empty for the one bastion.
+    Each face's outward side is on its right, as A's and B's are."""
     scarp_top_m: float = 2.3
     """Height of the top of the sloped scarp, where the stone cordon runs."""
     scarp_batter: float = 0.22
@@ -147,7 +151,28 @@ class Layout:
 
     @property
     def s_max_m(self) -> float:
-        return self.corner_x_m + self.flank_length_m
+        s = self.corner_x_m + self.flank_length_m
+        return s + float(sum(self.curtain_lengths_m()))
+
+    def flank_end_xy(self) -> np.ndarray:
+        """(2,) plan point where face B ends."""
+        a = np.radians(self.flank_angle_deg)
+        return np.array([self.corner_x_m, 0.0]) + self.flank_length_m * np.array(
+            [np.cos(a), np.sin(a)]
+        )
+
+    def curtain_lengths_m(self) -> np.ndarray:
+        """Lengths of the faces after face B (see `curtain`)."""
+        if not self.curtain:
+            return np.zeros(0)
+        pts = np.vstack([self.flank_end_xy(), np.array(self.curtain, float)])
+        return np.linalg.norm(np.diff(pts, axis=0), axis=1)
+
+    def vertex_s_m(self) -> np.ndarray:
+        """Arc length s of every plan vertex: the west end, the salient corner, face
+        B's end, then the curtain's points; the last is `s_max_m`."""
+        s_b = self.corner_x_m + self.flank_length_m
+        return np.r_[self.s_min_m, self.corner_x_m, s_b, s_b + np.cumsum(self.curtain_lengths_m())]
 
     @property
     def reference_epoch(self) -> str:
@@ -184,7 +209,7 @@ class Layout:
 
 
 def _epoch_dates(preset: Preset) -> list[dt.date]:
-    if preset == "quick":
+    if preset in ("quick", "large"):
         # The reference survey, a summer epoch (crack closed by the heat, plus the
         # trend) and an autumn one after the anomaly.
         return [REFERENCE_DATE, dt.date(2026, 6, 15), dt.date(2026, 10, 15)]
@@ -227,8 +252,8 @@ def _free_height(markers: list[MarkerPlacement], target: float, cordon_z: float)
 
 def make_layout(preset: Preset = "quick", seed: int = 0) -> Layout:
     """The site for `seed`: deterministic, cheap."""
-    if preset not in ("quick", "full"):
-        raise ValueError(f"preset must be 'quick' or 'full', not {preset!r}")
+    if preset not in ("quick", "full", "large"):
+        raise ValueError(f"preset must be 'quick', 'full' or 'large', not {preset!r}")
     rng = np.random.default_rng([seed, 1729])
     height = 6.5
     s0 = float(rng.uniform(-1.8, -0.4))
@@ -285,7 +310,7 @@ def make_layout(preset: Preset = "quick", seed: int = 0) -> Layout:
 
     dates = _epoch_dates(preset)
     n_ep = len(dates)
-    anomaly_index = 2 if preset == "quick" else int(rng.integers(5, n_ep - 2))
+    anomaly_index = 2 if n_ep == 3 else int(rng.integers(5, n_ep - 2))
     epochs = []
     for i, d in enumerate(dates):
         start = dt.datetime(d.year, d.month, d.day, 9, 30, tzinfo=dt.UTC) + dt.timedelta(
@@ -326,7 +351,7 @@ def make_layout(preset: Preset = "quick", seed: int = 0) -> Layout:
         ),
         thermal_tau_days=3.0,
     )
-    return dataclasses.replace(
+    out = dataclasses.replace(
         probe,
         markers=tuple(markers),
         sensors=sensors,
@@ -334,3 +359,46 @@ def make_layout(preset: Preset = "quick", seed: int = 0) -> Layout:
         motion=motion,
         noise_seed=int(rng.integers(0, 2**31 - 1)),
     )
+    return _with_curtain(out) if preset == "large" else out
+
+
+#: The large preset's plan after face B's end (7, 5.2): a 20 m curtain, a bastion
+#: (two 8 m faces meeting in a 70° salient), a 20 m curtain, a smaller bastion (two
+#: 7 m faces) and a last 12 m of curtain: 100 m of wall from the west end.
+CURTAIN_PLAN: tuple[tuple[float, float], ...] = (
+    (27.0, 5.196),
+    (31.589, -1.357),
+    (36.177, 5.196),
+    (56.177, 5.196),
+    (60.677, -0.166),
+    (65.177, 5.196),
+    (77.177, 5.196),
+)
+TARGET_IDS = (41, 42, 43, 44, 45, 46)
+"""The large preset's single 0.2 m markers along the curtain (scale checks along
+100 m of wall; the six pairs across the crack stay on face A; 40 is the
+close-up panel's)."""
+
+
+def _with_curtain(layout: Layout) -> Layout:
+    """The large preset: the bastion of `layout` continued by `CURTAIN_PLAN`, with
+    single markers spread along it. Drawn from its own generator so that the
+    bastion, its crack, markers and motion are the quick preset's of the same seed."""
+    long = dataclasses.replace(layout, curtain=CURTAIN_PLAN)
+    rng = np.random.default_rng([layout.seed, 1730])
+    s_v = long.vertex_s_m()
+    # One target per face from face B on, mid-face, between 1.5 and 3.5 m up.
+    faces = [(float(a), float(b)) for a, b in zip(s_v[1:-1], s_v[2:], strict=True)]
+    step = max(1, len(faces) // len(TARGET_IDS))
+    targets = tuple(
+        MarkerPlacement(
+            id=mk_id,
+            size_m=0.2,
+            block="moving",
+            s_m=float(a + (b - a) * rng.uniform(0.35, 0.65)),
+            z_m=float(rng.uniform(1.5, 3.5)),
+            roll_deg=float(rng.normal(0, 2.0)),
+        )
+        for mk_id, (a, b) in zip(TARGET_IDS, faces[::step], strict=False)
+    )
+    return dataclasses.replace(long, markers=long.markers + targets)
