@@ -16,7 +16,9 @@ def sample_site(
     preset: Preset = typer.Option(
         "quick",
         help="quick: reduced resolution (same field of view), 3 epochs, ~3 min on 2 cores (tests, demo). "
-        "full: the study's 5184x3456 photos and 12 monthly epochs (benchmarks).",
+        "full: the study's 5184x3456 photos and 12 monthly epochs (benchmarks). "
+        "large: the bastion continued by 100 m of curtain wall and two more bastions, a "
+        "402-photo drone survey at 829x553 (scaling of the reconstruction).",
     ),
     seed: int = typer.Option(
         0, help="Random seed: same seed, same site; another seed, another crack, layout and motion."
