@@ -54,6 +54,7 @@ OWNERS = {
     "overlays/cracks/single.py": "its shipped crack-profile calibration (package data)",
     "bench/markers.py": "its own resumable rows_*.json in its work folder (not a site file)",
     "bench/reconstruct.py": "reference data of /work/shared/data (not a site file)",
+    "bench/sfm_scaling.py": "its own resumable <method>-<N>.json in its work folder (not a site file)",
     "sample_site/generate.py": "ground_truth/manifest.json (idempotence)",
     "sample_site/reinspect.py": "ground_truth/manifest.json (only sample_site reads it)",
     "sample_site/closeups.py": "ground_truth/closeups.json (idempotence)",
