@@ -53,14 +53,22 @@ class ReconstructReport:
     ran: list[str]
     """Sub-steps redone by the run that wrote the report."""
     seconds: dict[str, float]
+    matching_reason: str | None = None
+    """Why that matching was chosen (photo count, GPS); None for an imported model or
+    one matched before the reason was recorded."""
+    pairs_verified: int | None = None
+    """Image pairs with a verified two-view geometry."""
+    groups_bridged: int | None = None
+    """Groups of photos the pairing left apart and the step bridged (0: none)."""
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> ReconstructReport | None:
         """The report read back; None when it lacks a field (written by an older version)."""
-        names = [f.name for f in dataclasses.fields(cls)]
-        if any(n not in data for n in names):
+        fields = dataclasses.fields(cls)
+        required = [f.name for f in fields if f.default is dataclasses.MISSING]
+        if any(n not in data for n in required):
             return None
-        return cls(**{n: data[n] for n in names})
+        return cls(**{f.name: data[f.name] for f in fields if f.name in data})
 
 
 # --- what the sub-steps write beside their outputs, read back by the next ones -------
@@ -102,6 +110,10 @@ class SfmInfo:
     unregistered: list[str]
     seconds: dict[str, float]
     mean_reprojection_px_work: float
+    matching_reason: str | None = None
+    """None in a sidecar written before it was recorded (the model is the same)."""
+    pairs_verified: int | None = None
+    groups_bridged: int | None = None
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -206,6 +206,9 @@ def _build_sfm(job: _Job) -> None:
         unregistered=list(r.unregistered),
         seconds=r.seconds,
         mean_reprojection_px_work=_mean_reproj_px(r.reconstruction),
+        matching_reason=r.matching_reason,
+        pairs_verified=r.pairs_verified,
+        groups_bridged=r.groups_bridged,
     )
     atomic_write_json(job.sfm_json, info)
     shutil.rmtree(job.work / "sparse_sfm_models", ignore_errors=True)
@@ -346,6 +349,9 @@ def _summary(job: _Job, ran: list[str], seconds: dict[str, float]) -> Reconstruc
         images_unregistered=sfm.unregistered,
         working_size_px=max(max(p.work_size) for p in photos.photos),
         matching=sfm.matching,
+        matching_reason=sfm.matching_reason,
+        pairs_verified=sfm.pairs_verified,
+        groups_bridged=sfm.groups_bridged,
         mapper=job.cfg.sfm.mapper,
         n_models=sfm.n_models,
         intrinsics_source=sorted({k.source for k in job.intrinsics.values()}),
