@@ -6,11 +6,14 @@ memory); ten browsers on one server.
 
     python -m bench.viewer [--site SITE]
     python -m bench.viewer --site SITE --first-frame [--runs N]
+    python -m bench.viewer --site SITE --pacing [--runs N]
 
 `--first-frame` times only the first frame, the web mesh against the streamed `lod/`
 as it was sent before (the whole selection at once) and as it is sent now (paced
 batches), N runs each (default 5) in rotating order, with what the streamer had sent
-when the frame appeared (docs/bench/viewer_streaming.md).
+when the frame appeared (docs/bench/viewer_streaming.md). `--pacing` times the
+batch pacing variants to the first frame and then to the full-detail leaves up close
+(docs/bench/viewer_pacing.md).
 
 SITE defaults to the processed sample site in demo-site/ (`make demo`); without one,
 the viewer tests' wall (tests/viewer/site_builder.py) is used, its "full-resolution"
@@ -410,10 +413,102 @@ def first_frame_main() -> None:
     )
 
 
+def pacing_main() -> None:
+    """`--pacing`: the batch pacing variants side by side, each page timed to its first
+    frame (screenshot and first draw) and then to the full-detail leaves 0.5 m from the
+    framed point of the wall (docs/bench/viewer_streaming.md)."""
+    from unittest import mock
+
+    from playwright.sync_api import Error as PlaywrightError
+    from playwright.sync_api import sync_playwright
+
+    from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
+    from viewer import streaming
+    from viewer.app import ViewerApp
+
+    args = sys.argv[1:]
+    runs = int(args[args.index("--runs") + 1]) if "--runs" in args else 2
+    site, _, _ = _site()
+    now = streaming.StreamingConfig()
+    cfgs = {
+        "6 MB batches, ≥ 1 s apart (last session)": dataclasses.replace(
+            now, batch_bytes=6_000_000, batch_interval_s=1.0, batch_growth=1.0
+        ),
+        f"{now.batch_bytes / 1e6:.0f} MB batches throughout, ≥ {now.batch_interval_s:g} s apart": (
+            dataclasses.replace(now, batch_growth=1.0)
+        ),
+        f"{now.batch_bytes / 1e6:.0f} MB growing ×{now.batch_growth:g} to "
+        f"{now.max_batch_bytes / 1e6:.0f} MB, ≥ {now.batch_interval_s:g} s apart (now)": now,
+    }
+    apps = {}
+    for name, c in cfgs.items():
+        s = streaming.for_site(site, config=c)
+        if s is None:
+            raise SystemExit(f"{site.root}: no current lod/ (run `fortezza build-lod`)")
+        with mock.patch.object(streaming, "for_site", return_value=s):
+            apps[name] = ViewerApp(site, mode="engineer").start(port=0)
+    res: dict[str, list[tuple[float, float, float]]] = {k: [] for k in apps}
+    loads = []
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            PROFILE, executable_path="/usr/bin/chromium", headless=True,
+            args=CHROMIUM_ARGS, viewport=VIEWPORT,
+        )  # fmt: skip
+        ctx.add_init_script(FIRST_DRAW_JS)
+        names = list(apps)
+        for r in range(runs):
+            for name in names[r % len(names) :] + names[: r % len(names)]:
+                a = apps[name]
+                pg = ctx.new_page()
+                t0 = time.perf_counter()
+                pg.goto(a.url)
+                pg.wait_for_selector("canvas", timeout=90_000)
+                ok = False
+                while not ok and time.perf_counter() - t0 < 120:
+                    with contextlib.suppress(PlaywrightError):
+                        ok = _drawn(_shot(pg))
+                shot = time.perf_counter() - t0 if ok else float("nan")
+                res[name].append((shot, _first_draw_s(pg), _close_up(pg, a)))
+                loads.append(os.getloadavg()[0])
+                print(name, res[name][-1], flush=True)
+                pg.close()
+        ctx.close()
+    for a in apps.values():
+        a.stop()
+    t = Table(
+        "Pacing of the batches: first frame, then full detail up close",
+        ["pacing", "screenshot s", "first draw in-page s", "s until the leaves 0.5 m away"],
+        note=f"{runs} runs each (listed), in rotating order; load average "
+        f"{min(loads):.0f}–{max(loads):.0f} on {os.cpu_count()} cores. After the first frame "
+        "the camera is put 0.5 m from the framed point of the wall; 'n.a.': not all its "
+        "leaves arrived within 120 s.",
+    )  # fmt: skip
+    for name in names:
+        t.add(
+            name,
+            *(
+                " / ".join(f"{r[k]:.1f}" if r[k] == r[k] else "n.a." for r in res[name])
+                for k in range(3)
+            ),
+        )  # fmt: skip
+    site_arg = args[args.index("--site") + 1] if "--site" in args else None
+    write_tables(
+        "viewer_pacing",
+        [t],
+        command="python -m bench.viewer"
+        + (f" --site {site_arg}" if site_arg else "")
+        + f" --pacing --runs {runs}",
+        intro=f"Site: {site.load_config().site.name}.",
+    )
+
+
 def main() -> None:
     main_guard("viewer")
     if "--first-frame" in sys.argv:
         first_frame_main()
+        return
+    if "--pacing" in sys.argv:
+        pacing_main()
         return
     from unittest import mock
 
