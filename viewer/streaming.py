@@ -6,8 +6,8 @@ root, a tile whose geometric error would cover more than `max_error_px` pixels o
 the screen is replaced by its children, the largest on-screen error first, while the
 tiles chosen stay under `max_bytes` (what one browser holds). A client starts with
 the root alone (its first frame); each camera update sets the tiles it now needs,
-which a thread per client sends in batches of at most `batch_bytes`, coarse levels
-first, `batch_interval_s` apart (the browser decodes and draws one batch before the
+which a thread per client sends in batches of at most `batch_bytes` (growing by
+`batch_growth` up to `max_batch_bytes`), coarse levels first, `batch_interval_s` apart (the browser decodes and draws one batch before the
 next arrives: viser gives no decode feedback), under `/site/lod/<tile id>` in that
 client's own scene. A tile no longer needed is removed only once the tiles replacing
 it (its needed descendants, or its needed ancestor) have been sent one interval
