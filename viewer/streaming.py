@@ -7,8 +7,9 @@ the screen is replaced by its children, the largest on-screen error first, while
 tiles chosen stay under `max_bytes` (what one browser holds). A client starts with
 the root alone (its first frame); each camera update sets the tiles it now needs,
 which a thread per client sends in batches of at most `batch_bytes` (growing by
-`batch_growth` up to `max_batch_bytes`), coarse levels first, `batch_interval_s` apart (the browser decodes and draws one batch before the
-next arrives: viser gives no decode feedback), under `/site/lod/<tile id>` in that
+`batch_growth` up to `max_batch_bytes`), coarse levels first, `batch_interval_s` apart
+and each after the browser's answer to a render request (it decodes and draws one
+batch before the next arrives: viser gives no decode feedback), under `/site/lod/<tile id>` in that
 client's own scene. A tile no longer needed is removed only once the tiles replacing
 it (its needed descendants, or its needed ancestor) have been sent one interval
 before, so that the surface never has a hole while they decode.
