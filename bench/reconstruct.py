@@ -44,6 +44,7 @@ import pycolmap
 
 from bench.harness import Table, main_guard, write_tables
 from fortezza.config import parse_config
+from reconstruct.dense_types import MvsConfig
 
 logger = logging.getLogger("bench.reconstruct")
 
@@ -365,11 +366,17 @@ def compare_openmvs(ply: Path, sparse: Path) -> dict[str, float]:
     T_icp = _icp_similarity(p_prec, p_comp, 4 * voxel)
     V2 = V @ T_icp[:3, :3].T + T_icp[:3, 3]
     rng = np.random.default_rng(1)
-    d_prec = _distances(Vr, Fr, _sample(V2, F, 200_000, rng))
+    p_prec2 = _sample(V2, F, 200_000, rng)
+    d_prec = _distances(Vr, Fr, p_prec2)
     d_comp = _distances(V2, F, p_comp)
-    for k in (1, 2, 4):
-        out[f"icp_precision_{k}"] = 100 * float((d_prec < k * voxel).mean())
-        out[f"icp_completeness_{k}"] = 100 * float((d_comp < k * voxel).mean())
+    for part, sel_p, sel_c in (
+        ("icp_", slice(None), slice(None)),
+        ("dev_icp_", p_prec2[:, axis] < cut, p_comp[:, axis] < cut),
+        ("test_icp_", p_prec2[:, axis] >= cut, p_comp[:, axis] >= cut),
+    ):
+        for k in (1, 2, 4):
+            out[f"{part}precision_{k}"] = 100 * float((d_prec[sel_p] < k * voxel).mean())
+            out[f"{part}completeness_{k}"] = 100 * float((d_comp[sel_c] < k * voxel).mean())
     return out
 
 
@@ -392,6 +399,9 @@ def _icp_similarity(src: np.ndarray, dst: np.ndarray, max_dist: float) -> np.nda
 
 
 DENSE_METHODS = ("sgbm", "patchmatch")
+
+PATCHMATCH_BEFORE = MvsConfig(geom_iterations=1, prior_weight=0.0, mesh_cell_px=2.0)
+"""The CPU PatchMatch's options as session 5 left them (the table's "before" row)."""
 
 
 def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
@@ -440,17 +450,21 @@ def bench_dense_sceaux(size: int, sceaux_site: Path | None) -> Table:
         sparse, images = site / "model" / "sparse", site / "model" / "work" / "images"
         # the new method first (the machine is shared: what finishes first is kept),
         # then today's default; ratios against the latter
-        runs = [("patchmatch", size), ("sgbm", 1000)]
+        # PatchMatch as today and as the previous session left it (before), then SGBM
+        runs = [("patchmatch", size, ""), ("patchmatch", size, "before"), ("sgbm", 1000, "")]
         if size != 1000 and "--dense-all" in sys.argv:
-            runs += [("sgbm", size), ("patchmatch", 1000)]
+            runs += [("sgbm", size, ""), ("patchmatch", 1000, "")]
         rows = []
-        for method, px in runs:
-            ply = work / f"{method}{px}.ply"
+        for method, px, variant in runs:
+            ply = work / f"{method}{px}{variant}.ply"
             dcfg = DenseConfig(method=method, max_size_px=px)  # type: ignore[arg-type]
+            if variant == "before":
+                dcfg = dataclasses.replace(dcfg, mvs=PATCHMATCH_BEFORE)
             r = run_dense_child(sparse, images, dcfg, ply)
-            rows.append((f"{method} {px} px", r, compare_openmvs(ply, sparse)))
+            name = f"{method} {px} px" + (f" ({variant})" if variant else "")
+            rows.append((name, r, compare_openmvs(ply, sparse)))
             logger.info("%s: %s %s", rows[-1][0], r, rows[-1][2])
-        base = rows[1][1]["dense_s"] + rows[1][1]["mesh_s"]
+        base = next(r["dense_s"] + r["mesh_s"] for n, r, _ in rows if n.startswith("sgbm"))
         for name, r, c in rows:
             t.add(
                 name,
