@@ -33,7 +33,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from fortezza.engine import SiteFiles, map_tasks, ships_inputs
+from fortezza.engine import SiteFiles, map_tasks, shipped_task, ships_inputs
 from fortezza.errors import UserError
 from fortezza.formats import FORMAT_KEY, FormatError, read_versioned_json
 from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprint
@@ -442,13 +442,15 @@ class _SegmentJob:
     """The photo, when the workers do not see the site folder (`fortezza process
     --ship-inputs`); None: read from `photo`."""
 
+    def on_site(self, site: SiteFolder) -> _SegmentJob:
+        """This job on `site`, a copy of its photo (`fortezza.engine.shipped_task`)."""
+        return replace(self, photo=site.root / self.rel, files=None)
 
+
+@shipped_task
 def _segment_job(job: _SegmentJob) -> tuple[ViewCracks | None, str, float]:
     """(the photo's segmentation or None, why it is skipped, seconds), written by the
     caller. A job carrying its photo reads a copy, unpacked in a temporary folder."""
-    if job.files is not None:
-        with job.files.unpacked() as root:
-            return _segment_job(replace(job, photo=root / job.rel, files=None))
     t0 = time.perf_counter()
     image = cv2.imread(str(job.photo), cv2.IMREAD_COLOR)
     if image is None:
