@@ -21,13 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.harness import Table, main_guard, write_tables
-from overlays.cracks.learned import MODEL_PATH
 from overlays.cracks.train import f1_tolerant, real_sets
-
-CANDIDATE_MODELS = {
-    "learned, 3-stage cascade (not shipped)": MODEL_PATH.with_name("crack_mlp_cascade.npz"),
-}
-"""Models trained but not shipped, kept for the side-by-side table."""
 
 #: The study's distances (Kye et al.: 0.2–2 m), from where the panel fits the frame,
 #: continued to 4 m to find where each method's 10 % range ends.
@@ -255,9 +249,25 @@ def real_profile_tables() -> list[Table]:
 # --- segmentation on real images ----------------------------------------------------
 
 
-def segmentation_table(limit: int | None = None) -> Table | None:
-    """Otsu baseline, classical ridge method and the learned classifier, on the
-    images held out from the learned model's training (`overlays.cracks.train`)."""
+def perturb(image: np.ndarray, seed: int = 0) -> np.ndarray:
+    """The photo as another camera might have taken it: grey, a darker tone curve
+    (γ 1.4), a slight blur (σ 0.7 px), sensor noise (σ 2 grey levels), JPEG q = 70."""
+    import cv2
+
+    g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    x = (g.astype(np.float32) / 255.0) ** 1.4
+    x = cv2.GaussianBlur(x, (0, 0), 0.7)
+    x = x + np.random.default_rng(seed).normal(0.0, 2.0 / 255.0, x.shape).astype(np.float32)
+    g8 = np.clip(x * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    ok, buf = cv2.imencode(".jpg", g8, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+
+
+def segmentation_table(limit: int | None = None, *, perturbed: bool = False) -> Table | None:
+    """Otsu baseline, classical ridge method, the per-pixel MLP and the network, on
+    the images held out from the learned models' training (`overlays.cracks.train`);
+    `perturbed`: each image through `perturb` first (none of the methods is tuned to it)."""
+    from overlays.cracks.cnn import load_cnn, segment_cnn
     from overlays.cracks.learned import load_model, segment_learned
     from overlays.cracks.segment import otsu_baseline, segment_cracks
     from overlays.cracks.train import load_pair, split
@@ -266,37 +276,43 @@ def segmentation_table(limit: int | None = None) -> Table | None:
     if not sets:
         return None
     model = load_model()
-    candidates = {label: load_model(path) for label, path in CANDIDATE_MODELS.items()}
-    t = Table("Crack segmentation on real images, held-out half (2 px tolerance, one parameter set)",
-              ["data set", "images", "method", "precision", "recall", "F1", "ms/image"])  # fmt: skip
+    net = load_cnn()
+    what = "perturbed (γ 1.4, blur, noise, JPEG 70)" if perturbed else "as published"
+    t = Table(f"Crack segmentation on real images, held-out half, {what} (2 px tolerance, one parameter set)",
+              ["data set", "images", "method", "precision", "recall", "F1", "ms/image", "ms/Mpx"])  # fmt: skip
     for name, pairs in sets.items():
         pairs = split(pairs, training=False)
         pairs = pairs[:limit] if limit else pairs
         loaded = [load_pair(pair) for pair in pairs]
-        imgs = [im for im, _ in loaded]
+        imgs = [perturb(im, i) if perturbed else im for i, (im, _) in enumerate(loaded)]
         gts = [gt for _, gt in loaded]
+        mpx = sum(gt.size for gt in gts) / 1e6
         methods = [
             ("Otsu (Kye et al.)", otsu_baseline),
             ("Fortezza ridge (classical)", lambda im: segment_cracks(im).mask),
         ]
         if model is not None:
             methods.append(
-                ("Fortezza learned (shipped)", lambda im: segment_learned(im, model).mask)
+                (
+                    "Fortezza per-pixel MLP (crack_mlp.npz)",
+                    lambda im: segment_learned(im, model).mask,
+                )
             )
-        for label, m in candidates.items():
-            if m is not None:
-                methods.append((label, lambda im, m=m: segment_learned(im, m).mask))
+        if net is not None:
+            methods.append(
+                ("Fortezza CNN (crack_unet.onnx, default)", lambda im: segment_cnn(im, net).mask)
+            )
         for label, fn in methods:
             t0 = time.perf_counter()
             preds = [fn(im) for im in imgs]
-            ms = 1000 * (time.perf_counter() - t0) / len(imgs)
+            dt = time.perf_counter() - t0
             p, r, f = f1_tolerant(preds, gts)
-            t.add(name, len(imgs), label, p, r, f, ms)
+            t.add(name, len(imgs), label, p, r, f, 1000 * dt / len(imgs), 1000 * dt / mpx)
     t.note = (
         "held-out images only: those whose SHA-1 of the file name starts with a byte ≥ 128, and uav75's val_img/ "
-        "(overlays/cracks/train.py trains on the others); shipped: the one-stage MLP (model/crack_mlp.npz); "
-        "cascade: model/crack_mlp_cascade.npz, made by `python -m overlays.cracks.train --out "
-        "overlays/cracks/model/crack_mlp_cascade.npz`"
+        "(overlays/cracks/train.py and train_cnn.py train on the others); MLP: the one-stage per-pixel model "
+        "(model/crack_mlp.npz); CNN: the U-Net of overlays/cracks/cnn.py (model/crack_unet.onnx, onnxruntime), "
+        "what `segment_auto` uses; times on the shared 2-core machine, all methods in one process"
     )
     return t
 
@@ -385,8 +401,8 @@ def main() -> None:
                      intro="Façade crack map on quick sample sites, against the through crack.")  # fmt: skip
         return
     if "--segmentation" in sys.argv:
-        seg = segmentation_table()
-        write_tables("cracks_segmentation", [seg] if seg else [], command="python -m bench.cracks --segmentation",
+        tables = [t for t in (segmentation_table(), segmentation_table(perturbed=True)) if t]
+        write_tables("cracks_segmentation", tables, command="python -m bench.cracks --segmentation",
                      intro="Crack segmentation on real images, held-out images only.")  # fmt: skip
         return
     if "--profiles" in sys.argv:

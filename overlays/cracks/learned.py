@@ -35,18 +35,19 @@ import logging
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import cv2
 import numpy as np
 from skimage.feature import hessian_matrix, hessian_matrix_eigvals
-from skimage.filters import apply_hysteresis_threshold
 
 from fortezza.errors import UserError
+from overlays.cracks.cnn import CnnParams, load_cnn, segment_cnn
 from overlays.cracks.segment import (
     Segmentation,
     SegmentParams,
     darkness,
+    mask_from_probability,
     segment_cracks,
     to_gray01,
 )
@@ -299,15 +300,15 @@ def segment_learned(
     prob = probability(f, model, exclude=exclude)
     high = model.high if p.high is None else p.high
     low = model.low if p.low is None else p.low
-    m = apply_hysteresis_threshold(prob, min(low, high), high)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
-    keep = np.zeros(n, bool)
-    keep[1:] = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= (
-        p.min_length_px
-    )
     return Segmentation(
-        mask=keep[lab], darkness=seg.darkness, ridge=prob, n_dropped_straight=seg.n_dropped_straight
+        mask=mask_from_probability(prob, high, low, p.min_length_px),
+        darkness=seg.darkness,
+        ridge=prob,
+        n_dropped_straight=seg.n_dropped_straight,
     )
+
+
+SegmentMethod = Literal["auto", "cnn", "learned", "classical"]
 
 
 def segment_auto(
@@ -317,10 +318,36 @@ def segment_auto(
     params: LearnedParams | None = None,
     exclude: np.ndarray | None = None,
 ) -> Segmentation:
-    """Segment with the learned model when `method` is "learned", or "auto" and the
-    model file is present; else the classical ridge method."""
+    """Segment `image` by `method` (`SegmentMethod`):
+
+    - "auto" or "cnn": the convolutional network (`cnn.segment_cnn`, the best on the
+      held-out real images) when its file and onnxruntime are present;
+    - "learned": the per-pixel MLP of this module when its file is present;
+    - else, and for "classical", the classical ridge method (with a warning, once,
+      when a model file or onnxruntime is missing).
+    """
+    if method not in get_args(SegmentMethod):
+        raise UserError(f"unknown segmentation method {method!r}: one of {get_args(SegmentMethod)}")
     p = params or LearnedParams()
-    model = load_model() if method in ("auto", "learned") else None  # warns when absent
+    if method in ("auto", "cnn"):
+        net = load_cnn()  # warns when absent
+        if net is not None:
+            return segment_cnn(
+                image, net, CnnParams(min_length_px=p.min_length_px), exclude=exclude
+            )
+    model = load_model() if method == "learned" else None  # warns when absent
     if model is None:
         return segment_cracks(image, p.classical, exclude=exclude)
     return segment_learned(image, model, p, exclude=exclude)
+
+
+def method_name(method: str = "auto") -> str:
+    """What `segment_auto(method=method)` segments with, for records:
+    "cnn (crack_unet.onnx)", "learned (crack_mlp.npz)" or "classical"."""
+    if method in ("auto", "cnn"):
+        net = load_cnn()
+        if net is not None:
+            return f"cnn ({net.path.name})"
+    if method == "learned" and load_model() is not None:
+        return f"learned ({MODEL_PATH.name})"
+    return "classical"

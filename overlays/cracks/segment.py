@@ -167,6 +167,20 @@ def segment_cracks(
     return Segmentation(mask=mask, darkness=c, ridge=r, n_dropped_straight=dropped)
 
 
+def mask_from_probability(
+    prob: np.ndarray, high: float, low: float, min_length_px: int
+) -> np.ndarray:
+    """Hysteresis (`low` connected to `high`) and removal of components whose
+    bounding box is shorter than `min_length_px` on both sides: (H, W) bool."""
+    m = apply_hysteresis_threshold(prob, min(low, high), high)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[1:] = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= (
+        min_length_px
+    )
+    return np.asarray(keep[lab], bool)
+
+
 def otsu_baseline(image: np.ndarray, *, median_px: int = 5, min_area_px: int = 30) -> np.ndarray:
     """Kye et al. (2021): median filter, Otsu threshold (dark class), area filter.
 
@@ -188,8 +202,10 @@ def otsu_baseline(image: np.ndarray, *, median_px: int = 5, min_area_px: int = 3
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
-def _bfs_far(start: tuple[int, int], pix: set[tuple[int, int]]):
-    prev = {start: None}
+def _bfs_far(
+    start: tuple[int, int], pix: set[tuple[int, int]]
+) -> tuple[tuple[int, int], dict[tuple[int, int], tuple[int, int] | None]]:
+    prev: dict[tuple[int, int], tuple[int, int] | None] = {start: None}
     q = deque([start])
     last = start
     while q:
@@ -213,7 +229,7 @@ def longest_path(skeleton: np.ndarray) -> np.ndarray:
     a, _ = _bfs_far((int(ys[0]), int(xs[0])), pix)
     b, prev = _bfs_far(a, pix)
     path = []
-    cur = b
+    cur: tuple[int, int] | None = b
     while cur is not None:
         path.append((cur[1], cur[0]))
         cur = prev[cur]

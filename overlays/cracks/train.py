@@ -45,7 +45,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from skimage.filters import apply_hysteresis_threshold
 
 from fortezza.errors import UserError
 from overlays.cracks.learned import (
@@ -56,6 +55,7 @@ from overlays.cracks.learned import (
     features,
     probability,
 )
+from overlays.cracks.segment import mask_from_probability
 
 logger = logging.getLogger(__name__)
 
@@ -230,16 +230,6 @@ def fit_mlp(x, y, w, *, hidden: int = 24, epochs: int = 60, seed: int = 0) -> Cr
     )  # fmt: skip
 
 
-def _post(prob: np.ndarray, high: float, low: float, min_length_px: int) -> np.ndarray:
-    m = apply_hysteresis_threshold(prob, low, high)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
-    keep = np.zeros(n, bool)
-    keep[1:] = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= (
-        min_length_px
-    )
-    return keep[lab]
-
-
 HIGHS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.998)
 LOWS_REL = (0.5, 0.7, 0.85, 1.0)
 
@@ -253,9 +243,10 @@ def choose_thresholds(
         for low_rel in LOWS_REL:
             low = round(high * low_rel, 4)
             fs = [
-                f1_tolerant([_post(pr, high, low, min_length_px) for pr in probs[name]], gts[name])[
-                    2
-                ]
+                f1_tolerant(
+                    [mask_from_probability(pr, high, low, min_length_px) for pr in probs[name]],
+                    gts[name],
+                )[2]
                 for name in probs
             ]
             logger.debug("high %.3f low %.3f: F1 %s", high, low, [round(v, 3) for v in fs])
@@ -361,7 +352,7 @@ def train(
         model = _nest(chain)
         probs = {n: [probability(im.feats.astype(np.float32), model) for im in ims] for n, ims in tune.items()}  # fmt: skip
         high, low = choose_thresholds(probs, gts, params.min_length_px)
-        fs = [f1_tolerant([_post(p, high, low, params.min_length_px) for p in probs[n]], gts[n])[2] for n in probs]  # fmt: skip
+        fs = [f1_tolerant([mask_from_probability(p, high, low, params.min_length_px) for p in probs[n]], gts[n])[2] for n in probs]  # fmt: skip
         score = min(fs) + float(np.mean(fs))
         logger.info("%d stage(s), %d samples of %d features: tuning images' F1 %s at %.3f/%.3f (%.0f s)",
                     stage, len(y), x.shape[1], {n: round(f, 3) for n, f in zip(probs, fs, strict=True)},

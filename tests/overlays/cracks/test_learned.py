@@ -56,7 +56,7 @@ def test_fallback_without_model(tmp_path, monkeypatch) -> None:
         ys = 60 + 6 * np.sin(xs / 12.0)  # a dark, meandering line
         pts = np.column_stack([xs, ys]).round().astype(np.int32)
         cv2.polylines(img, [pts], False, 40, 2)
-        got = learned.segment_auto(img, method="auto")
+        got = learned.segment_auto(img, method="learned")
         want = segment_cracks(img)
         assert np.array_equal(got.mask, want.mask)
         assert got.mask[ys.round().astype(int)[10:-10], xs[10:-10]].mean() > 0.8
