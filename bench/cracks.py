@@ -249,6 +249,10 @@ def real_profile_tables() -> list[Table]:
 # --- segmentation on real images ----------------------------------------------------
 
 
+PERTURBED_LIMIT = 40
+"""Held-out images per set in the perturbed table (the first ones, by name)."""
+
+
 def perturb(image: np.ndarray, seed: int = 0) -> np.ndarray:
     """The photo as another camera might have taken it: grey, a darker tone curve
     (γ 1.4), a slight blur (σ 0.7 px), sensor noise (σ 2 grey levels), JPEG q = 70."""
@@ -401,7 +405,7 @@ def main() -> None:
                      intro="Façade crack map on quick sample sites, against the through crack.")  # fmt: skip
         return
     if "--segmentation" in sys.argv:
-        tables = [t for t in (segmentation_table(), segmentation_table(perturbed=True)) if t]
+        tables = [t for t in (segmentation_table(), segmentation_table(PERTURBED_LIMIT, perturbed=True)) if t]
         write_tables("cracks_segmentation", tables, command="python -m bench.cracks --segmentation",
                      intro="Crack segmentation on real images, held-out images only.")  # fmt: skip
         return

@@ -4,7 +4,7 @@ The per-pixel classifiers (`segment.segment_cracks`, `learned.segment_learned`) 
 a pixel by filters of fixed size around it; what tells a crack from a formwork or
 mortar joint is the wall's pattern over tens of pixels (a joint is straight, long and
 repeats; a crack wanders). Here an encoder–decoder network (`UNET_CHANNELS` per level,
-three 2× downsamplings, a dilated bottleneck: ~100 px receptive field, ~200 k
+three 2× downsamplings, a dilated bottleneck: ~100 px receptive field, 96 k
 parameters) reads two channels per pixel (`cnn_inputs`):
 
 - the grey value normalised by its local mean and spread (σ = `LOCAL_SIGMA_PX`), so
@@ -49,10 +49,10 @@ logger = logging.getLogger(__name__)
 CNN_PATH = Path(__file__).with_name("model") / "crack_unet.onnx"
 """The shipped network (written by `python -m overlays.cracks.train_cnn`)."""
 
-UNET_CHANNELS = (8, 16, 32, 48, 64)
-"""Channels at full, 1/2, 1/4, 1/8 and 1/16 resolution."""
-DOWNSAMPLE = 16
-"""The network's input sides must be multiples of this (four 2× poolings)."""
+UNET_CHANNELS = (8, 16, 32, 48)
+"""Channels at full, 1/2, 1/4 and 1/8 resolution."""
+DOWNSAMPLE = 8
+"""The network's input sides must be multiples of this (three 2× poolings)."""
 LOCAL_SIGMA_PX = 12.0
 """σ of the local mean and spread that normalise the grey value, pixels."""
 N_INPUTS = 2
@@ -144,7 +144,9 @@ def probability(image: np.ndarray, model: CrackCNN, params: CnnParams | None = N
     [0, 1]); images larger than a tile run in overlapping tiles."""
     p = params or CnnParams()
     if p.tile_px % DOWNSAMPLE or p.tile_px <= 2 * p.margin_px:
-        raise UserError(f"tile_px {p.tile_px} must be a multiple of {DOWNSAMPLE} above 2 × margin_px")
+        raise UserError(
+            f"tile_px {p.tile_px} must be a multiple of {DOWNSAMPLE} above 2 × margin_px"
+        )
     x = cnn_inputs(to_gray01(image))
     _, h, w = x.shape
     if max(h, w) <= p.tile_px:

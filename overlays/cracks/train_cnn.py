@@ -1,7 +1,7 @@
 """Train the crack network (`cnn`, a small U-Net) on real crack images; export ONNX.
 
     nice -n 10 /path/to/torch-venv/bin/python -m overlays.cracks.train_cnn \\
-        [--data DIR] [--out PATH] [--work DIR] [--steps N] [--threads N]
+        [--data DIR] [--out PATH] [--work DIR] [--steps N] [--threads N] [--export-only]
 
 PyTorch is needed here only, never to run the model (onnxruntime does): install it
 in a separate environment (``python3.11 -m venv torchenv; torchenv/bin/pip install
@@ -14,15 +14,26 @@ the training images are split again by `train.is_tuning` into *fit* images (the
 network learns on them) and *tuning* images, which only choose the checkpoint and the
 hysteresis thresholds (best min + mean F1 over the three sets, `train.choose_thresholds`).
 
-Training: random 96 × 96 crops (each set drawn equally often, half the crops centred
+Training: random 80 × 80 crops (each set drawn equally often, half the crops centred
 on a crack pixel), rescaled by 0.6–1.6, flipped and turned, with a random tone curve
 (γ 0.6–1.6, contrast, brightness), blur, noise and JPEG; loss = weighted
 cross-entropy (crack 4, uav75's planking label 3, elsewhere 1; no label within 2 px
-of a crack) + soft Dice on the crack; AdamW, cosine learning rate, batch 16, a fixed
-seed, `--steps` steps. Checkpoints every 100 steps under ``--work``: an interrupted
-run resumes (``--export-only`` exports the best checkpoint so far). At the end the tuning images choose the thresholds, and the network
-goes to ONNX with them in its metadata (``--out``, default the shipped
-`cnn.CNN_PATH`). On 2 shared cores (``--threads 2``) 3000 steps take ≈ 40 min.
+of a crack) + soft Dice on the crack; AdamW, one-cycle learning rate (peak 3e-3),
+batch 12, a fixed seed, `--steps` steps, one thread (``--threads``: on a loaded
+machine one thread is 5–10× faster per step than two). Every 500 steps the tuning
+images choose the thresholds and score the network; the best checkpoint is kept.
+Checkpoints every 100 steps under ``--work``: an interrupted run resumes
+(``--export-only`` exports the best checkpoint so far). The network goes to ONNX
+with its thresholds in the metadata (``--out``, default the shipped `cnn.CNN_PATH`;
+mind it). ``--joints`` and ``--distractor-crops`` add synthetic straight joints and
+crops centred on uav75's planking label (`Augment`; tried, worse on the tuning
+images). On the shared 2-core machine (load 20–45) 100 steps take 70–190 s.
+
+The shipped `model/crack_unet.onnx` is step 1000 of a 2000-step run with the default
+options (best on the tuning images at steps 500 and 1000; stopped there for time; its
+first 600 steps ran under an earlier revision of this script whose crop sampler drew
+its random numbers in another order), so rerunning gives a model of the same kind,
+not the same bytes.
 """
 
 from __future__ import annotations
@@ -31,6 +42,7 @@ import argparse
 import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -62,8 +74,17 @@ CROP_PX = 80
 BATCH = 12
 MIN_LENGTH_PX = 20
 W_CRACK, W_DISTRACTOR = 4.0, 3.0
-JOINTS_P = 0.25
-"""Share of the crops given synthetic straight joints (`_add_joints`)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Augment:
+    """Optional extra training crops (both off in the shipped model: with 0.25 / 0.2 the
+    tuning images' F1 fell, uav75 0.70 → 0.43, see docs/cracks.md)."""
+
+    joints: float = 0.0
+    """Share of the crops given synthetic straight joints (`_add_joints`)."""
+    distractor_crops: float = 0.0
+    """Share of the crops centred on a distractor pixel (uav75's planking label)."""
 
 
 def _conv(cin: int, cout: int, dilation: int = 1) -> list[nn.Module]:
@@ -161,7 +182,9 @@ def _add_joints(
     return g.astype(np.float32), dis | (canvas > 0.3)
 
 
-def _crop(im: _Image, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _crop(
+    im: _Image, rng: np.random.Generator, aug: Augment
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(2, C, C) input, (C, C) crack target, (C, C) weight of one augmented crop."""
     s = float(np.exp(rng.uniform(np.log(0.6), np.log(1.6))))
     margin = 16
@@ -169,7 +192,8 @@ def _crop(im: _Image, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray,
     src = min(int(round(out / s)), *im.gray.shape)
     h, w = im.gray.shape
     u = rng.random()
-    centre = im.crack_px if u < 0.5 else im.distractor_px if u < 0.7 else im.crack_px[:0]
+    on_dis = 0.5 + aug.distractor_crops
+    centre = im.crack_px if u < 0.5 else im.distractor_px if u < on_dis else im.crack_px[:0]
     if len(centre):
         cy, cx = centre[rng.integers(len(centre))]
         y0 = int(np.clip(cy - src // 2 + rng.integers(-src // 4, src // 4 + 1), 0, h - src))
@@ -189,7 +213,7 @@ def _crop(im: _Image, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray,
     if flip:
         g, gt, dis = g[:, ::-1], gt[:, ::-1], dis[:, ::-1]
     g = np.ascontiguousarray(g)
-    if rng.random() < JOINTS_P:
+    if rng.random() < aug.joints:
         g, dis = _add_joints(g, dis, rng)
     # tone curve, blur, noise, JPEG
     g = np.clip(g, 0, 1) ** float(np.exp(rng.uniform(np.log(0.6), np.log(1.6))))
@@ -208,12 +232,14 @@ def _crop(im: _Image, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray,
     return x, gt.astype(np.float32), _weights(gt, dis & ~gt)
 
 
-def _batch(images: dict[str, list[_Image]], rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+def _batch(
+    images: dict[str, list[_Image]], rng: np.random.Generator, aug: Augment
+) -> tuple[torch.Tensor, ...]:
     names = list(images)
     xs, ys, ws = [], [], []
     for _ in range(BATCH):
         ims = images[names[int(rng.integers(len(names)))]]
-        x, y, w = _crop(ims[int(rng.integers(len(ims)))], rng)
+        x, y, w = _crop(ims[int(rng.integers(len(ims)))], rng, aug)
         xs.append(x)
         ys.append(y)
         ws.append(w)
@@ -282,13 +308,16 @@ def train(
     out: Path = CNN_PATH,
     *,
     work: Path = Path("bench/work/train_cnn"),
-    steps: int = 1500,
+    steps: int = 2000,
     seed: int = 0,
     threads: int = 1,
+    channels: tuple[int, ...] = UNET_CHANNELS,
+    aug: Augment | None = None,
     export_only: bool = False,
 ) -> Path:
     """Train (or resume) for `steps` steps, keep the checkpoint best on the tuning
     images, export it to `out`; `export_only`: export the best checkpoint so far."""
+    aug = aug or Augment()
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -302,7 +331,7 @@ def train(
         fit[name] = [_Image(name, p) for p in tr if not is_tuning(p[0].name)]
         tune[name] = [_Image(name, p) for p in tr if is_tuning(p[0].name)]
         logger.info("%s: %d fit, %d tuning images", name, len(fit[name]), len(tune[name]))
-    net = UNet().to(memory_format=torch.channels_last)
+    net = UNet(channels).to(memory_format=torch.channels_last)
     logger.info("%d parameters", sum(p.numel() for p in net.parameters()))
     opt = torch.optim.AdamW(net.parameters(), lr=3e-3, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=3e-3, total_steps=steps, pct_start=0.05)
@@ -321,7 +350,7 @@ def train(
     run_loss = 0.0
     while step < steps and not export_only:
         net.train()
-        x, y, w = _batch(fit, rng)
+        x, y, w = _batch(fit, rng, aug)
         loss = _loss(net(x.to(memory_format=torch.channels_last)), y, w)
         opt.zero_grad()
         loss.backward()
@@ -359,13 +388,21 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=CNN_PATH, help="model file (.onnx)")
     ap.add_argument("--work", type=Path, default=Path("bench/work/train_cnn"),
                     help="checkpoints (a run resumes from them)")  # fmt: skip
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--channels", default=",".join(map(str, UNET_CHANNELS)),
+                    help="channels per level, comma-separated")  # fmt: skip
+    ap.add_argument(
+        "--joints", type=float, default=0.0, help="share of crops with synthetic joints"
+    )
+    ap.add_argument("--distractor-crops", type=float, default=0.0,
+                    help="share of crops centred on the distractor label")  # fmt: skip
     ap.add_argument("--export-only", action="store_true",
                     help="export the best checkpoint so far, train no further")  # fmt: skip
     a = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    train(a.data, a.out, work=a.work, steps=a.steps, threads=a.threads, export_only=a.export_only)
+    train(a.data, a.out, work=a.work, steps=a.steps, threads=a.threads,
+          channels=tuple(int(c) for c in a.channels.split(",")), aug=Augment(joints=a.joints, distractor_crops=a.distractor_crops), export_only=a.export_only)  # fmt: skip
 
 
 if __name__ == "__main__":
