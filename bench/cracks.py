@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -249,7 +250,7 @@ def real_profile_tables() -> list[Table]:
 # --- segmentation on real images ----------------------------------------------------
 
 
-PERTURBED_LIMIT = 40
+PERTURBED_LIMIT = 20
 """Held-out images per set in the perturbed table (the first ones, by name)."""
 
 
@@ -267,7 +268,15 @@ def perturb(image: np.ndarray, seed: int = 0) -> np.ndarray:
     return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
 
 
-def segmentation_table(limit: int | None = None, *, perturbed: bool = False) -> Table | None:
+SEGMENTATION_METHODS = ("otsu", "classical", "mlp", "cnn")
+
+
+def segmentation_table(
+    limit: int | None = None,
+    *,
+    perturbed: bool = False,
+    methods: tuple[str, ...] = SEGMENTATION_METHODS,
+) -> Table | None:
     """Otsu baseline, classical ridge method, the per-pixel MLP and the network, on
     the images held out from the learned models' training (`overlays.cracks.train`);
     `perturbed`: each image through `perturb` first (none of the methods is tuned to it)."""
@@ -291,22 +300,17 @@ def segmentation_table(limit: int | None = None, *, perturbed: bool = False) -> 
         imgs = [perturb(im, i) if perturbed else im for i, (im, _) in enumerate(loaded)]
         gts = [gt for _, gt in loaded]
         mpx = sum(gt.size for gt in gts) / 1e6
-        methods = [
-            ("Otsu (Kye et al.)", otsu_baseline),
-            ("Fortezza ridge (classical)", lambda im: segment_cracks(im).mask),
+        rows: list[tuple[str, str, Callable[[np.ndarray], np.ndarray]]] = [
+            ("otsu", "Otsu (Kye et al.)", otsu_baseline),
+            ("classical", "Fortezza ridge (classical)", lambda im: segment_cracks(im).mask),
         ]
         if model is not None:
-            methods.append(
-                (
-                    "Fortezza per-pixel MLP (crack_mlp.npz)",
-                    lambda im: segment_learned(im, model).mask,
-                )
-            )
+            rows.append(("mlp", "Fortezza per-pixel MLP (crack_mlp.npz)", lambda im, m=model: segment_learned(im, m).mask))  # fmt: skip
         if net is not None:
-            methods.append(
-                ("Fortezza CNN (crack_unet.onnx, default)", lambda im: segment_cnn(im, net).mask)
-            )
-        for label, fn in methods:
+            rows.append(("cnn", "Fortezza CNN (crack_unet.onnx, default)", lambda im, m=net: segment_cnn(im, m).mask))  # fmt: skip
+        for key, label, fn in rows:
+            if key not in methods:
+                continue
             t0 = time.perf_counter()
             preds = [fn(im) for im in imgs]
             dt = time.perf_counter() - t0
@@ -405,8 +409,12 @@ def main() -> None:
                      intro="Façade crack map on quick sample sites, against the through crack.")  # fmt: skip
         return
     if "--segmentation" in sys.argv:
-        tables = [t for t in (segmentation_table(), segmentation_table(PERTURBED_LIMIT, perturbed=True)) if t]
-        write_tables("cracks_segmentation", tables, command="python -m bench.cracks --segmentation",
+        # --methods=otsu,cnn: a subset of SEGMENTATION_METHODS (on a loaded machine)
+        arg = next((a for a in sys.argv if a.startswith("--methods=")), None)
+        only = tuple(arg.split("=", 1)[1].split(",")) if arg else SEGMENTATION_METHODS
+        tables = [t for t in (segmentation_table(methods=only),
+                              segmentation_table(PERTURBED_LIMIT, perturbed=True, methods=only)) if t]  # fmt: skip
+        write_tables("cracks_segmentation", tables, command=" ".join(["python -m bench.cracks", *sys.argv[1:]]),
                      intro="Crack segmentation on real images, held-out images only.")  # fmt: skip
         return
     if "--profiles" in sys.argv:

@@ -129,14 +129,10 @@ def _load_cached(path: Path) -> CrackCNN | None:
 
 
 def _run(model: CrackCNN, x: np.ndarray) -> np.ndarray:
-    """(H, W) logits of a (2, H, W) input, padded to multiples of `DOWNSAMPLE`."""
-    _, h, w = x.shape
-    ph, pw = -h % DOWNSAMPLE, -w % DOWNSAMPLE
-    if ph or pw:
-        x = np.pad(x, ((0, 0), (0, ph), (0, pw)), mode="reflect")
+    """(H, W) logits of a (2, H, W) input, H and W multiples of `DOWNSAMPLE`."""
     name = model.session.get_inputs()[0].name
     out = model.session.run(None, {name: x[None]})[0]
-    return np.asarray(out[0, 0, :h, :w], np.float32)
+    return np.asarray(out[0, 0], np.float32)
 
 
 def probability(image: np.ndarray, model: CrackCNN, params: CnnParams | None = None) -> np.ndarray:
@@ -148,6 +144,9 @@ def probability(image: np.ndarray, model: CrackCNN, params: CnnParams | None = N
             f"tile_px {p.tile_px} must be a multiple of {DOWNSAMPLE} above 2 × margin_px"
         )
     x = cnn_inputs(to_gray01(image))
+    _, h0, w0 = x.shape
+    # padded once, so that the tiles see the same borders as the whole image would
+    x = np.pad(x, ((0, 0), (0, -h0 % DOWNSAMPLE), (0, -w0 % DOWNSAMPLE)), mode="reflect")
     _, h, w = x.shape
     if max(h, w) <= p.tile_px:
         logit = _run(model, x)
@@ -162,7 +161,7 @@ def probability(image: np.ndarray, model: CrackCNN, params: CnnParams | None = N
                 t = _run(model, x[:, ty0:ty1, tx0:tx1])
                 y1, x1 = min(y0 + step, h), min(x0 + step, w)
                 logit[y0:y1, x0:x1] = t[y0 - ty0 : y1 - ty0, x0 - tx0 : x1 - tx0]
-    return (1.0 / (1.0 + np.exp(-logit))).astype(np.float32)
+    return (1.0 / (1.0 + np.exp(-logit[:h0, :w0]))).astype(np.float32)
 
 
 def segment_cnn(

@@ -47,14 +47,15 @@ def test_shipped_cnn_tells_a_crack_from_straight_joints(gamma: float, quality: i
 
 
 def test_tiles_match_the_whole_image() -> None:
-    """A large image runs in overlapping tiles; the seams do not show."""
+    """A large image (of sides not multiples of 8) runs in overlapping tiles; the
+    seams do not show: the margin covers the network's reach."""
     net = cnn.load_cnn()
     assert net is not None
-    img = np.tile(_crack_and_joints(2)[0], (2, 3))[:400, :700]
+    img = np.tile(_crack_and_joints(2)[0], (2, 3))[:401, :701]
     whole = cnn.probability(img, net)
     tiled = cnn.probability(img, net, cnn.CnnParams(tile_px=256, margin_px=64))
-    assert np.abs(tiled - whole).max() < 0.05
-    assert ((tiled > 0.5) != (whole > 0.5)).mean() < 1e-3
+    assert tiled.shape == whole.shape == img.shape
+    assert np.abs(tiled - whole).max() < 1e-4
 
 
 def test_marker_exclusion() -> None:
