@@ -52,6 +52,7 @@ OWNERS = {
     "publish/io.py": "lod/lod.json (write_lod_index / load_lod_index)",
     "publish/georef.py": "georef.json of an export folder (write_transform / load_transform)",
     "overlays/cracks/single.py": "its shipped crack-profile calibration (package data)",
+    "overlays/cracks/cnn.py": "the thresholds in its shipped ONNX model's metadata (package data)",
     "bench/markers.py": "its own resumable rows_*.json in its work folder (not a site file)",
     "bench/reconstruct.py": "reference data of /work/shared/data (not a site file)",
     "bench/sfm_scaling.py": "its own resumable <method>-<N>.json in its work folder (not a site file)",
