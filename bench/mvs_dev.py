@@ -5,7 +5,7 @@ chosen there; the held-out half and the whole are printed for the report only).
     python -m bench.mvs_dev size=800 fusion_neighbours=6 --sceaux-site SITE
 
 The arguments are `MvsConfig` fields as KEY=VALUE (plus size, the dense long side, and
-method=sgbm for the SGBM preview through the same comparison); --held-out adds the
+method="'sgbm'" for the SGBM preview through the same comparison); --held-out adds the
 held-out half and the whole to the line (for the report, never for choosing). Depth maps are cached per (size, depth-map options) in the temporary folder,
 so variants of the fusion and mesh options reuse them. Prints one line "RESULT {...}".
 """

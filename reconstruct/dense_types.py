@@ -41,18 +41,20 @@ class MvsConfig:
     iterations: int = 1
     """Red-black sweeps at full resolution (photometric)."""
     geom_iterations: int = 1
-    """Sweeps at full resolution with the geometric-consistency term (needs every
-    view's depth map first, so each doubles the fine cost)."""
+    """Iterations at full resolution with the geometric-consistency term, each
+    reading every view's depth map of the previous one (each doubles the fine cost;
+    2 on Sceaux: −2.2 precision, +0.4 completeness at 2 voxels, development half)."""
     geom_sweeps: int = 1
     """Red-black sweeps in each geometric-consistency iteration."""
     geom_weight: float = 0.2
     """Weight of the reprojection error (px, capped at `geom_max_px`) in the cost."""
     geom_max_px: float = 3.0
-    prior_weight: float = 0.0
+    prior_weight: float = 0.2
     """Planar prior (ACMP): weight of its penalty in the cost of the geometric
     iterations (0: none). The prior is a plane per pixel from a Delaunay
     triangulation, in the image, of the confident depths of the photometric pass;
-    where photo-consistency is flat (smooth coping, render) it decides."""
+    where photo-consistency is flat (smooth coping, render) it decides. Sceaux,
+    development half, 2 voxels: +0.8 precision, +0.2 completeness (bench/reconstruct.md)."""
     prior_max_cost: float = 0.3
     """Depths with a photometric cost below this are the prior's vertices."""
     prior_step_px: int = 5

@@ -144,6 +144,7 @@ def test_planar_prior_spans_the_blank_square_and_steadies_a_faint_one():
     # wall's plane; a 10 px limit on the triangles' edges leaves the square a hole
     cost = np.where(blank, 1.0, 0.1).astype(np.float32)
     cfg = dataclasses.replace(CFG, prior_weight=0.2)
+    no_prior = dataclasses.replace(CFG, prior_weight=0.0)
     pz, pn = mvs.planar_prior(views[2].K, truth, cost, cfg)
     assert (pz[blank] > 0).mean() > 0.95
     assert np.abs(pz[blank] - truth[blank]).max() < 1e-3 * truth.max()
@@ -157,7 +158,7 @@ def test_planar_prior_spans_the_blank_square_and_steadies_a_faint_one():
     views, score = _scene(faint=0.015, noise=3.0)
     nb = mvs.choose_neighbours(score, CFG.neighbours)
     ranges = [(2.0, 8.0)] * len(views)
-    d0, _ = mvs.depth_maps(views, nb, ranges, CFG, show_progress=False)
+    d0, _ = mvs.depth_maps(views, nb, ranges, no_prior, show_progress=False)
     d1, _ = mvs.depth_maps(views, nb, ranges, cfg, show_progress=False)
     ok0, ok1 = d0[2] > 0, d1[2] > 0
     rel0, rel1 = (np.abs(d - truth) / truth for d in (d0[2], d1[2]))
