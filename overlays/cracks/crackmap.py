@@ -38,7 +38,7 @@ from fortezza.io import Timer, atomic_write_bytes, atomic_write_json, fingerprin
 from fortezza.progress import track
 from fortezza.site import SiteFolder, writes_site
 from overlays.cracks import mapping
-from overlays.cracks.learned import MODEL_PATH
+from overlays.cracks.learned import method_name, model_file
 from overlays.cracks.mapping import CrackMapConfig, MeshRays, PosedView, ViewCracks
 
 logger = logging.getLogger(__name__)
@@ -262,12 +262,6 @@ def posed_views(sparse_dir: Path) -> dict[str, PosedView]:
     return out
 
 
-def segmentation_name(method: str) -> str:
-    if method != "classical" and MODEL_PATH.is_file():
-        return f"learned ({MODEL_PATH.name})"
-    return "classical"
-
-
 @dataclass(frozen=True, kw_only=True)
 class MapBuild:
     """What `build_map` makes of the segmented photos."""
@@ -366,7 +360,8 @@ def segment_site(
     posed = posed_views(site.model_dir / "sparse")
     photos = site.epoch_photos(epoch)
     skipped: dict[str, str] = {}
-    model_files = [MODEL_PATH] if cfg.method != "classical" and MODEL_PATH.is_file() else []
+    model = model_file(cfg.method)
+    model_files = [model] if model is not None else []
     dictionary = site_cfg.markers.dictionary if site_cfg.markers.list else None
     options = {k: getattr(cfg, k) for k in SEGMENTATION_FIELDS}
     views: list[ViewCracks] = []
@@ -445,7 +440,7 @@ def run(
         raise UserError(f"crack map: {e}") from None
     cmap = CrackMap(
         epoch=epoch,
-        segmentation=segmentation_name(cfg.method),
+        segmentation=method_name(cfg.method),
         cracks=built.cracks,
         photos=tuple(f"{photo_dir.relative_to(site.root).as_posix()}/{v.name}" for v in views),
         skipped=skipped,

@@ -341,6 +341,18 @@ def segment_auto(
     return segment_learned(image, model, p, exclude=exclude)
 
 
+def model_file(method: str = "auto") -> Path | None:
+    """The model file `segment_auto(method=method)` segments with (None: the classical
+    method), for fingerprints: a new model re-segments."""
+    if method in ("auto", "cnn"):
+        net = load_cnn()
+        if net is not None:
+            return net.path
+    if method == "learned" and load_model() is not None:
+        return MODEL_PATH
+    return None
+
+
 def method_name(method: str = "auto") -> str:
     """What `segment_auto(method=method)` segments with, for records:
     "cnn (crack_unet.onnx)", "learned (crack_mlp.npz)" or "classical"."""

@@ -66,9 +66,10 @@ class MeasureParams:
     segment: SegmentParams = field(default_factory=SegmentParams)
     """Crack segmentation parameters."""
     segment_method: str = "classical"
-    """"classical" (the ridge method, validated on the close-ups' widths), "learned"
-    (`learned.segment_learned`, better on real masonry; classical when the model file
-    is absent) or "auto" (learned when the model file is present)."""
+    """"classical" (the ridge method, validated on the close-ups' widths: the default,
+    as the learned models take close-ups' joints and dark lines for crack, docs/cracks.md),
+    "cnn" / "auto" (the shipped U-Net, `cnn.py`), "learned" (the pixel MLP); a missing
+    model falls back to classical with a warning."""
 
 
 @dataclass(frozen=True, kw_only=True)
