@@ -4,9 +4,11 @@ catalogue and the choice of language are `viewer.i18n`, the figures' sentences
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+import viser
 
 from fortezza.config import SiteConfig
 from viewer import describe
@@ -31,6 +33,10 @@ class PublicTexts:
     """Client id → language (shared with `viewer.panels.DetailsPanels`)."""
     on_change: Any = None
     """Called with the client after its language changed (e.g. to close its panel)."""
+    objects: Sequence[tuple[str, str]] = ()
+    """(kind, id) of the cracks and sensors listed in the panel, in order."""
+    on_select: Any = None
+    """Called with (client, kind, id) when one of them is clicked in the list."""
     languages: list[str] = field(default_factory=list)
     _handles: dict[int, list[Any]] = field(default_factory=dict)
     _labels: dict[int, dict[str, Any]] = field(default_factory=dict)
@@ -80,9 +86,24 @@ class PublicTexts:
             for cid, handle in labels.items():
                 handle.text = describe.public_crack_label(data, cid, lang)
 
+    def _select(self, client: Any, kind: str, oid: str) -> Callable[[Any], None]:
+        def cb(_: Any) -> None:
+            if self.on_select is not None:
+                self.on_select(client, kind, oid)
+
+        return cb
+
     def _show(self, client: Any, lang: str) -> None:
         c = translated(self.cfg, lang)
         handles = [client.gui.add_markdown(f"## {c.site.name}\n\n{c.site.description}", order=0)]
+        if self.objects:  # the list, its buttons named in `lang`
+            folder = client.gui.add_folder(tr(lang, "list"), order=10)
+            handles.append(folder)
+            with folder:
+                client.gui.add_markdown(tr(lang, "list.hint"))
+                for kind, oid in self.objects:
+                    b = client.gui.add_button(tr(lang, kind, id=oid), icon=viser.Icon.CHART_LINE)
+                    b.on_click(self._select(client, kind, oid))
         labels: dict[str, Any] = {}
         if lang != DEFAULT:
             with client.atomic():

@@ -4,13 +4,16 @@ file read back through its owner."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pycolmap
 import pytest
 
+from fortezza.errors import UserError
 from fortezza.formats import FormatError
 from fortezza.site import SiteFolder
-from overlays.cracks import crackmap
+from overlays.cracks import crackmap, mapping
 from overlays.cracks.crackmap import CrackMap, build_map, load_map, read_map, write_map
 from overlays.cracks.mapping import CrackMapConfig, MeshRays, PosedView, segment_view
 
@@ -104,7 +107,7 @@ def synthetic_map():
 
 
 def test_the_map_recovers_the_crack_and_drops_what_one_photo_alone_sees(synthetic_map) -> None:
-    cracks, _, covered = synthetic_map
+    cracks, covered = synthetic_map.cracks, synthetic_map.covered_wall_m2
     truth = truth_polyline()
     assert cracks, "no crack mapped"
     pts = np.vstack([c.points_site_m for c in cracks])
@@ -127,10 +130,11 @@ def test_the_map_recovers_the_crack_and_drops_what_one_photo_alone_sees(syntheti
 
 
 def test_the_map_file_round_trips_through_its_owner(tmp_path, synthetic_map) -> None:
-    cracks, n_straight, covered = synthetic_map
+    cracks = synthetic_map.cracks
     m = CrackMap(epoch="2026-03-01", segmentation="classical", cracks=cracks,
                  photos=("photos/2026-03-01/a.png",), skipped={"photos/x.jpg": "no pose"},
-                 covered_wall_m2=covered, n_dropped_straight=n_straight)  # fmt: skip
+                 covered_wall_m2=synthetic_map.covered_wall_m2,
+                 n_dropped_straight=synthetic_map.n_dropped_straight)  # fmt: skip
     site = SiteFolder(tmp_path)
     write_map(crackmap.map_path(site), m)
     back = load_map(site)
@@ -153,9 +157,10 @@ def test_a_site_without_a_model_has_nothing_to_map(tmp_path) -> None:
 @pytest.mark.slow
 def test_the_quick_site_map_finds_most_of_the_through_crack(processed_site, tmp_path) -> None:
     """The map of the quick site (seed 0) against its ground truth, through `fortezza
-    evaluate`'s topic. Bounds below the figures measured on 2026-12-18 (recall 0.78,
-    0.68 m of false crack per 10 m², docs/bench/cracks_facade.md): a regression check,
-    not the issue's targets (≥ 0.80, ≤ 0.5), which the map does not meet yet."""
+    evaluate`'s topic. Bounds below the figures measured on 2026-12-18 (recall 0.81,
+    0.28 m of false crack per 10 m², docs/bench/cracks_facade.md; before the test of
+    lines along creases 0.81 and 0.68): a regression check with some slack, not the
+    issue's targets (≥ 0.80, ≤ 0.5)."""
     import shutil
 
     from overlays.cracks.crackmap import run
@@ -169,6 +174,72 @@ def test_the_quick_site_map_finds_most_of_the_through_crack(processed_site, tmp_
     assert res.n_skipped == 0 and res.n_cracks > 0
     assert "crackmap" in TOPICS  # `fortezza evaluate` reports it
     topic = evaluate_crackmap.evaluate(site)
-    assert topic["recall_through_crack"] >= 0.7
-    assert topic["false_m_per_10m2"] <= 1.0
+    assert topic["recall_through_crack"] >= 0.75
+    assert topic["false_m_per_10m2"] <= 0.6
     assert 0.2 < topic["width_ratio_median"] < 1.5
+
+
+def ledge_mesh() -> MeshRays:
+    """The wall y = 0 (x in [-1, 1], z in [-1, 1] m) with a ledge from z = 0 to 0.1 m,
+    0.15 m deep (towards -y), as a cordon or a cornice makes creases."""
+    quads = [
+        [(-1, 0, -1), (1, 0, -1), (1, 0, 0), (-1, 0, 0)],  # wall below
+        [(-1, 0, 0), (1, 0, 0), (1, -0.15, 0), (-1, -0.15, 0)],  # underside
+        [(-1, -0.15, 0), (1, -0.15, 0), (1, -0.15, 0.1), (-1, -0.15, 0.1)],  # front
+        [(-1, -0.15, 0.1), (1, -0.15, 0.1), (1, 0, 0.1), (-1, 0, 0.1)],  # top
+        [(-1, 0, 0.1), (1, 0, 0.1), (1, 0, 1), (-1, 0, 1)],  # wall above
+    ]
+    V = np.array([v for q in quads for v in q], float)
+    Fc = np.array([[4 * k, 4 * k + 1, 4 * k + 2] for k in range(5)]
+                  + [[4 * k, 4 * k + 2, 4 * k + 3] for k in range(5)])  # fmt: skip
+    return MeshRays(V, Fc)
+
+
+def test_a_line_along_a_crease_is_suspect_and_a_crack_across_it_is_not() -> None:
+    mesh = ledge_mesh()
+    cfg = CrackMapConfig()
+    y_wall = np.full(81, -1e-4)
+    normal = np.broadcast_to([0.0, -1.0, 0.0], (81, 3))
+    # A shadow line 0.2 m under the ledge, wavy (not ruler-straight): flagged.
+    x = np.linspace(-0.4, 0.4, 81)
+    shadow = np.column_stack([x, y_wall, -0.2 + 0.01 * np.sin(25 * x)])
+    assert mapping.along_crease(shadow, normal, mesh, cfg).all()
+    # Beyond `shadow_m` of the crease, or with the test off: kept.
+    far = shadow - [0.0, 0.0, cfg.shadow_m + 0.1]
+    assert not mapping.along_crease(far, normal, mesh, cfg).any()
+    off = dataclasses.replace(cfg, shadow_m=0.0)
+    assert not mapping.along_crease(shadow, normal, mesh, off).any()
+    # A zigzag crack coming up to the ledge, across it: kept.
+    z = np.linspace(-0.8, -0.02, 81)
+    crack = np.column_stack([0.02 * np.sign(np.sin(60 * z)), y_wall, z])
+    assert not mapping.along_crease(crack, normal, mesh, cfg).any()
+
+
+def test_photos_the_map_cannot_use_are_skipped_with_why(tmp_path, monkeypatch) -> None:
+    """A photo without a pose, a saturated one, one of another size and one that does not
+    decode are skipped, each with its reason; the others are segmented."""
+    import cv2
+
+    site = SiteFolder(tmp_path)
+    (tmp_path / "site.toml").write_text('[site]\nname = "Skips"\n')
+    shots = tmp_path / "photos" / "2026-03-01"
+    shots.mkdir(parents=True)
+    cam = posed("a.png", (0.1, -1.0, 0.05))
+    cv2.imwrite(str(shots / "a.png"), render(cam))
+    cv2.imwrite(str(shots / "b.png"), render(cam, seed=1))  # not registered
+    cv2.imwrite(str(shots / "c.png"), np.full((H, W, 3), 255, np.uint8))  # saturated
+    cv2.imwrite(str(shots / "d.png"), render(cam)[::2, ::2])  # another size
+    (shots / "e.png").write_bytes(b"not an image")
+    poses = {n: dataclasses.replace(cam, name=n) for n in ("a.png", "c.png", "d.png", "e.png")}
+    monkeypatch.setattr(crackmap, "posed_views", lambda sparse: poses)
+    seg = crackmap.segment_site(site, CrackMapConfig(method="classical"), show_progress=False)
+    assert [v.name for v in seg.views] == ["a.png"]
+    why = {k.rsplit("/", 1)[-1]: v for k, v in seg.skipped.items()}
+    assert set(why) == {"b.png", "c.png", "d.png", "e.png"}
+    assert "no pose" in why["b.png"]
+    assert "saturated" in why["c.png"]
+    assert "320×240 px" in why["d.png"]
+    assert "not a readable image" in why["e.png"]
+    # One usable photo cannot be voted on: a one-line message, not an empty map.
+    with pytest.raises(UserError, match="at least 3 posed photos"):
+        build_map(seg.views, seg.posed, wall_mesh(), CrackMapConfig())
