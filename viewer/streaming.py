@@ -6,9 +6,10 @@ root, a tile whose geometric error would cover more than `max_error_px` pixels o
 the screen is replaced by its children, the largest on-screen error first, while the
 tiles chosen stay under `max_bytes` (what one browser holds). A client starts with
 the root alone (its first frame); each camera update sets the tiles it now needs,
-which a thread per client sends in batches of at most `batch_bytes`, coarse levels
-first, `batch_interval_s` apart (the browser decodes and draws one batch before the
-next arrives: viser gives no decode feedback), under `/site/lod/<tile id>` in that
+which a thread per client sends in batches of at most `batch_bytes` (growing by
+`batch_growth` up to `max_batch_bytes`), coarse levels first, `batch_interval_s` apart
+and each after the browser's answer to a render request (it decodes and draws one
+batch before the next arrives: viser gives no decode feedback), under `/site/lod/<tile id>` in that
 client's own scene. A tile no longer needed is removed only once the tiles replacing
 it (its needed descendants, or its needed ancestor) have been sent one interval
 before, so that the surface never has a hole while they decode.
@@ -51,6 +52,11 @@ class StreamingConfig:
     froze the page for seconds on a software renderer (docs/bench/viewer_streaming.md)."""
     batch_interval_s: float = 0.25
     """Least time between two batches (the browser's render answer paces them too)."""
+    batch_growth: float = 2.0
+    """Each batch may hold this many times the bytes of the one before, up to
+    `max_batch_bytes`: small right after the first frame (the page stays responsive),
+    then fewer round trips (each render answer re-draws everything held)."""
+    max_batch_bytes: int = 8_000_000
     ack_renders: bool = True
     """Pace the batches by the browser itself: after the root, refine only once a tiny
     render the client returns (`get_render`, 16×16 px) shows the model; after each
@@ -114,6 +120,8 @@ class _ClientState:
     closed: bool = False
     last_batch: float = -math.inf
     """When the last tiles were sent (monotonic seconds)."""
+    batch_bytes: int = 0
+    """The next batch's byte limit (grows batch after batch; 0: not started)."""
 
 
 def _covers(a: str, b: str) -> bool:
@@ -230,9 +238,10 @@ class TileStreamer:
             size = 0
             if now - st.last_batch < self.cfg.batch_interval_s:
                 pending = []  # the last batch is still being decoded
+            limit = st.batch_bytes or self.cfg.batch_bytes
             for tid in pending:  # coarse first, within the batch's bytes
                 nbytes = self._tiles[tid].content_bytes
-                if add and size + nbytes > self.cfg.batch_bytes:
+                if add and size + nbytes > limit:
                     break
                 add.append(tid)
                 size += nbytes
@@ -262,6 +271,9 @@ class TileStreamer:
                         st.sent.append(tid)
                         st.sent_at[tid] = now
                         st.last_batch = now
+                    if add and st.sent[0] != add[0]:  # a refinement batch: the next may be larger
+                        grown = int(limit * self.cfg.batch_growth)
+                        st.batch_bytes = max(limit, min(grown, self.cfg.max_batch_bytes))
                     for tid in drop:
                         handle = st.shown.pop(tid)
                         handle.remove()  # type: ignore[attr-defined]
