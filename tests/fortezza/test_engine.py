@@ -223,12 +223,12 @@ def test_crack_map_photos_on_worker_processes_match_the_local_run(
 ) -> None:
     """The façade crack map: every photo's segmentation a task (with
     --ship-inputs too: the task carries its photo); the map, merged on the driver, and
-    the photos' segmentations as a local run's. Three photos segmented at 800 px keep
-    it short."""
+    the photos' segmentations as a local run's. Three photos, the classical
+    segmentation at 800 px keep it short (18 CPU-s; the CNN's default costs ~160)."""
     from overlays.cracks.crackmap import run as crackmap
     from overlays.cracks.mapping import CrackMapConfig
 
-    cfg = CrackMapConfig(max_side_px=800)
+    cfg = CrackMapConfig(method="classical", max_side_px=800)
     site = _few_photos_of_the_crack(processed_site, tmp_path / "site", 3)
     here = crackmap(site, config=cfg, show_progress=False)
     assert (here.n_photos, here.n_skipped) == (3, 0) and here.n_cracks > 0
