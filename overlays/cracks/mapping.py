@@ -32,7 +32,6 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import cv2
 import numpy as np
@@ -43,19 +42,20 @@ from scipy.spatial import cKDTree
 from skimage.morphology import skeletonize
 
 from fortezza.errors import UserError
-from overlays.cracks.learned import segment_auto
+from overlays.cracks.learned import SegmentMethod, segment_auto
 
 logger = logging.getLogger(__name__)
-
-SegmentMethod = Literal["auto", "learned", "classical"]
 
 
 @dataclass(frozen=True, kw_only=True)
 class CrackMapConfig:
     """Options of the façade crack map (`fortezza cracks map SITE`)."""
 
-    method: SegmentMethod = "auto"
-    """Segmentation: the learned model when shipped ("auto"), or the classical method."""
+    method: SegmentMethod = "learned"
+    """Segmentation (`learned.segment_auto`): "learned", the pixel MLP, by default; "cnn" /
+    "auto" (the U-Net) finds only 8–12 % of the quick sample site's through crack in its
+    survey photos at `max_side_px` (against 77–81 % for the MLP, docs/bench/cracks_facade.md),
+    though it is the better segmenter on real drone photos (uav75); "classical"."""
     max_side_px: int = 1400
     """Photos are segmented at most this large (longest side), pixels."""
     saturated_fraction: float = 0.05
