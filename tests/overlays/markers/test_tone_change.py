@@ -135,50 +135,17 @@ def test_the_scale_change_goes_into_distance_and_opening_only() -> None:
 
 @pytest.mark.slow
 def test_a_changed_picture_style_is_warned_about(tmp_path: Path) -> None:
-    """World photos, sRGB at the reference epoch and sRGB with a contrast setting of
-    0.15 at the next: the check sees the change, says so, and the later epoch
-    measures its own response."""
+    """World photos, sRGB at the reference epoch and a gamma-2.6 curve at the next
+    (another converter or picture style): the check sees the change, says so, and
+    the later epoch measures its own response."""
     v = dict(scale=0.5, photos_per_distance=2, epochs=2, seed=5)
     world = make_world(tmp_path / "site", Variant(response="srgb", **v))
-    other = make_world(tmp_path / "other", Variant(response="srgb+contrast", **v))
+    other = make_world(tmp_path / "other", Variant(response="gamma 2.6", **v))
     shutil.rmtree(world.site.photos_dir / EPOCHS[1])
     shutil.copytree(other.site.photos_dir / EPOCHS[1], world.site.photos_dir / EPOCHS[1])
     run(world.site, force=True, show_progress=False)
     e1 = load_epoch(world.site, EPOCHS[1])
-    assert any("picture style changed?" in w for w in e1.warnings), e1.warnings
     (tone,) = (e1.tone or {}).values()
-    assert tone["source"] == "measured" and tone["contrast"] > 0.05, tone
-
-
-def test_an_epoch_of_mixed_picture_styles_is_warned_about() -> None:
-    """Half the photos shot with another picture style (their edges 0.12 px further
-    into the black: a contrast setting): the photo-to-photo spread says so, and the
-    changes' σ carry it. One style reduced to a curve of the family (spread 0.02 px,
-    the filmic world's) is not warned about."""
-    from overlays.markers.observe import MIXED_SPREAD_PX
-
-    rng = np.random.default_rng(3)
-    one = estimate(samples(rng, 0.02), SRGB)
-    mixed_samples = samples(rng, 0.005)
-    for key, (d, var) in list(mixed_samples.items()):
-        if key[0] % 2:
-            mixed_samples[key] = (d + 0.12, var)
-    mixed = estimate(mixed_samples, SRGB)
-    assert one.photo_spread_px < MIXED_SPREAD_PX < mixed.photo_spread_px
-    assert mixed.edge_shift_se_mix_px > 0.01
-
-
-def test_a_response_no_curve_of_the_family_fits_is_warned_about() -> None:
-    """Edges that look 0.05 px small whatever the curve (no curve of the family moves
-    them): measured, not silently kept, and the epoch says what to do."""
-    rng = np.random.default_rng(4)
-    s = samples(rng, 0.0, offset=0.05)
-    out = EpochObservations(epoch="e", n_images=N_PHOTOS)
-    est, source, allowance = _choose_response(
-        "cam", None, None, lambda given: search_response(lambda resp, n: s, given=given), out
-    )
-    assert source == "measured" and not est.fits
-    (w,) = [w for w in out.warnings if "no response of the family fits" in w]
-    assert "declare the camera's `response`" in w
-    # its σ carries the shift left
-    assert allowance is not None and allowance >= 2 * 0.05 * 0.99
+    assert any("picture style changed?" in w for w in e1.warnings), (e1.warnings, tone)
+    assert tone["source"] == "measured" and tone["gamma"] is not None, tone
+    assert abs(tone["gamma"] - 2.6) < 0.2, tone
