@@ -19,6 +19,7 @@ renderer of tests/reconstruct/test_detect.py (area coverage 6×6, Gaussian blur
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import time
 from pathlib import Path
@@ -429,6 +430,7 @@ def main_world(
     *,
     redo: bool = False,
     only: list[str] | None = None,
+    suffix: str = "",
 ) -> None:
     """Run the variant groups, one variant after another (each variant's row kept as
     workdir/row_<group>_<k>_s<seed>.json, so an interrupted run resumes where it
@@ -537,10 +539,15 @@ def main_world(
         for w in r["warnings"]:
             notes.add(r["variant"], w)
     write_tables(
-        f"markers_world_s{seed}",
+        f"markers_world_s{seed}{suffix}",
         [t, notes] if notes.rows else [t],
         command=" ".join(
-            ["python -m bench.markers --world", *(repr(g) for g in groups), f"--seed {seed}"]
+            [
+                "python -m bench.markers --world",
+                *(repr(g) for g in groups),
+                f"--seed {seed}",
+                *([f"--suffix {suffix}"] if suffix else []),
+            ]
         ),
         intro=(
             "An independent plane-pair world (tests/overlays/markers/world.py): exact "
@@ -593,13 +600,13 @@ def tilt_sigma_deg(
 
 
 def main_change_mc(trials: int, corner_sigma_px: float = 0.04) -> None:
-    """Is the changes' σ propagated right? The plane-pair world's geometry (seed-free
-    camera poses per trial, 4 epochs, 18 photos each), every corner drawn exactly from
-    the covariance the adjustment is given (σ = corner_sigma_px·√(50/side), floor
-    50 px; no rendering), each epoch measured by `measure_epoch` (per-distance maps
-    left out); table of each change component's RMS error over its σ against the
-    unit-weight covariance (the step reports (0.5·1.6·σ0)² of it): 1 when the
-    propagation is right."""
+    """Is the changes' σ propagated right? The plane-pair world's geometry (camera
+    poses and noise drawn per trial, seeds 1000 + trial; 4 epochs of 18 photos),
+    every corner drawn exactly from the covariance the adjustment is given
+    (σ = corner_sigma_px·√(50/side) under 50 px; no rendering), each epoch measured
+    by `measure_epoch` (per-distance maps left out); each change component's RMS
+    error over its σ against the unit-weight covariance (the step reports
+    (0.5·1.6·σ0)² of it): 1 when the propagation is right."""
     import overlays.markers.epoch as epoch_mod
     from fortezza.config import save_config
     from overlays.markers.calibrate import from_colmap
@@ -674,7 +681,7 @@ def main_change_mc(trials: int, corner_sigma_px: float = 0.04) -> None:
         "markers_change_mc",
         [tab],
         command=f"python -m bench.markers --change-mc {trials}",
-        intro=main_change_mc.__doc__ or "",
+        intro=inspect.cleandoc(main_change_mc.__doc__ or ""),
     )
 
 
@@ -749,6 +756,9 @@ def main() -> None:
     )
     ap.add_argument("--redo", action="store_true", help="--world: run variants already done again")
     ap.add_argument("--only", nargs="*", default=None, help="--world: just these, as group:k")
+    ap.add_argument(
+        "--suffix", default="", help="--world: docs/bench/markers_world_s<seed><suffix>.md"
+    )
     args = ap.parse_args()
     if args.tilt:
         main_tilt()
@@ -758,7 +768,9 @@ def main() -> None:
         return
     if args.world is not None:
         groups = [] if args.tables_only else (args.world or list(WORLD_VARIANTS))
-        main_world(groups, args.seed, args.workdir, redo=args.redo, only=args.only)
+        main_world(
+            groups, args.seed, args.workdir, redo=args.redo, only=args.only, suffix=args.suffix
+        )
         return
     if args.renders:
         main_renders(args.renders)
