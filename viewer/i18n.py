@@ -17,8 +17,7 @@ switch in its panel to change it.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any
 
 from fortezza.config import SiteConfig, TourStop
@@ -61,6 +60,41 @@ CATALOGUE: dict[str, dict[str, str]] = {
         "previous": "Previous",
         "next": "Next",
         "language": "Language",
+        "list": "Cracks and sensors",
+        "list.hint": "Click one here or in 3D for its details and history.",
+        "sensor": "Sensor {id}",
+        "pair": "Marker pair {id}",
+        "close": "Close",
+        "no_charts": "_No monitoring data for this yet: charts appear once it is measured._",
+        "no_data": "No monitoring data yet: no charts to show.",
+        "chart.distance": "Pair {id}: distance between markers",
+        "chart.displacement": "Pair {id}: displacement since the reference epoch",
+        "chart.rotation": "Pair {id}: relative rotation",
+        "chart.width": "Crack {id}: width (close-ups)",
+        "chart.sensor": "Sensor {id}: {name}",
+        "trace.distance": "distance",
+        "trace.opening": "opening",
+        "trace.sliding": "sliding",
+        "trace.out_of_plane": "out of plane",
+        "trace.max_width": "max width",
+        "trace.mean_width": "mean width",
+        "limit.watch": "watch",
+        "limit.alert": "alert",
+        "limit.limit": "limit",
+        "unit.degrees": "degrees",
+        "series.temperature": "temperature",
+        "series.humidity": "humidity",
+        "series.opening": "opening",
+        "series.tilt_x": "tilt x",
+        "series.tilt_y": "tilt y",
+        "notify.data": "New data",
+        "notify.epoch": "New epoch",
+        "notify.epoch.text": "New epoch {epoch}",
+        "notify.readings": "{n} new readings",
+        "notify.reading": "1 new reading",
+        "notify.more": "... and {n} more",
+        "page.scene": "3D model",
+        "page.globe": "The model on the globe (CesiumJS, 3D Tiles)",
     },
     "it": {
         "status.normal": "stabile",
@@ -93,6 +127,41 @@ CATALOGUE: dict[str, dict[str, str]] = {
         "previous": "Indietro",
         "next": "Avanti",
         "language": "Lingua",
+        "list": "Lesioni e sensori",
+        "list.hint": "Fai clic su uno di questi, qui o nel modello 3D, per i dettagli e la storia.",
+        "sensor": "Sensore {id}",
+        "pair": "Coppia di marker {id}",
+        "close": "Chiudi",
+        "no_charts": "_Ancora nessuna misura: i grafici compaiono dopo il primo rilievo._",
+        "no_data": "Ancora nessun dato di monitoraggio: nessun grafico da mostrare.",
+        "chart.distance": "Coppia {id}: distanza tra i marker",
+        "chart.displacement": "Coppia {id}: spostamento dal rilievo di riferimento",
+        "chart.rotation": "Coppia {id}: rotazione relativa",
+        "chart.width": "Lesione {id}: ampiezza (foto ravvicinate)",
+        "chart.sensor": "Sensore {id}: {name}",
+        "trace.distance": "distanza",
+        "trace.opening": "apertura",
+        "trace.sliding": "scorrimento",
+        "trace.out_of_plane": "fuori piano",
+        "trace.max_width": "ampiezza massima",
+        "trace.mean_width": "ampiezza media",
+        "limit.watch": "attenzione",
+        "limit.alert": "allerta",
+        "limit.limit": "limite",
+        "unit.degrees": "gradi",
+        "series.temperature": "temperatura",
+        "series.humidity": "umidità",
+        "series.opening": "apertura",
+        "series.tilt_x": "inclinazione x",
+        "series.tilt_y": "inclinazione y",
+        "notify.data": "Nuovi dati",
+        "notify.epoch": "Nuovo rilievo",
+        "notify.epoch.text": "Nuovo rilievo del {epoch}",
+        "notify.readings": "{n} nuove letture",
+        "notify.reading": "1 nuova lettura",
+        "notify.more": "... e altri {n}",
+        "page.scene": "Modello 3D",
+        "page.globe": "Il modello sul globo (CesiumJS, 3D Tiles)",
     },
 }
 
@@ -101,6 +170,13 @@ def tr(lang: str, key: str, **values: Any) -> str:
     """The catalogue's text for `key` in `lang` (else English), formatted with `values`."""
     text = CATALOGUE.get(lang, {}).get(key) or CATALOGUE[DEFAULT][key]
     return text.format(**values) if values else text
+
+
+def tr_name(lang: str, key: str, default: str) -> str:
+    """The catalogue's word for `key` in `lang` where the catalogue has one, else
+    `default` (a sensor's own series names, e.g. "temperature": translated when known)."""
+    text = CATALOGUE.get(lang, {}).get(key) or CATALOGUE[DEFAULT].get(key)
+    return text if text is not None else default
 
 
 def offered(cfg: SiteConfig) -> list[str]:
@@ -174,97 +250,3 @@ def translated(cfg: SiteConfig, lang: str) -> SiteConfig:
 
 def tour_stops(cfg: SiteConfig, lang: str) -> tuple[TourStop, ...]:
     return translated(cfg, lang).tour
-
-
-@dataclass(kw_only=True)
-class PublicTexts:
-    """Per browser, the public mode's texts in its language: the site's name and
-    description, the tour, the cracks' 3D labels (client-side variants that shadow the
-    shared English ones), the details panels' words (through `lang`, which the panels
-    read), and a language switch when the site offers more than one."""
-
-    cfg: SiteConfig
-    data: Any
-    """`viewer.data.SiteData` (the figures in the labels)."""
-    tour: Any
-    """`viewer.tour.Tour`."""
-    cracks: Callable[[], dict[str, Any]]
-    """Crack id → its installed (shared) `CrackOverlay`, as the app holds them now."""
-    lang: dict[int, str]
-    """Client id → language (shared with `viewer.panels.DetailsPanels`)."""
-    on_change: Any = None
-    """Called with the client after its language changed (e.g. to close its panel)."""
-    languages: list[str] = field(default_factory=list)
-    _handles: dict[int, list[Any]] = field(default_factory=dict)
-    _labels: dict[int, dict[str, Any]] = field(default_factory=dict)
-    """Client id → crack id → its client-side label (languages other than English)."""
-
-    def __post_init__(self) -> None:
-        self.languages = offered(self.cfg)
-
-    def install_for(self, client: Any, server: Any) -> None:
-        lang = pick(accept_language(server, client.client_id), self.languages)
-        self.lang[client.client_id] = lang
-        if len(self.languages) > 1:
-            names = [NAMES[code] for code in self.languages]
-            switch = client.gui.add_dropdown(
-                " / ".join(tr(code, "language") for code in self.languages),
-                options=names,
-                initial_value=NAMES[lang],
-                order=0.5,
-            )
-            switch.on_update(
-                lambda e: self.set_language(client, self.languages[names.index(switch.value)])
-            )
-        self._show(client, lang)
-
-    def set_language(self, client: Any, lang: str) -> None:
-        """Show `client` the public texts in `lang`."""
-        if lang == self.lang.get(client.client_id):
-            return
-        self.lang[client.client_id] = lang
-        for h in self._handles.pop(client.client_id, []):
-            h.remove()
-        self.tour.remove_for(client.client_id)
-        self._show(client, lang)
-        if self.on_change is not None:
-            self.on_change(client)
-
-    def forget(self, client_id: int) -> None:
-        self.lang.pop(client_id, None)
-        self._handles.pop(client_id, None)
-        self._labels.pop(client_id, None)
-
-    def refresh(self, data: Any) -> None:
-        """New figures (the live refresh): every client-side label says them."""
-        from viewer import describe
-
-        self.data = data
-        for client_id, labels in list(self._labels.items()):
-            lang = self.lang.get(client_id, DEFAULT)
-            for cid, handle in labels.items():
-                handle.text = describe.public_crack_label(data, cid, lang)
-
-    def _show(self, client: Any, lang: str) -> None:
-        from viewer import describe
-
-        c = translated(self.cfg, lang)
-        handles = [client.gui.add_markdown(f"## {c.site.name}\n\n{c.site.description}", order=0)]
-        labels: dict[str, Any] = {}
-        if lang != DEFAULT:
-            with client.atomic():
-                for cid, ov in self.cracks().items():
-                    shared = ov.handles.get("label")
-                    if shared is None:
-                        continue
-                    label = client.scene.add_label(
-                        f"{ov.root}/label",
-                        describe.public_crack_label(self.data, cid, lang),
-                        position=tuple(shared.position),
-                        anchor=ov.label_anchor,
-                    )
-                    handles.append(label)
-                    labels[cid] = label
-        self._handles[client.client_id] = handles
-        self._labels[client.client_id] = labels
-        self.tour.install_for(client, stops=c.tour, lang=lang)
