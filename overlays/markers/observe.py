@@ -331,7 +331,7 @@ def _choose_response(
 MIXED_SPREAD_PX = 0.04
 """Photo-to-photo spread of the edge shift (`tone.between_photos_se`'s τ) above which
 an epoch's photos are said to disagree about the response: one picture style leaves
-0–0.002 px where the curve has its shape, 0.02–0.025 px where it is reduced (the
+0–0.009 px where the curve has its shape, 0.02–0.032 px where it is reduced (the
 filmic world reduced to a power law); a mix of styles or file types leaves their
 difference (0.05–0.4 px)."""
 STYLE_CHANGE_Z = 3.0
