@@ -70,21 +70,22 @@ def _work_copy(src: SiteFolder, dst: Path, epochs: list[str]) -> SiteFolder:
     return SiteFolder(dst)
 
 
-def _without_timings(v: Any) -> Any:
+def without_timings(v: Any) -> Any:
+    """A site file's JSON without its timings and host (which differ run to run)."""
     if isinstance(v, dict):
-        return {k: _without_timings(x) for k, x in v.items() if k not in TIMING_KEYS}
+        return {k: without_timings(x) for k, x in v.items() if k not in TIMING_KEYS}
     if isinstance(v, list):
-        return [_without_timings(x) for x in v]
+        return [without_timings(x) for x in v]
     return v
 
 
 def _outputs(site: SiteFolder) -> dict[str, Any]:
     """{file: its record as written, without timings}, each read through its owner."""
     out: dict[str, Any] = {
-        f.name: _without_timings(epoch_json(read_epoch(f)))
+        f.name: without_timings(epoch_json(read_epoch(f)))
         for f in sorted(site.markers_dir.glob("*.json"))
     }
-    out["reports/markers.json"] = _without_timings(site.read_report("markers"))
+    out["reports/markers.json"] = without_timings(site.read_report("markers"))
     return out
 
 

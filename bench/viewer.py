@@ -402,15 +402,7 @@ def first_frame_main() -> None:
             statistics.median(r[2] for r in res[name]),
             statistics.median(r[3] for r in res[name]),
         )  # fmt: skip
-    site_arg = args[args.index("--site") + 1] if "--site" in args else None
-    write_tables(
-        "viewer_streaming",
-        [t],
-        command="python -m bench.viewer"
-        + (f" --site {site_arg}" if site_arg else "")
-        + f" --first-frame --runs {runs}",
-        intro=f"Site: {site.load_config().site.name}.",
-    )
+    _write_runs_table("viewer_streaming", t, "--first-frame", runs, args, site)
 
 
 def pacing_main() -> None:
@@ -491,13 +483,20 @@ def pacing_main() -> None:
                 for k in range(3)
             ),
         )  # fmt: skip
+    _write_runs_table("viewer_pacing", t, "--pacing", runs, args, site)
+
+
+def _write_runs_table(
+    name: str, t: Table, flag: str, runs: int, args: list[str], site: SiteFolder
+) -> None:
+    """docs/bench/<name>.md for `--first-frame` / `--pacing`, with the command that made it."""
     site_arg = args[args.index("--site") + 1] if "--site" in args else None
     write_tables(
-        "viewer_pacing",
+        name,
         [t],
         command="python -m bench.viewer"
         + (f" --site {site_arg}" if site_arg else "")
-        + f" --pacing --runs {runs}",
+        + f" {flag} --runs {runs}",
         intro=f"Site: {site.load_config().site.name}.",
     )
 

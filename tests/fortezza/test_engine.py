@@ -27,6 +27,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
+from bench.distributed import without_timings  # noqa: E402
 from fortezza.engine import check_workers, connect, map_tasks  # noqa: E402
 from fortezza.errors import UserError  # noqa: E402
 from fortezza.io import read_json  # noqa: E402
@@ -34,7 +35,6 @@ from fortezza.site import SiteFolder  # noqa: E402
 from overlays.cracks.pipeline import run as cracks  # noqa: E402
 from overlays.markers.pipeline import run as markers  # noqa: E402
 
-TIMING_KEYS = {"seconds", "finished_at", "host"}
 """The only keys allowed to differ between runs: wall-clock timings and when/where."""
 
 
@@ -54,14 +54,6 @@ def _small_site(processed: SiteFolder, dst: Path, epochs: list[str]) -> SiteFold
             if d.name != "d3m":
                 shutil.rmtree(d)
     return site
-
-
-def _without_timings(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _without_timings(x) for k, x in v.items() if k not in TIMING_KEYS}
-    if isinstance(v, list):
-        return [_without_timings(x) for x in v]
-    return v
 
 
 def _same(a: Any, b: Any, *, rel: float = 1e-5, abs_: float = 1e-9) -> bool:
@@ -92,7 +84,7 @@ def _same(a: Any, b: Any, *, rel: float = 1e-5, abs_: float = 1e-9) -> bool:
 
 def _outputs(site: SiteFolder) -> dict[str, Any]:
     files = sorted((site.root / "markers").glob("*.json")) + [site.reports_dir / "markers.json"]
-    return {f.name: _without_timings(read_json(f)) for f in files}
+    return {f.name: without_timings(read_json(f)) for f in files}
 
 
 def _measured_here(processed: SiteFolder, dst: Path, epochs: list[str]) -> tuple[SiteFolder, Any]:
@@ -155,10 +147,10 @@ def test_markers_on_worker_processes_match_the_local_run(one_epoch, cluster) -> 
 
 def _crack_outputs(site: SiteFolder) -> dict[str, Any]:
     """The crack step's records, overlay pictures and report, timings left out."""
-    out: dict[str, Any] = {"report": _without_timings(read_json(site.reports_dir / "cracks.json"))}
+    out: dict[str, Any] = {"report": without_timings(read_json(site.reports_dir / "cracks.json"))}
     for f in sorted((site.root / "cracks").rglob("*")):
         if f.suffix == ".json":
-            out[f.relative_to(site.root).as_posix()] = _without_timings(read_json(f))
+            out[f.relative_to(site.root).as_posix()] = without_timings(read_json(f))
         elif f.suffix == ".png":
             out[f.relative_to(site.root).as_posix()] = f.read_bytes()
     return out
@@ -202,8 +194,8 @@ def _map_outputs(site: SiteFolder) -> dict[str, Any]:
     from overlays.cracks.crackmap import read_view
 
     out: dict[str, Any] = {
-        "map": _without_timings(read_json(site.cracks_dir / "map.json")),
-        "report": _without_timings(read_json(site.reports_dir / "crackmap.json")),
+        "map": without_timings(read_json(site.cracks_dir / "map.json")),
+        "report": without_timings(read_json(site.reports_dir / "crackmap.json")),
     }
     for f in sorted((site.cracks_dir / "map").rglob("*.npz")):
         v = read_view(f)
