@@ -14,7 +14,10 @@ from overlays.cracks import cnn, learned
 from overlays.cracks.segment import segment_cracks
 from overlays.cracks.train import f1_tolerant, load_labels, load_pair, real_sets, split
 from tests.conftest import shared_data
-from tests.overlays.cracks.test_learned import _crack_and_joints
+from tests.overlays.cracks.test_learned import (
+    _crack_and_joints,
+    assert_finds_the_crack_not_the_joints,
+)
 
 
 def _tone_jpeg(img: np.ndarray, gamma: float, quality: int) -> np.ndarray:
@@ -34,13 +37,7 @@ def test_shipped_cnn_tells_a_crack_from_straight_joints(gamma: float, quality: i
     img, crack, joints = _crack_and_joints()
     img = _tone_jpeg(img, gamma, quality)
     mask = cnn.segment_cnn(img, net).mask
-    k = np.ones((5, 5), np.uint8)
-    near_crack = cv2.dilate(crack.astype(np.uint8), k) > 0
-    recall = (cv2.dilate(mask.astype(np.uint8), k)[crack] > 0).mean()
-    on_joints = (mask & joints & ~near_crack).sum() / (joints & ~near_crack).sum()
-    assert recall > 0.6, recall
-    assert on_joints < 0.1, on_joints
-    assert (mask & ~near_crack).sum() < 0.5 * (mask & near_crack).sum()
+    assert_finds_the_crack_not_the_joints(mask, crack, joints)
     # segment_auto uses it
     assert np.array_equal(learned.segment_auto(img).mask, mask)
     assert learned.method_name() == "cnn (crack_unet.onnx)"

@@ -110,6 +110,20 @@ def _crack_and_joints(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return img.clip(0, 255).astype(np.uint8), crack > 0, joints > 0
 
 
+def assert_finds_the_crack_not_the_joints(
+    mask: np.ndarray, crack: np.ndarray, joints: np.ndarray
+) -> None:
+    """`mask` (of `_crack_and_joints`' image) holds most of the crack (within 2 px) and
+    almost none of the joints away from it."""
+    k = np.ones((5, 5), np.uint8)
+    near_crack = cv2.dilate(crack.astype(np.uint8), k) > 0
+    recall = (cv2.dilate(mask.astype(np.uint8), k)[crack] > 0).mean()
+    on_joints = (mask & joints & ~near_crack).sum() / (joints & ~near_crack).sum()
+    assert recall > 0.6, recall
+    assert on_joints < 0.1, on_joints
+    assert (mask & ~near_crack).sum() < 0.5 * (mask & near_crack).sum()
+
+
 @pytest.mark.parametrize("file", ["crack_mlp.npz", "crack_mlp_cascade.npz"])
 def test_shipped_model_tells_a_crack_from_straight_joints(file: str) -> None:
     """The shipped model and the 3-stage cascade (no data needed) load, find most of
@@ -119,13 +133,7 @@ def test_shipped_model_tells_a_crack_from_straight_joints(file: str) -> None:
     assert model is not None, "the model file ships with the package"
     img, crack, joints = _crack_and_joints()
     mask = learned.segment_learned(img, model).mask
-    k = np.ones((5, 5), np.uint8)
-    near_crack = cv2.dilate(crack.astype(np.uint8), k) > 0
-    recall = (cv2.dilate(mask.astype(np.uint8), k)[crack] > 0).mean()
-    on_joints = (mask & joints & ~near_crack).sum() / (joints & ~near_crack).sum()
-    assert recall > 0.6, recall
-    assert on_joints < 0.1, on_joints
-    assert (mask & ~near_crack).sum() < 0.5 * (mask & near_crack).sum()
+    assert_finds_the_crack_not_the_joints(mask, crack, joints)
 
 
 def test_cascade_round_trip(tmp_path) -> None:
