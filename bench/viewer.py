@@ -34,6 +34,7 @@ import tempfile
 import time
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -148,6 +149,19 @@ WebGL draw call of 10,000 triangles or more, i.e. the model (overlays, labels an
 helpers draw far fewer). The screenshot-based time can be later than this: a
 screenshot needs the page's next frame, which waits while the page decodes what
 arrived after the first one (the next tiles)."""
+
+
+def _chromium(p: Any) -> Any:
+    """Headless Chromium (a playwright `BrowserContext` of `p`, `sync_playwright()`'s)
+    as the viewer tests run it, every page timing its first draw (`FIRST_DRAW_JS`)."""
+    from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
+
+    ctx = p.chromium.launch_persistent_context(
+        PROFILE, executable_path="/usr/bin/chromium", headless=True,
+        args=CHROMIUM_ARGS, viewport=VIEWPORT,
+    )  # fmt: skip
+    ctx.add_init_script(FIRST_DRAW_JS)
+    return ctx
 
 
 def _first_draw_s(page) -> float:
@@ -315,7 +329,6 @@ def first_frame_main() -> None:
     """`--first-frame`: the web mesh, streaming as before and as now, side by side."""
     from playwright.sync_api import sync_playwright
 
-    from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
     from viewer import streaming
     from viewer.app import ViewerApp
 
@@ -354,11 +367,7 @@ def first_frame_main() -> None:
     res: dict[str, list[tuple[float, float, int, float, float]]] = {k: [] for k in apps}
     loads = []
     with sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            PROFILE, executable_path="/usr/bin/chromium", headless=True,
-            args=CHROMIUM_ARGS, viewport=VIEWPORT,
-        )  # fmt: skip
-        ctx.add_init_script(FIRST_DRAW_JS)
+        ctx = _chromium(p)
         time_to_first_frame(ctx, web.url)  # warm Chromium's caches once
         names = list(apps)
         for r in range(runs):
@@ -414,7 +423,6 @@ def pacing_main() -> None:
     from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
-    from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
     from viewer import streaming
     from viewer.app import ViewerApp
 
@@ -442,11 +450,7 @@ def pacing_main() -> None:
     res: dict[str, list[tuple[float, float, float]]] = {k: [] for k in apps}
     loads = []
     with sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            PROFILE, executable_path="/usr/bin/chromium", headless=True,
-            args=CHROMIUM_ARGS, viewport=VIEWPORT,
-        )  # fmt: skip
-        ctx.add_init_script(FIRST_DRAW_JS)
+        ctx = _chromium(p)
         names = list(apps)
         for r in range(runs):
             for name in names[r % len(names) :] + names[: r % len(names)]:
@@ -514,7 +518,7 @@ def main() -> None:
     from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
-    from tests.viewer.conftest import CHROMIUM_ARGS, VIEWPORT
+    from tests.viewer.conftest import VIEWPORT
     from viewer import streaming
     from viewer.app import ViewerApp
 
@@ -552,14 +556,7 @@ def main() -> None:
     near: dict[str, float] = {}
     walks: dict[str, list[tuple[int, float, bool, float, float]]] = {}
     with sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            PROFILE,
-            executable_path="/usr/bin/chromium",
-            headless=True,
-            args=CHROMIUM_ARGS,
-            viewport=VIEWPORT,
-        )
-        ctx.add_init_script(FIRST_DRAW_JS)
+        ctx = _chromium(p)
         time_to_first_frame(ctx, app.url)  # warm Chromium's caches once
         empty = _empty_server()
         empty_url = f"http://127.0.0.1:{empty.get_port()}/"
